@@ -1,0 +1,1 @@
+"""Client of the reward service (httpx, numpy, gymnasium; never torch)."""

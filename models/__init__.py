@@ -1,0 +1,63 @@
+"""The four MIL reward models of Early et al. (NeurIPS 2022), streaming and batched.
+
+Holds:
+- :class:`InstanceSpaceNN`, :class:`EmbeddingSpaceLSTM`, :class:`InstanceSpaceLSTM`,
+  :class:`CSCInstanceSpaceLSTM`: ``forward(x, lengths)`` for whole bags, ``initial_state``
+  and ``step`` for streaming, ``predict`` / ``predict_step`` for numpy.
+- :class:`ModelConfig`, :data:`PRESETS` (``toy``, ``nav2d``, ``lunar``), :func:`build_model`.
+- :class:`NormaliserSpec`, :func:`fit_zscore`, :func:`fit_minmax`.
+- :func:`save_checkpoint`, :func:`load_checkpoint` (safetensors + JSON, hash-verified,
+  never unpickled) and their errors.
+- :class:`NumpyStepper`: the streaming step in plain numpy, for single sessions.
+"""
+
+__version__ = "0.1.0"
+
+from models.architectures import ARCH_TITLES, MODEL_CLASSES, build_model
+from models.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
+from models.checkpoint_format import (
+    CheckpointError,
+    CheckpointIntegrityError,
+    UnsafeCheckpointError,
+    read_checkpoint,
+)
+from models.config import ARCHITECTURES, Architecture, ModelConfig
+from models.csc_instance_space_lstm import CSCInstanceSpaceLSTM
+from models.embedding_space_lstm import EmbeddingSpaceLSTM
+from models.instance_space_lstm import InstanceSpaceLSTM
+from models.instance_space_nn import InstanceSpaceNN
+from models.mil_reward_model import MILOutput, MILRewardModel, Prediction, StepState
+from models.normaliser import NormaliserSpec, fit_minmax, fit_zscore
+from models.numpy_step import NumpyStepper
+from models.presets import PRESETS, Preset, get_preset
+
+__all__ = [
+    "ARCHITECTURES",
+    "ARCH_TITLES",
+    "MODEL_CLASSES",
+    "PRESETS",
+    "Architecture",
+    "CSCInstanceSpaceLSTM",
+    "Checkpoint",
+    "CheckpointError",
+    "CheckpointIntegrityError",
+    "EmbeddingSpaceLSTM",
+    "InstanceSpaceLSTM",
+    "InstanceSpaceNN",
+    "MILOutput",
+    "MILRewardModel",
+    "ModelConfig",
+    "NormaliserSpec",
+    "NumpyStepper",
+    "Prediction",
+    "Preset",
+    "StepState",
+    "UnsafeCheckpointError",
+    "build_model",
+    "fit_minmax",
+    "fit_zscore",
+    "get_preset",
+    "load_checkpoint",
+    "read_checkpoint",
+    "save_checkpoint",
+]

@@ -1,0 +1,31 @@
+"""The four architectures by name: :data:`MODEL_CLASSES` and :func:`build_model`."""
+
+from __future__ import annotations
+
+from models.config import Architecture, ModelConfig
+from models.csc_instance_space_lstm import CSCInstanceSpaceLSTM
+from models.embedding_space_lstm import EmbeddingSpaceLSTM
+from models.instance_space_lstm import InstanceSpaceLSTM
+from models.instance_space_nn import InstanceSpaceNN
+from models.mil_reward_model import MILRewardModel
+
+__all__ = ["ARCH_TITLES", "MODEL_CLASSES", "build_model"]
+
+MODEL_CLASSES: dict[Architecture, type[MILRewardModel]] = {
+    "isnn": InstanceSpaceNN,
+    "emb": EmbeddingSpaceLSTM,
+    "ins": InstanceSpaceLSTM,
+    "csc": CSCInstanceSpaceLSTM,
+}
+
+ARCH_TITLES: dict[Architecture, str] = {
+    "isnn": "Instance Space NN",
+    "emb": "Embedding Space LSTM",
+    "ins": "Instance Space LSTM",
+    "csc": "CSC Instance Space LSTM",
+}
+
+
+def build_model(config: ModelConfig) -> MILRewardModel:
+    """A freshly initialised model for ``config``."""
+    return MODEL_CLASSES[config.arch](config)

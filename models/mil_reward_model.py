@@ -1,0 +1,261 @@
+"""The shared body of the four MIL reward models: encoder → (LSTM) → head.
+
+Holds :class:`MILRewardModel` (the base class), :class:`MILOutput`, :class:`StepState` and
+:class:`Prediction`. Subclasses choose what the head sees and how its outputs become
+per-step rewards; everything else (normalisation, learnt initial state, padding, the label
+scale, the output activation, streaming and numpy prediction) lives here once.
+
+Timing (DESIGN §2): ``h_t`` is the LSTM state after consuming ``s_t``; the reward for
+``s_t`` is computed from it. ``step`` and ``forward`` run the same operations in the same
+order, the output activation included, so streaming equals the full-bag forward to float32
+rounding.
+
+Shapes: B bags (episodes), T steps, D observation features, E encoder width, H hidden size.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from typing import Any, ClassVar, NamedTuple
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from numpy.typing import NDArray
+from torch import Tensor, nn
+
+from models.config import Architecture, ModelConfig
+from models.normaliser import InputNormaliser
+
+__all__ = ["MILOutput", "MILRewardModel", "Prediction", "StepState"]
+
+
+class MILOutput(NamedTuple):
+    """``forward``'s result, in the task's units: returns (B,), rewards (B, T), hidden (B, T, H).
+
+    Rewards and hidden states past each bag's length are zero.
+    """
+
+    returns: Tensor
+    rewards: Tensor
+    hidden: Tensor
+
+
+class StepState(NamedTuple):
+    """Per-session streaming state: h (B, H), c (B, H) and, for the Embedding Space LSTM, the
+    previous cumulative prediction ``prev`` (B,) (zero elsewhere). Five floats a session."""
+
+    h: Tensor
+    c: Tensor
+    prev: Tensor
+
+
+class Prediction(NamedTuple):
+    """numpy counterpart of :class:`MILOutput`."""
+
+    returns: NDArray[np.float32]
+    rewards: NDArray[np.float32]
+    hidden: NDArray[np.float32]
+
+
+def _mlp(sizes: Sequence[int], dropout: float, *, last_linear: bool) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    for i, (n_in, n_out) in enumerate(zip(sizes[:-1], sizes[1:], strict=True)):
+        layers.append(nn.Linear(n_in, n_out))
+        if last_linear and i == len(sizes) - 2:
+            break
+        layers.append(nn.ReLU())
+        if dropout > 0:
+            layers.append(nn.Dropout(dropout))
+    return nn.Sequential(*layers)
+
+
+class MILRewardModel(nn.Module):
+    """Base class: build with a :class:`ModelConfig`, or use ``build_model``.
+
+    Example:
+        >>> from models import ModelConfig, build_model
+        >>> model = build_model(ModelConfig.from_preset("csc", "nav2d"))
+        >>> out = model(torch.zeros(4, 100, 2), torch.full((4,), 100))
+        >>> out.rewards.shape, out.hidden.shape
+        (torch.Size([4, 100]), torch.Size([4, 100, 2]))
+    """
+
+    arch: ClassVar[Architecture]
+    uses_lstm: ClassVar[bool] = True
+    # The Embedding Space LSTM's head predicts the return so far, C_t; rewards are its
+    # differences.
+    cumulative: ClassVar[bool] = False
+
+    label_scale: Tensor
+
+    def __init__(self, config: ModelConfig) -> None:
+        super().__init__()
+        if config.arch != self.arch:
+            raise ValueError(f"{type(self).__name__} needs arch {self.arch!r}, got {config.arch!r}")
+        self.config = config
+        self.normaliser = InputNormaliser(config.normaliser)
+        self.encoder = _mlp((config.obs_dim, *config.encoder), config.dropout, last_linear=False)
+        emb = config.encoder[-1]
+        h = config.hidden_size
+        if self.uses_lstm:
+            self.lstm = nn.LSTM(emb, h, batch_first=True)
+            # Learnt initial state, zero-initialised (DESIGN §2).
+            self.h0 = nn.Parameter(torch.zeros(h))
+            self.c0 = nn.Parameter(torch.zeros(h))
+        self.head = _mlp(
+            (self.head_input_size(emb, h), *config.head, 1), config.dropout, last_linear=True
+        )
+        self.register_buffer(
+            "label_scale", torch.tensor(config.label_scale, dtype=torch.float32), persistent=False
+        )
+        self._encoder_linears = [m for m in self.encoder if isinstance(m, nn.Linear)]
+        self._head_linears = [m for m in self.head if isinstance(m, nn.Linear)]
+
+    # -- what differs between architectures -------------------------------------------------
+    @classmethod
+    def head_input_size(cls, embedding_size: int, hidden_size: int) -> int:
+        raise NotImplementedError
+
+    def head_input(self, e: Tensor, h: Tensor) -> Tensor:
+        """What the head sees at each step, from the embedding e (…, E) and h (…, H)."""
+        raise NotImplementedError
+
+    # -- shared ---------------------------------------------------------------------------
+    @property
+    def hidden_size(self) -> int:
+        """Size of the hidden state an agent receives (0 for the Instance Space NN)."""
+        return self.config.hidden_size if self.uses_lstm else 0
+
+    def _output(self, head_out: Tensor) -> Tensor:
+        if self.config.output_activation == "leaky_relu":
+            head_out = F.leaky_relu(head_out, self.config.leaky_slope)
+        return head_out.squeeze(-1) * self.label_scale
+
+    def forward(self, x: Tensor, lengths: Tensor) -> MILOutput:
+        """Whole bags: x (B, T, D) padded, lengths (B,) → returns, rewards, hidden."""
+        B, T, D = x.shape
+        if D != self.config.obs_dim:
+            raise ValueError(self._dim_message(D))
+        lengths = lengths.to(device=x.device, dtype=torch.long)
+        e = self.encoder(self.normaliser(x))  # B,T,E
+        if self.uses_lstm:
+            h0 = self.h0.expand(1, B, -1).contiguous()  # 1,B,H
+            c0 = self.c0.expand(1, B, -1).contiguous()
+            h, _ = self.lstm(e, (h0, c0))  # B,T,H; causal, so padding never reaches a valid step
+        else:
+            h = e.new_zeros(B, T, 0)
+        out = self._output(self.head(self.head_input(e, h)))  # B,T
+        mask = torch.arange(T, device=x.device)[None, :] < lengths[:, None]  # B,T
+        if self.cumulative:
+            previous = F.pad(out[:, :-1], (1, 0))  # C_{t-1}, with C_{-1} = 0
+            rewards = (out - previous) * mask
+            last = (lengths - 1).clamp(min=0)
+            returns = out.gather(1, last[:, None]).squeeze(1) * (lengths > 0)
+        else:
+            rewards = out * mask
+            returns = rewards.sum(1)
+        return MILOutput(returns, rewards, h * mask[..., None])
+
+    def initial_state(self, batch_size: int) -> StepState:
+        """The learnt (h0, c0) for ``batch_size`` sessions, and prev = 0."""
+        p = next(self.parameters())
+        H = self.hidden_size
+        if self.uses_lstm:
+            h = self.h0.detach().expand(batch_size, H).clone()
+            c = self.c0.detach().expand(batch_size, H).clone()
+        else:
+            h = c = p.new_zeros(batch_size, 0)
+        return StepState(h, c, p.new_zeros(batch_size))
+
+    def step(self, x_t: Tensor, state: StepState) -> tuple[Tensor, StepState]:
+        """One step of B sessions: x_t (B, D) → rewards (B,), the next state.
+
+        Runs the layers as plain functions (no dropout: streaming is for inference), which
+        keeps the per-call overhead close to a bare ``LSTMCell`` + ``Linear``.
+        """
+        if x_t.shape[-1] != self.config.obs_dim:
+            raise ValueError(self._dim_message(x_t.shape[-1]))
+        e = self.normaliser(x_t)
+        for lin in self._encoder_linears:
+            e = F.relu(F.linear(e, lin.weight, lin.bias))  # B,E
+        if self.uses_lstm:
+            lstm = self.lstm
+            h, c = torch.lstm_cell(
+                e,
+                (state.h, state.c),
+                lstm.weight_ih_l0,
+                lstm.weight_hh_l0,
+                lstm.bias_ih_l0,
+                lstm.bias_hh_l0,
+            )  # B,H each
+        else:
+            h, c = state.h, state.c
+        z = self.head_input(e, h)
+        last = len(self._head_linears) - 1
+        for i, lin in enumerate(self._head_linears):
+            z = F.linear(z, lin.weight, lin.bias)
+            if i < last:
+                z = F.relu(z)
+        out = self._output(z)  # B
+        if self.cumulative:
+            return out - state.prev, StepState(h, c, out)
+        return out, StepState(h, c, state.prev)
+
+    # -- numpy helpers -----------------------------------------------------------------------
+    @contextmanager
+    def _inference(self) -> Iterator[None]:
+        was_training = self.training
+        self.eval()
+        try:
+            with torch.inference_mode():
+                yield
+        finally:
+            self.train(was_training)
+
+    def predict(self, trajectories: Sequence[NDArray[Any]] | NDArray[Any]) -> list[Prediction]:
+        """Scores whole trajectories of any lengths, each (T_i, D); one ``Prediction`` each.
+
+        Runs in eval mode under ``torch.inference_mode()``; inputs are padded into one batch.
+        """
+        arrays = [np.asarray(t, dtype=np.float32) for t in trajectories]
+        if not arrays:
+            return []
+        for a in arrays:
+            if a.ndim != 2 or a.shape[1] != self.config.obs_dim:
+                raise ValueError(self._dim_message(a.shape[-1] if a.ndim else 0))
+        lengths = np.array([len(a) for a in arrays])
+        padded = np.zeros((len(arrays), max(int(lengths.max()), 1), self.config.obs_dim), np.float32)
+        for i, a in enumerate(arrays):
+            padded[i, : len(a)] = a
+        with self._inference():
+            out = self(torch.from_numpy(padded), torch.from_numpy(lengths))
+            returns, rewards, hidden = (t.numpy() for t in out)
+        return [
+            Prediction(returns[i], rewards[i, :n], hidden[i, :n])
+            for i, n in enumerate(lengths.tolist())
+        ]
+
+    def predict_step(
+        self, observations: NDArray[Any], state: StepState | None = None
+    ) -> tuple[NDArray[np.float32], NDArray[np.float32], StepState]:
+        """One step for B sessions from numpy (B, D): rewards (B,), h (B, H), the next state.
+
+        ``state=None`` starts B new sessions from the learnt initial state.
+        """
+        x = torch.as_tensor(np.asarray(observations, dtype=np.float32))
+        if x.ndim != 2:
+            raise ValueError(f"expected observations of shape (B, D), got {tuple(x.shape)}")
+        with self._inference():
+            if state is None:
+                state = self.initial_state(x.shape[0])
+            rewards, state = self.step(x, state)
+        return rewards.numpy(), state.h.numpy(), state
+
+    def _dim_message(self, got: int) -> str:
+        names = ", ".join(self.config.obs_names)
+        return (
+            f"expected observations of length {self.config.obs_dim}, got {got}: this model "
+            f"observes [{names}]"
+        )

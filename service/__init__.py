@@ -1,0 +1,1 @@
+"""The reward service: a FastAPI app serving reward-model checkpoints with per-episode state."""

@@ -1,0 +1,45 @@
+"""The ``spectator`` console script: registers each verb's typer app."""
+
+from __future__ import annotations
+
+import typer
+
+from spectator import __version__
+from spectator.models_cmd import app as models_app
+
+__all__ = ["app", "main"]
+
+app = typer.Typer(
+    name="spectator",
+    help=(
+        "Learn non-Markovian reward models from trajectory return labels and serve them "
+        "to RL agents over HTTP."
+    ),
+    no_args_is_help=True,
+    pretty_exceptions_show_locals=False,
+    add_completion=False,
+)
+app.add_typer(models_app, name="models")
+
+
+def _version_callback(value: bool) -> None:
+    if value:
+        typer.echo(f"spectator {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(
+    version: bool = typer.Option(
+        False, "--version", callback=_version_callback, is_eager=True, help="Print the version."
+    ),
+) -> None:
+    """Learn non-Markovian reward models from trajectory return labels and serve them."""
+
+
+def main() -> None:
+    app()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,1 @@
+"""Rewardless environments and their oracles (numpy and gymnasium only, never torch)."""

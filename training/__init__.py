@@ -1,0 +1,1 @@
+"""Dataset generation, batched MIL training, evaluation and RL experiments (needs torch)."""
