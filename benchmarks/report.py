@@ -65,6 +65,9 @@ def write_section(name: str, body: str, path: Path = BENCHMARKS_MD) -> None:
     block = f"{begin}\n{body.rstrip()}\n{end}\n"
     text = path.read_text() if path.exists() else _TITLE
     pattern = re.compile(re.escape(begin) + r".*?" + re.escape(end) + r"\n?", re.DOTALL)
-    text = pattern.sub(lambda _: block, text) if pattern.search(text) else text.rstrip() + "\n\n" + block
+    if pattern.search(text):
+        text = pattern.sub(lambda _: block, text)
+    else:
+        text = text.rstrip() + "\n\n" + block
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(text)

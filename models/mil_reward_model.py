@@ -17,7 +17,8 @@ from __future__ import annotations
 
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
-from typing import Any, ClassVar, NamedTuple
+from itertools import pairwise
+from typing import Any, ClassVar, NamedTuple, cast
 
 import numpy as np
 import torch
@@ -61,7 +62,7 @@ class Prediction(NamedTuple):
 
 def _mlp(sizes: Sequence[int], dropout: float, *, last_linear: bool) -> nn.Sequential:
     layers: list[nn.Module] = []
-    for i, (n_in, n_out) in enumerate(zip(sizes[:-1], sizes[1:], strict=True)):
+    for i, (n_in, n_out) in enumerate(pairwise(sizes)):
         layers.append(nn.Linear(n_in, n_out))
         if last_linear and i == len(sizes) - 2:
             break
@@ -89,6 +90,9 @@ class MILRewardModel(nn.Module):
     cumulative: ClassVar[bool] = False
 
     label_scale: Tensor
+    lstm: nn.LSTM
+    h0: nn.Parameter
+    c0: nn.Parameter
 
     def __init__(self, config: ModelConfig) -> None:
         super().__init__()
@@ -123,6 +127,13 @@ class MILRewardModel(nn.Module):
         raise NotImplementedError
 
     # -- shared ---------------------------------------------------------------------------
+    def lstm_weights(self) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """The LSTM's W_ih (4H, E), W_hh (4H, H), b_ih (4H,), b_hh (4H,); gates i, f, g, o."""
+        lstm = self.lstm
+        names = ("weight_ih_l0", "weight_hh_l0", "bias_ih_l0", "bias_hh_l0")
+        w_ih, w_hh, b_ih, b_hh = (cast(Tensor, getattr(lstm, n)) for n in names)
+        return w_ih, w_hh, b_ih, b_hh
+
     @property
     def hidden_size(self) -> int:
         """Size of the hidden state an agent receives (0 for the Instance Space NN)."""
@@ -181,15 +192,7 @@ class MILRewardModel(nn.Module):
         for lin in self._encoder_linears:
             e = F.relu(F.linear(e, lin.weight, lin.bias))  # B,E
         if self.uses_lstm:
-            lstm = self.lstm
-            h, c = torch.lstm_cell(
-                e,
-                (state.h, state.c),
-                lstm.weight_ih_l0,
-                lstm.weight_hh_l0,
-                lstm.bias_ih_l0,
-                lstm.bias_hh_l0,
-            )  # B,H each
+            h, c = torch.lstm_cell(e, (state.h, state.c), *self.lstm_weights())  # B,H each
         else:
             h, c = state.h, state.c
         z = self.head_input(e, h)
@@ -226,7 +229,8 @@ class MILRewardModel(nn.Module):
             if a.ndim != 2 or a.shape[1] != self.config.obs_dim:
                 raise ValueError(self._dim_message(a.shape[-1] if a.ndim else 0))
         lengths = np.array([len(a) for a in arrays])
-        padded = np.zeros((len(arrays), max(int(lengths.max()), 1), self.config.obs_dim), np.float32)
+        T = max(int(lengths.max()), 1)
+        padded = np.zeros((len(arrays), T, self.config.obs_dim), np.float32)  # B,T,D
         for i, a in enumerate(arrays):
             padded[i, : len(a)] = a
         with self._inference():

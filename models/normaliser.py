@@ -67,7 +67,8 @@ def _flatten(observations: NDArray[Any] | Sequence[NDArray[Any]]) -> NDArray[np.
     if isinstance(observations, np.ndarray):
         flat = observations.reshape(-1, observations.shape[-1])
     else:
-        flat = np.concatenate([np.asarray(o).reshape(-1, np.asarray(o).shape[-1]) for o in observations])
+        arrays = [np.asarray(o) for o in observations]
+        flat = np.concatenate([a.reshape(-1, a.shape[-1]) for a in arrays])
     flat = flat.astype(np.float64)
     if flat.shape[0] == 0:
         raise ValueError("cannot fit a normaliser on no observations")
@@ -86,18 +87,14 @@ def fit_zscore(observations: NDArray[Any] | Sequence[NDArray[Any]]) -> Normalise
     Pass only the training split's *valid* steps (no padding).
     """
     flat = _flatten(observations)
-    return NormaliserSpec(
-        "zscore", tuple(float(m) for m in flat.mean(0)), _safe_scale(flat.std(0))
-    )
+    return NormaliserSpec("zscore", tuple(float(m) for m in flat.mean(0)), _safe_scale(flat.std(0)))
 
 
 def fit_minmax(observations: NDArray[Any] | Sequence[NDArray[Any]]) -> NormaliserSpec:
     """Linear map of each feature's training range onto [−0.5, 0.5] (seed E.4)."""
     flat = _flatten(observations)
     lo, hi = flat.min(0), flat.max(0)
-    return NormaliserSpec(
-        "minmax", tuple(float(m) for m in (lo + hi) / 2), _safe_scale(hi - lo)
-    )
+    return NormaliserSpec("minmax", tuple(float(m) for m in (lo + hi) / 2), _safe_scale(hi - lo))
 
 
 class InputNormaliser(nn.Module):

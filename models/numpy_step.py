@@ -23,11 +23,13 @@ F32 = NDArray[np.float32]
 
 
 def _np(t: torch.Tensor) -> F32:
-    return t.detach().cpu().numpy().astype(np.float32, copy=True)
+    out: F32 = np.array(t.detach().cpu().numpy(), dtype=np.float32)
+    return out
 
 
 def _sigmoid(x: F32) -> F32:
-    return 0.5 * (np.tanh(0.5 * x) + 1.0)  # no overflow warnings, unlike 1 / (1 + e^-x)
+    out: F32 = 0.5 * (np.tanh(0.5 * x) + 1.0)  # no overflow warnings, unlike 1 / (1 + e^-x)
+    return out
 
 
 @dataclass
@@ -62,11 +64,8 @@ class NumpyStepper:
         lstm = None
         h0 = c0 = np.zeros(0, np.float32)
         if model.uses_lstm:
-            lstm = (
-                _np(model.lstm.weight_ih_l0).T.copy(),
-                _np(model.lstm.weight_hh_l0).T.copy(),
-                _np(model.lstm.bias_ih_l0) + _np(model.lstm.bias_hh_l0),
-            )
+            w_ih, w_hh, b_ih, b_hh = (_np(w) for w in model.lstm_weights())
+            lstm = (w_ih.T.copy(), w_hh.T.copy(), (b_ih + b_hh).astype(np.float32))
             h0, c0 = _np(model.h0), _np(model.c0)
         mode = {"isnn": "e", "emb": "h", "ins": "h", "csc": "eh"}[cfg.arch]
         return cls(

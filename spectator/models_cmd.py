@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
 import typer
 
@@ -43,8 +43,10 @@ def _summary(meta: dict[str, Any], path: Path) -> list[tuple[str, str]]:
 
 @app.command("show")
 def show(
-    path: Path = typer.Argument(..., help="A .safetensors checkpoint."),
-    as_json: bool = typer.Option(False, "--json", help="Print the full metadata as JSON."),
+    path: Annotated[Path, typer.Argument(help="A .safetensors checkpoint.")],
+    as_json: Annotated[
+        bool, typer.Option("--json", help="Print the full metadata as JSON.")
+    ] = False,
 ) -> None:
     """Print a checkpoint's metadata after verifying its content hash.
 

@@ -1,0 +1,151 @@
+"""Streaming ``step`` and full-bag ``forward`` against a bare ``nn.LSTMCell`` + ``nn.Linear``.
+
+Run: ``python -m benchmarks.model_step`` (add ``--preset lunar`` for the bigger model).
+Writes its section of docs/benchmarks.md. One torch thread, inference mode, eval mode,
+as the service runs. Targets (issue 2): ``step`` at B=1 within 1.5× of the bare baseline,
+under 1 µs per session-step at B=1024.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+from collections.abc import Callable
+from itertools import pairwise
+
+import numpy as np
+import torch
+from torch import nn
+
+from benchmarks.report import machine_line, markdown_table, write_section
+from models import MILRewardModel, ModelConfig, NumpyStepper, build_model
+
+
+class BareCSC(nn.Module):
+    """The same maths as the CSC step with nothing of ours around it."""
+
+    def __init__(self, model: MILRewardModel) -> None:
+        super().__init__()
+        cfg = model.config
+        dims = (cfg.obs_dim, *cfg.encoder)
+        self.encoder = nn.ModuleList(nn.Linear(a, b) for a, b in pairwise(dims))
+        self.cell = nn.LSTMCell(cfg.encoder[-1], cfg.hidden_size)
+        heads = (cfg.encoder[-1] + cfg.hidden_size, *cfg.head, 1)
+        self.head = nn.ModuleList(nn.Linear(a, b) for a, b in pairwise(heads))
+
+    def forward(
+        self, x: torch.Tensor, h: torch.Tensor, c: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        e = x
+        for lin in self.encoder:
+            e = torch.relu(lin(e))
+        h, c = self.cell(e, (h, c))
+        z = torch.cat((e, h), -1)
+        for i, lin in enumerate(self.head):
+            z = lin(z)
+            if i < len(self.head) - 1:
+                z = torch.relu(z)
+        return z[:, 0], h, c
+
+
+def _median_us(fn: Callable[[], object], *, min_time: float = 0.4, repeats: int = 7) -> float:
+    """Median over ``repeats`` rounds of the mean time per call, in microseconds."""
+    fn()
+    n = 1
+    while True:  # calibrate so one round lasts about min_time / repeats
+        t0 = time.perf_counter()
+        for _ in range(n):
+            fn()
+        if time.perf_counter() - t0 > min_time / repeats:
+            break
+        n *= 2
+    rounds = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(n):
+            fn()
+        rounds.append((time.perf_counter() - t0) / n * 1e6)
+    return statistics.median(rounds)
+
+
+def run(preset: str) -> str:
+    torch.set_num_threads(1)
+    model = build_model(ModelConfig.from_preset("csc", preset)).eval()
+    bare = BareCSC(model).eval()
+    stepper = NumpyStepper.from_model(model)
+    D = model.config.obs_dim
+    rows = []
+    with torch.inference_mode():
+        for B in (1, 64, 1024):
+            x = torch.randn(B, D)
+            state = model.initial_state(B)
+            h0, c0 = state.h.clone(), state.c.clone()
+            xn = x.numpy()
+            hn, cn, pn = stepper.initial_state(B)
+            t_model = _median_us(lambda x=x, s=state: model.step(x, s))
+            t_bare = _median_us(lambda x=x, h=h0, c=c0: bare(x, h, c))
+            t_np = _median_us(lambda x=xn, h=hn, c=cn, p=pn: stepper.step(x, h, c, p))
+            rows.append(
+                [
+                    f"step, B={B}",
+                    f"{t_model:.1f}",
+                    f"{t_bare:.1f}",
+                    f"{t_model / t_bare:.2f}",
+                    f"{t_np:.1f}",
+                    f"{t_model / B:.3f}",
+                ]
+            )
+        B, T = 64, 100
+        x = torch.randn(B, T, D)
+        lengths = torch.full((B,), T)
+        t_fwd = _median_us(lambda: model(x, lengths))
+
+        def bare_loop() -> None:
+            h, c = torch.zeros(B, 2), torch.zeros(B, 2)
+            for t in range(T):
+                _, h, c = bare(x[:, t], h, c)
+
+        t_loop = _median_us(bare_loop, repeats=5)
+        rows.append(
+            [
+                f"forward, {B} bags × {T} steps",
+                f"{t_fwd:.0f}",
+                f"{t_loop:.0f} (bare step loop)",
+                f"{t_fwd / t_loop:.2f}",
+                "",
+                f"{t_fwd / (B * T):.3f}",
+            ]
+        )
+    header = [
+        "call",
+        "Spectator µs",
+        "bare LSTMCell + Linear µs",
+        "ratio",
+        "NumpyStepper µs",
+        "Spectator µs per session-step",
+    ]
+    return f"CSC Instance Space LSTM, preset `{preset}`.\n\n" + markdown_table(header, rows)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--preset", action="append", choices=["toy", "nav2d", "lunar"])
+    parser.add_argument("--no-write", action="store_true", help="print only")
+    args = parser.parse_args()
+    presets = args.preset or ["nav2d", "lunar"]
+    body = "\n".join(run(p) for p in presets)
+    np.set_printoptions(precision=3)
+    text = (
+        "## Model step (`python -m benchmarks.model_step`)\n\n"
+        + machine_line()
+        + " One torch thread, `torch.inference_mode()`, eval mode; median of 7 rounds.\n\n"
+        + body
+    )
+    print(text)
+    if not args.no_write:
+        write_section("model_step", text)
+
+
+if __name__ == "__main__":
+    main()
