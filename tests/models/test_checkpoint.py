@@ -52,8 +52,16 @@ def test_save_load_gives_identical_outputs(
 def test_metadata_is_complete(model: MILRewardModel, tmp_path: Path) -> None:
     meta = load_checkpoint(_save(model, tmp_path)).metadata
     for key in (
-        "task", "version", "model", "training", "seed", "metrics", "created_at",
-        "content_hash", "format_version", "parameters",
+        "task",
+        "version",
+        "model",
+        "training",
+        "seed",
+        "metrics",
+        "created_at",
+        "content_hash",
+        "format_version",
+        "parameters",
     ):
         assert key in meta, key
     assert meta["model"]["arch"] == model.config.arch
@@ -121,7 +129,7 @@ def test_unusable_files_give_clear_errors(tmp_path: Path) -> None:
 
 
 def test_save_is_atomic_and_checks_the_suffix(model: MILRewardModel, tmp_path: Path) -> None:
-    with pytest.raises(CheckpointError, match=".safetensors"):
+    with pytest.raises(CheckpointError, match=r"\.safetensors"):
         save_checkpoint(model, tmp_path / "m.pt", task="key")
     _save(model, tmp_path)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["m.safetensors"]
