@@ -105,12 +105,13 @@ class MILRewardModel(nn.Module):
         h = config.hidden_size
         if self.uses_lstm:
             self.lstm = nn.LSTM(emb, h, batch_first=True)
+            _, _, b_ih, b_hh = self.lstm_weights()
             with torch.no_grad():
                 # Forget-gate bias 1 (Jozefowicz et al., 2015): the cell starts out keeping
                 # its memory. With torch's default (±0.7 at random) some Timer seeds sat on
                 # the predict-the-mean plateau for 60 epochs; with it they learnt to count.
-                self.lstm.bias_ih_l0[h : 2 * h].fill_(1.0)
-                self.lstm.bias_hh_l0[h : 2 * h].zero_()
+                b_ih[h : 2 * h].fill_(1.0)
+                b_hh[h : 2 * h].zero_()
             # Learnt initial state, zero-initialised (DESIGN §2).
             self.h0 = nn.Parameter(torch.zeros(h))
             self.c0 = nn.Parameter(torch.zeros(h))

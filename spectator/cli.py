@@ -5,14 +5,17 @@ from __future__ import annotations
 import typer
 
 from spectator import __version__
+from spectator.data_cmd import app as data_app
+from spectator.evaluate_cmd import evaluate
 from spectator.models_cmd import app as models_app
+from spectator.probe_cmd import probe
+from spectator.train_cmd import train
 
 __all__ = ["app", "main"]
 
 app = typer.Typer(
     name="spectator",
     help=(
-        "Learn non-Markovian reward models from trajectory return labels and serve them "
         "to RL agents over HTTP."
     ),
     no_args_is_help=True,
@@ -20,6 +23,10 @@ app = typer.Typer(
     add_completion=False,
 )
 app.add_typer(models_app, name="models")
+app.add_typer(data_app, name="data")
+app.command("train")(train)
+app.command("evaluate")(evaluate)
+app.command("probe")(probe)
 
 
 def _version_callback(value: bool) -> None:
@@ -34,7 +41,6 @@ def _root(
         False, "--version", callback=_version_callback, is_eager=True, help="Print the version."
     ),
 ) -> None:
-    """Learn non-Markovian reward models from trajectory return labels and serve them."""
 
 
 def main() -> None:

@@ -1,1 +1,89 @@
-"""Rewardless environments and their oracles (numpy and gymnasium only, never torch)."""
+"""Rewardless environments and their oracles (numpy and gymnasium only, never torch).
+
+Holds:
+- :class:`HiddenStateOracle`, :class:`OracleTrace`: the oracle interface, a pure state
+  machine ``(hidden, state) -> (hidden', reward)`` with a scalar and a batch form.
+- Toy bags (seed D.1): :class:`ToggleSwitchOracle`, :class:`PushSwitchOracle`,
+  :class:`DialOracle`, :func:`toggle_switch_bags`, :func:`push_switch_bags`,
+  :func:`dial_bags`.
+- 2D navigation (E.1): :class:`NavigationEnv`, :func:`nav_transition`, :class:`Rect` and
+  the layout, :class:`TimerOracle`, :class:`MovingOracle`, :class:`KeyOracle`,
+  :class:`ChargerOracle`.
+- Lunar Lander (E.1): :class:`LunarLanderOracle`, :func:`make_lunar_lander_env`,
+  :class:`OffScreenOnlyTermination`.
+- :class:`OracleReward`: a gymnasium wrapper paying the oracle's reward, optionally
+  appending its hidden state to the observation.
+- The registry: :data:`TASKS`, :data:`TASK_NAMES`, :class:`TaskSpec`, :func:`get_task`,
+  :func:`make_oracle`, :func:`make_env`, :class:`UnknownTaskError`.
+"""
+
+from tasks.lunar_lander import LUNAR_OBS_NAMES, PAD_STEPS, LunarLanderOracle
+from tasks.lunar_lander_env import (
+    LUNAR_EPISODE_STEPS,
+    LUNAR_LANDER_ID,
+    OffScreenOnlyTermination,
+    make_lunar_lander_env,
+)
+from tasks.nav_layout import CHARGE_ZONE_MAX_Y, KEY, SPAWN_BOXES, TREASURE, Rect
+from tasks.nav_oracles import ChargerOracle, KeyOracle, MovingOracle, TimerOracle
+from tasks.navigation import ACTION_NAMES, NavigationEnv, nav_transition, sample_spawn
+from tasks.oracle import HiddenStateOracle, OracleTrace
+from tasks.oracle_reward import OracleReward
+from tasks.registry import (
+    TASK_NAMES,
+    TASKS,
+    TaskSpec,
+    UnknownTaskError,
+    get_task,
+    make_env,
+    make_oracle,
+)
+from tasks.toy import (
+    DialOracle,
+    PushSwitchOracle,
+    ToggleSwitchOracle,
+    ToyBags,
+    dial_bags,
+    push_switch_bags,
+    toggle_switch_bags,
+)
+
+__all__ = [
+    "ACTION_NAMES",
+    "CHARGE_ZONE_MAX_Y",
+    "KEY",
+    "LUNAR_EPISODE_STEPS",
+    "LUNAR_LANDER_ID",
+    "LUNAR_OBS_NAMES",
+    "PAD_STEPS",
+    "SPAWN_BOXES",
+    "TASKS",
+    "TASK_NAMES",
+    "TREASURE",
+    "ChargerOracle",
+    "DialOracle",
+    "HiddenStateOracle",
+    "KeyOracle",
+    "LunarLanderOracle",
+    "MovingOracle",
+    "NavigationEnv",
+    "OffScreenOnlyTermination",
+    "OracleReward",
+    "OracleTrace",
+    "PushSwitchOracle",
+    "Rect",
+    "TaskSpec",
+    "TimerOracle",
+    "ToggleSwitchOracle",
+    "ToyBags",
+    "UnknownTaskError",
+    "dial_bags",
+    "get_task",
+    "make_env",
+    "make_lunar_lander_env",
+    "make_oracle",
+    "nav_transition",
+    "push_switch_bags",
+    "sample_spawn",
+    "toggle_switch_bags",
+]

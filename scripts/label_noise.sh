@@ -1,0 +1,21 @@
+#!/usr/bin/env bash
+# The label-noise sweep (paper §4.4): CSC, 3 repeats per noise level, resumable.
+#   scripts/label_noise.sh [JOBS] [TASK ...]     (default: 2 jobs, timer key)
+# Noise 0 is the main sweep (scripts/train_all.sh). Then: python -m training.label_noise
+set -euo pipefail
+cd "$(dirname "$0")/.."
+jobs=${1:-2}
+shift || true
+tasks=("$@")
+[ ${#tasks[@]} -gt 0 ] || tasks=(timer key)
+mkdir -p runs/logs
+for task in "${tasks[@]}"; do
+    for noise in 0.1 0.2 0.3 0.5; do
+        for r in 0 1 2; do echo "$task $noise $r"; done
+    done
+done | xargs -P "$jobs" -L 1 bash -c '
+    [ -f "runs/$0/csc/noise$1/r0$2/metrics.json" ] && exit 0
+    log="runs/logs/$0-csc-noise$1-r$2.log"
+    spectator train --task "$0" --model csc --label-noise "$1" --first-repeat "$2" --quiet \
+        > "$log" 2>&1 && tail -n 1 "$log" || echo "FAILED $0 noise $1 r$2 (see $log)"
+'

@@ -1,0 +1,45 @@
+#!/usr/bin/env bash
+# The full training sweep behind docs/results.md and models/checkpoints/, resumable.
+#
+#   scripts/train_all.sh [JOBS] [TASK ...]     (default: 2 jobs, every task)
+#
+# Runs `spectator train` once per (task, architecture, repeat), JOBS at a time with one
+# torch thread each (two jobs on two cores was as fast as one job with two threads).
+# Finished repeats are skipped, so rerunning after an interruption resumes. Datasets are
+# generated first if missing. Repeats: 10 for CSC and 5 for the others on the toy and 2D
+# tasks; 5 for CSC and 2 for the others on Lunar Lander.
+# Afterwards: spectator evaluate --ship models/checkpoints
+set -euo pipefail
+cd "$(dirname "$0")/.."
+jobs=${1:-2}
+shift || true
+tasks=("$@")
+[ ${#tasks[@]} -gt 0 ] || tasks=(timer key charger moving toggle_switch push_switch dial lunar_lander)
+mkdir -p runs/logs
+
+for task in "${tasks[@]}"; do
+    [ -f "data/$task.npz" ] || spectator data generate "$task" --out "data/$task.npz"
+done
+
+# Repeat-major order, CSC first: every task gets a first CSC model early, so a sweep cut
+# short still leaves something to ship and evaluate.
+repeats() {  # task arch -> number of repeats
+    if [ "$1" = lunar_lander ]; then [ "$2" = csc ] && echo 5 || echo 2
+    else [ "$2" = csc ] && echo 10 || echo 5; fi
+}
+queue() {
+    for arch in csc ins emb isnn; do
+        for ((r = 0; r < 10; r++)); do
+            for task in "${tasks[@]}"; do
+                [ "$r" -lt "$(repeats "$task" "$arch")" ] && echo "$task $arch $r"
+            done
+        done
+    done
+}
+
+queue | xargs -P "$jobs" -L 1 bash -c '
+    log="runs/logs/$0-$1-r$2.log"
+    if [ -f "runs/$0/$1/r$(printf %02d "$2")/metrics.json" ]; then exit 0; fi
+    spectator train --task "$0" --model "$1" --repeats 1 --first-repeat "$2" --quiet > "$log" 2>&1 \
+        && tail -n 1 "$log" || echo "FAILED $0 $1 r$2 (see $log)"
+'

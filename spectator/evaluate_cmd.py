@@ -1,0 +1,46 @@
+"""``spectator evaluate``: results tables from finished runs, and shipping the best models."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+__all__ = ["evaluate"]
+
+
+def evaluate(
+    runs: Annotated[Path, typer.Option(help="Folder of runs written by `spectator train`.")] = Path(
+        "runs"
+    ),
+    out: Annotated[Path, typer.Option(help="Markdown file to write.")] = Path("docs/results.md"),
+    ship: Annotated[
+        Path | None,
+        typer.Option(
+            help="Also copy each task/architecture's best repeat (by validation return MSE) "
+            "to SHIP/<task>-<arch>/v1.safetensors, metrics beside it (e.g. models/checkpoints)."
+        ),
+    ] = None,
+) -> None:
+    """Write the paper-style results tables (mean ± SEM over repeats, paper beside ours).
+
+    Reads RUNS/<task>/<arch>/rNN/metrics.json; the test split of each repeat gives its
+    return MSE (mean over bags) and reward MSE (pooled over steps).
+    """
+    from training.results_table import collect_runs, results_markdown, ship_best
+
+    found = collect_runs(runs)
+    if not found:
+        typer.secho(f"error: no finished runs under {runs}", fg=typer.colors.RED, err=True)
+        raise typer.Exit(2)
+    command = f"spectator evaluate --runs {runs} --out {out}" + (f" --ship {ship}" if ship else "")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(results_markdown(found, command))
+    typer.echo(f"wrote {out} from {sum(len(v) for v in found.values())} runs")
+    if ship is not None:
+        for name, path, record in ship_best(found, ship):
+            typer.echo(
+                f"shipped {name} (repeat {record['repeat']}, val return MSE "
+                f"{record['val_return_mse']:.4g}) → {path}"
+            )

@@ -1,0 +1,68 @@
+"""``spectator train``: batched MIL training of one architecture on one task, N repeats."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+__all__ = ["train"]
+
+ARCH_HELP = "isnn (Instance Space NN), emb (Embedding Space LSTM), ins (Instance Space LSTM), csc"
+
+
+def train(
+    task: Annotated[str, typer.Option(help="Task name, e.g. key, timer, lunar_lander, dial.")],
+    model: Annotated[str, typer.Option(help=ARCH_HELP)],
+    repeats: Annotated[int, typer.Option(min=1, help="Repeats; repeat k uses split seed k.")] = 1,
+    first_repeat: Annotated[int, typer.Option(min=0, help="Index of the first repeat.")] = 0,
+    seed: Annotated[int, typer.Option(help="Base seed; repeat k trains with seed + k.")] = 0,
+    data: Annotated[
+        Path | None, typer.Option(help="Dataset .npz (default data/<task>.npz).")
+    ] = None,
+    out: Annotated[Path, typer.Option(help="Where runs go: OUT/<task>/<arch>/rNN/.")] = Path(
+        "runs"
+    ),
+    lr: Annotated[float | None, typer.Option(help="Override the task recipe's lr.")] = None,
+    batch_size: Annotated[int | None, typer.Option(help="Override the batch size.")] = None,
+    max_epochs: Annotated[int | None, typer.Option(help="Override the epoch limit.")] = None,
+    patience: Annotated[int | None, typer.Option(help="Override early-stopping patience.")] = None,
+    label_noise: Annotated[
+        float,
+        typer.Option(
+            min=0.0,
+            max=1.0,
+            help="Fraction of training/validation labels permuted among bags (paper §4.4); "
+            "runs go to OUT/<task>/<arch>/noise<F>/rNN.",
+        ),
+    ] = 0.0,
+    threads: Annotated[int, typer.Option(min=1, help="torch threads (1 per job is best).")] = 1,
+    quiet: Annotated[bool, typer.Option(help="No progress bar.")] = False,
+) -> None:
+    """Train a MIL reward model on a task's return labels, with early stopping.
+
+    Each repeat writes OUT/<task>/<arch>/rNN/{model.safetensors, metrics.json,
+    history.json}; finished repeats (metrics.json present) are skipped, so an interrupted
+    sweep resumes where it stopped. Generate the dataset first with `spectator data generate`.
+    """
+    from training.train_cli import run_training
+
+    run_training(
+        task=task,
+        arch=model,
+        repeats=repeats,
+        first_repeat=first_repeat,
+        seed=seed,
+        data=data,
+        out=out,
+        overrides={
+            "lr": lr,
+            "batch_size": batch_size,
+            "max_epochs": max_epochs,
+            "patience": patience,
+            "threads": threads,
+        },
+        label_noise=label_noise,
+        progress=not quiet,
+    )

@@ -1,0 +1,113 @@
+"""``spectator train`` and ``spectator evaluate`` end to end on a tiny generated dataset."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from models import load_checkpoint
+from spectator.cli import app
+from training.datasets import generate_dataset, load_dataset, save_dataset, split_indices
+
+runner = CliRunner()
+
+
+@pytest.fixture(scope="module")
+def dataset_path(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp("data") / "push_switch.npz"
+    save_dataset(generate_dataset("push_switch", 200, seed=1), path)
+    return path
+
+
+def _train(dataset_path: Path, out: Path, *extra: str) -> str:
+    result = runner.invoke(
+        app,
+        [
+            "train", "--task", "push_switch", "--model", "csc", "--data", str(dataset_path),
+            "--out", str(out), "--max-epochs", "4", "--quiet", *extra,
+        ],
+    )  # fmt: skip
+    assert result.exit_code == 0, result.output
+    return result.output
+
+
+def test_train_writes_runs_and_skips_finished_ones(dataset_path: Path, tmp_path: Path) -> None:
+    out = tmp_path / "runs"
+    output = _train(dataset_path, out, "--repeats", "2")
+    assert "test return MSE" in output and "mean" in output
+    run = out / "push_switch" / "csc" / "r01"
+    metrics = json.loads((run / "metrics.json").read_text())
+    assert metrics["repeat"] == 1 and metrics["split_seed"] == 1 and metrics["epochs_run"] <= 4
+    assert len(json.loads((run / "history.json").read_text())) == metrics["epochs_run"]
+
+    # The checkpoint reproduces the recorded test metric on the same split.
+    ckpt = load_checkpoint(run / "model.safetensors")
+    assert ckpt.name == "push_switch-csc"
+    assert ckpt.metadata["metrics"]["test_return_mse"] == metrics["test_return_mse"]
+    ds = load_dataset(dataset_path)
+    _, _, test = split_indices(len(ds), seed=1)
+    preds = ckpt.model.predict([ds.bag(int(i))[0] for i in test])
+    mse = np.mean([(p.returns - ds.returns[i]) ** 2 for p, i in zip(preds, test, strict=True)])
+    assert mse == pytest.approx(metrics["test_return_mse"], rel=1e-4)
+
+    again = _train(dataset_path, out, "--repeats", "2")
+    assert again.count("skipped") == 2
+
+
+def test_evaluate_writes_tables_and_ships_the_best_validation_repeat(
+    dataset_path: Path, tmp_path: Path
+) -> None:
+    out = tmp_path / "runs"
+    _train(dataset_path, out, "--repeats", "2")
+    results, ship = tmp_path / "results.md", tmp_path / "checkpoints"
+    result = runner.invoke(
+        app, ["evaluate", "--runs", str(out), "--out", str(results), "--ship", str(ship)]
+    )
+    assert result.exit_code == 0, result.output
+    text = results.read_text()
+    assert "Push" in text and "n=2" in text and "(0.140 ± 0.065)" in text
+    shipped = ship / "push_switch-csc" / "v1.safetensors"
+    record = json.loads(shipped.with_suffix(".json").read_text())
+    runs = [json.loads(p.read_text()) for p in out.glob("push_switch/csc/r*/metrics.json")]
+    assert record["repeat"] == min(runs, key=lambda r: r["val_return_mse"])["repeat"]
+    assert load_checkpoint(shipped).name == "push_switch-csc"
+
+
+def test_train_explains_a_missing_dataset(tmp_path: Path) -> None:
+    result = runner.invoke(
+        app, ["train", "--task", "key", "--model", "csc", "--data", str(tmp_path / "no.npz")]
+    )
+    assert result.exit_code == 2
+    assert "spectator data generate key" in result.output
+
+
+def test_train_rejects_unknown_names() -> None:
+    result = runner.invoke(app, ["train", "--task", "nope", "--model", "csc"])
+    assert result.exit_code == 2 and "nope" in result.output
+    result = runner.invoke(app, ["train", "--task", "key", "--model", "gru"])
+    assert result.exit_code == 2 and "isnn" in result.output
+
+
+def test_label_noise_permutes_the_chosen_fraction(rng: np.random.Generator) -> None:
+    from training.runs import permute_labels
+
+    returns = np.arange(1000, dtype=np.float32)
+    noisy = permute_labels(returns, 0.3, rng)
+    assert sorted(noisy.tolist()) == returns.tolist()  # a permutation: same multiset
+    moved = np.count_nonzero(noisy != returns)
+    assert 250 <= moved <= 300  # 300 chosen, a few land on themselves
+    assert np.array_equal(permute_labels(returns, 0.0, rng), returns)
+    with pytest.raises(ValueError, match="fraction"):
+        permute_labels(returns, 1.5, rng)
+
+
+def test_label_noise_runs_go_to_their_own_folder(dataset_path: Path, tmp_path: Path) -> None:
+    out = tmp_path / "runs"
+    _train(dataset_path, out, "--label-noise", "0.2")
+    metrics = json.loads((out / "push_switch/csc/noise0.2/r00/metrics.json").read_text())
+    assert metrics["label_noise"] == 0.2
+    assert not (out / "push_switch/csc/r00").exists()

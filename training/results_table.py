@@ -1,0 +1,134 @@
+"""``spectator evaluate``: gather finished runs into docs/results.md and ship the best ones.
+
+Holds :func:`collect_runs`, :func:`summarise`, :func:`results_markdown` and
+:func:`ship_best`. Test-split figures are the mean ± SEM over repeats, beside the paper's
+(:mod:`training.paper_figures`). Shipped models are, per task and architecture, the repeat
+with the lowest *validation* return MSE (never chosen on the test split).
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import statistics
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from models import ARCH_TITLES, ARCHITECTURES, read_checkpoint
+from training.paper_figures import PAPER_MSE
+
+__all__ = ["Summary", "collect_runs", "results_markdown", "ship_best", "summarise"]
+
+TOY_TASKS = ("toggle_switch", "push_switch", "dial")
+RL_TASKS = ("timer", "moving", "key", "charger", "lunar_lander")
+TITLES = {
+    "toggle_switch": "Toggle",
+    "push_switch": "Push",
+    "dial": "Dial",
+    "timer": "Timer",
+    "moving": "Moving",
+    "key": "Key",
+    "charger": "Charger",
+    "lunar_lander": "Lunar Lander",
+}
+# Lunar Lander reward MSE is quoted in units of 1e-5 (on labels ÷100), as in the paper.
+REWARD_UNIT = {"lunar_lander": 1e5}
+
+
+@dataclass(frozen=True)
+class Summary:
+    n: int
+    mean: float
+    sem: float
+
+
+def collect_runs(runs: Path) -> dict[tuple[str, str], list[dict[str, Any]]]:
+    """Every finished run under ``runs`` (``<task>/<arch>/rNN/metrics.json``)."""
+    found: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    for path in sorted(runs.glob("*/*/r*/metrics.json")):  # label-noise runs live deeper
+        metrics = json.loads(path.read_text())
+        metrics["_dir"] = str(path.parent)
+        found.setdefault((metrics["task"], metrics["arch"]), []).append(metrics)
+    return found
+
+
+def summarise(values: list[float]) -> Summary:
+    sem = statistics.stdev(values) / len(values) ** 0.5 if len(values) > 1 else float("nan")
+    return Summary(len(values), statistics.fmean(values), sem)
+
+
+def _fmt(x: float) -> str:
+    if x != x:  # NaN
+        return "–"
+    if x == 0 or 1e-3 <= abs(x) < 1e4:
+        return f"{x:.3f}" if abs(x) < 100 else f"{x:.1f}"
+    return f"{x:.2e}"
+
+
+def _cell(runs: list[dict[str, Any]] | None, task: str, arch: str, metric: str) -> str:
+    paper = PAPER_MSE.get(task, {}).get(arch, {}).get(metric)
+    paper_text = f"{_fmt(paper[0])} ± {_fmt(paper[1])}" if paper else "–"
+    if not runs:
+        return f"not run ({paper_text})"
+    unit = REWARD_UNIT.get(task, 1.0) if metric == "reward" else 1.0
+    s = summarise([r[f"test_{metric}_mse"] * unit for r in runs])
+    mark = ""
+    if paper is not None:
+        limit = paper[0] + (0 if arch == "csc" else paper[1])
+        mark = " ✓" if s.mean <= limit else " ✗"
+    return f"**{_fmt(s.mean)} ± {_fmt(s.sem)}**{mark} ({paper_text}) n={s.n}"
+
+
+def _table(found: dict[tuple[str, str], list[dict[str, Any]]], tasks: tuple[str, ...]) -> str:
+    header = ["model", *(f"{TITLES[t]} {m}" for m in ("return", "reward") for t in tasks)]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for arch in ARCHITECTURES:
+        cells = [
+            _cell(found.get((t, arch)), t, arch, m) for m in ("return", "reward") for t in tasks
+        ]
+        lines.append(f"| {ARCH_TITLES[arch]} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def results_markdown(found: dict[tuple[str, str], list[dict[str, Any]]], command: str) -> str:
+    return (
+        "# Reward-model results\n\n"
+        f"Produced by `{command}` from the finished runs of `spectator train` (one line per "
+        "task and architecture in `scripts/train_all.sh`).\n\n"
+        "Test-split MSE, **mean ± SEM over our repeats** (bold), then the paper's figure in "
+        "brackets and the number of repeats. ✓: at or below the paper's mean (CSC) or its "
+        "mean plus one SEM (other architectures); ✗: missed. Return MSE is the mean over "
+        "bags; reward MSE is pooled over every step of every test bag. Lunar Lander figures "
+        "are on labels ÷100, its reward MSE in units of 1e-5, as in the paper.\n\n"
+        "## Toy datasets (layout of seed Table A6)\n\n"
+        + _table(found, TOY_TASKS)
+        + "\n## RL tasks\n\n"
+        + _table(found, RL_TASKS)
+    )
+
+
+def ship_best(
+    found: dict[tuple[str, str], list[dict[str, Any]]], dest: Path, *, version: int = 1
+) -> list[tuple[str, Path, dict[str, Any]]]:
+    """Copies each (task, arch)'s best-validation repeat to ``dest/<task>-<arch>/v<version>``.
+
+    The checkpoint is copied byte for byte (its hash stays valid) and its metrics are
+    written beside it as ``v<version>.json``.
+    """
+    shipped = []
+    for (task, arch), runs in sorted(found.items()):
+        best = min(runs, key=lambda r: r["val_return_mse"])
+        source = Path(best["_dir"]) / "model.safetensors"
+        read_checkpoint(source)  # verify before shipping
+        target = dest / f"{task}-{arch}" / f"v{version}.safetensors"
+        target.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(source, target)
+        record = {k: v for k, v in best.items() if not k.startswith("_")}
+        record["selected_from_repeats"] = len(runs)
+        record["selected_by"] = "lowest validation return MSE"
+        (target.with_suffix(".json")).write_text(
+            json.dumps(record, indent=2, sort_keys=True) + "\n"
+        )
+        shipped.append((f"{task}-{arch}", target, record))
+    return shipped
