@@ -16,6 +16,7 @@ __all__ = ["app", "main"]
 app = typer.Typer(
     name="spectator",
     help=(
+        "Learn non-Markovian reward models from trajectory return labels and serve them "
         "to RL agents over HTTP."
     ),
     no_args_is_help=True,
@@ -41,6 +42,7 @@ def _root(
         False, "--version", callback=_version_callback, is_eager=True, help="Print the version."
     ),
 ) -> None:
+    """Learn non-Markovian reward models from trajectory return labels and serve them."""
 
 
 def main() -> None:
