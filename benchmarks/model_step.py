@@ -9,7 +9,6 @@ under 1 µs per session-step at B=1024.
 from __future__ import annotations
 
 import argparse
-import statistics
 import time
 from collections.abc import Callable
 from itertools import pairwise
@@ -49,24 +48,32 @@ class BareCSC(nn.Module):
         return z[:, 0], h, c
 
 
-def _median_us(fn: Callable[[], object], *, min_time: float = 0.4, repeats: int = 7) -> float:
-    """Median over ``repeats`` rounds of the mean time per call, in microseconds."""
-    fn()
+def _calibrate(fn: Callable[[], object], budget: float) -> int:
     n = 1
-    while True:  # calibrate so one round lasts about min_time / repeats
+    while True:
         t0 = time.perf_counter()
         for _ in range(n):
             fn()
-        if time.perf_counter() - t0 > min_time / repeats:
-            break
+        if time.perf_counter() - t0 > budget:
+            return n
         n *= 2
-    rounds = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        for _ in range(n):
-            fn()
-        rounds.append((time.perf_counter() - t0) / n * 1e6)
-    return statistics.median(rounds)
+
+
+def _interleaved_us(
+    fns: dict[str, Callable[[], object]], *, rounds: int = 15, budget: float = 0.03
+) -> dict[str, float]:
+    """Best-of-``rounds`` mean time per call (µs) of each function, the functions taking
+    turns within every round so that load from other processes falls on all of them alike."""
+    counts = {k: _calibrate(f, budget) for k, f in fns.items()}
+    best = dict.fromkeys(fns, float("inf"))
+    for _ in range(rounds):
+        for key, fn in fns.items():
+            n = counts[key]
+            t0 = time.perf_counter()
+            for _ in range(n):
+                fn()
+            best[key] = min(best[key], (time.perf_counter() - t0) / n * 1e6)
+    return best
 
 
 def run(preset: str) -> str:
@@ -83,9 +90,14 @@ def run(preset: str) -> str:
             h0, c0 = state.h.clone(), state.c.clone()
             xn = x.numpy()
             hn, cn, pn = stepper.initial_state(B)
-            t_model = _median_us(lambda x=x, s=state: model.step(x, s))
-            t_bare = _median_us(lambda x=x, h=h0, c=c0: bare(x, h, c))
-            t_np = _median_us(lambda x=xn, h=hn, c=cn, p=pn: stepper.step(x, h, c, p))
+            t = _interleaved_us(
+                {
+                    "model": lambda x=x, s=state: model.step(x, s),
+                    "bare": lambda x=x, h=h0, c=c0: bare(x, h, c),
+                    "numpy": lambda x=xn, h=hn, c=cn, p=pn: stepper.step(x, h, c, p),
+                }
+            )
+            t_model, t_bare, t_np = t["model"], t["bare"], t["numpy"]
             rows.append(
                 [
                     f"step, B={B}",
@@ -99,14 +111,14 @@ def run(preset: str) -> str:
         B, T = 64, 100
         x = torch.randn(B, T, D)
         lengths = torch.full((B,), T)
-        t_fwd = _median_us(lambda: model(x, lengths))
 
         def bare_loop() -> None:
             h, c = torch.zeros(B, 2), torch.zeros(B, 2)
             for t in range(T):
                 _, h, c = bare(x[:, t], h, c)
 
-        t_loop = _median_us(bare_loop, repeats=5)
+        t = _interleaved_us({"forward": lambda: model(x, lengths), "loop": bare_loop}, rounds=7)
+        t_fwd, t_loop = t["forward"], t["loop"]
         rows.append(
             [
                 f"forward, {B} bags × {T} steps",
@@ -139,8 +151,9 @@ def main() -> None:
     text = (
         "## Model step (`python -m benchmarks.model_step`)\n\n"
         + machine_line()
-        + " One torch thread, `torch.inference_mode()`, eval mode; median of 7 rounds.\n\n"
-        + body
+        + " One torch thread, `torch.inference_mode()`, eval mode. Each time is the best of 15"
+        " rounds in which the candidates take turns, so that load from other processes"
+        " falls on all of them alike.\n\n" + body
     )
     print(text)
     if not args.no_write:
