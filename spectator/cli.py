@@ -9,6 +9,7 @@ from spectator.data_cmd import app as data_app
 from spectator.evaluate_cmd import evaluate
 from spectator.models_cmd import app as models_app
 from spectator.probe_cmd import probe
+from spectator.serve_cmd import serve
 from spectator.train_cmd import train
 
 __all__ = ["app", "main"]
@@ -25,6 +26,7 @@ app = typer.Typer(
 )
 app.add_typer(models_app, name="models")
 app.add_typer(data_app, name="data")
+app.command("serve")(serve)
 app.command("train")(train)
 app.command("evaluate")(evaluate)
 app.command("probe")(probe)

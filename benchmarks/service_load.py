@@ -1,0 +1,160 @@
+"""Load generation for the service benchmarks: a minimal HTTP/1.1 client, in several processes.
+
+One shared ``httpx.AsyncClient`` tops out near 400 req/s (DESIGN §6), far below what one
+uvicorn worker serves, so it would measure the client. Here each connection is a raw
+asyncio stream that writes a pre-formatted request and reads the response by its
+Content-Length: a few tens of microseconds of client work per request. Load comes from
+several processes (spawned, so they never inherit torch), each driving some keep-alive
+connections, started together at one wall-clock instant.
+
+Holds :func:`sequential` (one connection, N requests, latencies) and :func:`load` (many
+connections over processes for a fixed time: throughput and latencies). Requests come from
+a :class:`RequestSpec`: a path template and a body template filled per request with the
+connection's session id and the step index.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import multiprocessing
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+
+__all__ = ["LoadResult", "RequestSpec", "load", "sequential"]
+
+
+@dataclass(frozen=True)
+class RequestSpec:
+    """``POST path`` with ``body``; ``{sid}`` and ``{t}`` are filled per request."""
+
+    path: str
+    body: str
+    port: int
+    host: str = "127.0.0.1"
+
+    def request(self, sid: str, t: int) -> bytes:
+        body = self.body.replace("{sid}", sid).replace("{t}", str(t)).encode()
+        head = (
+            f"POST {self.path.replace('{sid}', sid)} HTTP/1.1\r\nHost: {self.host}\r\n"
+            f"Content-Type: application/json\r\nContent-Length: {len(body)}\r\n\r\n"
+        )
+        return head.encode() + body
+
+
+@dataclass
+class LoadResult:
+    requests: int
+    seconds: float
+    latencies: list[float]
+    errors: int
+
+    @property
+    def rate(self) -> float:
+        return self.requests / self.seconds
+
+
+async def _exchange(
+    reader: asyncio.StreamReader, writer: asyncio.StreamWriter, request: bytes
+) -> bool:
+    writer.write(request)
+    head = await reader.readuntil(b"\r\n\r\n")
+    length = 0
+    for line in head.split(b"\r\n"):
+        if line[:15].lower() == b"content-length:":
+            length = int(line[15:])
+            break
+    await reader.readexactly(length)
+    return head[9:12] == b"200"
+
+
+async def _connection(
+    spec: RequestSpec, sid: str, start: float, stop: float, warm: float, out: list[float]
+) -> tuple[int, int]:
+    reader, writer = await asyncio.open_connection(spec.host, spec.port)
+    t = 0
+    done = errors = 0
+    try:
+        while time.time() < start - warm:
+            await asyncio.sleep(0.005)
+        while True:
+            now = time.time()
+            if now >= stop:
+                break
+            t0 = time.perf_counter()
+            ok = await _exchange(reader, writer, spec.request(sid, t))
+            if now >= start:
+                out.append(time.perf_counter() - t0)
+                done += 1
+                errors += not ok
+            t += 1
+    finally:
+        writer.close()
+    return done, errors
+
+
+def _client_process(
+    spec: RequestSpec, sids: list[str], start: float, duration: float, cpu: int | None
+) -> tuple[int, int, list[float]]:
+    if cpu is not None and hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, {cpu})
+    try:
+        import uvloop
+
+        uvloop.install()
+    except ImportError:
+        pass
+    latencies: list[float] = []
+
+    async def run() -> list[tuple[int, int]]:
+        return await asyncio.gather(
+            *(_connection(spec, s, start, start + duration, 0.5, latencies) for s in sids)
+        )
+
+    results = asyncio.run(run())
+    return sum(r[0] for r in results), sum(r[1] for r in results), latencies
+
+
+def load(
+    spec: RequestSpec,
+    sids: list[str],
+    *,
+    processes: int,
+    duration: float,
+    cpu: int | None = None,
+) -> LoadResult:
+    """``len(sids)`` connections (one session each) over ``processes`` for ``duration`` s."""
+    groups = [sids[i::processes] for i in range(processes)]
+    start = time.time() + 1.5 + 0.2 * processes  # after every process has started
+    ctx = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(processes, mp_context=ctx) as pool:
+        futures = [pool.submit(_client_process, spec, g, start, duration, cpu) for g in groups]
+        parts = [f.result() for f in futures]
+    latencies = [x for p in parts for x in p[2]]
+    return LoadResult(sum(p[0] for p in parts), duration, latencies, sum(p[1] for p in parts))
+
+
+def sequential(
+    spec: RequestSpec, sid: str, *, n: int, warmup: int = 200, start: int = 0
+) -> LoadResult:
+    """One keep-alive connection, one request at a time: ``n`` timed after ``warmup``;
+    step indices run from ``start``."""
+
+    async def run() -> LoadResult:
+        reader, writer = await asyncio.open_connection(spec.host, spec.port)
+        latencies: list[float] = []
+        errors = 0
+        t_start = time.perf_counter()
+        for t in range(warmup + n):
+            if t == warmup:
+                t_start = time.perf_counter()
+            t0 = time.perf_counter()
+            ok = await _exchange(reader, writer, spec.request(sid, start + t))
+            if t >= warmup:
+                latencies.append(time.perf_counter() - t0)
+                errors += not ok
+        writer.close()
+        return LoadResult(n, time.perf_counter() - t_start, latencies, errors)
+
+    return asyncio.run(run())

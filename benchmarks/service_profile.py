@@ -1,0 +1,157 @@
+"""In-process measurements for the service benchmark: where a step's server time goes, and
+what an idle session costs in memory.
+
+:func:`asgi_profile` calls the ASGI apps directly (no sockets, no uvicorn), so what it
+measures is the app's own work per request: the bare FastAPI endpoint, our step endpoint,
+and a cProfile of the latter split into layers (the framework, our session rules, the model
+maths, body parsing, the response).
+
+:func:`session_memory` creates sessions in the in-memory store through the service and
+measures the Python heap they hold with tracemalloc, idle (fresh) and after one step (the
+stored answer for retries).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import cProfile
+import pstats
+import time
+import tracemalloc
+from collections.abc import Awaitable, Callable
+from pathlib import Path
+from typing import Any
+
+__all__ = ["asgi_profile", "session_memory"]
+
+_Call = Callable[[], Awaitable[None]]
+
+
+def _asgi_call(app: Any, path: str, body: bytes) -> _Call:
+    scope = {
+        "type": "http",
+        "asgi": {"version": "3.0"},
+        "http_version": "1.1",
+        "method": "POST",
+        "scheme": "http",
+        "path": path,
+        "raw_path": path.encode(),
+        "root_path": "",
+        "query_string": b"",
+        "headers": [
+            (b"host", b"127.0.0.1"),
+            (b"content-type", b"application/json"),
+            (b"content-length", str(len(body)).encode()),
+        ],
+        "client": ("127.0.0.1", 5000),
+        "server": ("127.0.0.1", 8000),
+        "state": {},
+    }
+    message = {"type": "http.request", "body": body, "more_body": False}
+
+    async def receive() -> dict[str, Any]:
+        return message
+
+    async def send(_: dict[str, Any]) -> None:
+        return None
+
+    async def call() -> None:
+        await app(dict(scope), receive, send)
+
+    return call
+
+
+def _layers(stats: pstats.Stats) -> list[tuple[str, float]]:
+    """Share of the profiled time in each layer of a step request."""
+    rows = stats.stats  # type: ignore[attr-defined]
+    total = sum(row[2] for row in rows.values())
+
+    def cum(path: str, name: str) -> float:
+        return sum(r[3] for (f, _, fn), r in rows.items() if f.endswith(path) and fn == name)
+
+    maths = cum("models/numpy_step.py", "step")
+    rules = cum("service/sessions.py", "step") - maths
+    body = cum("service/api/body.py", "read_json")
+    response = cum("service/api/responses.py", "json_response")
+    endpoint = cum("service/api/routes/steps.py", "step_session")
+    return [
+        (
+            "FastAPI/Starlette (routing, parameters, Request/Response), our 2 middlewares",
+            total - endpoint,
+        ),
+        ("session rules, record packing, store (service.sessions)", rules),
+        ("model maths (models.NumpyStepper.step)", maths),
+        ("body parsing and validation (read_json)", body),
+        ("response (orjson, Response)", response),
+    ]
+
+
+def asgi_profile(models_dir: Path, n: int = 3000) -> dict[str, Any]:
+    """µs per request of the bare app and of our step endpoint, and a profile by package."""
+    from benchmarks.service_bare import app as bare
+    from service import Settings, create_app
+
+    app = create_app(Settings(models_dir=models_dir, poll_interval_s=0))
+    state = app.state.spectator
+    state.registry.scan()
+
+    async def run() -> dict[str, Any]:
+        rec = await state.sessions.create("key-csc", None, False)
+        t_box = [0]
+        step_path = f"/v1/sessions/{rec.session_id}/steps"
+
+        async def step() -> None:
+            body = b'{"t":%d,"observations":[[0.31,0.62]]}' % t_box[0]
+            t_box[0] += 1
+            await _asgi_call(app, step_path, body)()
+
+        bare_call = _asgi_call(bare, "/bare/x", b'{"t":0,"observations":[[0.31,0.62]]}')
+        out: dict[str, Any] = {}
+        for name, call in (("bare", bare_call), ("step", step)):
+            for _ in range(300):
+                await call()
+            t0 = time.perf_counter()
+            for _ in range(n):
+                await call()
+            out[name] = (time.perf_counter() - t0) / n * 1e6
+        profiler = cProfile.Profile()
+        profiler.enable()
+        for _ in range(n):
+            await step()
+        profiler.disable()
+        stats = pstats.Stats(profiler)
+        total = sum(row[2] for row in stats.stats.values())  # type: ignore[attr-defined]
+        out["profile"] = [(k, v / total) for k, v in _layers(stats)]
+        return out
+
+    return asyncio.run(run())
+
+
+def session_memory(models_dir: Path, n: int = 20_000) -> dict[str, float]:
+    """Bytes of Python heap per session in the in-memory store: idle, and after one step."""
+    from service.api.state import AppState
+    from service.settings import Settings
+
+    state = AppState.build(Settings(models_dir=models_dir, max_sessions=n + 1))
+    state.registry.scan()
+
+    async def run() -> dict[str, float]:
+        sessions = state.sessions
+        await sessions.create("key-csc", None, False)  # warm every code path first
+        tracemalloc.start()
+        before = tracemalloc.take_snapshot()
+        ids = [(await sessions.create("key-csc", None, False)).session_id for _ in range(n)]
+        idle = tracemalloc.take_snapshot()
+        for sid in ids:
+            await sessions.step(sid, 0, [[0.31, 0.62]])
+        stepped = tracemalloc.take_snapshot()
+        tracemalloc.stop()
+
+        def grown(a: tracemalloc.Snapshot, b: tracemalloc.Snapshot) -> float:
+            stats = b.compare_to(a, "filename")
+            return sum(s.size_diff for s in stats) / n
+
+        del ids  # held only to keep the measurement honest about what sessions reference
+        return {"idle": grown(before, idle), "stepped": grown(before, stepped), "n": n}
+
+    return asyncio.run(run())

@@ -1,0 +1,144 @@
+"""The markdown of the service benchmark's section of docs/benchmarks.md, and the
+micro-batching decision (:func:`report`); the measurements are in
+:mod:`benchmarks.service_bench`."""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+from benchmarks.report import machine_line, markdown_table
+from benchmarks.service_load import LoadResult
+
+__all__ = ["ms", "report"]
+
+
+def ms(seconds: list[float], q: float) -> float:
+    """The q-th percentile of ``seconds``, in milliseconds."""
+    return float(np.percentile(np.asarray(seconds) * 1e3, q))
+
+
+def report(
+    seq: dict[str, LoadResult],
+    seq_httpx: dict[str, list[float]],
+    conc: dict[str, LoadResult],
+    vector: dict[str, LoadResult],
+    profile: dict[str, object],
+    memory: dict[str, float],
+    procs: int,
+    duration: str,
+    load_before: str,
+    ratios: list[float],
+    gains: list[float],
+) -> str:
+    bare = "bare FastAPI endpoint"
+    p50_bare = ms(seq[bare].latencies, 50)
+    rows = []
+    for name, r in seq.items():
+        rows.append(
+            [
+                name,
+                f"{ms(r.latencies, 50):.3f}",
+                f"{ms(r.latencies, 99):.3f}",
+                f"{ms(r.latencies, 50) / p50_bare:.2f}×",
+                f"{ms(seq_httpx[name], 50):.3f}",
+                f"{r.errors}",
+            ]
+        )
+    seq_table = markdown_table(
+        ["server", "p50 ms", "p99 ms", "p50 / bare", "p50 ms (httpx.Client)", "errors"], rows
+    )
+    rows = []
+    for name, r in conc.items():
+        rows.append(
+            [
+                name,
+                f"{r.rate:,.0f}",
+                f"{r.rate / conc[bare].rate:.2f}×",
+                f"{ms(r.latencies, 50):.2f}",
+                f"{ms(r.latencies, 99):.2f}",
+                f"{r.errors}",
+            ]
+        )
+    conc_table = markdown_table(["server", "req/s", "/ bare", "p50 ms", "p99 ms", "errors"], rows)
+    rows = [
+        [
+            name,
+            f"{r.rate:,.0f}",
+            f"{r.rate * 64:,.0f}",
+            f"{ms(r.latencies, 50):.2f}",
+            f"{r.errors}",
+        ]
+        for name, r in vector.items()
+    ]
+    vec_table = markdown_table(["server", "requests/s", "env-steps/s", "p50 ms", "errors"], rows)
+    prof = profile["profile"]
+    assert isinstance(prof, list)
+    prof_table = markdown_table(["layer", "share of step time"], [[k, f"{v:.0%}"] for k, v in prof])
+    mb = "step, memory store, micro-batching"
+    mem = "step, memory store"
+    p50_on, p50_off = ms(seq[mb].latencies, 50), ms(seq[mem].latencies, 50)
+    load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
+    # Both effects are compared round by round (paired), which cancels the drift of the
+    # machine's other load that pooled figures pick up; a median gain under 5% is within
+    # run-to-run noise here. Beyond the issue's rule (a gain, low-load p50 up ≤ 10%), a
+    # tail that grows by half under load is not counted as a gain either.
+    gain = float(np.median(gains)) - 1
+    slower = float(np.median(ratios)) - 1
+    tail = ms(conc[mb].latencies, 99) / ms(conc[mem].latencies, 99) - 1
+    reasons = []
+    if gain < 0.05:
+        reasons.append(f"its median throughput gain is {gain:+.1%}, under 5%")
+    if slower > 0.10:
+        reasons.append(f"it raises low-load p50 by {slower:.1%}, over the 10% allowed")
+    if tail > 0.5:
+        reasons.append(f"it raises p99 under load by {tail:.0%}")
+    decision = (
+        "on by default: it gains throughput without raising low-load p50 by more than 10%"
+        if not reasons
+        else "off by default (SPECTATOR_MICROBATCH=false): " + "; ".join(reasons)
+    )
+    return f"""## Reward service (`python -m benchmarks.service_bench`)
+
+{machine_line()} Load average before the run: {load_before}; after: {load}
+(other work shares this machine). Servers: one uvicorn worker each, pinned to CPU 0;
+clients on CPU 1, all started together and measured in interleaved rounds, so drift in
+the machine's other load falls on every configuration alike. Model: nav2d-size CSC.
+"Micro-batching" is `SPECTATOR_MICROBATCH=true` with the default window (one event-loop
+turn).
+
+**1. Sequential single-session steps** ({len(seq[bare].latencies)} requests on one
+keep-alive connection, raw asyncio client; the httpx column is what a Python agent using
+`httpx.Client` sees). Target: p50 ≤ 1.2× the bare endpoint.
+
+{seq_table}
+**2. 64 concurrent sessions** ({procs} client processes, 64 keep-alive connections, one
+session each, {duration} s). Target: ≥ 0.7× the bare endpoint's throughput.
+
+{conc_table}
+**3. `POST /v1/steps` with 64 environments per request** (8 connections, {procs}
+processes, {duration} s). Target: ≥ 30,000 env-steps/s on one worker.
+
+{vec_table}
+**4. Memory per session, in-memory store** (tracemalloc over {memory["n"]:,.0f} sessions
+created through the service): {memory["idle"]:,.0f} bytes idle (fresh),
+{memory["stepped"]:,.0f} bytes after one step (with the stored answer for retries).
+Target: ≤ 2 KiB.
+
+**5. Redis store against the in-memory store**: the "Redis store" rows above (same
+requests; Redis on 127.0.0.1, hiredis parser).
+
+**Where a step's server time goes** (in-process, the ASGI apps called directly, no
+sockets): bare endpoint {profile["bare"]:.0f} µs, our step endpoint {profile["step"]:.0f} µs
+per request. cProfile of the step endpoint, by layer:
+
+{prof_table}
+**Micro-batching** (paired round by round): low-load p50 on/off
+{", ".join(f"{r:.2f}" for r in ratios)}, median {slower:+.1%} (pooled: {p50_on:.3f} ms on,
+{p50_off:.3f} ms off); 64-session throughput on/off {", ".join(f"{g:.2f}" for g in gains)},
+median {gain:+.1%} (pooled: {conc[mb].rate:,.0f} against {conc[mem].rate:,.0f} req/s); p99
+under that load {ms(conc[mb].latencies, 99):.1f} ms on against
+{ms(conc[mem].latencies, 99):.1f} ms off ({tail:+.0%}).
+Decision: {decision}.
+"""

@@ -1,0 +1,162 @@
+"""The application factory :func:`create_app` and its lifespan.
+
+``create_app(settings)`` wires the registry, the session store, the service and the routers
+into a FastAPI app; with no argument it reads :class:`Settings` from the environment once
+(that is how ``uvicorn --factory service.api.app:create_app`` and each worker of
+``spectator serve --workers N`` build it).
+
+The lifespan loads the checkpoints in a worker thread while the server already answers
+(``/readyz`` is 503 until they are loaded; an empty directory is logged, not fatal), then
+runs two background loops: one rescans the directory every ``poll_interval_s``, one
+sweeps idle sessions out of the in-memory store.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import time
+from collections.abc import AsyncIterator, Callable, Coroutine
+from contextlib import asynccontextmanager
+from typing import Any
+
+import torch
+from fastapi import FastAPI
+
+from service import __version__
+from service.api.body import add_request_schemas
+from service.api.deps import ClientAuth
+from service.api.errors import install_error_handlers
+from service.api.middleware import BodyLimitMiddleware, MetricsMiddleware
+from service.api.routes import admin, health, models, rewards, sessions, steps
+from service.api.state import AppState
+from service.session_store import StoreUnavailableError
+from service.settings import Settings
+
+__all__ = ["create_app"]
+
+log = logging.getLogger(__name__)
+
+
+async def _initial_load(state: AppState) -> None:
+    directory = state.settings.models_dir
+    report = await state.registry.refresh()
+    state.metrics.models_loaded.set(len(state.registry))
+    if not directory.is_dir():
+        log.warning("models directory %s does not exist: serving no models", directory)
+    elif not len(state.registry):
+        log.warning(
+            "no checkpoints under %s: serving no models until some appear (layout: "
+            "<dir>/<task>-<arch>/v<version>.safetensors)",
+            directory,
+        )
+    else:
+        log.info(
+            "serving %d models (%d versions) from %s", report.models, report.versions, directory
+        )
+
+
+async def _every(seconds: float, job: Callable[[], Coroutine[Any, Any, None]], what: str) -> None:
+    while True:
+        await asyncio.sleep(seconds)
+        try:
+            await job()
+        except StoreUnavailableError as exc:
+            log.warning("%s: %s", what, exc)
+        except Exception:
+            log.exception("%s failed", what)
+
+
+def _lifespan(state: AppState) -> Callable[[FastAPI], Any]:
+    settings = state.settings
+
+    async def poll() -> None:
+        report = await state.registry.refresh()
+        state.metrics.models_loaded.set(len(state.registry))
+        if report.added or report.retired:
+            log.info("models rescanned: added %s, retired %s", report.added, report.retired)
+
+    async def sweep() -> None:
+        expired = await state.store.sweep()
+        if expired:
+            state.metrics.sessions_closed.labels("expired").inc(expired)
+            log.info("%d idle sessions expired", expired)
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        torch.set_num_threads(settings.torch_threads)
+        log.info(
+            "spectator service %s: models from %s, sessions in %s (ttl %g s, limit %d)",
+            __version__,
+            settings.models_dir,
+            settings.redacted_store(),
+            settings.session_ttl_s,
+            settings.max_sessions,
+        )
+        if not settings.api_tokens and settings.host not in ("127.0.0.1", "localhost", "::1"):
+            log.warning("bound to %s without API tokens: admin calls are open", settings.host)
+        tasks = [asyncio.create_task(_initial_load(state), name="spectator-load")]
+        if settings.poll_interval_s > 0:
+            tasks.append(asyncio.create_task(_every(settings.poll_interval_s, poll, "model poll")))
+        sweep_every = min(max(settings.session_ttl_s / 10, 0.05), 30.0)
+        tasks.append(asyncio.create_task(_every(sweep_every, sweep, "session sweep")))
+        try:
+            yield
+        finally:
+            for task in tasks:
+                task.cancel()
+            for task in tasks:
+                with contextlib.suppress(asyncio.CancelledError, Exception):
+                    await task
+            await state.store.close()
+
+    return lifespan
+
+
+def _document_request_bodies(app: FastAPI) -> None:
+    original = app.openapi
+
+    def openapi() -> dict[str, Any]:
+        if app.openapi_schema is None:
+            app.openapi_schema = add_request_schemas(original())
+        return app.openapi_schema
+
+    app.openapi = openapi  # type: ignore[method-assign]
+
+
+def create_app(
+    settings: Settings | None = None, *, clock: Callable[[], float] = time.time
+) -> FastAPI:
+    """The reward service as an ASGI app.
+
+    Args:
+        settings: the configuration; read from ``SPECTATOR_*`` variables when omitted.
+        clock: the time source for session expiry (tests pass a fake one).
+    """
+    settings = settings if settings is not None else Settings()
+    state = AppState.build(settings, clock)
+    app = FastAPI(
+        title="Spectator reward service",
+        version=__version__,
+        summary="Per-step rewards and hidden states from non-Markovian MIL reward models.",
+        lifespan=_lifespan(state),
+    )
+    app.state.spectator = state
+    install_error_handlers(app, state.metrics)
+    data_auth = [ClientAuth] if settings.api_tokens and settings.auth_scope == "all" else []
+    # Per-step routes first: routes are matched in order, and each miss costs a few µs.
+    # They check their token themselves (DirectRoute runs no dependencies).
+    app.include_router(steps.router)
+    for module in (sessions, rewards, models):
+        app.include_router(module.router, dependencies=data_auth)
+    app.include_router(admin.router)
+    app.include_router(health.router)
+    _document_request_bodies(app)
+    app.add_middleware(
+        BodyLimitMiddleware,
+        max_bytes=settings.max_body_bytes,
+        on_reject=state.metrics.errors.labels("body-too-large").inc,
+    )
+    app.add_middleware(MetricsMiddleware, metrics=state.metrics)
+    return app

@@ -1,0 +1,99 @@
+"""The per-step routes: ``POST /v1/sessions/{id}/steps`` (one session, one or more
+consecutive steps, retry-safe by ``t``) and ``POST /v1/steps`` (one step for each
+environment of a vector, errors per item).
+
+They are the hot path, so they are :class:`service.api.direct_route.DirectRoute`s: each
+reads its own body and checks its own token, and FastAPI's per-request parameter solving
+is skipped (measured reason in that module).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from fastapi import APIRouter, Request
+from starlette.responses import Response
+
+from service.api.body import body_doc, read_json
+from service.api.deps import check_client_token, state_of
+from service.api.direct_route import DirectRoute
+from service.api.responses import json_response
+from service.api.schemas import (
+    Problem,
+    StepRequest,
+    StepResponse,
+    VectorStepRequest,
+    VectorStepResponse,
+)
+from service.problem import ProblemError
+
+__all__ = ["router"]
+
+router = APIRouter(prefix="/v1", tags=["sessions"], route_class=DirectRoute)
+
+
+@router.post(
+    "/sessions/{session_id}/steps",
+    response_model=StepResponse,
+    summary="Reward one or more consecutive steps starting at index t",
+    description=(
+        "Advances the session by the observations sent, if `t` is its next index. A repeat "
+        "of the last request (same `t`, same observations) returns the same answer without "
+        "advancing; any other `t` is a 409 whose `expected_t` is the next index."
+    ),
+    openapi_extra=body_doc(StepRequest),
+    responses={
+        404: {"model": Problem, "description": "Unknown session"},
+        409: {"model": Problem, "description": "Step index out of order"},
+        410: {"model": Problem, "description": "Session expired: replay the episode"},
+        422: {"model": Problem, "description": "Wrong length, NaN/inf, too many steps"},
+    },
+)
+async def step_session(session_id: str, request: Request) -> Response:
+    state = state_of(request)
+    check_client_token(request, state.settings)
+    body = await read_json(request, StepRequest)
+    answer = await state.sessions.step(session_id, body.t, body.observations)
+    content = {"rewards": answer.rewards, "hidden": answer.hidden, "t": answer.t}
+    headers = {"X-Spectator-Replayed": "1"} if answer.replayed else None
+    return json_response(content, headers=headers)
+
+
+@router.post(
+    "/steps",
+    response_model=VectorStepResponse,
+    summary="Step many sessions at once (a vector of environments)",
+    description=(
+        "Each item steps one session by one observation, with the same rules as "
+        "`POST /v1/sessions/{id}/steps`. Items fail alone: a failed item carries a problem "
+        "object in `error` and the others are answered. The response lists the items in "
+        "request order."
+    ),
+    openapi_extra=body_doc(VectorStepRequest),
+    responses={422: {"model": Problem, "description": "Too many items, or a bad schema"}},
+)
+async def step_vector(request: Request) -> Response:
+    state = state_of(request)
+    check_client_token(request, state.settings)
+    body = await read_json(request, VectorStepRequest)
+    results = await state.sessions.step_vector(
+        [(item.session_id, item.t, item.observation) for item in body.items]
+    )
+    out: list[dict[str, Any]] = []
+    errors = 0
+    metrics = state.metrics
+    for item, result in zip(body.items, results, strict=True):
+        if isinstance(result, ProblemError):
+            errors += 1
+            metrics.child(metrics.errors, result.slug).inc()
+            out.append({"session_id": item.session_id, "error": result.body()})
+        else:
+            out.append(
+                {
+                    "session_id": item.session_id,
+                    "reward": result.rewards[0],
+                    "hidden": result.hidden[0],
+                    "t": result.t,
+                }
+            )
+    return json_response({"items": out, "errors": errors})

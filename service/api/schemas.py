@@ -1,0 +1,171 @@
+"""Request and response bodies of the HTTP API (pydantic), as DESIGN §4 names them.
+
+Requests are validated by FastAPI against these models; observations arrive as JSON numbers
+and are checked again against the model (length, finiteness in float32) by
+:meth:`service.served_model.ServedModel.observations`, which knows what the model observes.
+Responses are built as plain dicts and serialised with orjson (the hot path skips response
+validation); the response models here document them in ``/docs``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from pydantic import BaseModel, ConfigDict, Field
+
+__all__ = [
+    "CreateSession",
+    "ModelDetail",
+    "ModelList",
+    "ModelSummary",
+    "Problem",
+    "ReloadReport",
+    "RewardsRequest",
+    "RewardsResponse",
+    "SessionCreated",
+    "SessionInfo",
+    "SessionSummary",
+    "StepRequest",
+    "StepResponse",
+    "VectorItem",
+    "VectorItemResult",
+    "VectorStepRequest",
+    "VectorStepResponse",
+]
+
+Observation = list[float]
+
+
+class _Body(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class CreateSession(_Body):
+    model: str = Field(description="<task>-<arch>, optionally @<version>.", examples=["key-csc"])
+    version: int | None = Field(
+        default=None, ge=1, description="Pin a version (default: the latest)."
+    )
+    record: bool = Field(
+        default=False, description="Keep the observations, to label the episode later."
+    )
+
+
+class SessionCreated(BaseModel):
+    session_id: str
+    model: str
+    version: int
+    hidden: list[float] = Field(description="h0, the learnt initial hidden state (H,).")
+    t: int = Field(description="The next step index: 0.")
+    expires_at: str = Field(description="RFC 3339 UTC; every request pushes it back.")
+    record: bool = False
+
+
+class StepRequest(_Body):
+    t: int = Field(ge=0, description="Step index of the first observation.")
+    observations: list[Observation] = Field(description="One or more consecutive states (n, D).")
+
+
+class StepResponse(BaseModel):
+    rewards: list[float] = Field(description="One reward per observation (n,).")
+    hidden: list[list[float]] = Field(description="h after each step (n, H).")
+    t: int = Field(description="The next step index: the request's t + n.")
+
+
+class VectorItem(_Body):
+    session_id: str
+    t: int = Field(ge=0)
+    observation: Observation
+
+
+class VectorStepRequest(_Body):
+    items: list[VectorItem]
+
+
+class VectorItemResult(BaseModel):
+    session_id: str
+    reward: float | None = None
+    hidden: list[float] | None = None
+    t: int | None = None
+    error: dict[str, Any] | None = Field(
+        default=None, description="A problem object, if this item failed."
+    )
+
+
+class VectorStepResponse(BaseModel):
+    items: list[VectorItemResult]
+    errors: int = Field(description="How many items failed.")
+
+
+class SessionSummary(BaseModel):
+    model_config = ConfigDict(populate_by_name=True)
+
+    session_id: str
+    model: str
+    version: int
+    steps: int
+    return_: float = Field(alias="return", description="Predicted return: Σ rewards streamed.")
+    hidden: list[float]
+
+
+class SessionInfo(SessionSummary):
+    t: int
+    created_at: str
+    expires_at: str
+    record: bool
+
+
+class RewardsRequest(_Body):
+    model: str = Field(examples=["key-csc"])
+    version: int | None = Field(default=None, ge=1)
+    trajectories: list[list[Observation]] = Field(description="Whole trajectories (T_i, D).")
+
+
+class RewardsResponse(BaseModel):
+    model: str
+    version: int
+    rewards: list[list[float]]
+    returns: list[float]
+    hidden: list[list[list[float]]]
+
+
+class ModelSummary(BaseModel):
+    name: str
+    task: str
+    arch: str
+    latest: int
+    versions: list[int]
+    obs_dim: int
+    obs_names: list[str]
+    hidden_size: int
+    metrics: dict[str, Any]
+
+
+class ModelList(BaseModel):
+    models: list[ModelSummary]
+    directory: str
+
+
+class ModelDetail(BaseModel):
+    name: str
+    latest: int
+    versions: list[dict[str, Any]]
+
+
+class ReloadReport(BaseModel):
+    added: list[str]
+    retired: list[str]
+    errors: dict[str, str]
+    models: int
+    versions: int
+
+
+class Problem(BaseModel):
+    """RFC 9457 problem details (``application/problem+json``)."""
+
+    model_config = ConfigDict(extra="allow")
+
+    type: str
+    title: str
+    status: int
+    detail: str
+    instance: str | None = None

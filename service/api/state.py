@@ -1,0 +1,49 @@
+"""What one app instance holds: :class:`AppState`, built by ``create_app`` and kept on
+``app.state.spectator``; dependencies in :mod:`service.api.deps` hand its parts to routes.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+from service.batcher import MicroBatcher
+from service.metrics import Metrics
+from service.model_resolver import ModelResolver
+from service.registry import ModelRegistry
+from service.session_store import SessionStore, open_store
+from service.sessions import SessionService
+from service.settings import Settings
+
+__all__ = ["AppState"]
+
+
+@dataclass
+class AppState:
+    """The settings and the long-lived objects built from them."""
+
+    settings: Settings
+    registry: ModelRegistry
+    resolver: ModelResolver
+    store: SessionStore
+    sessions: SessionService
+    metrics: Metrics
+    batcher: MicroBatcher | None
+    clock: Callable[[], float] = field(default=time.time)
+
+    @classmethod
+    def build(cls, settings: Settings, clock: Callable[[], float] = time.time) -> AppState:
+        metrics = Metrics()
+        registry = ModelRegistry(settings.models_dir)
+        resolver = ModelResolver(registry)
+        store = open_store(settings, clock)
+        batcher = None
+        if settings.microbatch:
+            batcher = MicroBatcher(
+                settings.microbatch_window_ms / 1000,
+                settings.microbatch_max,
+                metrics.batch_size.labels("microbatch").observe,
+            )
+        sessions = SessionService(settings, resolver, store, metrics, batcher, clock)
+        return cls(settings, registry, resolver, store, sessions, metrics, batcher, clock)

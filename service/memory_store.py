@@ -1,0 +1,164 @@
+"""The in-memory session store (the default): one process, nothing survives a restart.
+
+Holds :class:`MemorySessionStore`. Records sit in an ``OrderedDict`` in the order they were
+last touched; every touch sets ``expires_at = now + ttl`` with one ttl, so that order is also
+the expiry order and a sweep pops expired sessions off the front in O(expired). Expired ids
+are remembered (``expired_memory_s``, at most ``max_sessions`` of them) to answer 410.
+
+Every method completes without awaiting, so on one event loop each is atomic; ``advance``
+still checks ``t``, because a request may await (the micro-batcher) between its read and
+its write.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import OrderedDict
+from collections.abc import Callable, Sequence
+
+from service.session_record import SessionRecord
+from service.session_store import SessionLimitError, SessionMissingError
+from service.settings import Settings
+
+__all__ = ["MemorySessionStore"]
+
+
+class MemorySessionStore:
+    """Sessions in this process's memory."""
+
+    kind = "memory"
+
+    def __init__(
+        self,
+        *,
+        max_sessions: int,
+        expired_memory_s: float,
+        clock: Callable[[], float] = time.time,
+    ) -> None:
+        self.max_sessions = max_sessions
+        self.expired_memory_s = expired_memory_s
+        self.clock = clock
+        self._live: OrderedDict[str, SessionRecord] = OrderedDict()
+        self._expired: OrderedDict[str, float] = OrderedDict()  # id → when it expired
+        self._recorded: dict[str, bytearray] = {}
+
+    @classmethod
+    def from_settings(
+        cls, settings: Settings, clock: Callable[[], float] = time.time
+    ) -> MemorySessionStore:
+        return cls(
+            max_sessions=settings.max_sessions,
+            expired_memory_s=settings.expired_memory_s,
+            clock=clock,
+        )
+
+    async def create(self, rec: SessionRecord) -> None:
+        if len(self._live) >= self.max_sessions:
+            self._sweep()
+            if len(self._live) >= self.max_sessions:
+                oldest = next(iter(self._live.values()))
+                raise SessionLimitError(self.max_sessions, oldest.expires_at - self.clock())
+        self._live[rec.session_id] = rec
+        if rec.record:
+            self._recorded[rec.session_id] = bytearray()
+
+    def _lookup(self, session_id: str) -> SessionRecord | SessionMissingError:
+        rec = self._live.get(session_id)
+        if rec is None:
+            return SessionMissingError(session_id, expired=session_id in self._expired)
+        if rec.expires_at <= self.clock():
+            self._expire(session_id, rec.expires_at)
+            return SessionMissingError(session_id, expired=True)
+        return rec
+
+    async def get(self, session_id: str) -> SessionRecord:
+        found = self._lookup(session_id)
+        if isinstance(found, SessionMissingError):
+            raise found
+        return found
+
+    async def get_many(
+        self, session_ids: Sequence[str]
+    ) -> list[SessionRecord | SessionMissingError]:
+        return [self._lookup(s) for s in session_ids]
+
+    def _advance(
+        self, rec: SessionRecord, expected_t: int, observations: bytes | None
+    ) -> bool | SessionMissingError:
+        current = self._lookup(rec.session_id)
+        if isinstance(current, SessionMissingError):
+            return current
+        if current.t != expected_t:
+            return False
+        self._live[rec.session_id] = rec
+        self._live.move_to_end(rec.session_id)
+        if observations and rec.record:
+            self._recorded.setdefault(rec.session_id, bytearray()).extend(observations)
+        return True
+
+    async def advance(
+        self, rec: SessionRecord, expected_t: int, observations: bytes | None = None
+    ) -> bool:
+        done = self._advance(rec, expected_t, observations)
+        if isinstance(done, SessionMissingError):
+            raise done
+        return done
+
+    async def advance_many(
+        self,
+        recs: Sequence[SessionRecord],
+        expected_ts: Sequence[int],
+        observations: Sequence[bytes | None],
+    ) -> list[bool | SessionMissingError]:
+        return [
+            self._advance(r, t, o) for r, t, o in zip(recs, expected_ts, observations, strict=True)
+        ]
+
+    async def delete(self, session_id: str) -> SessionRecord:
+        found = self._lookup(session_id)
+        if isinstance(found, SessionMissingError):
+            raise found
+        del self._live[session_id]
+        self._recorded.pop(session_id, None)
+        return found
+
+    async def recorded(self, session_id: str) -> bytes:
+        await self.get(session_id)
+        return bytes(self._recorded.get(session_id, b""))
+
+    async def count(self) -> int:
+        return len(self._live)
+
+    async def sweep(self) -> int:
+        return self._sweep()
+
+    def _sweep(self) -> int:
+        now = self.clock()
+        expired = 0
+        while self._live:
+            session_id, rec = next(iter(self._live.items()))
+            if rec.expires_at > now:
+                break
+            self._expire(session_id, rec.expires_at)
+            expired += 1
+        horizon = now - self.expired_memory_s
+        while self._expired:
+            session_id, when = next(iter(self._expired.items()))
+            if when > horizon and len(self._expired) <= self.max_sessions:
+                break
+            del self._expired[session_id]
+        return expired
+
+    def _expire(self, session_id: str, when: float) -> None:
+        self._live.pop(session_id, None)
+        self._recorded.pop(session_id, None)
+        if self.expired_memory_s > 0:
+            self._expired[session_id] = when
+
+    async def ping(self) -> None:
+        return None
+
+    async def close(self) -> None:
+        self._live.clear()
+        self._expired.clear()
+        self._recorded.clear()

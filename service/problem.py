@@ -1,0 +1,105 @@
+"""Errors as RFC 9457 problem details: :class:`ProblemError` and the catalogue of types.
+
+Every error the service returns is ``application/problem+json``::
+
+    {"type": "urn:spectator:problem:session-expired", "title": "Session expired",
+     "status": 410, "detail": "session … was idle for more than 600 s …", "instance": "/v1/…"}
+
+``type`` is a stable identifier clients can branch on (the client maps it onto its
+exception tree); ``detail`` says what to do. Extra members (``expected_t``, ``errors``…)
+carry what a program needs to recover. The catalogue :data:`PROBLEMS` lists every type with
+its status and title; docs/service.md renders the same table.
+
+Exceptions:
+
+    ProblemError                       an error with a problem body (raised anywhere)
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+__all__ = ["PROBLEMS", "PROBLEM_MEDIA_TYPE", "TYPE_PREFIX", "ProblemError", "problem_body"]
+
+PROBLEM_MEDIA_TYPE = "application/problem+json"
+TYPE_PREFIX = "urn:spectator:problem:"
+
+#: slug → (status, title)
+PROBLEMS: dict[str, tuple[int, str]] = {
+    "malformed-json": (400, "Request body is not valid JSON"),
+    "unauthorized": (401, "Missing or wrong bearer token"),
+    "not-found": (404, "No such endpoint"),
+    "model-not-found": (404, "Unknown model"),
+    "model-version-not-found": (404, "Unknown model version"),
+    "session-not-found": (404, "Unknown session"),
+    "method-not-allowed": (405, "Method not allowed"),
+    "step-out-of-order": (409, "Step index out of order"),
+    "step-conflict": (409, "Step already taken with other observations"),
+    "session-busy": (409, "Session changed during the request"),
+    "session-expired": (410, "Session expired"),
+    "model-version-retired": (410, "Model version no longer served"),
+    "body-too-large": (413, "Request body too large"),
+    "unsupported-media-type": (415, "Request body must be JSON"),
+    "invalid-request": (422, "Request does not match the schema"),
+    "invalid-model-name": (422, "Invalid model name"),
+    "observation-length": (422, "Wrong observation length"),
+    "observation-not-finite": (422, "Observation is not finite"),
+    "too-many-steps": (422, "Too many steps in one request"),
+    "too-many-items": (422, "Too many items in one request"),
+    "too-many-trajectories": (422, "Too many trajectories in one request"),
+    "session-limit": (429, "Session limit reached"),
+    "internal-error": (500, "Internal server error"),
+    "models-loading": (503, "Models are still loading"),
+    "store-unavailable": (503, "Session store unavailable"),
+}
+
+
+class ProblemError(Exception):
+    """An error that becomes a problem+json response.
+
+    Args:
+        slug: a key of :data:`PROBLEMS` (sets ``type``, ``status`` and ``title``).
+        detail: what happened and what to do, for a person.
+        headers: extra response headers (``Retry-After``, ``WWW-Authenticate``).
+        **extra: extension members of the problem object.
+    """
+
+    def __init__(
+        self,
+        slug: str,
+        detail: str,
+        *,
+        headers: dict[str, str] | None = None,
+        **extra: Any,
+    ) -> None:
+        if slug not in PROBLEMS:
+            raise KeyError(f"unknown problem type {slug!r}")
+        super().__init__(detail)
+        self.slug = slug
+        self.status, self.title = PROBLEMS[slug]
+        self.detail = detail
+        self.headers = headers or {}
+        self.extra = extra
+
+    def body(self, instance: str | None = None) -> dict[str, Any]:
+        return problem_body(self.slug, self.detail, instance=instance, **self.extra)
+
+    def __repr__(self) -> str:
+        return f"ProblemError({self.slug!r}, {self.detail!r})"
+
+
+def problem_body(
+    slug: str, detail: str, *, instance: str | None = None, **extra: Any
+) -> dict[str, Any]:
+    """The JSON object of a problem of type ``slug``."""
+    status, title = PROBLEMS[slug]
+    body: dict[str, Any] = {
+        "type": TYPE_PREFIX + slug,
+        "title": title,
+        "status": status,
+        "detail": detail,
+    }
+    if instance is not None:
+        body["instance"] = instance
+    body.update(extra)
+    return body

@@ -1,0 +1,260 @@
+"""The Redis session store: sessions shared by every worker and host, surviving restarts.
+
+Holds :class:`RedisSessionStore`. Keys, under a configurable prefix P (``spectator:``)::
+
+    P s:<id>     hash {t: "<next index>", rec: <packed SessionRecord>}, PEXPIRE = ttl
+    P o:<id>     a recorded session's observations, float32 appended step by step
+    P active     sorted set id → expires_at (ms): counts live sessions for the limit, and
+                 remembers expired ones (410, not 404) until expired_memory_s has passed
+
+Each state change is one Lua script, so it is atomic on the server: ``create`` checks the
+limit and writes; ``advance`` compares ``t`` and writes (the check-and-set that lets two
+workers race on one session safely); ``delete`` reads and removes. Scripts are sent by
+SHA (EVALSHA) and reloaded if the server forgot them (a restart or SCRIPT FLUSH).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import redis.asyncio as aioredis
+from redis.exceptions import ConnectionError as RedisConnectionError
+from redis.exceptions import NoScriptError, RedisError
+from redis.exceptions import TimeoutError as RedisTimeoutError
+
+from service.redis_scripts import ADVANCE, ADVANCE_MANY, CREATE, DELETE, GET_MANY
+from service.session_record import SessionRecord, pack, unpack
+from service.session_store import SessionLimitError, SessionMissingError, StoreUnavailableError
+from service.settings import Settings
+
+__all__ = ["RedisSessionStore"]
+
+log = logging.getLogger(__name__)
+
+
+def _as_bytes(value: bytes | str) -> bytes:
+    # The client is built with decode_responses=False, so replies are bytes.
+    return value if isinstance(value, bytes) else value.encode()
+
+
+def _unavailable(exc: Exception) -> StoreUnavailableError:
+    return StoreUnavailableError(f"Redis does not answer: {exc}")
+
+
+class RedisSessionStore:
+    """Sessions in Redis; one client (connection pool) per worker process."""
+
+    kind = "redis"
+
+    def __init__(
+        self,
+        client: aioredis.Redis,
+        *,
+        prefix: str,
+        ttl_s: float,
+        max_sessions: int,
+        expired_memory_s: float,
+        clock: Callable[[], float] = time.time,
+    ) -> None:
+        self._redis = client
+        self.prefix = prefix
+        self.ttl_ms = max(int(ttl_s * 1000), 1)
+        self.max_sessions = max_sessions
+        self.expired_memory_ms = int(expired_memory_s * 1000)
+        self.clock = clock
+        self._active = f"{prefix}active"
+        self._scripts = {
+            "create": CREATE,
+            "advance": ADVANCE,
+            "delete": DELETE,
+            "get_many": GET_MANY,
+            "advance_many": ADVANCE_MANY,
+        }
+        self._shas: dict[str, str] = {}
+
+    @classmethod
+    def from_settings(
+        cls, settings: Settings, clock: Callable[[], float] = time.time
+    ) -> RedisSessionStore:
+        client = aioredis.Redis.from_url(
+            settings.session_store,
+            decode_responses=False,
+            socket_timeout=5.0,
+            socket_connect_timeout=2.0,
+        )
+        return cls(
+            client,
+            prefix=settings.redis_prefix,
+            ttl_s=settings.session_ttl_s,
+            max_sessions=settings.max_sessions,
+            expired_memory_s=settings.expired_memory_s,
+            clock=clock,
+        )
+
+    # -- keys and scripts ---------------------------------------------------------------------
+    def _keys(self, session_id: str) -> list[str]:
+        return [f"{self.prefix}s:{session_id}", self._active, f"{self.prefix}o:{session_id}"]
+
+    def _now_ms(self) -> int:
+        return int(self.clock() * 1000)
+
+    async def _load_scripts(self) -> None:
+        for name, source in self._scripts.items():
+            self._shas[name] = str(await self._redis.script_load(source))
+
+    async def _eval(self, name: str, keys: list[str], args: list[Any]) -> Any:
+        try:
+            if name not in self._shas:
+                await self._load_scripts()
+            try:
+                return await self._redis.evalsha(self._shas[name], len(keys), *keys, *args)
+            except NoScriptError:
+                await self._load_scripts()
+                return await self._redis.evalsha(self._shas[name], len(keys), *keys, *args)
+        except (RedisConnectionError, RedisTimeoutError) as exc:
+            raise _unavailable(exc) from exc
+
+    async def _was_expired(self, session_id: str) -> bool:
+        try:
+            return await self._redis.zscore(self._active, session_id) is not None
+        except (RedisConnectionError, RedisTimeoutError) as exc:
+            raise _unavailable(exc) from exc
+
+    # -- the protocol -----------------------------------------------------------------------
+    async def create(self, rec: SessionRecord) -> None:
+        now = self._now_ms()
+        status, score = await self._eval(
+            "create",
+            self._keys(rec.session_id),
+            [
+                now,
+                now - self.expired_memory_ms,
+                self.max_sessions,
+                rec.t,
+                pack(rec),
+                self.ttl_ms,
+                int(rec.expires_at * 1000),
+                rec.session_id,
+            ],
+        )
+        if int(status) == 0:
+            raise SessionLimitError(self.max_sessions, (float(score) - now) / 1000)
+        if int(status) < 0:
+            raise RuntimeError(f"session id collision: {rec.session_id}")
+
+    async def get(self, session_id: str) -> SessionRecord:
+        try:
+            blob = await self._redis.hget(self._keys(session_id)[0], "rec")
+        except (RedisConnectionError, RedisTimeoutError) as exc:
+            raise _unavailable(exc) from exc
+        if blob is None:
+            raise SessionMissingError(session_id, expired=await self._was_expired(session_id))
+        return unpack(session_id, _as_bytes(blob))
+
+    async def get_many(
+        self, session_ids: Sequence[str]
+    ) -> list[SessionRecord | SessionMissingError]:
+        if not session_ids:
+            return []
+        keys = [self._active, *(self._keys(s)[0] for s in session_ids)]
+        replies = await self._eval("get_many", keys, list(session_ids))
+        return [
+            unpack(s, _as_bytes(r))
+            if isinstance(r, bytes | str)
+            else SessionMissingError(s, expired=int(r) == 0)
+            for s, r in zip(session_ids, replies, strict=True)
+        ]
+
+    def _advance_args(self, rec: SessionRecord, expected_t: int, obs: bytes | None) -> list[Any]:
+        return [
+            expected_t,
+            rec.t,
+            pack(rec),
+            self.ttl_ms,
+            int(rec.expires_at * 1000),
+            rec.session_id,
+            obs if obs and rec.record else b"",
+        ]
+
+    async def advance(
+        self, rec: SessionRecord, expected_t: int, observations: bytes | None = None
+    ) -> bool:
+        status = int(
+            await self._eval(
+                "advance",
+                self._keys(rec.session_id),
+                self._advance_args(rec, expected_t, observations),
+            )
+        )
+        if status < 0:
+            raise SessionMissingError(
+                rec.session_id, expired=await self._was_expired(rec.session_id)
+            )
+        return status == 1
+
+    async def advance_many(
+        self,
+        recs: Sequence[SessionRecord],
+        expected_ts: Sequence[int],
+        observations: Sequence[bytes | None],
+    ) -> list[bool | SessionMissingError]:
+        if not recs:
+            return []
+        keys = [self._active]
+        args: list[Any] = [self.ttl_ms]
+        for rec, expected_t, obs in zip(recs, expected_ts, observations, strict=True):
+            session_key, _, obs_key = self._keys(rec.session_id)
+            keys += [session_key, obs_key]
+            args += self._advance_args(rec, expected_t, obs)[:3]
+            args += [int(rec.expires_at * 1000), rec.session_id]
+            args.append(obs if obs and rec.record else b"")
+        replies = await self._eval("advance_many", keys, args)
+        out: list[bool | SessionMissingError] = []
+        for rec, reply in zip(recs, replies, strict=True):
+            if int(reply) < 0:
+                expired = await self._was_expired(rec.session_id)
+                out.append(SessionMissingError(rec.session_id, expired=expired))
+            else:
+                out.append(int(reply) == 1)
+        return out
+
+    async def delete(self, session_id: str) -> SessionRecord:
+        result = await self._eval("delete", self._keys(session_id), [session_id])
+        if int(result[0]) != 1:
+            raise SessionMissingError(session_id, expired=int(result[0]) == 0)
+        return unpack(session_id, result[1])
+
+    async def recorded(self, session_id: str) -> bytes:
+        await self.get(session_id)
+        try:
+            blob = await self._redis.get(self._keys(session_id)[2])
+        except (RedisConnectionError, RedisTimeoutError) as exc:
+            raise _unavailable(exc) from exc
+        return _as_bytes(blob) if blob is not None else b""
+
+    async def count(self) -> int:
+        try:
+            return int(await self._redis.zcount(self._active, f"({self._now_ms()}", "+inf"))
+        except (RedisConnectionError, RedisTimeoutError) as exc:
+            raise _unavailable(exc) from exc
+
+    async def sweep(self) -> int:
+        """Redis expires sessions itself; this only forgets old expired ids."""
+        try:
+            forget = self._now_ms() - self.expired_memory_ms
+            await self._redis.zremrangebyscore(self._active, "-inf", f"({forget}")
+        except (RedisConnectionError, RedisTimeoutError) as exc:
+            raise _unavailable(exc) from exc
+        return 0
+
+    async def ping(self) -> None:
+        try:
+            await self._redis.ping()
+        except (RedisError, OSError) as exc:
+            raise _unavailable(exc) from exc
+
+    async def close(self) -> None:
+        await self._redis.aclose()

@@ -1,0 +1,219 @@
+"""One servable model version: :class:`ServedModel`, and model-name parsing.
+
+A :class:`ServedModel` holds a loaded checkpoint twice over: the torch module for whole
+trajectories (``/v1/rewards``, one padded forward) and a :class:`models.NumpyStepper` for
+streaming, because for the one-to-64 sessions a request steps, numpy's call costs a third
+of torch's (DESIGN §6; ``benchmarks/model_step.py``). Both compute the same maths, so a
+streamed episode equals its scored trajectory to float32 rounding (tested).
+
+It also turns JSON observations into a float32 array (n, D), with errors that say which
+observation is wrong and what the model observes.
+
+Names are ``<task>-<arch>`` (``key-csc``); ``name@version`` pins a version. Names are
+checked against :data:`NAME_PATTERN` before any lookup; they never become paths.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from models import Checkpoint, MILRewardModel, NumpyStepper, Prediction
+from service.problem import ProblemError
+
+__all__ = ["F32", "NAME_PATTERN", "ServedModel", "parse_model_ref"]
+
+F32 = NDArray[np.float32]
+NAME_PATTERN = re.compile(r"[a-z0-9][a-z0-9_\-]{0,78}-(isnn|emb|ins|csc)")
+_REF = re.compile(r"(?P<name>[^@]{1,200})(?:@(?P<version>[^@]{1,20}))?")
+
+
+def parse_model_ref(ref: str, version: int | None = None) -> tuple[str, int | None]:
+    """``"key-csc@2"`` → ``("key-csc", 2)``; ``version`` (from a body field) must agree."""
+    match = _REF.fullmatch(ref)
+    if match is None or not NAME_PATTERN.fullmatch(match["name"]):
+        shown = ref if len(ref) <= 80 else ref[:77] + "..."
+        raise ProblemError(
+            "invalid-model-name",
+            f"{shown!r} is not a model name: names are <task>-<arch> in lower case (letters, "
+            "digits, '_' and '-'), arch one of isnn, emb, ins, csc, optionally @<version> "
+            "(e.g. key-csc or key-csc@2); GET /v1/models lists them",
+        )
+    pinned: int | None = None
+    if match["version"] is not None:
+        if not match["version"].isdigit() or int(match["version"]) < 1:
+            raise ProblemError(
+                "invalid-model-name",
+                f"{ref!r}: the version after '@' must be a positive integer",
+            )
+        pinned = int(match["version"])
+    if version is not None and pinned is not None and version != pinned:
+        raise ProblemError(
+            "invalid-request",
+            f"the model {ref!r} pins version {pinned} but the body asks for version {version}; "
+            "give the version once",
+        )
+    return match["name"], pinned if pinned is not None else version
+
+
+@dataclass(frozen=True, eq=False)
+class ServedModel:
+    """A loaded model version, ready to stream and score."""
+
+    checkpoint: Checkpoint
+    stepper: NumpyStepper = field(repr=False)
+    h0: F32 = field(repr=False)
+
+    @classmethod
+    def from_checkpoint(cls, checkpoint: Checkpoint) -> ServedModel:
+        stepper = NumpyStepper.from_model(checkpoint.model)
+        h, _, _ = stepper.initial_state(1)
+        return cls(checkpoint, stepper, h[0].copy())
+
+    # -- identity ----------------------------------------------------------------------------
+    @property
+    def name(self) -> str:
+        return self.checkpoint.name
+
+    @property
+    def version(self) -> int:
+        return self.checkpoint.version
+
+    @property
+    def ref(self) -> str:
+        return f"{self.name}@{self.version}"
+
+    @property
+    def path(self) -> Path:
+        return self.checkpoint.path
+
+    @property
+    def content_hash(self) -> str:
+        return str(self.checkpoint.metadata.get("content_hash", ""))
+
+    @property
+    def model(self) -> MILRewardModel:
+        return self.checkpoint.model
+
+    @property
+    def obs_dim(self) -> int:
+        return self.model.config.obs_dim
+
+    @property
+    def obs_names(self) -> tuple[str, ...]:
+        return self.model.config.obs_names
+
+    @property
+    def hidden_size(self) -> int:
+        return self.model.hidden_size
+
+    def info(self) -> dict[str, Any]:
+        """What ``GET /v1/models/{name}`` says about this version."""
+        meta = self.checkpoint.metadata
+        cfg = self.model.config
+        return {
+            "version": self.version,
+            "task": meta.get("task"),
+            "arch": cfg.arch,
+            "preset": cfg.preset,
+            "obs_dim": cfg.obs_dim,
+            "obs_names": list(cfg.obs_names),
+            "hidden_size": self.hidden_size,
+            "h0": self.h0.tolist(),
+            "label_scale": cfg.label_scale,
+            "normaliser": cfg.normaliser.kind,
+            "parameters": meta.get("parameters"),
+            "metrics": meta.get("metrics", {}),
+            "seed": meta.get("seed"),
+            "created_at": meta.get("created_at"),
+            "content_hash": self.content_hash,
+        }
+
+    # -- inputs ------------------------------------------------------------------------------
+    def observations(self, rows: Sequence[Sequence[float]], where: str = "observations") -> F32:
+        """JSON rows → float32 (n, D), or a 422 naming the first bad row ``where[i]``."""
+        return self._checked(rows, lambda i: f"{where}[{i}]")
+
+    def observation(self, row: Sequence[float], where: str) -> F32:
+        """One JSON row → float32 (1, D); errors name it ``where``."""
+        return self._checked([row], lambda _: where)
+
+    def _checked(self, rows: Sequence[Sequence[float]], name: Callable[[int], str]) -> F32:
+        try:
+            with np.errstate(over="ignore", invalid="ignore"):  # reported below, with a reason
+                x = np.asarray(rows, dtype=np.float32)
+        except (ValueError, TypeError):
+            x = np.empty((0, 0), np.float32)
+        if x.ndim != 2 or x.shape[1] != self.obs_dim:
+            for i, row in enumerate(rows):
+                if len(row) != self.obs_dim:
+                    raise self._length_error(name(i), len(row))
+            raise self._length_error(name(0), x.shape[-1] if x.ndim else 0)
+        finite = np.isfinite(x)
+        if not finite.all():
+            i, j = (int(k) for k in np.argwhere(~finite)[0])
+            raise ProblemError(
+                "observation-not-finite",
+                f"{name(i)}[{j}] ({self.obs_names[j]}) is {rows[i][j]!r}, which is not a "
+                "finite float32 (NaN, ±inf and magnitudes over 3.4e38 are refused): send the "
+                "observation the environment produced",
+                at=[i, j],
+            )
+        return x
+
+    def _length_error(self, where: str, got: int) -> ProblemError:
+        names = ", ".join(self.obs_names)
+        return ProblemError(
+            "observation-length",
+            f"{where}: expected an observation of length {self.obs_dim}, got {got}: "
+            f"{self.ref} observes [{names}]",
+            expected=self.obs_dim,
+            got=got,
+        )
+
+    # -- maths ------------------------------------------------------------------------------
+    def step(self, x: F32, h: F32, c: F32, prev: F32) -> tuple[F32, F32, F32, F32]:
+        """B sessions, one step: x (B, D), h/c (B, H), prev (B,) → rewards (B,) and the state."""
+        return self.stepper.step(x, h, c, prev)
+
+    def step_many(self, x: F32, h: F32, c: F32, prev: F32) -> tuple[F32, F32, F32, F32, F32]:
+        """One session, n consecutive steps: x (n, D) → rewards (n,), hidden (n, H), h, c, prev."""
+        n = x.shape[0]
+        rewards = np.empty(n, np.float32)
+        hidden = np.empty((n, self.hidden_size), np.float32)
+        for i in range(n):
+            r, h, c, prev = self.stepper.step(x[i : i + 1], h, c, prev)  # 1,D → 1
+            rewards[i] = r[0]
+            hidden[i] = h[0]
+        return rewards, hidden, h, c, prev
+
+    def score(self, trajectories: Sequence[F32], padded_cells: int = 65_536) -> list[Prediction]:
+        """Whole trajectories (T_i, D) → one :class:`models.Prediction` each.
+
+        Trajectories are sorted by length and forwarded in padded batches of at most
+        ``padded_cells`` (bags × longest length), so one long trajectory among many short
+        ones cannot blow the padding up to (count × longest).
+        """
+        order = sorted(range(len(trajectories)), key=lambda i: len(trajectories[i]))
+        out: list[Prediction | None] = [None] * len(order)
+        start = 0
+        while start < len(order):
+            stop = start + 1
+            while (
+                stop < len(order)
+                and (stop + 1 - start) * max(len(trajectories[order[stop]]), 1) <= padded_cells
+            ):
+                stop += 1
+            chunk = order[start:stop]
+            for i, p in zip(
+                chunk, self.model.predict([trajectories[i] for i in chunk]), strict=True
+            ):
+                out[i] = p
+            start = stop
+        return [p for p in out if p is not None]

@@ -1,0 +1,166 @@
+"""What the server keeps per session: :class:`SessionRecord` and its packed byte form.
+
+A record is the streaming state (h, c, prev: 2H + 1 float32, 20 bytes for H = 2), the next
+step index ``t``, the running return, timestamps, and enough about the last request to
+answer its retry with the very same bytes: the start index, a digest of its observations,
+and its answer (rewards and hidden, packed float32). A retry is recognised by index *and*
+observations, so a different observation at an index already taken is a conflict, not a
+replay.
+
+:func:`pack` / :func:`unpack` give the compact binary form the Redis store keeps (about
+110 bytes for a one-step session on a 2-d hidden state); the in-memory store keeps the
+record object itself.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import struct
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = [
+    "SessionRecord",
+    "StepAnswer",
+    "digest",
+    "pack",
+    "pack_answer",
+    "pack_state",
+    "unpack",
+    "unpack_answer",
+    "unpack_state",
+]
+
+F32 = NDArray[np.float32]
+
+# format, flags, H, name length, version, t, last_t, last_n, created, expires, total, digest
+_HEADER = struct.Struct("<BBHHIqqIddd8s")
+_FORMAT = 1
+_RECORD_FLAG = 1
+
+
+@dataclass(slots=True)
+class SessionRecord:
+    """One session. ``state`` and ``last_answer`` are packed float32 (see the pack helpers)."""
+
+    session_id: str
+    model: str
+    version: int
+    hidden_size: int
+    t: int
+    state: bytes
+    total: float
+    created_at: float
+    expires_at: float
+    record: bool = False
+    last_t: int = -1
+    last_digest: bytes = b""
+    last_answer: bytes = b""
+
+    @property
+    def ref(self) -> str:
+        return f"{self.model}@{self.version}"
+
+    def arrays(self) -> tuple[F32, F32, F32]:
+        """h (1, H), c (1, H), prev (1,)."""
+        return unpack_state(self.state, self.hidden_size)
+
+    def hidden(self) -> F32:
+        """The current h, (H,)."""
+        return np.frombuffer(self.state, np.float32, self.hidden_size)
+
+
+@dataclass(frozen=True, slots=True)
+class StepAnswer:
+    """What a steps request answers: rewards (n,), hidden (n, H) after each step, next ``t``."""
+
+    rewards: F32
+    hidden: F32
+    t: int
+    replayed: bool = False
+
+
+def pack_state(h: F32, c: F32, prev: F32) -> bytes:
+    """One session's (h (H,), c (H,), prev ()) → 4 (2H + 1) bytes."""
+    return b"".join(
+        (
+            np.asarray(h, np.float32).tobytes(),
+            np.asarray(c, np.float32).tobytes(),
+            np.asarray(prev, np.float32).tobytes(),
+        )
+    )
+
+
+def unpack_state(state: bytes, hidden_size: int) -> tuple[F32, F32, F32]:
+    flat = np.frombuffer(state, np.float32)
+    hs = hidden_size
+    return flat[None, :hs], flat[None, hs : 2 * hs], flat[2 * hs :]
+
+
+def pack_answer(rewards: F32, hidden: F32) -> bytes:
+    """rewards (n,), hidden (n, H) → bytes."""
+    return np.asarray(rewards, np.float32).tobytes() + np.asarray(hidden, np.float32).tobytes()
+
+
+def unpack_answer(answer: bytes, hidden_size: int) -> tuple[F32, F32]:
+    flat = np.frombuffer(answer, np.float32)
+    n = flat.size // (1 + hidden_size)
+    return flat[:n], flat[n:].reshape(n, hidden_size)
+
+
+def digest(x: F32) -> bytes:
+    """8-byte digest of a request's observations (n, D) as float32."""
+    return hashlib.blake2b(x.tobytes(), digest_size=8).digest()
+
+
+def pack(rec: SessionRecord) -> bytes:
+    name = rec.model.encode()
+    hs = rec.hidden_size
+    last_n = len(rec.last_answer) // (4 * (1 + hs)) if rec.last_answer else 0
+    header = _HEADER.pack(
+        _FORMAT,
+        _RECORD_FLAG if rec.record else 0,
+        hs,
+        len(name),
+        rec.version,
+        rec.t,
+        rec.last_t,
+        last_n,
+        rec.created_at,
+        rec.expires_at,
+        rec.total,
+        rec.last_digest.ljust(8, b"\0"),
+    )
+    return b"".join((header, name, rec.state, rec.last_answer))
+
+
+def unpack(session_id: str, blob: bytes) -> SessionRecord:
+    (fmt, flags, hs, name_len, version, t, last_t, last_n, created, expires, total, dig) = (
+        _HEADER.unpack_from(blob)
+    )
+    if fmt != _FORMAT:
+        raise ValueError(f"session {session_id}: unknown record format {fmt}")
+    at = _HEADER.size
+    model = blob[at : at + name_len].decode()
+    at += name_len
+    state_len = 4 * (2 * hs + 1)
+    state = blob[at : at + state_len]
+    at += state_len
+    answer = blob[at : at + 4 * last_n * (1 + hs)]
+    return SessionRecord(
+        session_id=session_id,
+        model=model,
+        version=version,
+        hidden_size=hs,
+        t=t,
+        state=state,
+        total=total,
+        created_at=created,
+        expires_at=expires,
+        record=bool(flags & _RECORD_FLAG),
+        last_t=last_t,
+        last_digest=dig if last_t >= 0 else b"",
+        last_answer=answer,
+    )

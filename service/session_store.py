@@ -1,0 +1,125 @@
+"""Where sessions live: the :class:`SessionStore` protocol, its errors, and :func:`open_store`.
+
+Two stores implement it: :class:`service.memory_store.MemorySessionStore` (the default; one
+process) and :class:`service.redis_store.RedisSessionStore` (shared by workers and hosts,
+survives restarts). Both give the same guarantees:
+
+- ``advance`` is a check-and-set on ``t``: it writes only if the stored ``t`` still equals
+  ``expected_t``, so two requests racing on one session (a client retry arriving at another
+  worker) can never both advance it;
+- a session idle for ``session_ttl_s`` expires; for ``expired_memory_s`` afterwards it is
+  remembered as expired, so the client hears 410 (replay the episode), not 404;
+- ``create`` refuses beyond ``max_sessions`` open sessions and says when the oldest one
+  expires (the 429's ``Retry-After``).
+
+Exceptions:
+
+    SessionStoreError
+     ├── SessionMissingError          no such session (``expired`` says whether it timed out)
+     ├── SessionLimitError     max_sessions open (``retry_after`` seconds)
+     └── StoreUnavailableError        the backing server does not answer
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from typing import Protocol
+
+from service.session_record import SessionRecord
+from service.settings import Settings
+
+__all__ = [
+    "SessionLimitError",
+    "SessionMissingError",
+    "SessionStore",
+    "SessionStoreError",
+    "StoreUnavailableError",
+    "open_store",
+]
+
+
+class SessionStoreError(Exception):
+    """Base of the store's errors."""
+
+
+class SessionMissingError(SessionStoreError):
+    """No live session with this id; ``expired`` if it existed and timed out."""
+
+    def __init__(self, session_id: str, *, expired: bool) -> None:
+        super().__init__(session_id)
+        self.session_id = session_id
+        self.expired = expired
+
+
+class SessionLimitError(SessionStoreError):
+    """``limit`` sessions are open; the oldest expires in ``retry_after`` seconds."""
+
+    def __init__(self, limit: int, retry_after: float) -> None:
+        super().__init__(f"{limit} sessions open")
+        self.limit = limit
+        self.retry_after = retry_after
+
+
+class StoreUnavailableError(SessionStoreError):
+    """The backing server (Redis) cannot be reached."""
+
+
+class SessionStore(Protocol):
+    """Async access to session records; see the module docstring for the guarantees."""
+
+    kind: str
+
+    async def create(self, rec: SessionRecord) -> None:
+        """Adds a new session; raises :class:`SessionLimitError`."""
+
+    async def get(self, session_id: str) -> SessionRecord:
+        """The live record; raises :class:`SessionMissingError`."""
+
+    async def get_many(
+        self, session_ids: Sequence[str]
+    ) -> list[SessionRecord | SessionMissingError]:
+        """Records in order; a missing one is its :class:`SessionMissingError` (not raised)."""
+
+    async def advance(
+        self, rec: SessionRecord, expected_t: int, observations: bytes | None = None
+    ) -> bool:
+        """Writes ``rec`` if the stored t is ``expected_t``; appends ``observations`` for a
+        recorded session. False if the session moved on; raises :class:`SessionMissingError`."""
+
+    async def advance_many(
+        self,
+        recs: Sequence[SessionRecord],
+        expected_ts: Sequence[int],
+        observations: Sequence[bytes | None],
+    ) -> list[bool | SessionMissingError]:
+        """``advance`` for many sessions in one round trip, each independently."""
+
+    async def delete(self, session_id: str) -> SessionRecord:
+        """Removes the session and returns its last record; raises :class:`SessionMissingError`."""
+
+    async def recorded(self, session_id: str) -> bytes:
+        """The float32 observations of a recorded session, in order (empty if none)."""
+
+    async def count(self) -> int:
+        """Live sessions."""
+
+    async def sweep(self) -> int:
+        """Drops expired sessions (and old memories of them); returns how many expired."""
+
+    async def ping(self) -> None:
+        """Raises :class:`StoreUnavailableError` if the store cannot serve."""
+
+    async def close(self) -> None:
+        """Releases connections."""
+
+
+def open_store(settings: Settings, clock: Callable[[], float] = time.time) -> SessionStore:
+    """The store ``settings.session_store`` names (no connection is made yet)."""
+    if settings.uses_redis:
+        from service.redis_store import RedisSessionStore
+
+        return RedisSessionStore.from_settings(settings, clock)
+    from service.memory_store import MemorySessionStore
+
+    return MemorySessionStore.from_settings(settings, clock)

@@ -1,0 +1,287 @@
+"""The session rules of DESIGN §4: :class:`SessionService` (create, step, vector step, close).
+
+Step indices make retries safe. A session's ``t`` is its next step index:
+
+- a request at ``t`` advances the session by its n observations and answers rewards and
+  hidden states for each (``t`` becomes ``t + n``);
+- a request at the *previous* request's index, with the same observations (compared by a
+  digest), is a retry: it gets the stored answer again, byte for byte, and changes nothing;
+- anything else is a 409 that names the index the server expects.
+
+Writes go through the store's check-and-set on ``t``; if another request (a retry arriving
+at another worker) moved the session first, the request is re-evaluated from the new record
+and usually turns out to be that retry.
+
+All errors leave here as :class:`service.problem.ProblemError`, with a detail that tells the
+client what to do (for an expired session: create a new one and replay the episode).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import re
+import secrets
+import time
+from collections.abc import Callable, Sequence
+
+import numpy as np
+
+from service.batcher import MicroBatcher
+from service.metrics import Metrics
+from service.model_resolver import ModelResolver
+from service.problem import ProblemError
+from service.served_model import F32
+from service.session_record import (
+    SessionRecord,
+    StepAnswer,
+    digest,
+    pack_answer,
+    pack_state,
+    unpack_answer,
+)
+from service.session_store import (
+    SessionLimitError,
+    SessionMissingError,
+    SessionStore,
+    StoreUnavailableError,
+)
+from service.settings import Settings
+from service.vector_step import VectorStep
+
+__all__ = ["SESSION_ID_PATTERN", "SessionService", "StepAnswer"]
+
+log = logging.getLogger(__name__)
+
+SESSION_ID_PATTERN = re.compile(r"[A-Za-z0-9_\-]{8,64}")
+_ATTEMPTS = 4
+
+
+class SessionService:
+    """Sessions over a :class:`SessionStore`, models from a :class:`ModelResolver`."""
+
+    def __init__(
+        self,
+        settings: Settings,
+        models: ModelResolver,
+        store: SessionStore,
+        metrics: Metrics,
+        batcher: MicroBatcher | None = None,
+        clock: Callable[[], float] = time.time,
+    ) -> None:
+        self.settings = settings
+        self.models = models
+        self.store = store
+        self.metrics = metrics
+        self.batcher = batcher
+        self.clock = clock
+        self.ttl = settings.session_ttl_s
+
+    # -- store access with the service's errors ---------------------------------------------
+    def missing(self, exc: SessionMissingError) -> ProblemError:
+        if exc.expired:
+            return ProblemError(
+                "session-expired",
+                f"session {exc.session_id} expired after {self.ttl:g} s without a request; "
+                "create a new session (POST /v1/sessions) and replay this episode's "
+                "observations from t = 0 in one steps call: the model is deterministic, so "
+                "the hidden state is rebuilt exactly",
+                session_id=exc.session_id,
+            )
+        return ProblemError(
+            "session-not-found",
+            f"no session {exc.session_id}: it was never created, was closed, or lived in the "
+            "memory of a server that restarted; create a new session and replay the episode's "
+            "observations from t = 0",
+            session_id=exc.session_id,
+        )
+
+    @staticmethod
+    def unavailable(exc: StoreUnavailableError) -> ProblemError:
+        return ProblemError(
+            "store-unavailable",
+            f"the session store is unavailable ({exc}); retry shortly",
+            headers={"Retry-After": "1"},
+        )
+
+    def check_id(self, session_id: str) -> None:
+        if not SESSION_ID_PATTERN.fullmatch(session_id):
+            raise self.missing(SessionMissingError(session_id[:80], expired=False))
+
+    async def _get(self, session_id: str) -> SessionRecord:
+        self.check_id(session_id)
+        try:
+            return await self.store.get(session_id)
+        except SessionMissingError as exc:
+            raise self.missing(exc) from None
+        except StoreUnavailableError as exc:
+            raise self.unavailable(exc) from None
+
+    async def _advance(self, rec: SessionRecord, expected_t: int, x: F32) -> bool:
+        try:
+            return await self.store.advance(rec, expected_t, x.tobytes() if rec.record else None)
+        except SessionMissingError as exc:
+            raise self.missing(exc) from None
+        except StoreUnavailableError as exc:
+            raise self.unavailable(exc) from None
+
+    # -- create / read / close ----------------------------------------------------------------
+    async def create(self, ref: str, version: int | None, record: bool) -> SessionRecord:
+        served = await self.models.resolve(ref, version)
+        now = self.clock()
+        h, c, prev = served.stepper.initial_state(1)
+        rec = SessionRecord(
+            session_id=secrets.token_urlsafe(16),
+            model=served.name,
+            version=served.version,
+            hidden_size=served.hidden_size,
+            t=0,
+            state=pack_state(h[0], c[0], prev[0]),
+            total=0.0,
+            created_at=now,
+            expires_at=now + self.ttl,
+            record=record,
+        )
+        try:
+            await self.store.create(rec)
+        except SessionLimitError as exc:
+            retry = max(1, math.ceil(exc.retry_after))
+            raise ProblemError(
+                "session-limit",
+                f"the server holds its limit of {exc.limit} open sessions; close finished "
+                "episodes with DELETE /v1/sessions/{id}, or retry in "
+                f"{retry} s, when the oldest idle session expires",
+                headers={"Retry-After": str(retry)},
+                limit=exc.limit,
+            ) from None
+        except StoreUnavailableError as exc:
+            raise self.unavailable(exc) from None
+        self.metrics.sessions_created.labels(served.name).inc()
+        log.info("session %s created on %s", rec.session_id, served.ref)
+        return rec
+
+    async def get(self, session_id: str) -> SessionRecord:
+        return await self._get(session_id)
+
+    async def close(self, session_id: str) -> SessionRecord:
+        self.check_id(session_id)
+        try:
+            rec = await self.store.delete(session_id)
+        except SessionMissingError as exc:
+            raise self.missing(exc) from None
+        except StoreUnavailableError as exc:
+            raise self.unavailable(exc) from None
+        self.metrics.sessions_closed.labels("deleted").inc()
+        log.info("session %s closed after %d steps, return %.6g", session_id, rec.t, rec.total)
+        return rec
+
+    async def recorded(self, session_id: str) -> F32:
+        """A recorded session's observations (t, D)."""
+        rec = await self._get(session_id)
+        served = await self.models.pinned(rec.model, rec.version)
+        raw = await self.store.recorded(session_id)
+        return np.frombuffer(raw, np.float32).reshape(-1, served.obs_dim)
+
+    # -- stepping ---------------------------------------------------------------------------
+    def replay_or_check(self, rec: SessionRecord, t: int, dig: bytes) -> StepAnswer | None:
+        """None if ``t`` advances the session; the stored answer for a retry; else a 409."""
+        if t == rec.t:
+            return None
+        if t == rec.last_t:
+            if dig != rec.last_digest:
+                raise ProblemError(
+                    "step-conflict",
+                    f"session {rec.session_id} already took step t = {t} with other "
+                    f"observations; a retry must repeat the same observations, and the next "
+                    f"step is t = {rec.t}",
+                    expected_t=rec.t,
+                )
+            self.metrics.replays.inc()
+            rewards, hidden = unpack_answer(rec.last_answer, rec.hidden_size)
+            return StepAnswer(rewards, hidden, rec.t, replayed=True)
+        retry = f"; t = {rec.last_t} repeats the last request" if rec.last_t >= 0 else ""
+        raise ProblemError(
+            "step-out-of-order",
+            f"session {rec.session_id} is at step t = {rec.t}, got t = {t}: send t = {rec.t} "
+            f"to advance{retry}. A client that lost count can replay the episode into a new "
+            "session",
+            expected_t=rec.t,
+        )
+
+    def advanced(
+        self, rec: SessionRecord, n: int, dig: bytes, reward_sum: float, state: bytes, answer: bytes
+    ) -> SessionRecord:
+        """``rec`` after n more steps: packed state and answer, Σ rewards of the n steps."""
+        return SessionRecord(
+            session_id=rec.session_id,
+            model=rec.model,
+            version=rec.version,
+            hidden_size=rec.hidden_size,
+            t=rec.t + n,
+            state=state,
+            total=rec.total + reward_sum,
+            created_at=rec.created_at,
+            expires_at=self.clock() + self.ttl,
+            record=rec.record,
+            last_t=rec.t,
+            last_digest=dig,
+            last_answer=answer,
+        )
+
+    def _check_steps(self, n: int) -> None:
+        if n == 0:
+            raise ProblemError(
+                "invalid-request", "observations is empty: send at least one observation"
+            )
+        limit = self.settings.max_steps_per_request
+        if n > limit:
+            raise ProblemError(
+                "too-many-steps",
+                f"{n} observations in one request; the limit is {limit}: split them into "
+                f"consecutive requests of at most {limit} (t advances by each request's count)",
+                limit=limit,
+            )
+
+    async def step(self, session_id: str, t: int, rows: Sequence[Sequence[float]]) -> StepAnswer:
+        """Steps one session through ``rows`` (n observations) starting at index ``t``."""
+        self._check_steps(len(rows))
+        x: F32 | None = None
+        dig = b""
+        for _ in range(_ATTEMPTS):
+            rec = await self._get(session_id)
+            served = await self.models.pinned(rec.model, rec.version)
+            if x is None:
+                x = served.observations(rows)
+                dig = digest(x)
+            answer = self.replay_or_check(rec, t, dig)
+            if answer is not None:
+                return answer
+            h, c, prev = rec.arrays()
+            if x.shape[0] == 1 and self.batcher is not None:
+                rewards, h, c, prev = await self.batcher.step(served, x, h, c, prev)
+                hidden = h
+            else:
+                rewards, hidden, h, c, prev = served.step_many(x, h, c, prev)
+            new = self.advanced(
+                rec,
+                x.shape[0],
+                dig,
+                float(rewards.sum(dtype=np.float64)),
+                pack_state(h[0], c[0], prev[0]),
+                pack_answer(rewards, hidden),
+            )
+            if await self._advance(new, rec.t, x):
+                self.metrics.child(self.metrics.steps, rec.model).inc(x.shape[0])
+                log.debug("session %s stepped t=%d..%d", session_id, rec.t, new.t - 1)
+                return StepAnswer(rewards, hidden, new.t)
+        raise ProblemError(
+            "session-busy",
+            f"session {session_id} kept changing while this request ran (concurrent requests "
+            "on one session); send one request at a time per session",
+        )
+
+    async def step_vector(
+        self, items: Sequence[tuple[str, int, Sequence[float]]]
+    ) -> list[StepAnswer | ProblemError]:
+        """One step for each of many sessions; errors are per item."""
+        return await VectorStep(self, items).run()

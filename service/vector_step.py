@@ -1,0 +1,187 @@
+"""``POST /v1/steps``: one step for each of many sessions, as few model calls as possible.
+
+Holds :class:`VectorStep`. A vector environment sends one request per vector step with an
+item per environment. The items are read from the store in one round trip, grouped by
+model version, stepped in one (B, D) call per group, and written back in one round trip of
+per-session check-and-sets. Each item fails alone: a bad observation, an unknown session or
+an out-of-order index becomes that item's problem, and the others are answered.
+
+Items the fast path cannot take (the same session twice in one request, or a session that
+another request moved between the read and the write) are then stepped one by one through
+:meth:`SessionService.step`, in request order, so they see each other's effects.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from service.problem import ProblemError
+from service.served_model import F32, ServedModel
+from service.session_record import SessionRecord, StepAnswer, digest
+from service.session_store import SessionMissingError, StoreUnavailableError
+
+if TYPE_CHECKING:
+    from service.sessions import SessionService
+
+__all__ = ["VectorStep"]
+
+_Item = tuple[str, int, Sequence[float]]
+
+
+class _Group:
+    """The items of one model version in this request."""
+
+    def __init__(self, served: ServedModel) -> None:
+        self.served = served
+        self.index: list[int] = []
+        self.recs: list[SessionRecord] = []
+        self.rows: list[Sequence[float]] = []
+
+    def add(self, i: int, rec: SessionRecord, row: Sequence[float]) -> None:
+        self.index.append(i)
+        self.recs.append(rec)
+        self.rows.append(row)
+
+
+class VectorStep:
+    """One ``POST /v1/steps`` request; ``await run()`` gives an answer or problem per item."""
+
+    def __init__(self, sessions: SessionService, items: Sequence[_Item]) -> None:
+        self.sessions = sessions
+        self.items = items
+        self.results: list[StepAnswer | ProblemError | None] = [None] * len(items)
+        self.later: list[int] = []
+
+    async def run(self) -> list[StepAnswer | ProblemError]:
+        limit = self.sessions.settings.max_items_per_request
+        if len(self.items) > limit:
+            raise ProblemError(
+                "too-many-items",
+                f"{len(self.items)} items in one request; the limit is {limit}: split the "
+                "vector into several requests",
+                limit=limit,
+            )
+        first = self._first_occurrences()
+        groups = await self._read_and_group(first)
+        for group in groups.values():
+            await self._step_group(group)
+        for i in self.later:
+            session_id, t, row = self.items[i]
+            try:
+                self.results[i] = await self.sessions.step(session_id, t, [row])
+            except ProblemError as exc:
+                self.results[i] = exc
+        return [r if r is not None else self._lost(i) for i, r in enumerate(self.results)]
+
+    def _first_occurrences(self) -> list[int]:
+        seen: set[str] = set()
+        first: list[int] = []
+        for i, (session_id, _, _) in enumerate(self.items):
+            try:
+                self.sessions.check_id(session_id)
+            except ProblemError as exc:
+                self.results[i] = exc
+                continue
+            if session_id in seen:
+                self.later.append(i)
+            else:
+                seen.add(session_id)
+                first.append(i)
+        return first
+
+    async def _read_and_group(self, first: list[int]) -> dict[int, _Group]:
+        store = self.sessions.store
+        try:
+            recs = await store.get_many([self.items[i][0] for i in first])
+        except StoreUnavailableError as exc:
+            raise self.sessions.unavailable(exc) from None
+        groups: dict[int, _Group] = {}
+        for i, rec in zip(first, recs, strict=True):
+            if isinstance(rec, SessionMissingError):
+                self.results[i] = self.sessions.missing(rec)
+                continue
+            try:
+                served = await self.sessions.models.pinned(rec.model, rec.version)
+            except ProblemError as exc:
+                self.results[i] = exc
+                continue
+            group = groups.get(id(served))
+            if group is None:
+                group = groups[id(served)] = _Group(served)
+            group.add(i, rec, self.items[i][2])
+        return groups
+
+    def _observations(self, group: _Group) -> list[tuple[int, SessionRecord, F32]]:
+        """Each item's observation (1, D), checked; one array call when all are fine."""
+        served = group.served
+        with np.errstate(over="ignore", invalid="ignore"):
+            try:
+                x = np.asarray(group.rows, dtype=np.float32)  # B,D
+            except (ValueError, TypeError):
+                x = np.empty((0, 0), np.float32)
+        if x.shape == (len(group.rows), served.obs_dim) and np.isfinite(x).all():
+            pairs = zip(group.index, group.recs, strict=True)
+            return [(i, r, x[k : k + 1]) for k, (i, r) in enumerate(pairs)]
+        checked = []
+        for i, rec, row in zip(group.index, group.recs, group.rows, strict=True):
+            try:
+                checked.append((i, rec, served.observation(row, f"items[{i}].observation")))
+            except ProblemError as exc:
+                self.results[i] = exc
+        return checked
+
+    async def _step_group(self, group: _Group) -> None:
+        advancing: list[tuple[int, SessionRecord, F32, bytes]] = []
+        for i, rec, x in self._observations(group):
+            dig = digest(x)
+            try:
+                answer = self.sessions.replay_or_check(rec, self.items[i][1], dig)
+            except ProblemError as exc:
+                self.results[i] = exc
+                continue
+            if answer is not None:
+                self.results[i] = answer
+            else:
+                advancing.append((i, rec, x, dig))
+        if not advancing:
+            return
+        hs = group.served.hidden_size
+        x = np.concatenate([a[2] for a in advancing])  # B,D
+        state = np.stack([np.frombuffer(a[1].state, np.float32) for a in advancing])  # B,2H+1
+        h, c, prev = state[:, :hs], state[:, hs : 2 * hs], state[:, 2 * hs]
+        rewards, h, c, prev = group.served.step(x, h, c, prev)  # B,D → B
+        metrics = self.sessions.metrics
+        metrics.child(metrics.batch_size, "vector").observe(len(advancing))
+        states = np.concatenate([h, c, prev[:, None]], axis=1)  # B,2H+1: packed state rows
+        answers = np.concatenate([rewards[:, None], h], axis=1)  # B,1+H: packed answer rows
+        reward_list = rewards.tolist()
+        new = [
+            self.sessions.advanced(
+                rec, 1, dig, reward_list[k], states[k].tobytes(), answers[k].tobytes()
+            )
+            for k, (_, rec, _, dig) in enumerate(advancing)
+        ]
+        observations = [a[2].tobytes() if a[1].record else None for a in advancing]
+        try:
+            done = await self.sessions.store.advance_many(
+                new, [a[1].t for a in advancing], observations
+            )
+        except StoreUnavailableError as exc:
+            raise self.sessions.unavailable(exc) from None
+        stepped = 0
+        for k, ((i, _, _, _), ok) in enumerate(zip(advancing, done, strict=True)):
+            if isinstance(ok, SessionMissingError):
+                self.results[i] = self.sessions.missing(ok)
+            elif ok:
+                self.results[i] = StepAnswer(rewards[k : k + 1], h[k : k + 1], new[k].t)
+                stepped += 1
+            else:
+                self.later.append(i)
+        self.later.sort()
+        metrics.child(metrics.steps, group.served.name).inc(stepped)
+
+    def _lost(self, i: int) -> ProblemError:
+        return ProblemError("internal-error", f"items[{i}] was not processed")
