@@ -1,6 +1,6 @@
 """The markdown of the service benchmark's section of docs/benchmarks.md, and the
 micro-batching decision (:func:`report`); the measurements are in
-:mod:`benchmarks.service_bench`."""
+:mod:`benchmarks.service`."""
 
 from __future__ import annotations
 
@@ -99,7 +99,7 @@ def report(
         if not reasons
         else "off by default (SPECTATOR_MICROBATCH=false): " + "; ".join(reasons)
     )
-    return f"""## Reward service (`python -m benchmarks.service_bench`)
+    return f"""## Reward service (`python -m benchmarks.service`)
 
 {machine_line()} Load average before the run: {load_before}; after: {load}
 (other work shares this machine). Servers: one uvicorn worker each, pinned to CPU 0;

@@ -8,7 +8,7 @@ The flush stacks the rows (B, D), makes one :meth:`ServedModel.step` call, and r
 each request's future with its row of the result.
 
 Whether this pays is measured, not assumed: on this machine a numpy step of 64 sessions
-costs about 1.3× one session (``benchmarks/service_bench.py`` prints both), but the HTTP
+costs about 1.3× one session (``benchmarks/service.py`` prints both), but the HTTP
 work per request is ten times the model's, so the gain is bounded; the setting
 ``SPECTATOR_MICROBATCH`` turns it on (see docs/benchmarks.md for the decision).
 """

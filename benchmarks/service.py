@@ -1,7 +1,7 @@
 """The reward service under load, against a bare FastAPI endpoint (issue 5's five targets)
 and with micro-batching on and off.
 
-Run: ``python -m benchmarks.service_bench`` (about two and a half minutes; ``--quick`` for
+Run: ``python -m benchmarks.service`` (about two and a half minutes; ``--quick`` for
 a smoke run that prints and writes nothing). Needs Redis for section 5
 (``SPECTATOR_REDIS_URL``, default redis://127.0.0.1:6379/0; skipped if none answers).
 Writes the ``service`` section of docs/benchmarks.md.
