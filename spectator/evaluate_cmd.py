@@ -18,8 +18,9 @@ def evaluate(
     ship: Annotated[
         Path | None,
         typer.Option(
-            help="Also copy each task/architecture's best repeat (by validation return MSE) "
-            "to SHIP/<task>-<arch>/v1.safetensors, metrics beside it (e.g. models/checkpoints)."
+            help="Also publish each task/architecture's best repeat (by validation return "
+            "MSE) as SHIP/<task>-<arch>/vN.safetensors with its metrics beside it (e.g. "
+            "models/checkpoints); N goes up when the best run changes."
         ),
     ] = None,
 ) -> None:
@@ -41,6 +42,6 @@ def evaluate(
     if ship is not None:
         for name, path, record in ship_best(found, ship):
             typer.echo(
-                f"shipped {name} (repeat {record['repeat']}, val return MSE "
+                f"shipped {name} v{record['version']} (repeat {record['repeat']}, val return MSE "
                 f"{record['val_return_mse']:.4g}) → {path}"
             )

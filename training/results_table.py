@@ -9,13 +9,19 @@ with the lowest *validation* return MSE (never chosen on the test split).
 from __future__ import annotations
 
 import json
-import shutil
 import statistics
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from models import ARCH_TITLES, ARCHITECTURES, read_checkpoint
+from models import (
+    ARCH_TITLES,
+    ARCHITECTURES,
+    CheckpointError,
+    load_checkpoint,
+    read_checkpoint,
+    save_checkpoint,
+)
 from training.paper_figures import PAPER_MSE
 
 __all__ = ["Summary", "collect_runs", "results_markdown", "ship_best", "summarise"]
@@ -108,27 +114,63 @@ def results_markdown(found: dict[tuple[str, str], list[dict[str, Any]]], command
     )
 
 
-def ship_best(
-    found: dict[tuple[str, str], list[dict[str, Any]]], dest: Path, *, version: int = 1
-) -> list[tuple[str, Path, dict[str, Any]]]:
-    """Copies each (task, arch)'s best-validation repeat to ``dest/<task>-<arch>/v<version>``.
+def _shipped_versions(folder: Path) -> dict[int, Path]:
+    versions = {}
+    for path in folder.glob("v*.safetensors"):
+        try:
+            versions[int(read_checkpoint(path).metadata["version"])] = path
+        except (CheckpointError, KeyError, ValueError):
+            continue
+    return versions
 
-    The checkpoint is copied byte for byte (its hash stays valid) and its metrics are
-    written beside it as ``v<version>.json``.
+
+def ship_best(
+    found: dict[tuple[str, str], list[dict[str, Any]]], dest: Path
+) -> list[tuple[str, Path, dict[str, Any]]]:
+    """Publishes each (task, arch)'s best-validation repeat as ``dest/<task>-<arch>/vN``.
+
+    N is 1 for a new name; when the best run differs from the one shipped (its
+    ``shipped_from`` and weights), N is the shipped version + 1 and the older files are
+    removed (the repository keeps one version per model; a running server keeps serving
+    sessions pinned to versions it already loaded). Metrics go beside it as ``vN.json``.
     """
     shipped = []
     for (task, arch), runs in sorted(found.items()):
         best = min(runs, key=lambda r: r["val_return_mse"])
-        source = Path(best["_dir"]) / "model.safetensors"
-        read_checkpoint(source)  # verify before shipping
-        target = dest / f"{task}-{arch}" / f"v{version}.safetensors"
-        target.parent.mkdir(parents=True, exist_ok=True)
-        shutil.copyfile(source, target)
-        record = {k: v for k, v in best.items() if not k.startswith("_")}
-        record["selected_from_repeats"] = len(runs)
-        record["selected_by"] = "lowest validation return MSE"
-        (target.with_suffix(".json")).write_text(
-            json.dumps(record, indent=2, sort_keys=True) + "\n"
+        source = load_checkpoint(Path(best["_dir"]) / "model.safetensors")
+        folder = dest / f"{task}-{arch}"
+        current = _shipped_versions(folder)
+        if current:
+            latest = read_checkpoint(current[max(current)]).metadata
+            if (
+                latest.get("shipped_from") == best["_dir"]
+                and latest.get("weights_hash") == (source.metadata["content_hash"])
+            ):
+                continue  # already shipped
+        version = max(current, default=0) + 1
+        meta = source.metadata
+        target = folder / f"v{version}.safetensors"
+        save_checkpoint(
+            source.model,
+            target,
+            task=task,
+            version=version,
+            training=meta.get("training"),
+            seed=meta.get("seed"),
+            metrics=meta.get("metrics"),
+            extra={"shipped_from": best["_dir"], "weights_hash": meta["content_hash"]},
         )
+        for old in current.values():
+            if old != target:
+                old.unlink()
+                old.with_suffix(".json").unlink(missing_ok=True)
+        record = {k: v for k, v in best.items() if not k.startswith("_")}
+        record.update(
+            version=version,
+            selected_from_repeats=len(runs),
+            selected_by="lowest validation return MSE",
+            run=best["_dir"],
+        )
+        target.with_suffix(".json").write_text(json.dumps(record, indent=2, sort_keys=True) + "\n")
         shipped.append((f"{task}-{arch}", target, record))
     return shipped

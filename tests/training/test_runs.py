@@ -111,3 +111,27 @@ def test_label_noise_runs_go_to_their_own_folder(dataset_path: Path, tmp_path: P
     metrics = json.loads((out / "push_switch/csc/noise0.2/r00/metrics.json").read_text())
     assert metrics["label_noise"] == 0.2
     assert not (out / "push_switch/csc/r00").exists()
+
+
+def test_shipping_again_keeps_the_version_until_the_best_run_changes(
+    dataset_path: Path, tmp_path: Path
+) -> None:
+    from training.results_table import collect_runs, ship_best
+
+    out, ship = tmp_path / "runs", tmp_path / "checkpoints"
+    _train(dataset_path, out)
+    first = ship_best(collect_runs(out), ship)
+    assert [r["version"] for _, _, r in first] == [1]
+    assert ship_best(collect_runs(out), ship) == []  # nothing new
+    # A better repeat appears: version 2 replaces version 1.
+    _train(dataset_path, out, "--first-repeat", "1")
+    found = collect_runs(out)
+    for run in found[("push_switch", "csc")]:
+        run["val_return_mse"] = 0.0 if run["repeat"] == 1 else 1.0
+    [(_, path, record)] = ship_best(found, ship)
+    assert record["version"] == 2 and path.name == "v2.safetensors"
+    assert sorted(p.name for p in (ship / "push_switch-csc").iterdir()) == [
+        "v2.json",
+        "v2.safetensors",
+    ]
+    assert load_checkpoint(path).version == 2

@@ -1,0 +1,87 @@
+"""``spectator rl``: its help, its error messages, and a tiny run that is then skipped."""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from spectator.cli import app
+
+runner = CliRunner()
+
+
+@pytest.fixture(autouse=True)
+def _one_torch_thread() -> Iterator[None]:
+    # As a run does (seed F runs use one thread each); two threads on a busy two-core
+    # machine made a handful of SAC updates take seconds.
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+def _plain(text: str) -> str:
+    return re.sub(r"\x1b\[[0-9;]*m", "", text)
+
+
+def test_help_lists_the_reward_sources() -> None:
+    result = runner.invoke(app, ["rl", "--help"])
+    assert result.exit_code == 0
+    out = _plain(result.output)
+    for word in ("--task", "--reward", "--via", "--url", "--episodes", "--seeds", "--out"):
+        assert word in out
+    for reward in ("oracle-no-hidden", "csc", "ins", "emb", "isnn"):
+        assert reward in out
+
+
+def test_the_root_help_lists_rl() -> None:
+    assert " rl " in _plain(runner.invoke(app, ["--help"]).output)
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--task", "chess"], "unknown task 'chess': choose one of"),
+        (["--task", "dial"], "the dial task is a toy bag dataset with no environment"),
+        (["--task", "key", "--reward", "oracles"], "unknown reward 'oracles': choose one of"),
+        (["--task", "key", "--via", "grpc"], "--via must be local or http, got 'grpc'"),
+        (
+            ["--task", "key", "--checkpoint", "nowhere/key.safetensors"],
+            "no checkpoint at nowhere/key.safetensors",
+        ),
+    ],
+)
+def test_mistakes_exit_2_with_what_to_change(args: list[str], message: str) -> None:
+    result = runner.invoke(app, ["rl", *args])
+    assert result.exit_code == 2
+    assert message in _plain(result.output)
+
+
+def test_a_missing_shipped_checkpoint_says_what_to_pass(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    import models
+
+    monkeypatch.setattr(models, "__file__", str(tmp_path / "models" / "__init__.py"))
+    result = runner.invoke(app, ["rl", "--task", "timer", "--reward", "ins"])
+    assert result.exit_code == 2
+    assert "no shipped timer-ins checkpoint" in _plain(result.output)
+    assert "--checkpoint" in _plain(result.output)
+
+
+def test_a_tiny_run_prints_its_result_and_is_skipped_when_rerun(tmp_path: Path) -> None:
+    args = ["rl", "--task", "timer", "--reward", "oracle", "--episodes", "2", "--seeds", "2"]
+    args += ["--out", str(tmp_path), "--quiet"]
+    first = runner.invoke(app, args)
+    assert first.exit_code == 0, first.output
+    assert "timer/oracle/s00: final oracle return" in first.output
+    assert "timer/oracle/s01: final oracle return" in first.output
+    assert "(mean ± SEM over 2 seeds)" in first.output
+    again = runner.invoke(app, args)
+    assert again.exit_code == 0, again.output
+    assert again.output.count("skipped") == 2

@@ -1,0 +1,191 @@
+"""RL runs: the oracle return logged, the run files, reproducibility and resuming."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import subprocess
+from collections.abc import Iterator
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from tasks.registry import make_env, make_oracle
+from training.rl.agents import DQNSettings
+from training.rl.curves import collect_runs, final_stats, final_table, plot_task
+from training.rl.experiment import (
+    RLRunSpec,
+    RunFinishedError,
+    final_return,
+    read_episodes,
+    run_experiment,
+)
+from training.rl.oracle_monitor import OracleReturnMonitor
+
+
+@pytest.fixture(autouse=True)
+def _one_torch_thread() -> Iterator[None]:
+    # As a run does (seed F runs use one thread each); two threads on a busy two-core
+    # machine made a handful of SAC updates take seconds.
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+ROOT = Path(__file__).resolve().parents[2]
+# A small, quickly trained agent: the point is the plumbing, not the policy.
+TINY = replace(DQNSettings(), net_arch=(16,), learning_starts=50, batch_size=16)
+
+
+def _random_episode(task: str, append_hidden: bool, oracle_reward: bool = True) -> tuple:
+    env = OracleReturnMonitor(
+        make_env(task, oracle_reward=oracle_reward, append_hidden=append_hidden),
+        make_oracle(task),
+    )
+    rng = np.random.default_rng(0)
+    obs, _ = env.reset(seed=7)
+    states, rewards, done = [obs[:2].copy()], [], False
+    while not done:
+        obs, reward, terminated, truncated, _ = env.step(int(rng.integers(5)))
+        states.append(obs[:2].copy())
+        rewards.append(float(reward))
+        done = terminated or truncated
+    return env, np.array(states), np.array(rewards)
+
+
+@pytest.mark.parametrize("task", ["timer", "moving", "key", "charger"])
+@pytest.mark.parametrize("append_hidden", [True, False])
+def test_the_logged_oracle_return_is_the_oracles_sum_over_the_episode(
+    task: str, append_hidden: bool
+) -> None:
+    env, states, rewards = _random_episode(task, append_hidden)
+    (episode,) = env.episodes
+    # The oracle scores s_0 … s_{T−1}: the state each action was taken in (seed E.1).
+    expected = make_oracle(task).run(states[:-1]).returns
+    assert episode.length == 100 == len(rewards)
+    assert episode.oracle_return == pytest.approx(float(expected), abs=1e-9)
+    assert episode.agent_return == pytest.approx(rewards.sum(), abs=1e-9)
+    assert episode.oracle_return == pytest.approx(episode.agent_return, abs=1e-9)
+
+
+def test_the_oracle_return_does_not_depend_on_the_agents_reward() -> None:
+    # A rewardless env (the agent learns from 0): the monitor still scores with the oracle.
+    env, states, rewards = _random_episode("charger", append_hidden=False, oracle_reward=False)
+    (episode,) = env.episodes
+    assert episode.agent_return == 0.0 == rewards.sum()
+    assert episode.oracle_return == pytest.approx(
+        float(make_oracle("charger").run(states[:-1]).returns)
+    )
+
+
+def test_the_monitor_refuses_an_observation_too_short_for_the_oracle() -> None:
+    with pytest.raises(ValueError, match="first 8 observation features"):
+        OracleReturnMonitor(make_env("key"), make_oracle("lunar_lander"))
+
+
+def _spec(tmp_path: Path, **kw: object) -> RLRunSpec:
+    base: dict[str, object] = {
+        "task": "key", "reward": "oracle", "seed": 3, "out": tmp_path, "episodes": 3, "dqn": TINY
+    }  # fmt: skip
+    return RLRunSpec(**{**base, **kw})  # type: ignore[arg-type]
+
+
+def _rows(directory: Path) -> list[dict[str, str]]:
+    with (directory / "episodes.csv").open() as f:
+        return [{k: v for k, v in row.items() if k != "seconds"} for row in csv.DictReader(f)]
+
+
+def test_a_run_writes_episodes_and_a_summary(tmp_path: Path) -> None:
+    spec = _spec(tmp_path)
+    summary = run_experiment(spec)
+    assert spec.directory == tmp_path / "key" / "oracle" / "s03"
+    episodes = read_episodes(spec.directory)
+    assert [e.episode for e in episodes] == [0, 1, 2]
+    assert [e.env_steps for e in episodes] == [100, 200, 300]
+    on_disk = json.loads((spec.directory / "summary.json").read_text())
+    assert on_disk == summary
+    assert summary["final_oracle_return"] == pytest.approx(
+        np.mean([e.oracle_return for e in episodes])
+    )
+    assert summary["settings"]["agent"] == "DoubleDQN"
+    assert summary["env_steps"] == 300 and summary["torch_threads"] == 1
+
+
+def test_a_run_is_reproducible(tmp_path: Path) -> None:
+    # Timer: a random walk's return is rarely 0, so different seeds show.
+    first = _spec(tmp_path / "a", task="timer")
+    second = _spec(tmp_path / "b", task="timer")
+    run_experiment(first)
+    run_experiment(second)
+    assert _rows(first.directory) == _rows(second.directory)
+    assert _rows(first.directory) != _rows(_run(_spec(tmp_path / "c", task="timer", seed=4)))
+
+
+def _run(spec: RLRunSpec) -> Path:
+    run_experiment(spec)
+    return spec.directory
+
+
+def test_finished_runs_are_skipped_and_unfinished_ones_rerun(tmp_path: Path) -> None:
+    spec = _spec(tmp_path, episodes=1)
+    run_experiment(spec)
+    stamp = (spec.directory / "episodes.csv").stat().st_mtime_ns
+    with pytest.raises(RunFinishedError):
+        run_experiment(spec)
+    assert (spec.directory / "episodes.csv").stat().st_mtime_ns == stamp
+    (spec.directory / "summary.json").unlink()  # interrupted before the end: runs again
+    run_experiment(spec)
+    assert len(read_episodes(spec.directory)) == 1
+
+
+def test_the_sweep_script_skips_finished_runs(tmp_path: Path) -> None:
+    done = tmp_path / "key" / "oracle" / "s00"
+    done.mkdir(parents=True)
+    (done / "summary.json").write_text("{}")
+    env = {**os.environ, "OUT": str(tmp_path), "TASKS": "key", "REWARDS": "oracle", "SEEDS": "1"}
+    result = subprocess.run(
+        ["bash", str(ROOT / "scripts" / "rl_all.sh"), "1"],
+        env=env, capture_output=True, text=True, timeout=30, check=False,
+    )  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    assert result.stdout == ""
+    assert list((tmp_path / "logs").iterdir()) == []  # nothing was started
+
+
+def test_final_return_is_the_mean_of_the_last_50() -> None:
+    assert final_return(list(range(100))) == pytest.approx(74.5)
+    assert final_return([1.0, 3.0]) == 2.0
+    with pytest.raises(ValueError):
+        final_return([])
+
+
+def test_curves_and_table_from_finished_runs(tmp_path: Path) -> None:
+    for source, level in (("oracle", 80.0), ("csc-http", 75.0)):
+        for seed in range(3):
+            _write_fake_run(tmp_path / "key" / source / f"s{seed:02d}", level + seed)
+    _write_fake_run(tmp_path / "key" / "csc-local" / "s00", 1.0, finished=False)
+    runs = collect_runs(tmp_path)
+    assert set(runs) == {("key", "oracle"), ("key", "csc-http")}
+    mean, sem, n = final_stats(runs[("key", "oracle")])
+    assert (mean, n) == (pytest.approx(81.0), 3) and sem == pytest.approx(1 / np.sqrt(3))
+    table = final_table(runs)
+    assert "| oracle + hidden state | 81.0 ± 0.6 (n=3) | 85.7 ± 0.2 |" in table
+    assert "CSC Instance LSTM (http) | 76.0 ± 0.6 (n=3) | 72.6 ± 2.3 |" in table
+    png = plot_task("key", runs, tmp_path / "rl-key.png")
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def _write_fake_run(directory: Path, level: float, finished: bool = True) -> None:
+    directory.mkdir(parents=True)
+    with (directory / "episodes.csv").open("w") as f:
+        f.write("episode,length,env_steps,oracle_return,agent_return,seconds\n")
+        for i in range(100):
+            value = level if i >= 50 else 0.0
+            f.write(f"{i},100,{100 * (i + 1)},{value},{value},{i * 0.1}\n")
+    if finished:
+        (directory / "summary.json").write_text("{}")

@@ -1,0 +1,69 @@
+"""The ``LocalReward`` wrapper: :class:`client.RemoteReward`'s behaviour with the model
+in-process.
+
+Holds :class:`LocalReward`. It is the same :class:`client.reward_wrapper.RewardModelWrapper`
+as the remote wrapper, with the torch model's streaming step in place of HTTP, so the two
+follow one timing convention by construction: ``reset`` returns ``[s_0 ; h0]``; the reward
+of ``step(a_t)`` is the model's reward for s_t, the state the action was taken in, and the
+observation is ``[s_{t+1} ; h_t]`` (DESIGN §2; the same step at which ``tasks.OracleReward``
+pays the oracle's reward). Over whole episodes it gives the rewards and observations a
+server gives for the same checkpoint, to float32 rounding (tested). It needs torch; for
+users without a server, and as the baseline the client's throughput is measured against.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from client.reward_wrapper import RewardModelWrapper
+from client.wire import F32
+from models import Checkpoint, StepState, load_checkpoint
+
+__all__ = ["LocalReward"]
+
+
+class LocalReward(RewardModelWrapper):
+    """Replaces the reward with a checkpoint's and appends its hidden state h, in-process.
+
+    ``info["spectator"]`` is a :class:`client.SpectatorInfo` with ``session_id=None``.
+
+    Args:
+        env: an environment of the model's task (observes what the model observes).
+        checkpoint: a checkpoint path (``models/checkpoints/key-csc/v1.safetensors``) or a
+            loaded :class:`models.Checkpoint`.
+
+    Example:
+        >>> from tasks import make_env                                  # doctest: +SKIP
+        >>> env = LocalReward(make_env("key"), "models/checkpoints/key-csc/v1.safetensors")
+        >>> obs, info = env.reset(seed=0)                  # [x, y, h_1, h_2]
+        >>> obs, reward, terminated, truncated, info = env.step(2)
+    """
+
+    def __init__(self, env: gym.Env[Any, Any], checkpoint: str | Path | Checkpoint) -> None:
+        ckpt = checkpoint if isinstance(checkpoint, Checkpoint) else load_checkpoint(checkpoint)
+        model = ckpt.model.eval()
+        h0 = model.initial_state(1).h[0].detach().numpy().astype(np.float32)  # H
+        super().__init__(
+            env, model=ckpt.name, version=ckpt.version, obs_dim=model.config.obs_dim, h0=h0
+        )
+        self.checkpoint = ckpt
+        self._model = model
+        self._state: StepState | None = None
+        self._last: tuple[float, F32] = (0.0, self.h0)
+
+    def _begin(self) -> None:
+        self._state = None  # predict_step starts from the learnt (h0, c0)
+
+    def _send(self, state: F32) -> None:
+        rewards, h, self._state = self._model.predict_step(state[None, :], self._state)  # 1,D
+        self._last = (float(rewards[0]), np.array(h[0], dtype=np.float32))
+
+    def _receive(self) -> tuple[float, F32]:
+        return self._last
+
+    def _end(self) -> None:
+        self._state = None

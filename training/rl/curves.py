@@ -1,0 +1,224 @@
+"""Learning curves and final-return tables of finished RL runs, beside the paper's figures.
+
+Holds :data:`PAPER_FINAL`, :func:`collect_runs`, :func:`final_stats`, :func:`plot_task`,
+:func:`final_table` and :func:`main` (``python -m training.rl.curves``).
+
+A run's final oracle return is the mean over its last 50 episodes; a table cell is the mean
+± SEM of that over seeds (the paper's measure, ``shared/paper-results.md``). A curve is the
+median over seeds of each run's oracle return smoothed by a 10-episode running mean, with
+the inter-quartile band.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from training.rl.experiment import FINAL_EPISODES, final_return, is_finished, read_episodes
+
+__all__ = ["PAPER_FINAL", "collect_runs", "final_stats", "final_table", "main", "plot_task"]
+
+#: The paper's final oracle returns (mean ± SEM over 10 runs; SAC on lunar_lander, 800
+#: episodes), from ``shared/paper-results.md``. Keys: reward source, then task.
+PAPER_FINAL: dict[str, dict[str, tuple[float, float]]] = {
+    "oracle": {
+        "timer": (33.8, 1.5),
+        "moving": (88.5, 1.0),
+        "key": (85.7, 0.2),
+        "charger": (41.0, 0.2),
+        "lunar_lander": (375.0, 17.0),
+    },
+    "oracle-no-hidden": {
+        "timer": (4.7, 0.6),
+        "moving": (26.2, 0.3),
+        "key": (1.2, 0.3),
+        "charger": (0.4, 0.1),
+        "lunar_lander": (183.0, 8.0),
+    },
+    "emb": {
+        "timer": (19.5, 4.0),
+        "moving": (18.3, 2.1),
+        "key": (26.5, 2.4),
+        "charger": (10.7, 2.2),
+        "lunar_lander": (249.0, 29.0),
+    },
+    "ins": {
+        "timer": (37.0, 4.3),
+        "moving": (38.7, 5.9),
+        "key": (60.3, 7.5),
+        "charger": (12.8, 3.2),
+        "lunar_lander": (255.0, 61.0),
+    },
+    "csc": {
+        "timer": (46.0, 0.6),
+        "moving": (78.6, 1.9),
+        "key": (72.6, 2.3),
+        "charger": (33.6, 1.2),
+        "lunar_lander": (511.0, 35.0),
+    },
+}
+TASK_ORDER = ("timer", "moving", "key", "charger", "lunar_lander")
+SOURCE_ORDER = (
+    "oracle",
+    "oracle-no-hidden",
+    "csc-http",
+    "csc-local",
+    "ins-http",
+    "ins-local",
+    "emb-http",
+    "emb-local",
+    "isnn-http",
+    "isnn-local",
+)
+SOURCE_LABELS = {
+    "oracle": "oracle + hidden state",
+    "oracle-no-hidden": "oracle, no hidden state",
+    "csc": "CSC Instance LSTM",
+    "ins": "Instance LSTM",
+    "emb": "Embedding LSTM",
+    "isnn": "Instance Space NN",
+}
+COLOURS = {
+    "oracle": "black",
+    "oracle-no-hidden": "tab:gray",
+    "csc": "tab:red",
+    "ins": "tab:blue",
+    "emb": "tab:green",
+    "isnn": "tab:purple",
+}
+SMOOTHING = 10
+
+#: (task, source) -> one array of per-episode oracle returns per finished run (seed order).
+Runs = dict[tuple[str, str], list[NDArray[np.float64]]]
+
+
+def _reward_of(source: str) -> str:
+    return source.rsplit("-", 1)[0] if source.endswith(("-http", "-local")) else source
+
+
+def _label(source: str) -> str:
+    reward = _reward_of(source)
+    label = SOURCE_LABELS.get(reward, reward)
+    return f"{label} ({source.rsplit('-', 1)[1]})" if reward != source else label
+
+
+def collect_runs(out: Path) -> Runs:
+    """Every finished run under ``out`` (``<out>/<task>/<source>/sNN``), by task and source."""
+    runs: Runs = {}
+    for summary in sorted(out.glob("*/*/s*/summary.json")):
+        directory = summary.parent
+        if not is_finished(directory):
+            continue
+        task, source = directory.parent.parent.name, directory.parent.name
+        returns = np.array([e.oracle_return for e in read_episodes(directory)])
+        runs.setdefault((task, source), []).append(returns)
+    return runs
+
+
+def final_stats(returns: Sequence[NDArray[np.float64]]) -> tuple[float, float, int]:
+    """Mean, SEM (0 for one run) and count of the runs' final oracle returns."""
+    finals = np.array([final_return(list(r)) for r in returns])
+    sem = float(finals.std(ddof=1) / np.sqrt(len(finals))) if len(finals) > 1 else 0.0
+    return float(finals.mean()), sem, len(finals)
+
+
+def _smooth(returns: NDArray[np.float64], window: int = SMOOTHING) -> NDArray[np.float64]:
+    cumulative = np.cumsum(np.insert(returns, 0, 0.0))
+    counts = np.minimum(np.arange(1, len(returns) + 1), window)
+    start = np.arange(len(returns)) + 1 - counts
+    smoothed: NDArray[np.float64] = (cumulative[1:] - cumulative[start]) / counts
+    return smoothed
+
+
+def plot_task(task: str, runs: Runs, path: Path) -> Path:
+    """One PNG of the task's learning curves: median and IQR over seeds, per reward source."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5.0, 3.2), dpi=100)
+    for source in sorted((s for t, s in runs if t == task), key=_source_rank):
+        curves = runs[(task, source)]
+        length = min(len(c) for c in curves)
+        smoothed = np.stack([_smooth(c[:length]) for c in curves])  # (seeds, episodes)
+        q25, median, q75 = np.percentile(smoothed, [25, 50, 75], axis=0)
+        episodes = np.arange(1, length + 1)
+        colour = COLOURS.get(_reward_of(source))
+        style = "--" if source.endswith("-local") else "-"
+        ax.plot(
+            episodes,
+            median,
+            style,
+            color=colour,
+            lw=1.4,
+            label=f"{_label(source)}, n={len(curves)}",
+        )
+        ax.fill_between(episodes, q25, q75, color=colour, alpha=0.2, lw=0)
+    ax.set_title(f"{task}: oracle return per episode")
+    ax.set_xlabel("episode")
+    ax.set_ylabel("oracle return")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="best")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def _source_rank(source: str) -> int:
+    return SOURCE_ORDER.index(source) if source in SOURCE_ORDER else len(SOURCE_ORDER)
+
+
+def final_table(runs: Runs) -> str:
+    """A markdown table: ours (mean ± SEM, n) and the paper's, per source and task."""
+    tasks = [t for t in TASK_ORDER if any(t == task for task, _ in runs)]
+    sources = sorted({s for _, s in runs}, key=_source_rank)
+    header = "| reward source | " + " | ".join(f"{t} (ours) | {t} (paper)" for t in tasks) + " |"
+    lines = [header, "|---" * (1 + 2 * len(tasks)) + "|"]
+    for source in sources:
+        cells = [_label(source)]
+        for task in tasks:
+            if (task, source) in runs:
+                mean, sem, n = final_stats(runs[(task, source)])
+                cells.append(f"{mean:.1f} ± {sem:.1f} (n={n})")
+            else:
+                cells.append("–")
+            paper = PAPER_FINAL.get(_reward_of(source), {}).get(task)
+            cells.append(f"{paper[0]:g} ± {paper[1]:g}" if paper else "–")
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(
+        prog="python -m training.rl.curves",
+        description=f"Learning-curve PNGs and the table of final oracle returns (mean of the "
+        f"last {FINAL_EPISODES} episodes; mean ± SEM over seeds) of finished RL runs.",
+    )
+    parser.add_argument("--runs", type=Path, default=Path("runs/rl"), help="runs/rl by default")
+    parser.add_argument("--out", type=Path, default=Path("docs"), help="where rl-<task>.png go")
+    parser.add_argument("--json", type=Path, default=None, help="also write the table as JSON")
+    args = parser.parse_args(argv)
+    runs = collect_runs(args.runs)
+    if not runs:
+        parser.error(f"no finished runs under {args.runs}: run `spectator rl` first")
+    for task in sorted({t for t, _ in runs}, key=TASK_ORDER.index):
+        print(f"wrote {plot_task(task, runs, args.out / f'rl-{task}.png')}")
+    print(final_table(runs))
+    if args.json is not None:
+        table = {
+            f"{t}/{s}": dict(zip(("mean", "sem", "n"), final_stats(r), strict=True))
+            for (t, s), r in runs.items()
+        }
+        args.json.write_text(json.dumps(table, indent=2, sort_keys=True) + "\n")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,296 @@
+"""One RL run: a task's environment, a reward source, an agent, and the oracle's verdict.
+
+Holds :data:`REWARD_SOURCES`, :class:`RLRunSpec`, :func:`run_dir`, :func:`is_finished`,
+:func:`make_reward_env`, :func:`final_return`, :func:`run_experiment` and
+:class:`RunFinishedError`.
+
+Reward sources (seed F): ``oracle`` (the oracle's reward, its hidden state appended to the
+observation), ``oracle-no-hidden`` (the oracle's reward, the raw state only), and the four
+learnt models ``csc``, ``ins``, ``emb``, ``isnn`` (the model's reward, its hidden state h
+appended) run in-process (``via="local"``: ``training.LocalReward``) or served over HTTP
+(``via="http"``: ``client.RemoteReward``). The 2D tasks train :class:`~training.rl.agents.
+DoubleDQN`, Lunar Lander :class:`~training.rl.agents.SplitLRSAC`.
+
+A run's directory ``<out>/<task>/<source>/s<seed>`` (``<source>`` is the reward, with
+``-local`` or ``-http`` for learnt ones) holds ``episodes.csv`` (one row per episode,
+written as episodes finish) and ``summary.json`` (written last, atomically: a run is
+finished exactly when it exists, so a sweep that is rerun skips it). Seeds fix the agent's
+initialisation, exploration and the environment's noise: a run is reproducible on one
+thread.
+"""
+
+from __future__ import annotations
+
+import csv
+import logging
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import gymnasium as gym
+import numpy as np
+
+from tasks.registry import get_task, make_env, make_oracle
+from training.rl.agents import DQNSettings, SACSettings, make_dqn, make_sac
+from training.rl.oracle_monitor import EpisodeRecord, OracleReturnMonitor
+from training.runs import write_json
+
+__all__ = [
+    "DEFAULT_EPISODES",
+    "FINAL_EPISODES",
+    "LEARNT_REWARDS",
+    "REWARD_SOURCES",
+    "RLRunSpec",
+    "RunFinishedError",
+    "default_checkpoint",
+    "final_return",
+    "is_finished",
+    "make_reward_env",
+    "read_episodes",
+    "run_dir",
+    "run_experiment",
+    "source_name",
+]
+
+log = logging.getLogger(__name__)
+
+Via = Literal["local", "http"]
+LEARNT_REWARDS: tuple[str, ...] = ("csc", "ins", "emb", "isnn")
+REWARD_SOURCES: tuple[str, ...] = ("oracle", "oracle-no-hidden", *LEARNT_REWARDS)
+#: Seed F: 400 episodes on the 2D tasks, 800 on Lunar Lander.
+DEFAULT_EPISODES: dict[str, int] = {"nav2d": 400, "lunar": 800}
+#: The paper's RL figure: each run's mean oracle return over its last 50 episodes.
+FINAL_EPISODES = 50
+EPISODE_FIELDS = ("episode", "length", "env_steps", "oracle_return", "agent_return", "seconds")
+
+
+class RunFinishedError(Exception):
+    """The run is already finished (its ``summary.json`` exists); nothing was run."""
+
+
+@dataclass(frozen=True)
+class RLRunSpec:
+    """What one run trains on.
+
+    Attributes:
+        task: a task with an environment (``timer``, ``moving``, ``key``, ``charger``,
+            ``lunar_lander``).
+        reward: one of :data:`REWARD_SOURCES`.
+        seed: seeds the agent, its exploration and the environment.
+        out: the root of run directories (``runs/rl``).
+        episodes: training episodes (seed F's by default).
+        via: where a learnt reward runs: ``local`` (in-process) or ``http`` (the service).
+        url: the service's base URL for ``via="http"`` (``None``: the client's default).
+        model: the served model name for ``via="http"`` (default ``<task>-<reward>``).
+        checkpoint: the checkpoint for ``via="local"`` (default: the shipped one).
+        dqn: DQN settings (2D tasks).
+        sac: SAC settings (Lunar Lander).
+    """
+
+    task: str
+    reward: str
+    seed: int
+    out: Path
+    episodes: int | None = None
+    via: Via = "local"
+    url: str | None = None
+    model: str | None = None
+    checkpoint: Path | None = None
+    dqn: DQNSettings = field(default_factory=DQNSettings)
+    sac: SACSettings = field(default_factory=SACSettings)
+
+    def __post_init__(self) -> None:
+        spec = get_task(self.task)
+        if not spec.has_env:
+            raise ValueError(
+                f"the {self.task} task is a toy bag dataset with no environment to train an "
+                "agent in: choose timer, moving, key, charger or lunar_lander"
+            )
+        if self.reward not in REWARD_SOURCES:
+            raise ValueError(
+                f"unknown reward {self.reward!r}: choose one of {', '.join(REWARD_SOURCES)}"
+            )
+        if self.via not in ("local", "http"):
+            raise ValueError(f"via must be 'local' or 'http', got {self.via!r}")
+        if self.episodes is not None and self.episodes < 1:
+            raise ValueError(f"episodes must be at least 1, got {self.episodes}")
+
+    @property
+    def learnt(self) -> bool:
+        return self.reward in LEARNT_REWARDS
+
+    @property
+    def n_episodes(self) -> int:
+        return self.episodes or DEFAULT_EPISODES[get_task(self.task).preset]
+
+    @property
+    def model_name(self) -> str:
+        return self.model or f"{self.task}-{self.reward}"
+
+    @property
+    def directory(self) -> Path:
+        return run_dir(self.out, self.task, source_name(self.reward, self.via), self.seed)
+
+
+def source_name(reward: str, via: str) -> str:
+    """The run-directory name of a reward source: ``oracle``, ``csc-http``, ``ins-local``…"""
+    return f"{reward}-{via}" if reward in LEARNT_REWARDS else reward
+
+
+def run_dir(out: Path, task: str, source: str, seed: int) -> Path:
+    return out / task / source / f"s{seed:02d}"
+
+
+def is_finished(directory: Path) -> bool:
+    return (directory / "summary.json").is_file()
+
+
+def default_checkpoint(task: str, arch: str) -> Path:
+    """The highest shipped version ``models/checkpoints/<task>-<arch>/v<N>.safetensors``."""
+    import models
+
+    folder = Path(models.__file__).parent / "checkpoints" / f"{task}-{arch}"
+    versions = sorted(
+        folder.glob("v*.safetensors"), key=lambda p: int(p.stem[1:]) if p.stem[1:].isdigit() else -1
+    )
+    if not versions:
+        raise FileNotFoundError(
+            f"no shipped {task}-{arch} checkpoint under {folder}: pass --checkpoint "
+            f"(e.g. runs/{task}/{arch}/r00/model.safetensors) or use --via http"
+        )
+    return versions[-1]
+
+
+def make_reward_env(spec: RLRunSpec) -> gym.Env[Any, Any]:
+    """The task's environment with the spec's reward source, observations ``[s ; h]``."""
+    if spec.reward == "oracle":
+        return make_env(spec.task, append_hidden=True)
+    if spec.reward == "oracle-no-hidden":
+        return make_env(spec.task, append_hidden=False)
+    env = make_env(spec.task, oracle_reward=False)
+    if spec.via == "local":
+        from training.local_reward import LocalReward
+
+        return LocalReward(env, spec.checkpoint or default_checkpoint(spec.task, spec.reward))
+    from client import RemoteReward
+
+    return RemoteReward(env, spec.model_name, url=spec.url)
+
+
+def final_return(returns: Sequence[float], last: int = FINAL_EPISODES) -> float:
+    """The mean of the last ``last`` returns (all of them if there are fewer)."""
+    if not returns:
+        raise ValueError("no episodes")
+    return float(np.mean(returns[-last:]))
+
+
+def read_episodes(directory: Path) -> list[EpisodeRecord]:
+    """The episodes of a run directory (finished or not) from its ``episodes.csv``."""
+    path = directory / "episodes.csv"
+    with path.open(newline="") as f:
+        return [
+            EpisodeRecord(
+                episode=int(row["episode"]),
+                length=int(row["length"]),
+                env_steps=int(row["env_steps"]),
+                oracle_return=float(row["oracle_return"]),
+                agent_return=float(row["agent_return"]),
+                seconds=float(row["seconds"]),
+            )
+            for row in csv.DictReader(f)
+        ]
+
+
+def _describe_reward(spec: RLRunSpec, env: gym.Env[Any, Any]) -> dict[str, Any]:
+    """What scored the run: the reward source and, for a learnt one, which model exactly."""
+    if not spec.learnt:
+        return {"reward": spec.reward}
+    from client import RemoteReward
+    from training.local_reward import LocalReward
+
+    described: dict[str, Any] = {"reward": spec.reward, "via": spec.via}
+    if isinstance(env, RemoteReward):
+        described.update(url=env.client.base_url)
+    if isinstance(env, LocalReward):
+        described.update(
+            checkpoint=str(env.checkpoint.path),
+            content_hash=env.checkpoint.metadata.get("content_hash"),
+        )
+    if isinstance(env, RemoteReward | LocalReward):
+        described.update(model=env.model_name, model_version=env.model_version)
+    return described
+
+
+def run_experiment(
+    spec: RLRunSpec, on_episode: Callable[[EpisodeRecord], None] | None = None
+) -> dict[str, Any]:
+    """Trains one agent and returns (and writes) its summary; raises :class:`RunFinishedError`.
+
+    ``on_episode`` is called with each finished episode (progress reports).
+    """
+    import stable_baselines3
+    import torch
+    from stable_baselines3.common.callbacks import StopTrainingOnMaxEpisodes
+
+    directory = spec.directory
+    if is_finished(directory):
+        raise RunFinishedError(f"{directory} is finished (its summary.json exists)")
+    torch.set_num_threads(1)
+    directory.mkdir(parents=True, exist_ok=True)
+    task = get_task(spec.task)
+    reward_env = make_reward_env(spec)
+    reward_info = _describe_reward(spec, reward_env)
+
+    with (directory / "episodes.csv").open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=EPISODE_FIELDS)
+        writer.writeheader()
+
+        def record(episode: EpisodeRecord) -> None:
+            writer.writerow({k: getattr(episode, k) for k in EPISODE_FIELDS})
+            f.flush()
+            if on_episode is not None:
+                on_episode(episode)
+
+        env = OracleReturnMonitor(reward_env, make_oracle(spec.task), on_episode=record)
+        started = time.perf_counter()
+        try:
+            if task.preset == "lunar":
+                agent: Any = make_sac(env, spec.seed, spec.sac)
+                settings = {"agent": "SAC", **spec.sac.as_dict()}
+            else:
+                agent = make_dqn(env, spec.seed, spec.dqn)
+                settings = {"agent": "DoubleDQN", **spec.dqn.as_dict()}
+            agent.learn(
+                total_timesteps=spec.n_episodes * task.max_steps,
+                callback=StopTrainingOnMaxEpisodes(spec.n_episodes),
+            )
+        finally:
+            env.close()
+        wall = time.perf_counter() - started
+
+    episodes = env.episodes
+    steps = episodes[-1].env_steps if episodes else 0
+    summary = {
+        "task": spec.task,
+        "source": source_name(spec.reward, spec.via),
+        "seed": spec.seed,
+        "episodes": len(episodes),
+        "env_steps": steps,
+        "wall_s": round(wall, 2),
+        "env_steps_per_s": round(steps / wall, 1) if wall > 0 else None,
+        "final_oracle_return": final_return([e.oracle_return for e in episodes]),
+        "final_agent_return": final_return([e.agent_return for e in episodes]),
+        "final_episodes": FINAL_EPISODES,
+        "settings": settings,
+        "torch_threads": torch.get_num_threads(),
+        "versions": {
+            "stable_baselines3": stable_baselines3.__version__,
+            "torch": torch.__version__,
+        },
+        **reward_info,
+    }
+    write_json(directory / "summary.json", summary)
+    log.info("finished %s: final oracle return %.2f", directory, summary["final_oracle_return"])
+    return summary
