@@ -81,18 +81,19 @@ def _cell(runs: list[dict[str, Any]] | None, task: str, arch: str, metric: str) 
     s = summarise([r[f"test_{metric}_mse"] * unit for r in runs])
     mark = ""
     if paper is not None:
-        limit = paper[0] + (0 if arch == "csc" else paper[1])
+        # The paper prints three decimals: 0.000 means below 0.0005.
+        limit = max(paper[0] + (0 if arch == "csc" else paper[1]), 5e-4)
         mark = " ✓" if s.mean <= limit else " ✗"
     return f"**{_fmt(s.mean)} ± {_fmt(s.sem)}**{mark} ({paper_text}) n={s.n}"
 
 
-def _table(found: dict[tuple[str, str], list[dict[str, Any]]], tasks: tuple[str, ...]) -> str:
-    header = ["model", *(f"{TITLES[t]} {m}" for m in ("return", "reward") for t in tasks)]
+def _table(
+    found: dict[tuple[str, str], list[dict[str, Any]]], tasks: tuple[str, ...], metric: str
+) -> str:
+    header = ["model", *(TITLES[t] for t in tasks)]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for arch in ARCHITECTURES:
-        cells = [
-            _cell(found.get((t, arch)), t, arch, m) for m in ("return", "reward") for t in tasks
-        ]
+        cells = [_cell(found.get((t, arch)), t, arch, metric) for t in tasks]
         lines.append(f"| {ARCH_TITLES[arch]} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
@@ -107,10 +108,14 @@ def results_markdown(found: dict[tuple[str, str], list[dict[str, Any]]], command
         "mean plus one SEM (other architectures); ✗: missed. Return MSE is the mean over "
         "bags; reward MSE is pooled over every step of every test bag. Lunar Lander figures "
         "are on labels ÷100, its reward MSE in units of 1e-5, as in the paper.\n\n"
-        "## Toy datasets (layout of seed Table A6)\n\n"
-        + _table(found, TOY_TASKS)
-        + "\n## RL tasks\n\n"
-        + _table(found, RL_TASKS)
+        "## Toy datasets (seed Table A6)\n\n### Return MSE\n\n"
+        + _table(found, TOY_TASKS, "return")
+        + "\n### Reward MSE\n\n"
+        + _table(found, TOY_TASKS, "reward")
+        + "\n## RL tasks\n\n### Return MSE\n\n"
+        + _table(found, RL_TASKS, "return")
+        + "\n### Reward MSE (Lunar Lander in units of 1e-5)\n\n"
+        + _table(found, RL_TASKS, "reward")
     )
 
 
