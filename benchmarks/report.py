@@ -49,7 +49,9 @@ def machine_line() -> str:
     when = datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC")
     return (
         f"Measured {when} on {cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, "
-        f"torch {torch_version}, revision {rev}."
+        f"torch {torch_version}, revision {rev}, load average "
+        + ", ".join(f"{v:.1f}" for v in os.getloadavg())
+        + " when it started (other work shares this machine)."
     )
 
 
