@@ -71,11 +71,25 @@ class _Server:
         self.url = f"http://127.0.0.1:{self.port}"
         env = {k: v for k, v in os.environ.items() if not k.startswith("SPECTATOR_")}
         env["SPECTATOR_POLL_INTERVAL_S"] = "0"
-        cmd = [sys.executable, "-m", "spectator.cli", "serve", "--models", str(models_dir),
-               "--port", str(self.port)]
+        cmd = [
+            sys.executable,
+            "-m",
+            "spectator.cli",
+            "serve",
+            "--models",
+            str(models_dir),
+            "--port",
+            str(self.port),
+        ]
         self.log = log.open("wb")
-        self.proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=self.log,
-                                     stderr=subprocess.STDOUT, start_new_session=True)
+        self.proc = subprocess.Popen(
+            cmd,
+            cwd=ROOT,
+            env=env,
+            stdout=self.log,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline:
             if self.proc.poll() is not None:
@@ -143,7 +157,6 @@ def run(steps_1: int, steps_8: int, rounds: int) -> str:
     from training import LocalReward
 
     torch.set_num_threads(1)
-    load_before = os.getloadavg()
     with tempfile.TemporaryDirectory() as tmp:
         scratch = Path(tmp)
         models_dir, checkpoint, what = _checkpoint_dir(scratch)
@@ -157,49 +170,84 @@ def run(steps_1: int, steps_8: int, rounds: int) -> str:
                 )
 
             configs: list[tuple[str, int, float, Callable[[], Any], Callable[[], Any]]] = [
-                ("1 env: `RemoteReward` in a `DummyVecEnv`", steps_1, 0.6, local(1),
-                 lambda: DummyVecEnv([lambda: RemoteReward(make_env("key"), "key-csc", url=url)])),
-                ("8 envs: `VecRemoteReward` (one `POST /v1/steps` per vector step)", steps_8,
-                 0.85, local(8),
-                 lambda: VecRemoteReward(DummyVecEnv([lambda: make_env("key")] * 8), "key-csc",
-                                         url=url)),
+                (
+                    "1 env: `RemoteReward` in a `DummyVecEnv`",
+                    steps_1,
+                    0.6,
+                    local(1),
+                    lambda: DummyVecEnv(
+                        [lambda: RemoteReward(make_env("key"), "key-csc", url=url)]
+                    ),
+                ),
+                (
+                    "8 envs: `VecRemoteReward` (one `POST /v1/steps` per vector step)",
+                    steps_8,
+                    0.85,
+                    local(8),
+                    lambda: VecRemoteReward(
+                        DummyVecEnv([lambda: make_env("key")] * 8), "key-csc", url=url
+                    ),
+                ),
             ]
             results: dict[str, tuple[list[float], list[float]]] = {c[0]: ([], []) for c in configs}
             for r in range(rounds):
                 for name, steps, _, make_local, make_remote in configs:
                     results[name][0].append(_steps_per_s(make_local, steps))
                     results[name][1].append(_steps_per_s(make_remote, steps))
-                    print(f"round {r + 1}/{rounds} {name}: local {results[name][0][-1]:.0f}, "
-                          f"remote {results[name][1][-1]:.0f} env-steps/s", file=sys.stderr)
+                    print(
+                        f"round {r + 1}/{rounds} {name}: local {results[name][0][-1]:.0f}, "
+                        f"remote {results[name][1][-1]:.0f} env-steps/s",
+                        file=sys.stderr,
+                    )
         finally:
             server.stop()
     load_after = os.getloadavg()
     rows = []
     for name, steps, target, *_ in configs:
         loc, rem = median(results[name][0]), median(results[name][1])
-        ratio = rem / loc
-        rows.append([
-            name, f"{steps}", f"{loc:.0f}", f"{rem:.0f}", f"{ratio:.2f}×", f"≥ {target}×",
-            "met" if ratio >= target else "**missed**",
-            " / ".join(f"{b / a:.2f}" for a, b in zip(*results[name], strict=True)),
-        ])
+        # Each round's ratio compares runs made minutes apart; their median is the figure.
+        ratio = median(b / a for a, b in zip(*results[name], strict=True))
+        rows.append(
+            [
+                name,
+                f"{steps}",
+                f"{loc:.0f}",
+                f"{rem:.0f}",
+                f"{ratio:.2f}×",
+                f"≥ {target}×",
+                "met" if ratio >= target else "**missed**",
+                " / ".join(f"{b / a:.2f}" for a, b in zip(*results[name], strict=True)),
+            ]
+        )
     table = markdown_table(
-        ["configuration", "timed env steps", "local env-steps/s", "HTTP env-steps/s",
-         "HTTP / local", "target", "", "per round"],
+        [
+            "configuration",
+            "timed env steps",
+            "local env-steps/s",
+            "HTTP env-steps/s",
+            "HTTP / local (median of rounds)",
+            "target",
+            "",
+            "per round",
+        ],
         rows,
     )
     return f"""## Client throughput (`python -m benchmarks.client_throughput`)
 
-{machine_line()} Load average before the run: {", ".join(f"{x:.1f}" for x in load_before)};
-after: {", ".join(f"{x:.1f}" for x in load_after)} (other work shares this machine; the server,
-the agent and that work compete for the same 2 cores).
+{machine_line()} Load average after the run: {", ".join(f"{x:.1f}" for x in load_after)}; the
+server, the agent and the machine's other work compete for the same 2 cores.
 
 SB3 DQN (seed F settings: 256-128-64, buffer 5e4, batch 128, lr 1e-3, γ 0.99, Polyak 5e-3,
 `train_freq=4`, one torch thread) learning on the Key task, after 1,000 warm-up steps;
 medians of {rounds} interleaved rounds. Local: `training.LocalReward` (torch, in-process) in
 each environment of a `DummyVecEnv`. HTTP: a real `spectator serve` (one uvicorn worker,
-memory store) on 127.0.0.1 with the {what}; requests leave in a background thread as soon
-as each state is known and are waited for only after the environment has stepped.
+memory store) on 127.0.0.1 with the {what}. Each state's request is written to its socket as
+soon as the state is known and its answer read only after the environment has stepped (no
+thread: see `client/pending_call.py`), so the server works while the agent computes.
+With eight environments the local baseline steps the model once per environment (eight
+torch calls per vector step, as `LocalReward` in a `DummyVecEnv` does), while the server
+steps all eight in one call in its own process, on the other core: that is why HTTP can
+come out ahead there.
 
 {table}"""
 

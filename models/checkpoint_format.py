@@ -81,10 +81,25 @@ def content_hash(
     return "sha256:" + digest.hexdigest()
 
 
-def refuse_unsafe(path: Path, head: bytes) -> None:
-    """Raises :class:`UnsafeCheckpointError` for pickles and torch.save archives."""
-    pickle_magic = head[:1] == b"\x80" and len(head) > 1 and head[1] <= 5
-    zip_archive = head[:4] == b"PK\x03\x04"  # torch.save writes a zip of pickles
+def _looks_like_safetensors(blob: bytes) -> bool:
+    """An 8-byte little-endian header length that fits the file, then a JSON object."""
+    if len(blob) < 9:
+        return False
+    (header_len,) = struct.unpack("<Q", blob[:8])
+    return 2 <= header_len <= min(_MAX_HEADER, len(blob) - 8) and blob[8:9] == b"{"
+
+
+def refuse_unsafe(path: Path, blob: bytes) -> None:
+    """Raises :class:`UnsafeCheckpointError` for pickles and torch.save archives.
+
+    A safetensors file starts with its header length, which can begin with the bytes of
+    pickle's magic (0x80, protocol ≤ 5): the magic is only trusted once the bytes have been
+    ruled out as a safetensors header.
+    """
+    if path.suffix.lower() not in _PICKLE_SUFFIXES and _looks_like_safetensors(blob):
+        return
+    pickle_magic = blob[:1] == b"\x80" and len(blob) > 1 and blob[1] <= 5
+    zip_archive = blob[:4] == b"PK\x03\x04"  # torch.save writes a zip of pickles
     if path.suffix.lower() in _PICKLE_SUFFIXES or pickle_magic or zip_archive:
         raise UnsafeCheckpointError(
             f"refusing to load {path}: it looks like a pickle (torch.save / pickle) file, and "
@@ -104,7 +119,7 @@ def read_checkpoint(path: str | Path, *, verify: bool = True) -> RawCheckpoint:
         raise CheckpointError(f"no checkpoint at {path}") from None
     except IsADirectoryError:
         raise CheckpointError(f"{path} is a directory, not a checkpoint file") from None
-    refuse_unsafe(path, blob[:8])
+    refuse_unsafe(path, blob)
     if len(blob) < 8:
         raise CheckpointError(f"{path} is too short to be a safetensors file")
     (header_len,) = struct.unpack("<Q", blob[:8])

@@ -32,10 +32,13 @@ PROBLEMS: dict[str, tuple[int, str]] = {
     "model-not-found": (404, "Unknown model"),
     "model-version-not-found": (404, "Unknown model version"),
     "session-not-found": (404, "Unknown session"),
+    "label-not-found": (404, "Unknown label"),
     "method-not-allowed": (405, "Method not allowed"),
     "step-out-of-order": (409, "Step index out of order"),
     "step-conflict": (409, "Step already taken with other observations"),
     "session-busy": (409, "Session changed during the request"),
+    "label-conflict": (409, "Episode already labelled with other content"),
+    "session-not-recorded": (409, "Session was not recorded"),
     "session-expired": (410, "Session expired"),
     "model-version-retired": (410, "Model version no longer served"),
     "body-too-large": (413, "Request body too large"),
@@ -47,10 +50,13 @@ PROBLEMS: dict[str, tuple[int, str]] = {
     "too-many-steps": (422, "Too many steps in one request"),
     "too-many-items": (422, "Too many items in one request"),
     "too-many-trajectories": (422, "Too many trajectories in one request"),
+    "label-too-long": (422, "Labelled trajectory too long"),
+    "return-not-finite": (422, "Return is not finite"),
     "session-limit": (429, "Session limit reached"),
     "internal-error": (500, "Internal server error"),
     "models-loading": (503, "Models are still loading"),
     "store-unavailable": (503, "Session store unavailable"),
+    "label-store-unavailable": (503, "Label store unavailable"),
 }
 
 

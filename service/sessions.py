@@ -117,9 +117,20 @@ class SessionService:
         except StoreUnavailableError as exc:
             raise self.unavailable(exc) from None
 
+    def recordable(self, record: bool, t: int, x: F32) -> bytes | None:
+        """What a session at step ``t`` keeps of the observations x (n, D): all of them for a
+        recorded session, up to ``max_label_steps`` steps in all (a label's limit); else
+        nothing."""
+        room = self.settings.max_label_steps - t
+        if not record or room <= 0:
+            return None
+        return x[:room].tobytes()
+
     async def _advance(self, rec: SessionRecord, expected_t: int, x: F32) -> bool:
         try:
-            return await self.store.advance(rec, expected_t, x.tobytes() if rec.record else None)
+            return await self.store.advance(
+                rec, expected_t, self.recordable(rec.record, expected_t, x)
+            )
         except SessionMissingError as exc:
             raise self.missing(exc) from None
         except StoreUnavailableError as exc:
@@ -176,7 +187,7 @@ class SessionService:
         return rec
 
     async def recorded(self, session_id: str) -> F32:
-        """A recorded session's observations (t, D)."""
+        """A recorded session's observations (t, D); at most ``max_label_steps`` of them."""
         rec = await self._get(session_id)
         served = await self.models.pinned(rec.model, rec.version)
         raw = await self.store.recorded(session_id)

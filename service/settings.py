@@ -19,7 +19,7 @@ from typing import Annotated, Literal
 from pydantic import Field, SecretStr, field_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
-__all__ = ["DEFAULT_MODELS_DIR", "Settings"]
+__all__ = ["DEFAULT_LABEL_STORE", "DEFAULT_MODELS_DIR", "Settings"]
 
 
 def _shipped_checkpoints() -> Path:
@@ -32,6 +32,10 @@ def _shipped_checkpoints() -> Path:
 
 
 DEFAULT_MODELS_DIR = _shipped_checkpoints()
+#: Relative to the server's working directory, beside the datasets (``data/<task>.npz``);
+#: ``spectator labels`` and ``spectator retrain`` default to the same file.
+DEFAULT_LABEL_STORE = "sqlite:///data/labels.sqlite"
+_LABEL_URL = ("sqlite://", "postgresql://", "postgresql+psycopg://", "postgres://")
 _PREFIX = re.compile(r"[A-Za-z0-9_:.\-{}]{1,64}")
 
 
@@ -71,6 +75,18 @@ class Settings(BaseSettings):
         description="How long an expired session is remembered, so it answers 410, not 404.",
     )
     max_sessions: int = Field(default=100_000, ge=1, description="Open sessions before 429.")
+
+    # -- labels --------------------------------------------------------------------------------
+    label_store: str = Field(
+        default=DEFAULT_LABEL_STORE,
+        description="Label store URL: sqlite:///path.sqlite or postgresql://user@host/db.",
+    )
+    max_label_steps: int = Field(
+        default=2048,
+        ge=1,
+        le=1_000_000,
+        description="Longest labelled trajectory, and the most steps a record: true session keeps.",
+    )
 
     # -- request limits ------------------------------------------------------------------------
     max_body_bytes: int = Field(
@@ -140,6 +156,16 @@ class Settings(BaseSettings):
             )
         return value
 
+    @field_validator("label_store")
+    @classmethod
+    def _known_label_store(cls, value: str) -> str:
+        if not value.startswith(_LABEL_URL):
+            raise ValueError(
+                "label_store must be an SQLite or PostgreSQL URL (sqlite:///data/labels.sqlite, "
+                f"postgresql://user@host:5432/db), got {value!r}"
+            )
+        return value
+
     @field_validator("redis_prefix")
     @classmethod
     def _safe_prefix(cls, value: str) -> str:
@@ -154,3 +180,7 @@ class Settings(BaseSettings):
     def redacted_store(self) -> str:
         """The store URL without its password, for logs."""
         return re.sub(r"//[^@/]*@", "//***@", self.session_store)
+
+    def redacted_label_store(self) -> str:
+        """The label store URL without its password, for logs."""
+        return re.sub(r"//([^:@/]*):[^@/]*@", r"//\1:***@", self.label_store)

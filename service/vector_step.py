@@ -164,7 +164,7 @@ class VectorStep:
             )
             for k, (_, rec, _, dig) in enumerate(advancing)
         ]
-        observations = [a[2].tobytes() if a[1].record else None for a in advancing]
+        observations = [self.sessions.recordable(a[1].record, a[1].t, a[2]) for a in advancing]
         try:
             done = await self.sessions.store.advance_many(
                 new, [a[1].t for a in advancing], observations

@@ -7,8 +7,11 @@ import typer
 from spectator import __version__
 from spectator.data_cmd import app as data_app
 from spectator.evaluate_cmd import evaluate
+from spectator.labels_cmd import app as labels_app
 from spectator.models_cmd import app as models_app
 from spectator.probe_cmd import probe
+from spectator.retrain_cmd import retrain
+from spectator.rl_cmd import rl
 from spectator.serve_cmd import serve
 from spectator.train_cmd import train
 
@@ -26,10 +29,13 @@ app = typer.Typer(
 )
 app.add_typer(models_app, name="models")
 app.add_typer(data_app, name="data")
+app.add_typer(labels_app, name="labels")
 app.command("serve")(serve)
 app.command("train")(train)
 app.command("evaluate")(evaluate)
 app.command("probe")(probe)
+app.command("retrain")(retrain)
+app.command("rl")(rl)
 
 
 def _version_callback(value: bool) -> None:

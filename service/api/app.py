@@ -8,7 +8,9 @@ into a FastAPI app; with no argument it reads :class:`Settings` from the environ
 The lifespan loads the checkpoints in a worker thread while the server already answers
 (``/readyz`` is 503 until they are loaded; an empty directory is logged, not fatal), then
 runs two background loops: one rescans the directory every ``poll_interval_s``, one
-sweeps idle sessions out of the in-memory store.
+sweeps idle sessions out of the in-memory store. The label store (``label_store``) makes
+no connection until the first label call, so a label database that is down never stops the
+server from serving rewards; the lifespan closes its connections on shutdown.
 """
 
 from __future__ import annotations
@@ -29,8 +31,10 @@ from service.api.body import add_request_schemas
 from service.api.deps import ClientAuth
 from service.api.errors import install_error_handlers
 from service.api.middleware import BodyLimitMiddleware, MetricsMiddleware
-from service.api.routes import admin, health, models, rewards, sessions, steps
+from service.api.routes import admin, health, labels, models, rewards, sessions, steps
 from service.api.state import AppState
+from service.labels.label_intake import LabelService
+from service.labels.label_store import LabelStore
 from service.session_store import StoreUnavailableError
 from service.settings import Settings
 
@@ -68,7 +72,7 @@ async def _every(seconds: float, job: Callable[[], Coroutine[Any, Any, None]], w
             log.exception("%s failed", what)
 
 
-def _lifespan(state: AppState) -> Callable[[FastAPI], Any]:
+def _lifespan(state: AppState, label_service: LabelService) -> Callable[[FastAPI], Any]:
     settings = state.settings
 
     async def poll() -> None:
@@ -94,6 +98,7 @@ def _lifespan(state: AppState) -> Callable[[FastAPI], Any]:
             settings.session_ttl_s,
             settings.max_sessions,
         )
+        log.info("labels in %s", settings.redacted_label_store())
         if not settings.api_tokens and settings.host not in ("127.0.0.1", "localhost", "::1"):
             log.warning("bound to %s without API tokens: admin calls are open", settings.host)
         tasks = [asyncio.create_task(_initial_load(state), name="spectator-load")]
@@ -110,6 +115,7 @@ def _lifespan(state: AppState) -> Callable[[FastAPI], Any]:
                 with contextlib.suppress(asyncio.CancelledError, Exception):
                     await task
             await state.store.close()
+            await asyncio.to_thread(label_service.store.close)
 
     return lifespan
 
@@ -136,13 +142,21 @@ def create_app(
     """
     settings = settings if settings is not None else Settings()
     state = AppState.build(settings, clock)
+    label_service = LabelService(
+        settings,
+        LabelStore(settings.label_store, clock),
+        state.resolver,
+        state.sessions,
+        state.metrics,
+    )
     app = FastAPI(
         title="Spectator reward service",
         version=__version__,
         summary="Per-step rewards and hidden states from non-Markovian MIL reward models.",
-        lifespan=_lifespan(state),
+        lifespan=_lifespan(state, label_service),
     )
     app.state.spectator = state
+    app.state.labels = label_service
     install_error_handlers(app, state.metrics)
     data_auth = [ClientAuth] if settings.api_tokens and settings.auth_scope == "all" else []
     # Per-step routes first: routes are matched in order, and each miss costs a few µs.
@@ -150,6 +164,8 @@ def create_app(
     app.include_router(steps.router)
     for module in (sessions, rewards, models):
         app.include_router(module.router, dependencies=data_auth)
+    # Label writes need a token whenever tokens are set; each route declares its own check.
+    app.include_router(labels.router)
     app.include_router(admin.router)
     app.include_router(health.router)
     _document_request_bodies(app)

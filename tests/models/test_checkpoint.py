@@ -133,3 +133,19 @@ def test_save_is_atomic_and_checks_the_suffix(model: MILRewardModel, tmp_path: P
         save_checkpoint(model, tmp_path / "m.pt", task="key")
     _save(model, tmp_path)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["m.safetensors"]
+
+
+def test_a_header_length_that_starts_like_pickle_magic_still_loads(tmp_path: Path) -> None:
+    # A header of 0x0580 bytes makes the file begin 0x80 0x05: pickle protocol 5's magic.
+    from models import ModelConfig, build_model
+
+    model = build_model(ModelConfig.from_preset("csc", "toy"))
+    path = tmp_path / "m.safetensors"
+    save_checkpoint(model, path, task="toggle_switch")
+    blob = path.read_bytes()
+    (n,) = struct.unpack("<Q", blob[:8])
+    assert n <= 0x0580, "the toy header grew: pick a larger 0x80 0x0N length"
+    header = blob[8 : 8 + n] + b" " * (0x0580 - n)  # trailing spaces are valid padding
+    path.write_bytes(struct.pack("<Q", 0x0580) + header + blob[8 + n :])
+    assert path.read_bytes()[:2] == b"\x80\x05"
+    assert load_checkpoint(path).model.config == model.config

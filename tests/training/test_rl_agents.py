@@ -95,6 +95,9 @@ def test_dqn_follows_seed_f() -> None:
         5e-3,
     )
     assert model.target_update_interval == 1
+    assert model.learning_starts == 128
+    # The 100-step limit ends the return, as the paper's gym TimeLimit did (no bootstrap).
+    assert model.replay_buffer.handle_timeout_termination is False
     assert model.train_freq.frequency == 1
     assert model.policy.optimizer.param_groups[0]["lr"] == 1e-3
     # ε over the fraction of training left: 1 at the start, 0.05 from half-way (episode 200

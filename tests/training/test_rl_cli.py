@@ -85,3 +85,16 @@ def test_a_tiny_run_prints_its_result_and_is_skipped_when_rerun(tmp_path: Path) 
     again = runner.invoke(app, args)
     assert again.exit_code == 0, again.output
     assert again.output.count("skipped") == 2
+
+
+def test_an_unreachable_service_exits_1_saying_so(tmp_path: Path) -> None:
+    import socket
+
+    with socket.socket() as s:  # a port nobody listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    args = ["rl", "--task", "key", "--via", "http", "--url", f"http://127.0.0.1:{port}"]
+    result = runner.invoke(app, [*args, "--episodes", "1", "--seeds", "1", "--out", str(tmp_path)])
+    assert result.exit_code == 1
+    out = _plain(result.output)
+    assert "the reward service failed" in out and "is the server running" in out

@@ -189,3 +189,28 @@ def _write_fake_run(directory: Path, level: float, finished: bool = True) -> Non
             f.write(f"{i},100,{100 * (i + 1)},{value},{value},{i * 0.1}\n")
     if finished:
         (directory / "summary.json").write_text("{}")
+
+
+@pytest.fixture
+def key_checkpoint(tmp_path: Path) -> Path:
+    from models import ModelConfig, build_model, save_checkpoint
+
+    path = tmp_path / "key-csc" / "v1.safetensors"
+    path.parent.mkdir()
+    model = build_model(ModelConfig.from_preset("csc", "nav2d", obs_names=("x", "y")))
+    save_checkpoint(model, path, task="key", seed=0)
+    return path
+
+
+def test_a_learnt_reward_run_is_judged_by_the_oracle(tmp_path: Path, key_checkpoint: Path) -> None:
+    spec = _spec(tmp_path, reward="csc", via="local", checkpoint=key_checkpoint, episodes=2)
+    summary = run_experiment(spec)
+    assert spec.directory == tmp_path / "key" / "csc-local" / "s03"
+    assert summary["model"] == "key-csc" and summary["model_version"] == 1
+    assert summary["content_hash"].startswith("sha256:")
+    episodes = read_episodes(spec.directory)
+    # An untrained model pays something else than the oracle; the log keeps both.
+    assert all(e.agent_return != e.oracle_return for e in episodes)
+    assert summary["final_oracle_return"] == pytest.approx(
+        np.mean([e.oracle_return for e in episodes])
+    )

@@ -39,8 +39,10 @@ class DoubleDQN(DQN):
 
     SB3's ``DQN`` bootstraps from ``max_a Q_target(s', a)``; double Q-learning (van Hasselt
     et al. 2016, seed F) uses ``Q_target(s', argmax_a Q_online(s', a))``, which removes the
-    max operator's over-estimation. Everything else (Huber loss, gradient clipping, n-step
-    discounts, Polyak target updates in ``_on_step``) is SB3's.
+    max operator's over-estimation. Everything else (Huber loss, clipping the gradient's
+    global norm to ``max_grad_norm``, n-step discounts, Polyak target updates in
+    ``_on_step``) is SB3's. (The paper's code clamps each gradient element to ±1 instead;
+    on Timer, seed 0, that reached −0.1 where norm clipping reached 13.2.)
 
     Example:
         >>> from tasks.registry import make_env
@@ -112,8 +114,8 @@ class DQNSettings:
     100-step limit ends the return (no bootstrapping past it), as in the paper's code,
     whose gym ``TimeLimit`` set ``done``; SB3 would otherwise bootstrap through
     truncation, which with the Timer's step count in the observation asks the network
-    for values at step counts it never acts in (one Timer seed reached 0.1 that way,
-    against 33.8 in the paper). Updates start once a batch is in the buffer
+    for values at step counts it never acts in (Timer, seed 0: final oracle return 0.1
+    that way, 13.2 without). Updates start once a batch is in the buffer
     (``learning_starts`` = 128), as in the paper's code.
     """
 

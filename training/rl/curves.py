@@ -160,7 +160,10 @@ def plot_task(task: str, runs: Runs, path: Path) -> Path:
             label=f"{_label(source)}, n={len(curves)}",
         )
         ax.fill_between(episodes, q25, q75, color=colour, alpha=0.2, lw=0)
-    ax.set_title(f"{task}: oracle return per episode")
+        paper = PAPER_FINAL.get(_reward_of(source), {}).get(task)
+        if paper is not None:  # the paper's final return (mean ± SEM), just right of the end
+            ax.errorbar(length * 1.03, paper[0], yerr=paper[1], fmt="o", ms=3, color=colour)
+    ax.set_title(f"{task}: oracle return (median, IQR over seeds; dots: paper)", fontsize=9)
     ax.set_xlabel("episode")
     ax.set_ylabel("oracle return")
     ax.grid(alpha=0.3)
@@ -191,7 +194,7 @@ def final_table(runs: Runs) -> str:
             else:
                 cells.append("–")
             paper = PAPER_FINAL.get(_reward_of(source), {}).get(task)
-            cells.append(f"{paper[0]:g} ± {paper[1]:g}" if paper else "–")
+            cells.append(f"{paper[0]:.1f} ± {paper[1]:.1f}" if paper else "–")
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 

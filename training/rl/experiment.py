@@ -212,7 +212,8 @@ def _describe_reward(spec: RLRunSpec, env: gym.Env[Any, Any]) -> dict[str, Any]:
 
     described: dict[str, Any] = {"reward": spec.reward, "via": spec.via}
     if isinstance(env, RemoteReward):
-        described.update(url=env.client.base_url)
+        served = env.client.model(env.model_name, version=env.model_version)
+        described.update(url=env.client.base_url, content_hash=served.details.get("content_hash"))
     if isinstance(env, LocalReward):
         described.update(
             checkpoint=str(env.checkpoint.path),

@@ -1,0 +1,122 @@
+"""The ``RemoteReward`` wrapper: an environment's reward replaced by a served model's.
+
+Holds :class:`RemoteReward`. Timing as :mod:`client.reward_wrapper` states it (the reward
+of ``step(a_t)`` is the model's reward for s_t, the state the action was taken in; the
+observation is ``[s_{t+1} ; h_t]``), identical to ``tasks.OracleReward`` and to
+``training.LocalReward``.
+
+Latency hiding: the request for s_t is written to the socket as soon as s_t is known (at
+``reset``, and in ``step`` right after the environment returns it); ``step`` steps the
+environment first and only then reads the answer, so the server's work and the round trip
+overlap the agent's own work (action selection, gradient steps) and the simulation. No
+thread is involved (:mod:`client.pending_call` says why). Sessions for the next episode are
+asked for, and finished ones closed, the same way (:mod:`client.session_pool`).
+
+Recovery: when the server has lost the session (404, e.g. an in-memory server restarted)
+or expired it (410), the episode so far is replayed into a new session on the same model
+version in one request, and the episode continues with the rewards it would have had.
+
+A wrapper stays on one model version for its whole life, the latest when it was made
+unless ``key-csc@2`` or ``version=`` picks one, so the reward does not change under an
+agent in training when a new version is published.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+
+from client.pending_call import PendingStep
+from client.reward_client import RewardClient
+from client.reward_wrapper import RewardModelWrapper
+from client.session import Session
+from client.session_pool import SessionPool
+from client.wire import F32, StepResult
+
+__all__ = ["RemoteReward"]
+
+
+class RemoteReward(RewardModelWrapper):
+    """Replaces the reward with a served model's and appends its hidden state h.
+
+    ``info["spectator"]`` (a :class:`~client.reward_wrapper.SpectatorInfo`) carries the
+    session id and step index.
+
+    Args:
+        env: an environment of the model's task (observes what the model observes).
+        model: the served model (``key-csc``, or ``key-csc@2`` to pin a version).
+        url: the server; default ``$SPECTATOR_URL``, else ``http://127.0.0.1:8000``.
+        client: a :class:`RewardClient` to use instead of making one (not closed here).
+        version: pin a model version (default: the latest when the wrapper is made).
+        token: bearer token (default ``$SPECTATOR_TOKEN``), when no ``client`` is given.
+        record: ask the server to record the episodes (for labelling them later).
+
+    Example:
+        >>> from tasks import make_env                                  # doctest: +SKIP
+        >>> env = RemoteReward(make_env("key"), "key-csc", url="http://127.0.0.1:8000")
+        >>> obs, info = env.reset(seed=0)                  # [x, y, h_1, h_2]
+        >>> obs, reward, terminated, truncated, info = env.step(2)
+        >>> info["spectator"].session_id, info["spectator"].t
+    """
+
+    def __init__(
+        self,
+        env: gym.Env[Any, Any],
+        model: str,
+        *,
+        url: str | None = None,
+        client: RewardClient | None = None,
+        version: int | None = None,
+        token: str | None = None,
+        record: bool = False,
+    ) -> None:
+        self.client = client if client is not None else RewardClient(url, token=token)
+        self._owns_client = client is None
+        try:
+            served = self.client.model(model, version=version)
+        except BaseException:
+            if self._owns_client:
+                self.client.close()
+            raise
+        super().__init__(
+            env, model=served.name, version=served.version, obs_dim=served.obs_dim, h0=served.h0
+        )
+        self._pool = SessionPool(self.client, served.name, served.version, spares=1, record=record)
+        self.session: Session | None = None
+        self._pending: PendingStep | None = None
+        self.last_step: StepResult | None = None
+
+    def _begin(self) -> None:
+        self.session = self._pool.take()
+
+    def _send(self, state: F32) -> None:
+        assert self.session is not None
+        self._pending = self.session.send(state)
+        if self._t == 0:
+            self._pool.refill()  # after the first step's request, not before it
+
+    def _receive(self) -> tuple[float, F32]:
+        assert self._pending is not None
+        result = self._pending.result()
+        self._pending = None
+        self.last_step = result
+        return result.reward, result.h
+
+    def _end(self) -> None:
+        self._pending = None
+        if self.session is not None:
+            self._pool.release(self.session)  # reads any answer still in flight first
+            self.session = None
+
+    def _session_id(self) -> str | None:
+        return self.session.id if self.session is not None else None
+
+    def _replays(self) -> int:
+        return self.session.state.replays if self.session is not None else 0
+
+    def close(self) -> None:
+        super().close()
+        self._pool.close()
+        if self._owns_client:
+            self.client.close()

@@ -1,0 +1,143 @@
+"""B sessions stepped together, one ``POST /v1/steps`` per vector step: :class:`VectorStream`.
+
+The engine of the two vector wrappers (:class:`client.VectorRemoteReward` for gymnasium,
+``client.sb3.VecRemoteReward`` for Stable-Baselines3). Each environment of the vector has
+its own session; :meth:`send` writes one request for the states of the environments given
+and returns at once (:mod:`client.pending_call`), and :meth:`collect` reads every answer
+sent and returns the rewards and hidden states of the environments that had one. An
+environment has at most one request in flight, so several requests can be outstanding (a
+partial reset sends its first states separately) without reordering a session's steps.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from client.pending_call import PendingVectorStep
+from client.reward_client import RewardClient
+from client.session import Session
+from client.session_pool import SessionPool
+from client.wire import F32, ModelVersion
+
+__all__ = ["VectorStream"]
+
+
+class VectorStream:
+    """The sessions of ``num_envs`` environments on one pinned model version.
+
+    Args:
+        client: the client.
+        served: the model version (from :meth:`RewardClient.model`).
+        num_envs: B.
+        record: create recorded sessions.
+    """
+
+    def __init__(
+        self, client: RewardClient, served: ModelVersion, num_envs: int, *, record: bool = False
+    ) -> None:
+        self.client = client
+        self.served = served
+        self.num_envs = num_envs
+        self.h0 = served.h0
+        self.pool = SessionPool(client, served.name, served.version, spares=num_envs, record=record)
+        self.sessions: list[Session | None] = [None] * num_envs
+        self.steps = np.zeros(num_envs, np.int64)  # index of each env's current state
+        self._pending: list[tuple[NDArray[np.intp], PendingVectorStep]] = []
+        self._waiting = np.zeros(num_envs, bool)  # a request for this env is in flight
+        # Answers read but not collected yet (see settle).
+        self._rewards = np.zeros(num_envs, np.float32)
+        self._hidden = np.zeros((num_envs, served.hidden_size), np.float32)
+        self._got = np.zeros(num_envs, bool)
+
+    def restart(self, indices: NDArray[np.intp]) -> None:
+        """New episodes in the environments ``indices``: fresh sessions, index 0."""
+        for i in indices.tolist():
+            self.end_one(i)
+            self.sessions[i] = self.pool.take()
+            self.steps[i] = 0
+
+    def end(self, indices: NDArray[np.intp]) -> None:
+        """The episodes of ``indices`` are over: their sessions are closed."""
+        for i in indices.tolist():
+            self.end_one(i)
+
+    def end_one(self, i: int) -> None:
+        session = self.sessions[i]
+        if session is not None:
+            if self._waiting[i]:
+                self.settle()
+            self._got[i] = False
+            self.pool.release(session)
+            self.sessions[i] = None
+
+    def send(self, indices: NDArray[np.intp], states: F32) -> None:
+        """Sends one ``POST /v1/steps`` for the states (k, D) of the environments ``indices``."""
+        if indices.size == 0:
+            return
+        if (self._waiting[indices] | self._got[indices]).any():
+            raise RuntimeError("an environment already has a reward request in flight")
+        sessions: list[Session] = []
+        for i in indices.tolist():
+            session = self.sessions[i]
+            if session is None:
+                raise RuntimeError(f"environment {i} has no episode running: reset it first")
+            sessions.append(session)
+        pending = self.client.send_vector(sessions, np.asarray(states, dtype=np.float32))
+        self._pending.append((indices.copy(), pending))
+        self._waiting[indices] = True
+        self.pool.refill()
+
+    def settle(self) -> None:
+        """Reads every answer in flight and keeps it for :meth:`collect`."""
+        pending, self._pending = self._pending, []
+        try:
+            for indices, step in pending:
+                result = step.result()
+                self._rewards[indices] = result.rewards
+                self._hidden[indices] = result.hidden
+                self._got[indices] = True
+        finally:
+            self._waiting[:] = False
+
+    def collect(self) -> tuple[F32, F32, NDArray[np.bool_]]:
+        """Reads every answer in flight: rewards (B,), hidden (B, H), which envs had one."""
+        self.settle()
+        got = self._got.copy()
+        rewards = np.where(got, self._rewards, np.float32(0.0)).astype(np.float32)
+        hidden = self._hidden.copy()
+        self._got[:] = False
+        return rewards, hidden, got
+
+    def drop(self, mask: NDArray[np.bool_]) -> None:
+        """Forgets the answers of the environments in ``mask`` (their episodes are over)."""
+        self.settle()
+        self._got[mask] = False
+
+    def discard(self) -> None:
+        """Forgets every answer in flight or kept."""
+        for _, step in self._pending:
+            step.cancel()
+        self._pending = []
+        self._waiting[:] = False
+        self._got[:] = False
+
+    def session_id(self, i: int) -> str | None:
+        session = self.sessions[i]
+        return session.id if session is not None else None
+
+    def session_ids(self) -> list[str | None]:
+        return [s.id if s is not None else None for s in self.sessions]
+
+    def replays(self) -> list[int]:
+        return [s.state.replays if s is not None else 0 for s in self.sessions]
+
+    def replays_of(self, i: int) -> int:
+        session = self.sessions[i]
+        return session.state.replays if session is not None else 0
+
+    def close(self) -> None:
+        """Closes every session and reads every outstanding answer."""
+        self.discard()
+        self.end(np.arange(self.num_envs))
+        self.pool.close()

@@ -1,0 +1,230 @@
+"""The API's bodies as Python values: what the sync and async clients share.
+
+Holds the results the clients return (:class:`ModelInfo`, :class:`ModelVersion`,
+:class:`StepResult`, :class:`ScoredTrajectories`), the functions that build request bodies
+and read responses, and :func:`resolve_url` / :func:`resolve_token` (``SPECTATOR_URL``,
+``SPECTATOR_TOKEN``). No I/O happens here.
+
+Observations travel as JSON numbers. A float32 observation is sent as the exact decimal of
+its float32 value and the server answers float32 rewards as their shortest round-trip
+decimals, so values read back into float32 are the server's bit for bit.
+
+Example:
+    >>> step = parse_step({"rewards": [0.5], "hidden": [[0.1, 0.2]], "t": 1}, 0, 1)
+    >>> step.rewards.dtype, step.hidden.shape, step.t
+    (dtype('float32'), (1, 2), 1)
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+__all__ = [
+    "DEFAULT_URL",
+    "F32",
+    "JSON_HEADERS",
+    "ModelInfo",
+    "ModelVersion",
+    "ScoredTrajectories",
+    "StepResult",
+    "as_observations",
+    "as_rows",
+    "as_trajectory",
+    "dumps",
+    "parse_model_version",
+    "parse_scored",
+    "parse_step",
+    "resolve_token",
+    "resolve_url",
+]
+
+F32 = NDArray[np.float32]
+DEFAULT_URL = "http://127.0.0.1:8000"
+JSON_HEADERS = {"content-type": "application/json"}
+
+
+def resolve_url(url: str | None) -> str:
+    """``url`` if given, else ``$SPECTATOR_URL``, else ``http://127.0.0.1:8000``."""
+    chosen = url or os.environ.get("SPECTATOR_URL") or DEFAULT_URL
+    return chosen.rstrip("/")
+
+
+def resolve_token(token: str | None) -> str | None:
+    """``token`` if given, else ``$SPECTATOR_TOKEN`` (unset: no token)."""
+    return token if token is not None else (os.environ.get("SPECTATOR_TOKEN") or None)
+
+
+def dumps(body: Any) -> bytes:
+    """A request body as compact JSON."""
+    return json.dumps(body, separators=(",", ":")).encode()
+
+
+def as_observations(observations: ArrayLike) -> F32:
+    """One observation (D,) or several (n, D) as float32 (n, D)."""
+    x = np.asarray(observations, dtype=np.float32)
+    if x.ndim == 1:
+        x = x[None, :]
+    if x.ndim != 2:
+        raise ValueError(f"expected one observation (D,) or several (n, D), got shape {x.shape}")
+    return x
+
+
+def as_trajectory(trajectory: ArrayLike) -> F32:
+    """A whole trajectory as float32 (T, D); an empty one as (0, 0)."""
+    x = np.asarray(trajectory, dtype=np.float32)
+    if x.size == 0:
+        return np.zeros((0, x.shape[-1] if x.ndim == 2 else 0), np.float32)
+    if x.ndim != 2:
+        raise ValueError(f"expected a trajectory of shape (T, D), got shape {x.shape}")
+    return x
+
+
+def as_rows(values: Any, n: int) -> F32:
+    """JSON rows as float32 (n, H), H = 0 included (``[[], []]``, or ``[]`` for n = 0)."""
+    x = np.asarray(values, dtype=np.float32)
+    if x.ndim != 2:
+        x = x.reshape(n, -1) if x.size else np.zeros((n, 0), np.float32)
+    if x.shape[0] != n:
+        raise ValueError(f"expected {n} rows from the server, got {x.shape[0]}")
+    return x
+
+
+@dataclass(frozen=True)
+class ModelInfo:
+    """One served model, as ``GET /v1/models`` lists it."""
+
+    name: str
+    task: str
+    arch: str
+    latest: int
+    versions: tuple[int, ...]
+    obs_dim: int
+    obs_names: tuple[str, ...]
+    hidden_size: int
+    metrics: dict[str, Any] = field(default_factory=dict)
+
+    @classmethod
+    def from_json(cls, data: dict[str, Any]) -> ModelInfo:
+        return cls(
+            name=str(data["name"]),
+            task=str(data["task"]),
+            arch=str(data["arch"]),
+            latest=int(data["latest"]),
+            versions=tuple(int(v) for v in data["versions"]),
+            obs_dim=int(data["obs_dim"]),
+            obs_names=tuple(str(n) for n in data["obs_names"]),
+            hidden_size=int(data["hidden_size"]),
+            metrics=dict(data.get("metrics") or {}),
+        )
+
+
+@dataclass(frozen=True)
+class ModelVersion:
+    """One version of a model, as ``GET /v1/models/{name}`` details it.
+
+    Attributes:
+        h0: the learnt initial hidden state (H,), float32: the hidden part of the first
+            observation of every episode.
+        details: everything the server said about this version.
+    """
+
+    name: str
+    version: int
+    obs_dim: int
+    obs_names: tuple[str, ...]
+    hidden_size: int
+    h0: F32
+    details: dict[str, Any] = field(default_factory=dict, repr=False)
+
+
+def parse_model_version(data: dict[str, Any], version: int | None) -> ModelVersion:
+    """The pinned ``version`` (or the latest) of a ``GET /v1/models/{name}`` answer."""
+    versions = {int(v["version"]): v for v in data["versions"]}
+    chosen = versions[version if version is not None else max(versions)]
+    return ModelVersion(
+        name=str(data["name"]),
+        version=int(chosen["version"]),
+        obs_dim=int(chosen["obs_dim"]),
+        obs_names=tuple(str(n) for n in chosen["obs_names"]),
+        hidden_size=int(chosen["hidden_size"]),
+        h0=np.asarray(chosen["h0"], dtype=np.float32).reshape(int(chosen["hidden_size"])),
+        details=dict(chosen),
+    )
+
+
+@dataclass(frozen=True)
+class StepResult:
+    """The answer to n consecutive steps of one session.
+
+    Attributes:
+        rewards: one reward per observation (n,), float32.
+        hidden: h after each step (n, H), float32 (H = 0 for the Instance Space NN).
+        t: the session's next step index.
+        replayed: the server answered a repeat of the last request (a retry that had
+            already landed) or the client rebuilt the session by replaying the episode.
+    """
+
+    rewards: F32
+    hidden: F32
+    t: int
+    replayed: bool = False
+
+    @property
+    def reward(self) -> float:
+        """The last step's reward."""
+        return float(self.rewards[-1])
+
+    @property
+    def h(self) -> F32:
+        """The hidden state after the last step (H,)."""
+        last: F32 = self.hidden[-1]
+        return last
+
+
+def parse_step(data: dict[str, Any], t: int, n: int, replayed: bool = False) -> StepResult:
+    """A steps answer for n observations sent at index t (checks that t advanced by n)."""
+    rewards = np.asarray(data["rewards"], dtype=np.float32).reshape(n)
+    hidden = as_rows(data["hidden"], n)
+    next_t = int(data["t"])
+    if next_t != t + n:
+        raise ValueError(f"the server answered t = {next_t} for {n} steps sent at t = {t}")
+    return StepResult(rewards, hidden, next_t, replayed)
+
+
+@dataclass(frozen=True)
+class ScoredTrajectories:
+    """``POST /v1/rewards``: whole trajectories scored from the learnt initial state.
+
+    Attributes:
+        rewards: per trajectory, its rewards (T_i,).
+        returns: one predicted return per trajectory (B,).
+        hidden: per trajectory, h after each step (T_i, H).
+    """
+
+    model: str
+    version: int
+    rewards: list[F32]
+    returns: F32
+    hidden: list[F32]
+
+
+def parse_scored(data: dict[str, Any], lengths: Sequence[int]) -> ScoredTrajectories:
+    rewards = [
+        np.asarray(r, dtype=np.float32).reshape(n)
+        for r, n in zip(data["rewards"], lengths, strict=True)
+    ]
+    hidden = [as_rows(h, n) for h, n in zip(data["hidden"], lengths, strict=True)]
+    return ScoredTrajectories(
+        model=str(data["model"]),
+        version=int(data["version"]),
+        rewards=rewards,
+        returns=np.asarray(data["returns"], dtype=np.float32),
+        hidden=hidden,
+    )

@@ -1,0 +1,110 @@
+"""The parts of retraining a user relies on: the current version is found as the service finds
+it, a published version never overwrites another, bags of different lengths combine, and
+the demonstration's changed oracles change only what they say."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from models import ModelConfig, build_model, read_checkpoint, save_checkpoint
+from tasks.nav_layout import TREASURE
+from tasks.nav_oracles import KeyOracle
+from training.bags import Bags
+from training.changed_key import (
+    EXTENDED_WIDTH,
+    MOVED_TREASURE,
+    NEW_ROOM,
+    ExtendedKeyOracle,
+    MovedKeyOracle,
+    agent_rollouts,
+    noisy_returns,
+)
+from training.retrain import (
+    Gate,
+    RetrainError,
+    _publish,
+    concat_bags,
+    fine_tune_config,
+    latest_checkpoint,
+)
+
+
+def _model() -> torch.nn.Module:
+    # nav2d size: the toy model's checkpoint header is 0x580 bytes, which models' pickle
+    # sniffing mistakes for pickle magic (0x80, protocol 5); _publish works around it.
+    torch.manual_seed(0)
+    return build_model(ModelConfig.from_preset("csc", "nav2d", obs_names=("x", "y")))
+
+
+def test_the_current_version_is_the_highest_by_metadata_not_by_path(tmp_path: Path) -> None:
+    model = _model()
+    save_checkpoint(model, tmp_path / "a" / "v1.safetensors", task="key")
+    save_checkpoint(model, tmp_path / "b" / "anything.safetensors", task="key", version=3)
+    save_checkpoint(model, tmp_path / ".hidden" / "v9.safetensors", task="key", version=9)
+    save_checkpoint(model, tmp_path / "a" / "v7.safetensors", task="timer", version=7)
+    (tmp_path / "a" / "broken.safetensors").write_bytes(b"not a checkpoint")
+    current, versions = latest_checkpoint(tmp_path, "key-csc")
+    assert current is not None and current.version == 3 and versions == [1, 3]
+    assert latest_checkpoint(tmp_path, "moving-csc") == (None, [])
+
+
+def test_publishing_never_overwrites_an_existing_version(tmp_path: Path) -> None:
+    model = _model()
+    path = _publish(model, tmp_path, "key-csc", 2, task="key")
+    assert path == tmp_path / "key-csc" / "v2.safetensors"
+    toy = build_model(ModelConfig.from_preset("csc", "toy", obs_names=("switch", "value")))
+    padded = _publish(toy, tmp_path, "toggle_switch-csc", 1, task="toggle_switch")
+    assert read_checkpoint(padded).metadata["version"] == 1  # loads, despite the sniffing
+    first = path.read_bytes()
+    with pytest.raises(RetrainError, match="appeared while retraining"):
+        _publish(model, tmp_path, "key-csc", 2, task="key", seed=5)
+    assert path.read_bytes() == first
+    assert [p.name for p in (tmp_path / "key-csc").iterdir()] == ["v2.safetensors"]
+    assert [p.name for p in (tmp_path / "toggle_switch-csc").iterdir()] == ["v1.safetensors"]
+    assert read_checkpoint(path).metadata["version"] == 2
+
+
+def test_bags_of_different_lengths_combine_padded() -> None:
+    a = Bags(np.ones((2, 3, 2), np.float32), np.array([3, 2]), np.array([1.0, 2.0], np.float32))
+    b = Bags(
+        np.full((1, 5, 2), 2.0, np.float32),
+        np.array([5]),
+        np.array([3.0], np.float32),
+        np.ones((1, 5), np.float32),
+    )
+    both = concat_bags([a, b])
+    assert both.observations.shape == (3, 5, 2) and both.rewards is None
+    np.testing.assert_array_equal(both.lengths, [3, 2, 5])
+    np.testing.assert_array_equal(both.returns, [1.0, 2.0, 3.0])
+    assert not both.observations[0, 3:].any() and (both.observations[2] == 2).all()
+
+
+def test_the_gate_is_not_worse_with_optional_slack() -> None:
+    gate = Gate("base_test_return_mse", 500, 1, 0.2, 0.21, 0.1, 0.22, True)
+    assert "PASSED" in gate.describe() and "(1 + 0.1)" in gate.describe()
+    strict = Gate("base_test_return_mse", 500, 1, 0.2, 0.21, 0.0, 0.2, False)
+    assert "0.21 > current v1 0.2: REFUSED" in strict.describe()
+    config = fine_tune_config("key", max_epochs=3)
+    assert config.max_epochs == 3 and config.lr == pytest.approx(1e-3)
+
+
+def test_the_changed_oracles_change_only_what_they_say(rng: np.random.Generator) -> None:
+    square = agent_rollouts(64, rng, goals=(TREASURE,), width=1.0)
+    extended = ExtendedKeyOracle().run_batch(square)
+    np.testing.assert_array_equal(extended.rewards, KeyOracle().run_batch(square).rewards)
+    wide = agent_rollouts(256, rng, goals=(TREASURE, NEW_ROOM), width=EXTENDED_WIDTH)
+    assert wide[..., 0].max() <= EXTENDED_WIDTH and (wide[..., 0] > 1.0).any()
+    trace = ExtendedKeyOracle().run_batch(wide)
+    room = NEW_ROOM.contains_batch(wide)
+    assert (trace.rewards[room] == trace.hidden[..., 0][room]).all() and trace.rewards[room].any()
+    one = ExtendedKeyOracle().run(wide[0])
+    np.testing.assert_array_equal(one.rewards, trace.rewards[0])
+    moved = MovedKeyOracle().run_batch(square).rewards
+    assert not moved[TREASURE.contains_batch(square)].any()
+    assert (moved[~MOVED_TREASURE.contains_batch(square)] == 0).all()
+    labels = noisy_returns(trace.rewards.sum(1), np.random.default_rng(0))
+    assert labels.shape == (256,) and 0.5 < np.std(labels - trace.rewards.sum(1)) < 5

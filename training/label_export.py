@@ -1,0 +1,307 @@
+"""Labels out of the label store: reading them by URL, counting them, exporting a dataset.
+
+Holds :func:`label_store_url`, :func:`read_labels` (→ :class:`LabelSet`),
+:func:`label_stats`, :func:`labels_to_dataset`, :func:`export_labels`, :data:`LABELS`
+(the table), :func:`content_digest` and :class:`LabelReadError`.
+
+The service writes labels (``service/labels/label_table.py``); training reads them with
+SQLAlchemy directly, by URL, because DESIGN §1 lets neither package import the other and
+``models`` (the one package both import) holds no database code. So the table and the
+content digest are declared here a second time, and ``tests/training/test_retrain_labels.py``
+holds the two declarations equal, column by column and digest by digest. The table is the
+contract; docs/retraining.md describes it.
+
+A dataset exported from labels has the format of :mod:`training.datasets` with two
+conventions, recorded in its metadata (``"labels": true``, ``"rewards_known": false``):
+per-step rewards are unknown, so each bag's return is credited to its last step (which
+keeps ``returns == rewards.sum(1)``, as :func:`~training.datasets.load_dataset` checks:
+never use those rewards as ground truth), the oracle's hidden state is absent (H = 0), and
+the outcome class is ``-1`` (unknown).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import re
+import struct
+from collections.abc import Sequence
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from sqlalchemy import (
+    BigInteger,
+    Column,
+    Double,
+    Engine,
+    Index,
+    Integer,
+    LargeBinary,
+    MetaData,
+    String,
+    Table,
+    UniqueConstraint,
+    create_engine,
+    func,
+    inspect,
+    select,
+)
+from sqlalchemy.engine import make_url
+from sqlalchemy.exc import SQLAlchemyError
+
+from training.datasets import Dataset, save_dataset
+
+__all__ = [
+    "DEFAULT_LABEL_STORE",
+    "LABELS",
+    "LabelReadError",
+    "LabelSet",
+    "content_digest",
+    "export_labels",
+    "label_stats",
+    "label_store_url",
+    "labels_to_dataset",
+    "read_labels",
+    "redact_url",
+    "task_of",
+]
+
+#: The service's default (``service.settings.DEFAULT_LABEL_STORE``; a test holds them equal).
+DEFAULT_LABEL_STORE = "sqlite:///data/labels.sqlite"
+
+# -- the contract with service/labels/label_table.py ----------------------------------------
+LABEL_TABLE = "spectator_labels"
+_METADATA = MetaData()
+LABELS = Table(
+    LABEL_TABLE,
+    _METADATA,
+    Column("id", BigInteger().with_variant(Integer, "sqlite"), primary_key=True),
+    Column("episode_id", String(128), nullable=False),
+    Column("model", String(80), nullable=False),
+    Column("model_version", Integer, nullable=False),
+    Column("source", String(64), nullable=False),
+    Column("return_value", Double, nullable=False),
+    Column("steps", Integer, nullable=False),
+    Column("obs_dim", Integer, nullable=False),
+    Column("observations", LargeBinary, nullable=False),
+    Column("digest", String(64), nullable=False),
+    Column("session_id", String(64), nullable=True),
+    Column("created_at", Double, nullable=False),
+    UniqueConstraint("episode_id", name="uq_spectator_labels_episode_id"),
+    Index("ix_spectator_labels_model_source", "model", "source"),
+)
+_DIGEST_HEADER = struct.Struct("<IId")
+
+
+def content_digest(model: str, source: str, ret: float, observations: NDArray[np.float32]) -> str:
+    """sha256 (hex) of a label's content, exactly as the service computes it."""
+    x = np.ascontiguousarray(observations, dtype="<f4")  # T,D
+    h = hashlib.sha256(b"spectator-label-v1\0")
+    h.update(model.encode() + b"\0" + source.encode() + b"\0")
+    h.update(_DIGEST_HEADER.pack(x.shape[0], x.shape[1], float(ret)))
+    h.update(x.tobytes())
+    return h.hexdigest()
+
+
+# -- reading ---------------------------------------------------------------------------------
+class LabelReadError(RuntimeError):
+    """The label store cannot be read, or holds a row that fails its digest."""
+
+
+def label_store_url(url: str | None = None) -> str:
+    """``url``, else ``SPECTATOR_LABEL_STORE``, else :data:`DEFAULT_LABEL_STORE`."""
+    return url or os.environ.get("SPECTATOR_LABEL_STORE") or DEFAULT_LABEL_STORE
+
+
+def _engine(url: str) -> Engine:
+    for prefix in ("postgresql://", "postgres://"):
+        if url.startswith(prefix):
+            url = "postgresql+psycopg://" + url[len(prefix) :]
+    parsed = make_url(url)
+    if parsed.get_backend_name() == "sqlite":
+        if not parsed.database or not Path(parsed.database).is_file():
+            raise LabelReadError(
+                f"no label store at {url}: the server creates it with the first label "
+                "(SPECTATOR_LABEL_STORE), or pass --labels URL"
+            )
+        return create_engine(parsed, connect_args={"timeout": 15.0})
+    return create_engine(parsed, pool_pre_ping=True, connect_args={"connect_timeout": 5})
+
+
+def _has_table(engine: Engine) -> bool:
+    return inspect(engine).has_table(LABEL_TABLE)
+
+
+@dataclass(frozen=True)
+class LabelSet:
+    """The labels of one model, in the order they were stored."""
+
+    model: str
+    observations: list[NDArray[np.float32]]  # N × (T_i, D)
+    returns: NDArray[np.float64]  # N
+    episode_ids: list[str]
+    sources: list[str]
+    versions: NDArray[np.int64]  # N: the model version each was checked against
+    created_at: NDArray[np.float64]  # N: unix seconds
+
+    def __len__(self) -> int:
+        return len(self.observations)
+
+    @property
+    def obs_dim(self) -> int:
+        return int(self.observations[0].shape[1]) if self.observations else 0
+
+    def source_counts(self) -> dict[str, int]:
+        counts: dict[str, int] = {}
+        for s in self.sources:
+            counts[s] = counts.get(s, 0) + 1
+        return dict(sorted(counts.items()))
+
+
+def read_labels(
+    url: str,
+    model: str,
+    *,
+    sources: Sequence[str] = (),
+    since: float | None = None,
+    verify: bool = True,
+) -> LabelSet:
+    """Every label of ``model`` (``<task>-<arch>``) in the store at ``url``.
+
+    Args:
+        url: an SQLite or PostgreSQL URL (as ``SPECTATOR_LABEL_STORE``).
+        model: the model name the labels were submitted for.
+        sources: only these sources (all when empty).
+        since: only labels stored at or after this unix time.
+        verify: recompute every row's content digest and refuse a mismatch.
+    """
+    engine = _engine(url)
+    try:
+        if not _has_table(engine):
+            return LabelSet(model, [], np.zeros(0), [], [], np.zeros(0, np.int64), np.zeros(0))
+        query = select(LABELS).where(LABELS.c.model == model).order_by(LABELS.c.id)
+        if sources:
+            query = query.where(LABELS.c.source.in_(list(sources)))
+        if since is not None:
+            query = query.where(LABELS.c.created_at >= since)
+        with engine.connect() as conn:
+            rows = conn.execute(query).all()
+    except SQLAlchemyError as exc:
+        raise LabelReadError(f"cannot read labels from {redact_url(url)}: {exc}") from None
+    finally:
+        engine.dispose()
+    observations = []
+    for row in rows:
+        blob = bytes(row.observations)
+        if len(blob) != 4 * row.steps * row.obs_dim:
+            raise LabelReadError(f"label {row.episode_id}: {len(blob)} bytes of observations")
+        x = np.frombuffer(blob, "<f4").astype(np.float32).reshape(row.steps, row.obs_dim)
+        if verify and content_digest(row.model, row.source, row.return_value, x) != row.digest:
+            raise LabelReadError(f"label {row.episode_id} fails its content digest")
+        observations.append(x)
+    return LabelSet(
+        model=model,
+        observations=observations,
+        returns=np.array([r.return_value for r in rows], np.float64),
+        episode_ids=[r.episode_id for r in rows],
+        sources=[r.source for r in rows],
+        versions=np.array([r.model_version for r in rows], np.int64),
+        created_at=np.array([r.created_at for r in rows], np.float64),
+    )
+
+
+def label_stats(url: str) -> list[dict[str, Any]]:
+    """``[{model, source, labels, steps}]`` for the store at ``url``, sorted."""
+    engine = _engine(url)
+    try:
+        if not _has_table(engine):
+            return []
+        query = select(
+            LABELS.c.model,
+            LABELS.c.source,
+            func.count(),
+            func.coalesce(func.sum(LABELS.c.steps), 0),
+        ).group_by(LABELS.c.model, LABELS.c.source)
+        with engine.connect() as conn:
+            rows = conn.execute(query).all()
+    except SQLAlchemyError as exc:
+        raise LabelReadError(f"cannot read labels from {redact_url(url)}: {exc}") from None
+    finally:
+        engine.dispose()
+    return [
+        {"model": str(m), "source": str(s), "labels": int(n), "steps": int(t)}
+        for m, s, n, t in sorted(rows, key=lambda r: (r[0], r[1]))
+    ]
+
+
+def redact_url(url: str) -> str:
+    """The URL without its password."""
+    return re.sub(r"//([^:@/]*):[^@/]*@", r"//\1:***@", url)
+
+
+# -- exporting -------------------------------------------------------------------------------
+def task_of(model: str) -> str:
+    """``key-csc`` → ``key``; ``lunar_lander-emb`` → ``lunar_lander``."""
+    task, sep, _ = model.rpartition("-")
+    if not sep or not task:
+        raise ValueError(f"{model!r} is not a model name <task>-<arch>")
+    return task
+
+
+def labels_to_dataset(
+    labels: LabelSet, *, obs_names: Sequence[str] = (), store: str | None = None
+) -> Dataset:
+    """The labels as a :class:`~training.datasets.Dataset` (conventions: module docstring)."""
+    n = len(labels)
+    if n == 0:
+        raise ValueError(f"no labels for {labels.model}: nothing to export")
+    lengths = np.array([len(x) for x in labels.observations], np.int64)
+    T, D = int(lengths.max()), labels.obs_dim
+    observations = np.zeros((n, T, D), np.float32)
+    rewards = np.zeros((n, T), np.float32)
+    for i, x in enumerate(labels.observations):
+        observations[i, : len(x)] = x
+        rewards[i, len(x) - 1] = labels.returns[i]  # the return, credited to the last step
+    metadata: dict[str, Any] = {
+        "labels": True,
+        "rewards_known": False,
+        "rewards": "unknown: each bag's return is credited to its last step",
+        "model": labels.model,
+        "n_bags": n,
+        "obs_names": list(obs_names),
+        "hidden_names": [],
+        "sources": labels.source_counts(),
+        "model_versions": sorted({int(v) for v in labels.versions}),
+        "first_label_at": float(labels.created_at.min()),
+        "last_label_at": float(labels.created_at.max()),
+        "exported_at": datetime.now(UTC).isoformat(timespec="seconds"),
+        "label_store": None if store is None else redact_url(store),
+    }
+    return Dataset(
+        task=task_of(labels.model),
+        observations=observations,
+        rewards=rewards,
+        hidden=np.zeros((n, T, 0), np.float32),
+        returns=labels.returns.copy(),  # exact; the float32 rewards sum to it within 1e-7
+        lengths=lengths,
+        outcomes=np.full(n, -1, np.int64),
+        metadata=metadata,
+    )
+
+
+def export_labels(
+    url: str,
+    model: str,
+    out: Path,
+    *,
+    sources: Sequence[str] = (),
+    obs_names: Sequence[str] = (),
+) -> tuple[Path, LabelSet]:
+    """Writes ``model``'s labels in the store at ``url`` to the dataset file ``out``."""
+    labels = read_labels(url, model, sources=sources)
+    dataset = labels_to_dataset(labels, obs_names=obs_names, store=url)
+    return save_dataset(dataset, out), labels
