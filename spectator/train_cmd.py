@@ -28,6 +28,15 @@ def train(
     batch_size: Annotated[int | None, typer.Option(help="Override the batch size.")] = None,
     max_epochs: Annotated[int | None, typer.Option(help="Override the epoch limit.")] = None,
     patience: Annotated[int | None, typer.Option(help="Override early-stopping patience.")] = None,
+    encoder_active: Annotated[
+        float | None,
+        typer.Option(
+            min=0.0,
+            max=1.0,
+            help="Override the fraction of training steps each encoder ReLU unit starts "
+            "active on (data-dependent initialisation; see training/relu_init.py).",
+        ),
+    ] = None,
     label_noise: Annotated[
         float,
         typer.Option(
@@ -61,6 +70,7 @@ def train(
             "batch_size": batch_size,
             "max_epochs": max_epochs,
             "patience": patience,
+            "encoder_active": encoder_active,
             "threads": threads,
         },
         label_noise=label_noise,

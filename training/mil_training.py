@@ -21,6 +21,7 @@ import torch
 from models import MILRewardModel
 from training.bags import Bags, length_bucketed_batches
 from training.metrics import evaluate_bags
+from training.relu_init import calibrate_encoder
 
 __all__ = ["EpochLog", "TrainConfig", "TrainResult", "train_model"]
 
@@ -37,6 +38,9 @@ class TrainConfig:
     # Cosine decay to lr * min_lr_ratio over max_epochs; 1.0 keeps lr constant.
     min_lr_ratio: float = 1.0
     grad_clip: float | None = 1.0
+    # Start every encoder ReLU unit active on this fraction of training steps
+    # (training.relu_init); None keeps torch's default initialisation.
+    encoder_active: float | None = None
     seed: int = 0
     threads: int = 1
 
@@ -86,6 +90,10 @@ def train_model(
     torch.manual_seed(config.seed)
     torch.set_num_threads(config.threads)
     rng = np.random.default_rng(config.seed)
+    if config.encoder_active is not None:
+        sample = train.valid_steps()
+        pick = rng.choice(len(sample), size=min(len(sample), 50_000), replace=False)
+        calibrate_encoder(model, torch.from_numpy(sample[np.sort(pick)]), config.encoder_active)
     optimiser = torch.optim.Adam(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     scale = model.config.label_scale
     result = TrainResult(best_epoch=-1, best_val_return_mse=math.inf, epochs_run=0, seconds=0.0)

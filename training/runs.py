@@ -24,7 +24,7 @@ from models import ModelConfig, build_model, fit_minmax, fit_zscore, save_checkp
 from models.config import Architecture
 from tasks.registry import get_task
 from training.bags import Bags
-from training.datasets import load_dataset, split_indices
+from training.datasets import code_revision, load_dataset, split_indices
 from training.metrics import evaluate_bags
 from training.mil_training import EpochLog, TrainConfig, TrainResult, train_model
 
@@ -120,6 +120,7 @@ def train_run(
     torch.manual_seed(seed)
     model = build_model(config)
     train_config = TrainConfig(**{**spec.train.as_dict(), "seed": seed})
+    revision, dirty = code_revision()
     result = train_model(model, train, val, train_config, on_epoch=on_epoch)
     val_m, test_m = evaluate_bags(model, val), evaluate_bags(model, test)
     metrics = {
@@ -138,6 +139,7 @@ def train_run(
         "train_seconds": round(result.seconds, 2),
         "units": f"label-scaled (returns and rewards ÷ {task.label_scale:g})",
         "bags": {"train": len(train), "val": len(val), "test": len(test)},
+        "code_revision": revision + ("+dirty" if dirty else ""),
     }
     save_checkpoint(
         model,
@@ -149,6 +151,7 @@ def train_run(
             "dataset_config": (data_meta or {}).get("config"),
             "split_seed": spec.repeat,
             "label_noise": spec.label_noise,
+            "code_revision": metrics["code_revision"],
         },
         seed=seed,
         metrics={k: v for k, v in metrics.items() if k.endswith("_mse")},

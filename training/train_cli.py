@@ -48,7 +48,7 @@ def run_training(
     data = data or Path("data") / f"{task}.npz"
     if not data.exists():
         raise _fail(f"no dataset at {data}: create it with `spectator data generate {task}`")
-    config = recipe_for(task, seed=seed, **overrides)
+    config = recipe_for(task, arch, seed=seed, **overrides)
     bags, meta = None, None
     results = []
     for repeat in range(first_repeat, first_repeat + repeats):

@@ -16,7 +16,14 @@ import torch
 
 from tasks.registry import make_env, make_oracle
 from training.rl.agents import DQNSettings
-from training.rl.curves import collect_runs, final_stats, final_table, plot_task
+from training.rl.curves import (
+    collect_runs,
+    final_stats,
+    final_table,
+    plot_task,
+    ratio_table,
+    throughput_table,
+)
 from training.rl.experiment import (
     RLRunSpec,
     RunFinishedError,
@@ -176,6 +183,8 @@ def test_curves_and_table_from_finished_runs(tmp_path: Path) -> None:
     table = final_table(runs)
     assert "| oracle + hidden state | 81.0 ± 0.6 (n=3) | 85.7 ± 0.2 |" in table
     assert "CSC Instance LSTM (http) | 76.0 ± 0.6 (n=3) | 72.6 ± 2.3 |" in table
+    assert "| CSC Instance LSTM (http) / oracle + hidden state | 0.94 |" in ratio_table(runs)
+    assert "| oracle + hidden state | 250 (250–250) |" in throughput_table(tmp_path)
     png = plot_task("key", runs, tmp_path / "rl-key.png")
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
@@ -188,7 +197,7 @@ def _write_fake_run(directory: Path, level: float, finished: bool = True) -> Non
             value = level if i >= 50 else 0.0
             f.write(f"{i},100,{100 * (i + 1)},{value},{value},{i * 0.1}\n")
     if finished:
-        (directory / "summary.json").write_text("{}")
+        (directory / "summary.json").write_text('{"env_steps_per_s": 250.0}')
 
 
 @pytest.fixture

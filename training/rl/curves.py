@@ -1,7 +1,8 @@
 """Learning curves and final-return tables of finished RL runs, beside the paper's figures.
 
 Holds :data:`PAPER_FINAL`, :func:`collect_runs`, :func:`final_stats`, :func:`plot_task`,
-:func:`final_table` and :func:`main` (``python -m training.rl.curves``).
+:func:`final_table`, :func:`ratio_table`, :func:`throughput_table` and :func:`main`
+(``python -m training.rl.curves``).
 
 A run's final oracle return is the mean over its last 50 episodes; a table cell is the mean
 ± SEM of that over seeds (the paper's measure, ``shared/paper-results.md``). A curve is the
@@ -21,7 +22,16 @@ from numpy.typing import NDArray
 
 from training.rl.experiment import FINAL_EPISODES, final_return, is_finished, read_episodes
 
-__all__ = ["PAPER_FINAL", "collect_runs", "final_stats", "final_table", "main", "plot_task"]
+__all__ = [
+    "PAPER_FINAL",
+    "collect_runs",
+    "final_stats",
+    "final_table",
+    "main",
+    "plot_task",
+    "ratio_table",
+    "throughput_table",
+]
 
 #: The paper's final oracle returns (mean ± SEM over 10 runs; SAC on lunar_lander, 800
 #: episodes), from ``shared/paper-results.md``. Keys: reward source, then task.
@@ -199,6 +209,46 @@ def final_table(runs: Runs) -> str:
     return "\n".join(lines)
 
 
+def ratio_table(runs: Runs, baseline: str = "oracle") -> str:
+    """A markdown table of each source's final return over ``baseline``'s, per task."""
+    tasks = [t for t in TASK_ORDER if (t, baseline) in runs]
+    sources = sorted({s for _, s in runs if s != baseline}, key=_source_rank)
+    lines = ["| reward source | " + " | ".join(tasks) + " |", "|---" * (1 + len(tasks)) + "|"]
+    for source in sources:
+        cells = [f"{_label(source)} / {_label(baseline)}"]
+        for task in tasks:
+            if (task, source) not in runs:
+                cells.append("–")
+                continue
+            ours = final_stats(runs[(task, source)])[0] / final_stats(runs[(task, baseline)])[0]
+            cells.append(f"{ours:.2f}")
+        lines.append("| " + " | ".join(cells) + " |")
+    paper = [f"{PAPER_FINAL['csc'][t][0] / PAPER_FINAL['oracle'][t][0]:.2f}" for t in tasks]
+    lines.append("| paper: CSC / oracle + hidden state | " + " | ".join(paper) + " |")
+    return "\n".join(lines)
+
+
+def throughput_table(out: Path) -> str:
+    """Median (min–max) env-steps/s of the finished runs under ``out``, per source and task."""
+    rates: dict[tuple[str, str], list[float]] = {}
+    for path in sorted(out.glob("*/*/s*/summary.json")):
+        summary = json.loads(path.read_text())
+        if summary.get("env_steps_per_s") is None:
+            continue
+        key = (path.parent.parent.parent.name, path.parent.parent.name)
+        rates.setdefault(key, []).append(float(summary["env_steps_per_s"]))
+    tasks = [t for t in TASK_ORDER if any(t == task for task, _ in rates)]
+    sources = sorted({s for _, s in rates}, key=_source_rank)
+    lines = ["| reward source | " + " | ".join(tasks) + " |", "|---" * (1 + len(tasks)) + "|"]
+    for source in sources:
+        cells = [_label(source)]
+        for task in tasks:
+            r = rates.get((task, source))
+            cells.append(f"{np.median(r):.0f} ({min(r):.0f}–{max(r):.0f})" if r else "–")
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def main(argv: Sequence[str] | None = None) -> None:
     parser = argparse.ArgumentParser(
         prog="python -m training.rl.curves",
@@ -215,6 +265,10 @@ def main(argv: Sequence[str] | None = None) -> None:
     for task in sorted({t for t, _ in runs}, key=TASK_ORDER.index):
         print(f"wrote {plot_task(task, runs, args.out / f'rl-{task}.png')}")
     print(final_table(runs))
+    print()
+    print(ratio_table(runs))
+    print()
+    print(throughput_table(args.runs))
     if args.json is not None:
         table = {
             f"{t}/{s}": dict(zip(("mean", "sem", "n"), final_stats(r), strict=True))
