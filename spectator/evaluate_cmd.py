@@ -23,22 +23,38 @@ def evaluate(
             "models/checkpoints); N goes up when the best run changes."
         ),
     ] = None,
+    readme: Annotated[
+        Path | None,
+        typer.Option(
+            help="Also rewrite the `results` section (between its BEGIN/END markers) of this "
+            "markdown file, e.g. README.md, with the reward-MSE tables."
+        ),
+    ] = None,
 ) -> None:
     """Write the paper-style results tables (mean ± SEM over repeats, paper beside ours).
 
     Reads RUNS/<task>/<arch>/rNN/metrics.json; the test split of each repeat gives its
     return MSE (mean over bags) and reward MSE (pooled over steps).
     """
-    from training.results_table import collect_runs, results_markdown, ship_best
+    from training.doc_sections import write_section
+    from training.results_table import collect_runs, readme_summary, results_markdown, ship_best
 
     found = collect_runs(runs)
     if not found:
         typer.secho(f"error: no finished runs under {runs}", fg=typer.colors.RED, err=True)
         raise typer.Exit(2)
-    command = f"spectator evaluate --runs {runs} --out {out}" + (f" --ship {ship}" if ship else "")
+    command = f"spectator evaluate --runs {runs} --out {out}"
+    command += (f" --ship {ship}" if ship else "") + (f" --readme {readme}" if readme else "")
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(results_markdown(found, command))
     typer.echo(f"wrote {out} from {sum(len(v) for v in found.values())} runs")
+    if readme is not None:
+        try:
+            write_section(readme, "results", readme_summary(found, command))
+        except (OSError, ValueError) as exc:
+            typer.secho(f"error: {exc}", fg=typer.colors.RED, err=True)
+            raise typer.Exit(2) from None
+        typer.echo(f"wrote the results section of {readme}")
     if ship is not None:
         for name, path, record in ship_best(found, ship):
             typer.echo(

@@ -21,16 +21,20 @@ _NAV = TrainConfig(lr=3e-3, batch_size=32, max_epochs=150, patience=40, min_lr_r
 _TOY = TrainConfig(lr=3e-3, batch_size=32, max_epochs=150, patience=40, min_lr_ratio=0.02)
 # The toy encoder has two ReLU units; a unit silent on (nearly) every step never recovers.
 # With torch's default start, CSC seeds 3 and 4 failed on Toggle (test return MSE 0.66 against
-# 2e-5) and seeds 0, 1, 2 and 4 on Dial (0.28–0.34 against 0.01–0.02); starting every unit
-# active on 90 % of the training steps (training/relu_init.py) turned all six into
-# successes (Toggle 6e-4, Dial 0.012–0.054) and broke none of the others tried (seeds 0, 3, 5).
-# On Push it did not help (3 of 6 seeds failed against 2 of 6), so Push keeps the default.
-_TOY_CALIBRATED = replace(_TOY, encoder_active=0.9)
+# 2e-5) and seeds 0, 1, 2 and 4 on Dial (0.28–0.34 against 0.01–0.02). Starting every unit
+# active on 90 % of the training steps (training/relu_init.py) fixed all of those and broke
+# none of the others tried on Toggle. Dial (reward d + v, linear in what the LSTM must
+# carry) still failed on seeds 2 and 6 with units active on 80–92 % of steps, where the
+# successes had drifted to 100 %: starting Dial's units active on every step fixed both
+# (0.019 and 0.028) and seeds 0 and 4 too (0.018, 0.012). On Push it did not help (3 of 6
+# seeds failed at 0.9 against 2 of 6 by default), so Push keeps the default.
+_TOGGLE = replace(_TOY, encoder_active=0.9)
+_DIAL = replace(_TOY, encoder_active=1.0)
 
 RECIPES: dict[str, TrainConfig] = {
-    "toggle_switch": _TOY_CALIBRATED,
+    "toggle_switch": _TOGGLE,
     "push_switch": _TOY,
-    "dial": _TOY_CALIBRATED,
+    "dial": _DIAL,
     "timer": _NAV,
     "moving": _NAV,
     "key": replace(_NAV, max_epochs=100),

@@ -1,7 +1,8 @@
 """``spectator evaluate``: gather finished runs into docs/results.md and ship the best ones.
 
-Holds :func:`collect_runs`, :func:`summarise`, :func:`results_markdown` and
-:func:`ship_best`. Test-split figures are the mean ± SEM over repeats, beside the paper's
+Holds :func:`collect_runs`, :func:`summarise`, :func:`results_markdown`,
+:func:`recipes_markdown`, :func:`ship_best` and :func:`readme_summary` (README.md's results
+section). Test-split figures are the mean ± SEM over repeats, beside the paper's
 (:mod:`training.paper_figures`). Shipped models are, per task and architecture, the repeat
 with the lowest *validation* return MSE (never chosen on the test split).
 """
@@ -24,7 +25,14 @@ from models import (
 )
 from training.paper_figures import PAPER_MSE
 
-__all__ = ["Summary", "collect_runs", "results_markdown", "ship_best", "summarise"]
+__all__ = [
+    "Summary",
+    "collect_runs",
+    "readme_summary",
+    "results_markdown",
+    "ship_best",
+    "summarise",
+]
 
 TOY_TASKS = ("toggle_switch", "push_switch", "dial")
 RL_TASKS = ("timer", "moving", "key", "charger", "lunar_lander")
@@ -98,6 +106,26 @@ def _table(
     return "\n".join(lines) + "\n"
 
 
+def recipes_markdown() -> str:
+    """The training recipes (training/recipes.py) as a table, so the page says what ran."""
+    from training.recipes import RECIPES, recipe_for
+
+    lines = [
+        "| task | lr | batch | epochs (CSC / others) | patience | cosine floor | encoder start |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for task, csc in RECIPES.items():
+        other = recipe_for(task, "ins")
+        start = (
+            "torch default" if csc.encoder_active is None else f"{csc.encoder_active:.0%} active"
+        )
+        lines.append(
+            f"| {TITLES[task]} | {csc.lr:g} | {csc.batch_size} | {csc.max_epochs} / "
+            f"{other.max_epochs} | {csc.patience} | {csc.min_lr_ratio:g} × lr | {start} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
 def results_markdown(found: dict[tuple[str, str], list[dict[str, Any]]], command: str) -> str:
     return (
         "# Reward-model results\n\n"
@@ -116,6 +144,27 @@ def results_markdown(found: dict[tuple[str, str], list[dict[str, Any]]], command
         + _table(found, RL_TASKS, "return")
         + "\n### Reward MSE (Lunar Lander in units of 1e-5)\n\n"
         + _table(found, RL_TASKS, "reward")
+        + "\n## Training recipes\n\n"
+        "Adam on the bag-return MSE, gradient norm clipped at 1, cosine decay of the learning "
+        "rate to the floor over the epoch limit, early stopping on the validation return MSE "
+        "restoring the best epoch (`training/recipes.py` says why each choice was made; "
+        "*encoder start*: `training/relu_init.py`). Each run's checkpoint records its full "
+        "configuration; runs trained since the second session also record the code revision "
+        "(`metrics.json`), and use a numpy-drawn dropout mask (`models.FastDropout`, same "
+        "rate) where earlier runs used torch's.\n\n" + recipes_markdown()
+    )
+
+
+def readme_summary(found: dict[tuple[str, str], list[dict[str, Any]]], command: str) -> str:
+    """The reward-MSE tables of :func:`results_markdown`, for README.md's results section."""
+    return (
+        "Reward MSE on the test splits, mean ± SEM over our repeats (bold), the paper's "
+        "figure in brackets; ✓/✗ against the paper (docs/results.md says how). Toy datasets:"
+        "\n\n"
+        + _table(found, TOY_TASKS, "reward")
+        + "\nRL tasks (Lunar Lander in units of 1e-5):\n\n"
+        + _table(found, RL_TASKS, "reward")
+        + f"\nFrom `{command}`; return MSE and details in docs/results.md.\n"
     )
 
 

@@ -15,14 +15,17 @@ import pytest
 import torch
 
 from tasks.registry import make_env, make_oracle
+from training.doc_sections import write_section
 from training.rl.agents import DQNSettings
 from training.rl.curves import (
     collect_runs,
     final_stats,
     final_table,
+    main,
     plot_task,
     ratio_table,
     throughput_table,
+    verdicts,
 )
 from training.rl.experiment import (
     RLRunSpec,
@@ -185,8 +188,22 @@ def test_curves_and_table_from_finished_runs(tmp_path: Path) -> None:
     assert "CSC Instance LSTM (http) | 76.0 ± 0.6 (n=3) | 72.6 ± 2.3 |" in table
     assert "| CSC Instance LSTM (http) / oracle + hidden state | 0.94 |" in ratio_table(runs)
     assert "| oracle + hidden state | 250 (250–250) |" in throughput_table(tmp_path)
+    assert "0.94 of the oracle agent's final return (target 0.90: met)" in verdicts(runs)
     png = plot_task("key", runs, tmp_path / "rl-key.png")
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_doc_section_is_replaced_and_the_rest_kept(tmp_path: Path) -> None:
+    for source, level in (("oracle", 80.0), ("csc-http", 60.0)):
+        _write_fake_run(tmp_path / "runs" / "key" / source / "s00", level)
+    doc = tmp_path / "rl.md"
+    doc.write_text("intro\n<!-- BEGIN rl-results -->\nold\n<!-- END rl-results -->\noutro\n")
+    main(["--runs", str(tmp_path / "runs"), "--out", str(tmp_path), "--doc", str(doc)])
+    text = doc.read_text()
+    assert text.startswith("intro\n<!-- BEGIN rl-results -->\n") and text.endswith("outro\n")
+    assert "old" not in text and "(target 0.90: missed)" in text
+    with pytest.raises(ValueError, match="markers"):
+        write_section(doc, "no-such-section", "y")
 
 
 def _write_fake_run(directory: Path, level: float, finished: bool = True) -> None:

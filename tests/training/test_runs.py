@@ -64,10 +64,14 @@ def test_evaluate_writes_tables_and_ships_the_best_validation_repeat(
     out = tmp_path / "runs"
     _train(dataset_path, out, "--repeats", "2")
     results, ship = tmp_path / "results.md", tmp_path / "checkpoints"
-    result = runner.invoke(
-        app, ["evaluate", "--runs", str(out), "--out", str(results), "--ship", str(ship)]
-    )
+    readme = tmp_path / "README.md"
+    readme.write_text("# X\n<!-- BEGIN results -->\nstale\n<!-- END results -->\nkept\n")
+    args = ["--runs", str(out), "--out", str(results), "--ship", str(ship), "--readme", str(readme)]
+    result = runner.invoke(app, ["evaluate", *args])
     assert result.exit_code == 0, result.output
+    summary = readme.read_text()
+    assert "stale" not in summary and summary.endswith("kept\n")
+    assert "(0.012 ± 0.004) n=2" in summary and "--readme" in summary
     text = results.read_text()
     assert "Push" in text and "n=2" in text and "(0.140 ± 0.065)" in text
     shipped = ship / "push_switch-csc" / "v1.safetensors"

@@ -1,8 +1,10 @@
 """Learning curves and final-return tables of finished RL runs, beside the paper's figures.
 
 Holds :data:`PAPER_FINAL`, :func:`collect_runs`, :func:`final_stats`, :func:`plot_task`,
-:func:`final_table`, :func:`ratio_table`, :func:`throughput_table` and :func:`main`
-(``python -m training.rl.curves``).
+:func:`final_table`, :func:`ratio_table`, :func:`throughput_table`, :func:`verdicts`,
+:func:`results_section`, :func:`models_table` and :func:`main`
+(``python -m training.rl.curves``, which with ``--doc docs/rl.md`` rewrites that page's
+generated results section).
 
 A run's final oracle return is the mean over its last 50 episodes; a table cell is the mean
 ± SEM of that over seeds (the paper's measure, ``shared/paper-results.md``). A curve is the
@@ -20,6 +22,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
+from training.doc_sections import write_section
 from training.rl.experiment import FINAL_EPISODES, final_return, is_finished, read_episodes
 
 __all__ = [
@@ -28,9 +31,12 @@ __all__ = [
     "final_stats",
     "final_table",
     "main",
+    "models_table",
     "plot_task",
     "ratio_table",
+    "results_section",
     "throughput_table",
+    "verdicts",
 ]
 
 #: The paper's final oracle returns (mean ± SEM over 10 runs; SAC on lunar_lander, 800
@@ -249,6 +255,81 @@ def throughput_table(out: Path) -> str:
     return "\n".join(lines)
 
 
+#: Issue 6: the CSC agent's final oracle return must reach this share of the oracle agent's.
+TARGET_SHARE = 0.90
+
+
+def verdicts(runs: Runs, learnt: str = "csc-http", baseline: str = "oracle") -> str:
+    """One generated line per task: the learnt reward's share of ``baseline``'s final return
+    against :data:`TARGET_SHARE`, and the no-hidden-state agent's share."""
+    lines = []
+    for task in [t for t in TASK_ORDER if (t, baseline) in runs]:
+        base = final_stats(runs[(task, baseline)])[0]
+        parts = [f"- **{task}**:"]
+        if (task, learnt) in runs:
+            share = final_stats(runs[(task, learnt)])[0] / base
+            verdict = "met" if share >= TARGET_SHARE else "missed"
+            parts.append(
+                f"{_label(learnt)} reaches {share:.2f} of the oracle agent's final return "
+                f"(target {TARGET_SHARE:.2f}: {verdict});"
+            )
+        if (task, "oracle-no-hidden") in runs:
+            share = final_stats(runs[(task, "oracle-no-hidden")])[0] / base
+            parts.append(f"without the hidden state the oracle agent reaches {share:.2f}.")
+        lines.append(" ".join(parts))
+    return "\n".join(lines)
+
+
+def models_table(out: Path, models: Path | None = None) -> str:
+    """The learnt-reward checkpoints behind the finished runs under ``out``: name, version,
+    content hash and, where ``models/<name>/v<N>.json`` exists, its test metrics."""
+    models = models or out / "served-models"
+    seen: dict[tuple[str, int, str], int] = {}
+    for path in sorted(out.glob("*/*/s*/summary.json")):
+        summary = json.loads(path.read_text())
+        if "model" in summary:
+            key = (summary["model"], int(summary["model_version"]), summary["content_hash"])
+            seen[key] = seen.get(key, 0) + 1
+    lines = [
+        "| model | content hash (prefix) | runs | test reward MSE | test return MSE | run |",
+        "|---|---|---|---|---|---|",
+    ]
+    for (name, version, digest), count in sorted(seen.items()):
+        meta_path = models / name / f"v{version}.json"
+        meta = json.loads(meta_path.read_text()) if meta_path.exists() else {}
+        reward = f"{meta['test_reward_mse']:.3g}" if "test_reward_mse" in meta else "–"
+        ret = f"{meta['test_return_mse']:.3g}" if "test_return_mse" in meta else "–"
+        lines.append(
+            f"| {name} v{version} | `{digest[:15]}` | {count} | {reward} | {ret} | "
+            f"{meta.get('run', '–')} |"
+        )
+    return "\n".join(lines)
+
+
+def results_section(runs: Runs, out: Path) -> str:
+    """The generated results of ``docs/rl.md``: tables, verdicts and env-steps/s."""
+    seeds = sorted({len(r) for r in runs.values()})
+    return "\n\n".join(
+        [
+            f"Final oracle return: each run's mean oracle return over its last "
+            f"{FINAL_EPISODES} episodes, then mean ± SEM over seeds (the paper's measure; the "
+            f"paper ran 10 seeds; here {'–'.join(str(n) for n in seeds)} per cell, n in the "
+            "table).",
+            final_table(runs),
+            "Each source's final return over the oracle agent's (the paper's ratio below):",
+            ratio_table(runs),
+            verdicts(runs),
+            "The learnt rewards came from these checkpoints (hashes from each run's "
+            "`summary.json`):",
+            models_table(out),
+            "Env-steps/s of each run, median (min–max) over seeds, one torch thread, on a "
+            "machine shared with the training sweep (benchmarks/client_throughput.py measures "
+            "HTTP against local rewards properly; docs/benchmarks.md):",
+            throughput_table(out),
+        ]
+    )
+
+
 def main(argv: Sequence[str] | None = None) -> None:
     parser = argparse.ArgumentParser(
         prog="python -m training.rl.curves",
@@ -258,17 +339,34 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--runs", type=Path, default=Path("runs/rl"), help="runs/rl by default")
     parser.add_argument("--out", type=Path, default=Path("docs"), help="where rl-<task>.png go")
     parser.add_argument("--json", type=Path, default=None, help="also write the table as JSON")
+    parser.add_argument(
+        "--doc",
+        type=Path,
+        default=None,
+        help="also replace the rl-results section of this markdown file (docs/rl.md)",
+    )
+    parser.add_argument(
+        "--readme",
+        type=Path,
+        default=None,
+        help="also replace the rl-summary section (the final-return table) of README.md",
+    )
     args = parser.parse_args(argv)
     runs = collect_runs(args.runs)
     if not runs:
         parser.error(f"no finished runs under {args.runs}: run `spectator rl` first")
     for task in sorted({t for t, _ in runs}, key=TASK_ORDER.index):
         print(f"wrote {plot_task(task, runs, args.out / f'rl-{task}.png')}")
-    print(final_table(runs))
-    print()
-    print(ratio_table(runs))
-    print()
-    print(throughput_table(args.runs))
+    section = results_section(runs, args.runs)
+    print(section)
+    if args.doc is not None:
+        write_section(args.doc, "rl-results", section)
+        print(f"wrote the rl-results section of {args.doc}")
+    if args.readme is not None:
+        command = "python -m training.rl.curves --runs runs/rl --out docs --doc docs/rl.md"
+        summary = f"{final_table(runs)}\n\nFrom `{command} --readme README.md`."
+        write_section(args.readme, "rl-summary", summary)
+        print(f"wrote the rl-summary section of {args.readme}")
     if args.json is not None:
         table = {
             f"{t}/{s}": dict(zip(("mean", "sem", "n"), final_stats(r), strict=True))
