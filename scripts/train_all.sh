@@ -21,15 +21,21 @@ for task in "${tasks[@]}"; do
     [ -f "data/$task.npz" ] || spectator data generate "$task" --out "data/$task.npz"
 done
 
-# Repeat-major order, CSC first: every task gets a first CSC model early, so a sweep cut
-# short still leaves something to ship and evaluate.
+# Repeat-major order, CSC first, then the three baselines round by round: every task gets a
+# first model of each architecture early, so a sweep cut short still leaves something to
+# ship and evaluate everywhere.
 repeats() {  # task arch -> number of repeats
     if [ "$1" = lunar_lander ]; then [ "$2" = csc ] && echo 5 || echo 2
     else [ "$2" = csc ] && echo 10 || echo 5; fi
 }
 queue() {
-    for arch in csc ins emb isnn; do
-        for ((r = 0; r < 10; r++)); do
+    for ((r = 0; r < 10; r++)); do
+        for task in "${tasks[@]}"; do
+            [ "$r" -lt "$(repeats "$task" csc)" ] && echo "$task csc $r"
+        done
+    done
+    for ((r = 0; r < 5; r++)); do
+        for arch in ins emb isnn; do
             for task in "${tasks[@]}"; do
                 [ "$r" -lt "$(repeats "$task" "$arch")" ] && echo "$task $arch $r"
             done
@@ -37,9 +43,13 @@ queue() {
     done
 }
 
+# A run holds runs/logs/<task>-<arch>-rN.lock (flock) while it trains, so two sweeps started
+# side by side never train the same run; the lock goes with the process.
 queue | xargs -P "$jobs" -L 1 bash -c '
     log="runs/logs/$0-$1-r$2.log"
     if [ -f "runs/$0/$1/r$(printf %02d "$2")/metrics.json" ]; then exit 0; fi
-    spectator train --task "$0" --model "$1" --repeats 1 --first-repeat "$2" --quiet > "$log" 2>&1 \
-        && tail -n 1 "$log" || echo "FAILED $0 $1 r$2 (see $log)"
+    flock -n "runs/logs/$0-$1-r$2.lock" \
+        spectator train --task "$0" --model "$1" --repeats 1 --first-repeat "$2" --quiet > "$log" 2>&1 \
+        && tail -n 1 "$log" || { [ -f "runs/$0/$1/r$(printf %02d "$2")/metrics.json" ] \
+            || echo "FAILED or running elsewhere: $0 $1 r$2 (see $log)"; }
 '
