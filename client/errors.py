@@ -242,6 +242,7 @@ _BY_TYPE: dict[str, type[APIError]] = {
     "invalid-model-name": ValidationError,
     "observation-length": ValidationError,
     "observation-not-finite": ValidationError,
+    "observation-out-of-range": ValidationError,
     "too-many-steps": ValidationError,
     "too-many-items": ValidationError,
     "too-many-trajectories": ValidationError,

@@ -142,11 +142,21 @@ class MemorySessionStore:
             self._expire(session_id, rec.expires_at)
             expired += 1
         horizon = now - self.expired_memory_s
+        forgotten = 0
         while self._expired:
             session_id, when = next(iter(self._expired.items()))
             if when > horizon and len(self._expired) <= self.max_sessions:
                 break
             del self._expired[session_id]
+            forgotten += 1
+        # A dict never shrinks as keys go: after most of one went, copy what is left, so
+        # that the table of a burst of sessions is given back (tests/service/
+        # test_service_mass_expiry.py measured 0.7 MiB kept of 4 MiB for 10,000 sessions).
+        if expired and expired >= len(self._live):
+            self._live = OrderedDict(self._live)
+            self._recorded = dict(self._recorded)
+        if forgotten and forgotten >= len(self._expired):
+            self._expired = OrderedDict(self._expired)
         return expired
 
     def _expire(self, session_id: str, when: float) -> None:

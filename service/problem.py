@@ -47,6 +47,7 @@ PROBLEMS: dict[str, tuple[int, str]] = {
     "invalid-model-name": (422, "Invalid model name"),
     "observation-length": (422, "Wrong observation length"),
     "observation-not-finite": (422, "Observation is not finite"),
+    "observation-out-of-range": (422, "Observation outside what the model can score"),
     "too-many-steps": (422, "Too many steps in one request"),
     "too-many-items": (422, "Too many items in one request"),
     "too-many-trajectories": (422, "Too many trajectories in one request"),

@@ -34,6 +34,8 @@ __all__ = ["RedisSessionStore"]
 
 log = logging.getLogger(__name__)
 
+_POOL_WAIT_S = 5.0  # the longest a request waits for a free Redis connection
+
 
 def _as_bytes(value: bytes | str) -> bytes:
     # The client is built with decode_responses=False, so replies are bytes.
@@ -79,12 +81,19 @@ class RedisSessionStore:
     def from_settings(
         cls, settings: Settings, clock: Callable[[], float] = time.time
     ) -> RedisSessionStore:
-        client = aioredis.Redis.from_url(
+        # A blocking pool: a request beyond max_connections waits for a connection to come
+        # free. redis-py's default pool raises "Too many connections" instead, which turned
+        # a burst of 100+ concurrent requests on one worker into 503s (found by
+        # tests/service/test_service_mass_expiry.py).
+        pool = aioredis.BlockingConnectionPool.from_url(
             settings.session_store,
+            max_connections=settings.redis_max_connections,
+            timeout=_POOL_WAIT_S,
             decode_responses=False,
             socket_timeout=5.0,
             socket_connect_timeout=2.0,
         )
+        client = aioredis.Redis.from_pool(pool)
         return cls(
             client,
             prefix=settings.redis_prefix,

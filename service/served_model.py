@@ -7,7 +7,10 @@ of torch's (DESIGN §6; ``benchmarks/model_step.py``). Both compute the same mat
 streamed episode equals its scored trajectory to float32 rounding (tested).
 
 It also turns JSON observations into a float32 array (n, D), with errors that say which
-observation is wrong and what the model observes.
+observation is wrong and what the model observes, and refuses the answers of an observation
+the model cannot score: finite float32 inputs as large as 3e38 overflow the maths to ±inf
+or NaN, which JSON cannot carry (they would leave as ``null``) and which would poison a
+session's state for every later step.
 
 Names are ``<task>-<arch>`` (``key-csc``); ``name@version`` pins a version. Names are
 checked against :data:`NAME_PATTERN` before any lookup; they never become paths.
@@ -176,6 +179,31 @@ class ServedModel:
             expected=self.obs_dim,
             got=got,
         )
+
+    def out_of_range(self, where: str) -> ProblemError:
+        """The 422 for an observation whose reward or state is not finite."""
+        return ProblemError(
+            "observation-out-of-range",
+            f"{where}: {self.ref} computes a reward or hidden state that is not finite for "
+            "this observation (its values are far outside anything the model was trained "
+            "on); send the observation the environment produced, scaled as in training. "
+            "The session did not advance",
+        )
+
+    @staticmethod
+    def all_finite(*arrays: NDArray[np.float32]) -> bool:
+        """Whether every value is finite (the per-step check: a few µs)."""
+        return all(bool(np.isfinite(a).all()) for a in arrays)
+
+    @staticmethod
+    def finite_rows(*arrays: NDArray[np.float32]) -> NDArray[np.bool_]:
+        """(n,) True where row k of every array (n, …) is finite."""
+        n = arrays[0].shape[0]
+        ok = np.ones(n, bool)
+        for a in arrays:
+            if a.size:  # (n, 0) hidden states of hidden-size-0 models have nothing to check
+                ok &= np.isfinite(a.reshape(n, -1)).all(axis=1)
+        return ok
 
     # -- maths ------------------------------------------------------------------------------
     def step(self, x: F32, h: F32, c: F32, prev: F32) -> tuple[F32, F32, F32, F32]:

@@ -273,6 +273,10 @@ class SessionService:
                 hidden = h
             else:
                 rewards, hidden, h, c, prev = served.step_many(x, h, c, prev)
+            if not served.all_finite(rewards, hidden, h, c, prev):
+                finite = served.finite_rows(rewards, hidden)
+                first = int(np.argmin(finite)) if not finite.all() else x.shape[0] - 1
+                raise served.out_of_range(f"observations[{first}]")
             new = self.advanced(
                 rec,
                 x.shape[0],

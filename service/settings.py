@@ -66,6 +66,12 @@ class Settings(BaseSettings):
         default="memory", description="'memory' or a Redis URL (redis://, rediss://, unix://)."
     )
     redis_prefix: str = Field(default="spectator:", description="Prefix of every Redis key.")
+    redis_max_connections: int = Field(
+        default=64,
+        ge=1,
+        le=10_000,
+        description="Redis connections per worker; requests beyond them wait (up to 5 s) for one.",
+    )
     session_ttl_s: float = Field(
         default=600.0, gt=0, description="Idle time before a session expires."
     )

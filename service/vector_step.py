@@ -3,8 +3,9 @@
 Holds :class:`VectorStep`. A vector environment sends one request per vector step with an
 item per environment. The items are read from the store in one round trip, grouped by
 model version, stepped in one (B, D) call per group, and written back in one round trip of
-per-session check-and-sets. Each item fails alone: a bad observation, an unknown session or
-an out-of-order index becomes that item's problem, and the others are answered.
+per-session check-and-sets. Each item fails alone: a bad observation (or one the model cannot
+score), an unknown session or an out-of-order index becomes that item's problem, and the
+others are answered.
 
 Items the fast path cannot take (the same session twice in one request, or a session that
 another request moved between the read and the write) are then stepped one by one through
@@ -153,6 +154,15 @@ class VectorStep:
         state = np.stack([np.frombuffer(a[1].state, np.float32) for a in advancing])  # B,2H+1
         h, c, prev = state[:, :hs], state[:, hs : 2 * hs], state[:, 2 * hs]
         rewards, h, c, prev = group.served.step(x, h, c, prev)  # B,D → B
+        if not group.served.all_finite(rewards, h, c, prev):
+            finite = group.served.finite_rows(rewards, h, c, prev)
+            for row in np.flatnonzero(~finite):
+                item = advancing[int(row)][0]
+                self.results[item] = group.served.out_of_range(f"items[{item}].observation")
+            advancing = [a for a, ok in zip(advancing, finite, strict=True) if ok]
+            rewards, h, c, prev = rewards[finite], h[finite], c[finite], prev[finite]
+            if not advancing:
+                return
         metrics = self.sessions.metrics
         metrics.child(metrics.batch_size, "vector").observe(len(advancing))
         states = np.concatenate([h, c, prev[:, None]], axis=1)  # B,2H+1: packed state rows

@@ -20,6 +20,7 @@ import contextlib
 import logging
 import time
 from collections.abc import AsyncIterator, Callable, Coroutine
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import asynccontextmanager
 from typing import Any
 
@@ -27,10 +28,10 @@ import torch
 from fastapi import FastAPI
 
 from service import __version__
-from service.api.body import add_request_schemas
 from service.api.deps import ClientAuth
 from service.api.errors import install_error_handlers
 from service.api.middleware import BodyLimitMiddleware, MetricsMiddleware
+from service.api.openapi_doc import finish_openapi
 from service.api.routes import admin, health, labels, models, rewards, sessions, steps
 from service.api.state import AppState
 from service.labels.label_intake import LabelService
@@ -72,6 +73,25 @@ async def _every(seconds: float, job: Callable[[], Coroutine[Any, Any, None]], w
             log.exception("%s failed", what)
 
 
+def _limit_torch_threads(threads: int) -> None:
+    """``threads`` torch threads in the event loop's thread and in every worker thread.
+
+    OpenMP keeps its thread count per thread, so ``torch.set_num_threads`` in the event
+    loop does not reach the threads ``asyncio.to_thread`` runs on (checkpoint loading,
+    large ``/v1/rewards`` calls): they ran with one OpenMP thread per core. On a loaded
+    machine such a team's barriers crawled: a 5,000-step ``/v1/rewards`` call took over 15 s
+    instead of 5 ms, and a shutdown waiting on such a thread looked hung (the rare
+    TestClient teardown hang of tests/service/conftest.py; tests/service/test_service_threads.py).
+    """
+    torch.set_num_threads(threads)
+    executor = ThreadPoolExecutor(
+        thread_name_prefix="spectator",
+        initializer=torch.set_num_threads,
+        initargs=(threads,),
+    )
+    asyncio.get_running_loop().set_default_executor(executor)
+
+
 def _lifespan(state: AppState, label_service: LabelService) -> Callable[[FastAPI], Any]:
     settings = state.settings
 
@@ -89,7 +109,7 @@ def _lifespan(state: AppState, label_service: LabelService) -> Callable[[FastAPI
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-        torch.set_num_threads(settings.torch_threads)
+        _limit_torch_threads(settings.torch_threads)
         log.info(
             "spectator service %s: models from %s, sessions in %s (ttl %g s, limit %d)",
             __version__,
@@ -120,12 +140,12 @@ def _lifespan(state: AppState, label_service: LabelService) -> Callable[[FastAPI
     return lifespan
 
 
-def _document_request_bodies(app: FastAPI) -> None:
+def _document_errors(app: FastAPI) -> None:
     original = app.openapi
 
     def openapi() -> dict[str, Any]:
         if app.openapi_schema is None:
-            app.openapi_schema = add_request_schemas(original())
+            app.openapi_schema = finish_openapi(original())
         return app.openapi_schema
 
     app.openapi = openapi  # type: ignore[method-assign]
@@ -168,7 +188,7 @@ def create_app(
     app.include_router(labels.router)
     app.include_router(admin.router)
     app.include_router(health.router)
-    _document_request_bodies(app)
+    _document_errors(app)
     app.add_middleware(
         BodyLimitMiddleware,
         max_bytes=settings.max_body_bytes,

@@ -6,7 +6,9 @@
 - FastAPI's ``RequestValidationError`` (path and query parameters; bodies are read by
   :func:`service.api.body.read_json`, which raises problems itself), re-rendered as 422
   ``invalid-request`` with the pydantic errors (location and message) in ``errors``;
-- Starlette's ``HTTPException`` (unknown route 404, wrong method 405, …);
+- Starlette's ``HTTPException`` (unknown route 404, wrong method 405, …); a 405's
+  ``Allow`` lists the methods of every route on the path (Starlette's names only the first
+  route's, and ``GET`` and ``DELETE /v1/sessions/{id}`` are two routes);
 - anything else → 500 ``internal-error``, logged with its traceback. Bad input never gets
   here: every input is checked above.
 """
@@ -19,6 +21,7 @@ from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.responses import Response
+from starlette.routing import Match
 
 from service.api.body import problem_from_errors
 from service.api.responses import problem_response
@@ -31,6 +34,18 @@ log = logging.getLogger(__name__)
 
 _BY_STATUS = {status: slug for slug, (status, _) in reversed(PROBLEMS.items())}
 _BY_STATUS[404] = "not-found"
+_METHODS = ("GET", "HEAD", "POST", "PUT", "PATCH", "DELETE")
+
+
+def _allowed_methods(request: Request) -> str:
+    # Each method is tried against the routes' own matching (routers nest, so their route
+    # lists are not flat to read).
+    allowed = []
+    for method in _METHODS:
+        scope = dict(request.scope, method=method)
+        if any(route.matches(scope)[0] == Match.FULL for route in request.app.router.routes):
+            allowed.append(method)
+    return ", ".join(allowed)
 
 
 def install_error_handlers(app: FastAPI, metrics: Metrics) -> None:
@@ -62,6 +77,8 @@ def install_error_handlers(app: FastAPI, metrics: Metrics) -> None:
         else:
             detail = str(exc.detail)
         headers = dict(exc.headers or {})
+        if exc.status_code == 405:
+            headers["Allow"] = _allowed_methods(request)
         problem = ProblemError(slug, detail, headers=headers)
         return respond(problem, request)
 

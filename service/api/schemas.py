@@ -37,7 +37,8 @@ Observation = list[float]
 
 
 class _Body(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    # strict: JSON true is not the number 1, nor 0 the boolean false, as the schema says.
+    model_config = ConfigDict(extra="forbid", strict=True)
 
 
 class CreateSession(_Body):

@@ -31,7 +31,8 @@ _SOURCE = "Who labelled it (oracle, rater, survey…): 1-64 of letters, digits, 
 
 
 class _Body(BaseModel):
-    model_config = ConfigDict(extra="forbid", populate_by_name=True)
+    # strict: JSON true is not the number 1, nor 0 the boolean false, as the schema says.
+    model_config = ConfigDict(extra="forbid", strict=True, populate_by_name=True)
 
     @field_validator("episode_id", check_fields=False)
     @classmethod

@@ -1,10 +1,9 @@
 """A real ``spectator serve`` (uvicorn) on 127.0.0.1: streamed rewards equal the models and
 /v1/rewards over the wire, errors are problem+json, two workers share sessions through
-Redis, and a server killed with SIGKILL continues every episode after a restart."""
+Redis (a server killed with SIGKILL under load: ``test_faults.py``)."""
 
 from __future__ import annotations
 
-import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -163,40 +162,6 @@ def test_two_workers_share_sessions_through_redis(
     np.testing.assert_allclose(
         rewards, _model(e2e_models).predict([obs])[0].rewards, atol=1e-6, rtol=1e-6
     )
-
-
-def test_a_killed_server_continues_every_episode_after_restart(
-    start_server: StartServer,
-    redis_url: str,
-    redis_prefix: str,
-    e2e_models: Path,
-    rng: np.random.Generator,
-) -> None:
-    env = {"session_store": redis_url, "redis_prefix": redis_prefix}
-    server = start_server(**env)
-    obs = rng.uniform(size=(4, 10, 2)).astype(np.float32)
-    got = np.zeros((4, 10), np.float32)
-    with httpx.Client(base_url=server.url) as client:
-        sids = [
-            client.post("/v1/sessions", json={"model": "key-csc"}).json()["session_id"]
-            for _ in range(4)
-        ]
-        for t in range(5):
-            items = [
-                {"session_id": s, "t": t, "observation": obs[e, t].tolist()}
-                for e, s in enumerate(sids)
-            ]
-            got[:, t] = [
-                i["reward"] for i in client.post("/v1/steps", json={"items": items}).json()["items"]
-            ]
-    server.signal(signal.SIGKILL)
-    server.proc.wait(5)
-    restarted = start_server(**env)
-    with httpx.Client(base_url=restarted.url) as client:
-        for e, sid in enumerate(sids):
-            got[e, 5:] = _step(client, sid, 5, obs[e, 5:])["rewards"]
-    for e, expected in enumerate(_model(e2e_models).predict(list(obs))):
-        np.testing.assert_allclose(got[e], expected.rewards, atol=1e-6, rtol=1e-6)
 
 
 def test_the_cli_refuses_several_workers_on_the_memory_store_and_help_stays_light() -> None:

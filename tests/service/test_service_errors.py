@@ -204,6 +204,10 @@ def test_the_session_limit_is_429_with_retry_after(
         (b'{"t":0,"observations":[["a",0]]}', 422, "invalid-request"),
         (b'{"t":0,"observations":[0,0]}', 422, "invalid-request"),
         (b'{"t":1e400,"observations":[[0,0]]}', 422, "invalid-request"),
+        # JSON types as the schema says (found by fuzzing: lax parsing took these):
+        (b'{"t":0,"observations":[[true,false]]}', 422, "invalid-request"),
+        (b'{"t":0,"observations":[["0.5","0.5"]]}', 422, "invalid-request"),
+        (b'{"t":"0","observations":[[0,0]]}', 422, "invalid-request"),
     ],
 )
 def test_schema_errors_are_problems_never_500(
@@ -213,6 +217,51 @@ def test_schema_errors_are_problems_never_500(
     problem = assert_problem(_steps(client, sid, body), status, slug)
     if slug == "invalid-request":
         assert problem["errors"] and {"loc", "msg"} <= set(problem["errors"][0])
+
+
+def test_a_create_body_of_other_json_types_is_422(client: TestClient) -> None:
+    for record in (b"0", b'"true"', b"null"):
+        r = client.post(
+            "/v1/sessions", content=b'{"model":"key-csc","record":' + record + b"}", headers=JSON
+        )
+        assert_problem(r, 422, "invalid-request")
+
+
+@pytest.mark.filterwarnings("ignore:overflow:RuntimeWarning", "ignore:invalid:RuntimeWarning")
+@pytest.mark.parametrize(("model", "value"), [("key-csc", 3.4e38), ("toggle-isnn", 3.4e38)])
+def test_observations_the_model_cannot_score_are_422_and_nothing_advances(
+    client: TestClient, model: str, value: float
+) -> None:
+    # Finite in float32, but the maths overflows to inf or NaN, which JSON would carry as
+    # null (found by fuzzing). Every path refuses it, and the session stays usable.
+    huge = [[0.5, 0.5], [value, value]]
+    sid = _session(client, model)
+    body = assert_problem(
+        client.post(f"/v1/sessions/{sid}/steps", json={"t": 0, "observations": huge}),
+        422,
+        "observation-out-of-range",
+    )
+    assert "observations[1]" in body["detail"]
+    assert client.get(f"/v1/sessions/{sid}").json()["t"] == 0
+    other = _session(client, model)
+    items = [
+        {"session_id": sid, "t": 0, "observation": huge[1]},
+        {"session_id": other, "t": 0, "observation": huge[0]},
+    ]
+    bad, fine = client.post("/v1/steps", json={"items": items}).json()["items"]
+    assert bad["error"]["type"].endswith("observation-out-of-range")
+    assert fine["t"] == 1 and fine["reward"] is not None  # items fail alone
+    scored = client.post("/v1/rewards", json={"model": model, "trajectories": [[[0, 0]], huge]})
+    assert "trajectories[1][1]" in assert_problem(scored, 422, "observation-out-of-range")["detail"]
+    ok = client.post(f"/v1/sessions/{sid}/steps", json={"t": 0, "observations": huge[:1]})
+    assert ok.status_code == 200 and None not in ok.json()["rewards"]
+
+
+def test_a_405_allows_every_method_of_the_path(client: TestClient) -> None:
+    # GET and DELETE /v1/sessions/{id} are two routes; Allow must name both (found by fuzzing).
+    r = client.request("OPTIONS", "/v1/sessions/abcdefghijklmnop")
+    assert_problem(r, 405, "method-not-allowed")
+    assert {"GET", "DELETE"} <= set(r.headers["allow"].split(", "))
 
 
 def test_a_body_that_is_not_json_is_415(client: TestClient) -> None:

@@ -4,6 +4,7 @@ sessions itself, and the session limit holds across apps."""
 
 from __future__ import annotations
 
+import asyncio
 import time
 from pathlib import Path
 
@@ -107,6 +108,22 @@ def test_the_limit_holds_across_workers(
     r = a.post("/v1/sessions", json={"model": "key-csc"})
     assert r.status_code == 429 and int(r.headers["retry-after"]) >= 1
     assert b.get("/metrics").text.count("spectator_sessions_active 2.0") == 1
+
+
+def test_more_concurrent_requests_than_connections_wait_for_one(
+    make_client: AppFactory, redis_settings: dict[str, object]
+) -> None:
+    # redis-py's default pool raised "Too many connections" past 100 requests in flight on
+    # one worker, which answered 503 (found by the 10,000-session expiry test).
+    client = make_client(**redis_settings, redis_max_connections=4)
+    sessions = client.app.state.spectator.sessions  # type: ignore[attr-defined]
+
+    async def burst() -> list[str]:
+        recs = await asyncio.gather(*(sessions.create("key-csc", None, False) for _ in range(200)))
+        return [rec.session_id for rec in recs]
+
+    assert client.portal is not None
+    assert len(set(client.portal.call(burst))) == 200
 
 
 def test_an_unreachable_redis_is_503_not_500(make_client: AppFactory) -> None:

@@ -40,7 +40,8 @@ LabelsDep = Annotated[LabelService, Depends(get_labels)]
 
 router = APIRouter(tags=["labels"])
 
-_WRITE_ERRORS: dict[int | str, dict[str, Any]] = {
+_WRITE_ANSWERS: dict[int | str, dict[str, Any]] = {
+    200: {"model": LabelInfo, "description": "A repeat of a stored label: stored once"},
     401: {"model": Problem, "description": "Token missing or wrong (tokens are configured)"},
     404: {"model": Problem, "description": "Unknown model or session"},
     409: {"model": Problem, "description": "episode_id stored with other content"},
@@ -78,7 +79,7 @@ def _answer(label: StoredLabel, created: bool) -> Response:
     response_model=LabelInfo,
     summary="Store a trajectory and its return as a training label",
     openapi_extra=body_doc(LabelRequest),
-    responses=_WRITE_ERRORS,
+    responses=_WRITE_ANSWERS,
     dependencies=[AdminAuth],
 )
 async def submit_label(request: Request, labels: LabelsDep) -> Response:
@@ -93,7 +94,7 @@ async def submit_label(request: Request, labels: LabelsDep) -> Response:
     summary="Label a recorded session (created with record: true) with its return",
     openapi_extra=body_doc(SessionLabelRequest),
     responses={
-        **_WRITE_ERRORS,
+        **_WRITE_ANSWERS,
         409: {"model": Problem, "description": "Not recorded, or episode_id taken"},
         410: {"model": Problem, "description": "Session expired"},
     },

@@ -68,6 +68,12 @@ async def score(request: Request, resolver: ResolverDep, settings: SettingsDep) 
         predictions = await asyncio.to_thread(served.score, arrays)
     else:
         predictions = served.score(arrays)
+    for i, p in enumerate(predictions):
+        finite = served.finite_rows(p.rewards, p.hidden)
+        if not finite.all():
+            raise served.out_of_range(f"trajectories[{i}][{int(np.argmin(finite))}]")
+        if not np.isfinite(p.returns):
+            raise served.out_of_range(f"trajectories[{i}]")
     return json_response(
         {
             "model": served.name,

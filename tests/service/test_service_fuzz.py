@@ -1,0 +1,154 @@
+"""Schemathesis against the app's own OpenAPI document: every operation, valid and invalid
+input, no 5xx and every response as the document says (status, content type, schema).
+
+Each operation is one test; its cases go through Starlette's TestClient to the real app,
+serving the tiny checkpoints of ``conftest.py``. Random strings are almost never a model
+or session this server knows, so half the cases have their model replaced by a served
+one, their observations cut to its length (2) and their session id by a live session's:
+that is what carries the fuzzer's extreme numbers into the model maths and the session
+rules, where a bug would hide.
+
+Bounded for CI (``SPECTATOR_FUZZ_EXAMPLES`` cases per operation, 40 by default); the long
+run is ``scripts/fuzz_long.sh``.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import hypothesis.strategies as st
+import pytest
+import schemathesis
+from fastapi.testclient import TestClient
+from hypothesis import HealthCheck, settings
+from schemathesis import GenerationMode
+from schemathesis.checks import positive_data_acceptance
+
+from service import Settings, create_app
+
+EXAMPLES = int(os.environ.get("SPECTATOR_FUZZ_EXAMPLES", "40"))
+MODELS = ("key-csc", "toggle-emb", "toggle-isnn", "key-csc@1")
+OBS_DIM = 2  # every checkpoint of conftest.py observes two numbers
+
+# The document does not depend on the checkpoints: a bare app gives it.
+schema = schemathesis.openapi.from_dict(
+    create_app(Settings(models_dir=Path("/nonexistent"), poll_interval_s=0)).openapi()
+)
+schema.config.generation.update(
+    modes=[GenerationMode.POSITIVE, GenerationMode.NEGATIVE],
+    max_examples=EXAMPLES,
+    database="none",
+)
+
+
+def _fit(rows: Any) -> Any:
+    if not isinstance(rows, list):
+        return rows
+    return [
+        (row[:OBS_DIM] + [0.5] * (OBS_DIM - len(row)))
+        if isinstance(row, list) and all(type(v) in (int, float) for v in row)
+        else row
+        for row in rows
+    ]
+
+
+def _served(body: dict[str, Any], model: str | None = None) -> dict[str, Any]:
+    """``body`` on a served model (if it names one) with observations of its length."""
+    out = dict(body) if model is None else dict(body, model=model)
+    if "observations" in out:
+        out["observations"] = _fit(out["observations"])
+    if isinstance(out.get("trajectories"), list):
+        out["trajectories"] = [_fit(t) for t in out["trajectories"]]
+    if isinstance(out.get("items"), list):
+        out["items"] = [
+            dict(i, observation=_fit([i["observation"]])[0])
+            if isinstance(i, dict) and isinstance(i.get("observation"), list)
+            else i
+            for i in out["items"]
+        ]
+    return out
+
+
+@schema.hook
+def flatmap_body(context: Any, body: Any) -> st.SearchStrategy[Any]:
+    if not isinstance(body, dict):
+        return st.just(body)
+    if isinstance(body.get("model"), str):  # not where a negative case broke the type
+        return st.one_of(st.just(body), st.sampled_from(MODELS).map(lambda m: _served(body, m)))
+    if "model" not in body and ("observations" in body or "items" in body):
+        return st.one_of(st.just(body), st.just(_served(body)))
+    return st.just(body)
+
+
+LIVE = "live-session"  # replaced by a session the app holds, at send time
+
+
+@schema.hook
+def flatmap_path_parameters(context: Any, params: dict[str, Any] | None) -> st.SearchStrategy[Any]:
+    if not params:
+        return st.just(params)
+    if "session_id" in params:
+        return st.one_of(st.just(params), st.just(dict(params, session_id=LIVE)))
+    if "ref" in params:
+        return st.one_of(st.just(params), st.sampled_from(MODELS).map(lambda m: {"ref": m}))
+    return st.just(params)
+
+
+@pytest.fixture(scope="module")
+def fuzz_client(
+    checkpoint_dir: Path, tmp_path_factory: pytest.TempPathFactory
+) -> Iterator[TestClient]:
+    labels = tmp_path_factory.mktemp("fuzz-labels") / "labels.sqlite"
+    app = create_app(
+        Settings(models_dir=checkpoint_dir, poll_interval_s=0, label_store=f"sqlite:///{labels}")
+    )
+    with TestClient(app, raise_server_exceptions=False) as client:
+        yield client
+
+
+def _send(client: TestClient, case: Any) -> Any:
+    kwargs = case.as_transport_kwargs(base_url="http://testserver")
+    if LIVE in kwargs["url"]:
+        created = client.post("/v1/sessions", json={"model": "key-csc", "record": True})
+        kwargs["url"] = kwargs["url"].replace(LIVE, created.json()["session_id"])
+    body = {"json": kwargs["json"]} if "json" in kwargs else {"content": kwargs.get("data")}
+    return client.request(
+        kwargs["method"],
+        kwargs["url"],
+        params=kwargs.get("params"),
+        headers=kwargs.get("headers"),
+        **body,
+    )
+
+
+@schema.parametrize()
+@settings(deadline=None, suppress_health_check=list(HealthCheck))
+def test_every_operation_answers_as_documented_and_never_5xx(
+    case: Any, fuzz_client: TestClient
+) -> None:
+    response = _send(fuzz_client, case)
+    # A random model name or session id is a 404, not a rejection of valid input.
+    case.validate_response(response, excluded_checks=[positive_data_acceptance])
+
+
+def test_every_error_is_documented_as_problem_json() -> None:
+    # Found by fuzzing: errors were documented as application/json (FastAPI's
+    # HTTPValidationError for 422), and 400, 413, 415 not at all.
+    document = create_app(Settings(models_dir=Path("/nonexistent"))).openapi()
+    assert "HTTPValidationError" not in document["components"]["schemas"]
+    for path, item in document["paths"].items():
+        for method, operation in item.items():
+            responses = operation["responses"]
+            for status, response in responses.items():
+                if status[0] in "45":
+                    assert list(response["content"]) == ["application/problem+json"], (path, status)
+            if "requestBody" in operation:
+                assert {"400", "413", "415", "422"} <= set(responses), (method, path)
+    # Found by the long run: a repeated label answers 200 (duplicate: true), undocumented.
+    for path in ("/v1/labels", "/v1/sessions/{session_id}/label"):
+        assert {"200", "201"} <= set(document["paths"][path]["post"]["responses"]), path
+    created = document["paths"]["/v1/sessions"]["post"]["responses"]["201"]
+    assert {"StepSession", "GetSession", "CloseSession"} <= set(created["links"])
