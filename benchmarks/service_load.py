@@ -22,7 +22,7 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 
-__all__ = ["LoadResult", "RequestSpec", "load", "sequential"]
+__all__ = ["LoadResult", "RequestSpec", "load", "read_response", "sequential"]
 
 
 @dataclass(frozen=True)
@@ -55,18 +55,23 @@ class LoadResult:
         return self.requests / self.seconds
 
 
-async def _exchange(
-    reader: asyncio.StreamReader, writer: asyncio.StreamWriter, request: bytes
-) -> bool:
-    writer.write(request)
+async def read_response(reader: asyncio.StreamReader) -> tuple[int, bytes]:
+    """One HTTP/1.1 response off a keep-alive connection: (status, body)."""
     head = await reader.readuntil(b"\r\n\r\n")
     length = 0
     for line in head.split(b"\r\n"):
         if line[:15].lower() == b"content-length:":
             length = int(line[15:])
             break
-    await reader.readexactly(length)
-    return head[9:12] == b"200"
+    return int(head[9:12]), await reader.readexactly(length)
+
+
+async def _exchange(
+    reader: asyncio.StreamReader, writer: asyncio.StreamWriter, request: bytes
+) -> bool:
+    writer.write(request)
+    status, _ = await read_response(reader)
+    return status == 200
 
 
 async def _connection(

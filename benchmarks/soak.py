@@ -35,6 +35,7 @@ import numpy as np
 
 from benchmarks.report import machine_line, markdown_table, write_section
 from benchmarks.service import Server, _models_dir
+from benchmarks.service_load import read_response
 
 __all__ = ["SoakConfig", "SoakResult", "run"]
 
@@ -103,12 +104,7 @@ class _Connection:
             self.streams = await asyncio.open_connection("127.0.0.1", self.port)
         reader, writer = self.streams
         writer.write(request)
-        head = await reader.readuntil(b"\r\n\r\n")
-        length = 0
-        for line in head.split(b"\r\n"):
-            if line[:15].lower() == b"content-length:":
-                length = int(line[15:])
-        return int(head[9:12]), await reader.readexactly(length)
+        return await read_response(reader)
 
     def close(self) -> None:
         if self.streams is not None:
