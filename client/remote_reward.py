@@ -28,7 +28,7 @@ from typing import Any
 import gymnasium as gym
 
 from client.pending_call import PendingStep
-from client.reward_client import RewardClient
+from client.reward_client import RewardClient, connect
 from client.reward_wrapper import RewardModelWrapper
 from client.session import Session
 from client.session_pool import SessionPool
@@ -71,14 +71,9 @@ class RemoteReward(RewardModelWrapper):
         token: str | None = None,
         record: bool = False,
     ) -> None:
-        self.client = client if client is not None else RewardClient(url, token=token)
-        self._owns_client = client is None
-        try:
-            served = self.client.model(model, version=version)
-        except BaseException:
-            if self._owns_client:
-                self.client.close()
-            raise
+        self.client, self._owns_client, served = connect(
+            model, url=url, client=client, version=version, token=token
+        )
         super().__init__(
             env, model=served.name, version=served.version, obs_dim=served.obs_dim, h0=served.h0
         )

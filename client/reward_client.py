@@ -58,7 +58,7 @@ from client.wire import (
     resolve_url,
 )
 
-__all__ = ["DEFAULT_TIMEOUT", "RewardClient"]
+__all__ = ["DEFAULT_TIMEOUT", "RewardClient", "connect"]
 
 log = logging.getLogger(__name__)
 
@@ -379,3 +379,27 @@ class RewardClient:
         """``GET /v1/labels/stats``."""
         stats: dict[str, Any] = self.request("GET", "/v1/labels/stats")
         return stats
+
+
+def connect(
+    model: str,
+    *,
+    url: str | None,
+    client: RewardClient | None,
+    version: int | None,
+    token: str | None,
+) -> tuple[RewardClient, bool, ModelVersion]:
+    """What a wrapper starts from: ``(client, owns_client, served model)``.
+
+    The wrapper's own client (from ``url`` and ``token``) unless ``client`` is given; an own
+    client is closed again when the model cannot be found, so a failed wrapper leaks no
+    connection pool.
+    """
+    rc = client if client is not None else RewardClient(url, token=token)
+    try:
+        served = rc.model(model, version=version)
+    except BaseException:
+        if client is None:
+            rc.close()
+        raise
+    return rc, client is None, served

@@ -27,7 +27,7 @@ from numpy.typing import NDArray
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvObs, VecEnvStepReturn
 
-from client.reward_client import RewardClient
+from client.reward_client import RewardClient, connect
 from client.reward_wrapper import SpectatorInfo, augmented_space
 from client.vector_stream import VectorStream
 
@@ -65,9 +65,7 @@ class VecRemoteReward(VecEnvWrapper):
         token: str | None = None,
         record: bool = False,
     ) -> None:
-        own = client is None
-        rc = client if client is not None else RewardClient(url, token=token)
-        served = rc.model(model, version=version)
+        rc, own, served = connect(model, url=url, client=client, version=version, token=token)
         space = augmented_space(
             venv.observation_space, served.obs_dim, served.hidden_size, served.name
         )

@@ -27,7 +27,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv, VectorWrapper
 from gymnasium.vector.utils import batch_space
 from numpy.typing import NDArray
 
-from client.reward_client import RewardClient
+from client.reward_client import RewardClient, connect
 from client.reward_wrapper import augmented_space
 from client.vector_stream import VectorStream
 from client.wire import F32
@@ -67,9 +67,9 @@ class VectorRemoteReward(VectorWrapper):
         record: bool = False,
     ) -> None:
         super().__init__(env)
-        self.client = client if client is not None else RewardClient(url, token=token)
-        self._owns_client = client is None
-        served = self.client.model(model, version=version)
+        self.client, self._owns_client, served = connect(
+            model, url=url, client=client, version=version, token=token
+        )
         self.served = served
         self.single_observation_space = augmented_space(
             env.single_observation_space, served.obs_dim, served.hidden_size, served.name

@@ -9,7 +9,6 @@ PostgreSQL (skipped when absent, unless SPECTATOR_REQUIRE_SERVICES=1).
 
 from __future__ import annotations
 
-import os
 import queue
 import sqlite3
 import threading
@@ -66,14 +65,7 @@ def label_url(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[str]:
     if request.param == "sqlite":
         yield f"sqlite:///{tmp_path / 'labels.sqlite'}"
         return
-    base = os.environ.get("SPECTATOR_POSTGRES_URL", "postgresql://postgres@127.0.0.1:5432/test")
-    try:
-        psycopg.connect(base, connect_timeout=2).close()
-    except psycopg.Error as exc:
-        message = f"no PostgreSQL server answers at {base} ({exc}); set SPECTATOR_POSTGRES_URL"
-        if os.environ.get("SPECTATOR_REQUIRE_SERVICES") == "1":
-            pytest.fail(message + " (SPECTATOR_REQUIRE_SERVICES=1 makes this a failure)")
-        pytest.skip(message)
+    base = request.getfixturevalue("postgres_url")
     schema = f"spectator_test_{uuid.uuid4().hex[:12]}"
     with psycopg.connect(base, autocommit=True) as conn:
         conn.execute(f'CREATE SCHEMA "{schema}"')

@@ -8,7 +8,6 @@ dropped afterwards) and skip when no server answers, unless ``SPECTATOR_REQUIRE_
 
 from __future__ import annotations
 
-import os
 import sqlite3
 import threading
 import uuid
@@ -32,19 +31,6 @@ TOKEN = "a-label-token-0123456789"
 
 
 # -- stores ------------------------------------------------------------------------------------
-@pytest.fixture(scope="module")
-def postgres_url() -> str:
-    url = os.environ.get("SPECTATOR_POSTGRES_URL", "postgresql://postgres@127.0.0.1:5432/test")
-    try:
-        psycopg.connect(url, connect_timeout=2).close()
-    except psycopg.Error as exc:
-        message = f"no PostgreSQL server answers at {url} ({exc}); set SPECTATOR_POSTGRES_URL"
-        if os.environ.get("SPECTATOR_REQUIRE_SERVICES") == "1":
-            pytest.fail(message + " (SPECTATOR_REQUIRE_SERVICES=1 makes this a failure)")
-        pytest.skip(message)
-    return url
-
-
 def _postgres_schema(base: str) -> Iterator[str]:
     schema = f"spectator_test_{uuid.uuid4().hex[:12]}"
     with psycopg.connect(base, autocommit=True) as conn:

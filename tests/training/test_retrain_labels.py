@@ -4,7 +4,6 @@ dataset that ``load_dataset`` reads (SQLite and the real PostgreSQL)."""
 
 from __future__ import annotations
 
-import os
 import time
 import uuid
 import warnings
@@ -28,19 +27,6 @@ from training.datasets import load_dataset
 with warnings.catch_warnings():
     warnings.filterwarnings("ignore", message=".*install `httpx2`", category=UserWarning)
     from fastapi.testclient import TestClient
-
-
-@pytest.fixture(scope="module")
-def postgres_url() -> str:
-    url = os.environ.get("SPECTATOR_POSTGRES_URL", "postgresql://postgres@127.0.0.1:5432/test")
-    try:
-        psycopg.connect(url, connect_timeout=2).close()
-    except psycopg.Error as exc:
-        message = f"no PostgreSQL server answers at {url} ({exc}); set SPECTATOR_POSTGRES_URL"
-        if os.environ.get("SPECTATOR_REQUIRE_SERVICES") == "1":
-            pytest.fail(message + " (SPECTATOR_REQUIRE_SERVICES=1 makes this a failure)")
-        pytest.skip(message)
-    return url
 
 
 @pytest.fixture(params=["sqlite", pytest.param("postgresql", marks=pytest.mark.services)])
