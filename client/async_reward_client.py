@@ -50,6 +50,7 @@ from client.wire import (
     as_rows,
     as_trajectory,
     dumps,
+    parse_cell,
     parse_model_version,
     parse_scored,
     resolve_token,
@@ -207,12 +208,17 @@ class AsyncRewardClient:
         hidden_size = sessions[0].state.hidden_size if sessions else 0
         rewards = np.empty(len(sessions), np.float32)
         hidden = np.empty((len(sessions), hidden_size), np.float32)
+        cell: F32 | None = np.empty((len(sessions), hidden_size), np.float32)
         failed: APIError | None = None
         for i, (session, answer) in enumerate(zip(sessions, data["items"], strict=True)):
             obs = x[i : i + 1]
             problem = answer.get("error")
             if problem is None:
-                one = {"rewards": [answer["reward"]], "hidden": [answer["hidden"]]}
+                one = {
+                    "rewards": [answer["reward"]],
+                    "hidden": [answer["hidden"]],
+                    "cell": answer.get("cell"),
+                }
                 result = session.state.advance(obs, one | {"t": answer["t"]})
             else:
                 error = error_from_problem(int(problem.get("status", 500)), problem)
@@ -222,9 +228,14 @@ class AsyncRewardClient:
                 result = await session.recover(obs, error)
             rewards[i] = result.rewards[0]
             hidden[i] = result.hidden[0]
+            if cell is not None:
+                if result.cell is None:
+                    cell = None
+                else:
+                    cell[i] = result.cell
         if failed is not None:
             raise failed
-        return VectorStepResult(rewards, hidden)
+        return VectorStepResult(rewards, hidden, cell)
 
     async def rewards(
         self, model: str, trajectories: Sequence[ArrayLike], *, version: int | None = None
@@ -318,6 +329,7 @@ class AsyncSession:
             self.state.rebind(created)
             rewards: list[F32] = []
             hidden: list[F32] = []
+            cell: F32 | None = None
             try:
                 for t, chunk in self.state.replay_plan(x, REPLAY_CHUNK):
                     data = await self.client.request(
@@ -327,12 +339,15 @@ class AsyncSession:
                     )
                     rewards.append(np.asarray(data["rewards"], np.float32).reshape(-1))
                     hidden.append(as_rows(data["hidden"], chunk.shape[0]))
+                    cell = parse_cell(data.get("cell"), hidden[-1].shape[1])
             except SESSION_LOST:
                 self.state.t = history_len
                 if attempt == 2:
                     raise
                 continue
-            return self.state.finish_replay(x, np.concatenate(rewards), np.concatenate(hidden))
+            return self.state.finish_replay(
+                x, np.concatenate(rewards), np.concatenate(hidden), cell
+            )
         raise AssertionError("unreachable")
 
     async def label(

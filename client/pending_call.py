@@ -40,13 +40,15 @@ log = logging.getLogger(__name__)
 
 
 class VectorStepResult:
-    """The answer to one ``POST /v1/steps``: rewards (B,) and hidden states (B, H)."""
+    """The answer to one ``POST /v1/steps``: rewards (B,), hidden states (B, H) and cell
+    states (B, H); ``cell`` is None from a server older than the API's ``cell`` field."""
 
-    __slots__ = ("hidden", "rewards")
+    __slots__ = ("cell", "hidden", "rewards")
 
-    def __init__(self, rewards: F32, hidden: F32) -> None:
+    def __init__(self, rewards: F32, hidden: F32, cell: F32 | None = None) -> None:
         self.rewards = rewards
         self.hidden = hidden
+        self.cell = cell
 
 
 class PendingCall:
@@ -191,12 +193,17 @@ class PendingVectorStep:
         hidden_size = sessions[0].state.hidden_size if sessions else 0
         rewards = np.empty(len(sessions), np.float32)
         hidden = np.empty((len(sessions), hidden_size), np.float32)
+        cell: F32 | None = np.empty((len(sessions), hidden_size), np.float32)
         failed: APIError | None = None
         for i, (session, answer) in enumerate(zip(sessions, data["items"], strict=True)):
             obs = x[i : i + 1]  # 1,D
             problem = answer.get("error")
             if problem is None:
-                one = {"rewards": [answer["reward"]], "hidden": [answer["hidden"]]}
+                one = {
+                    "rewards": [answer["reward"]],
+                    "hidden": [answer["hidden"]],
+                    "cell": answer.get("cell"),
+                }
                 result = session.state.advance(obs, one | {"t": answer["t"]})
             else:
                 error = error_from_problem(int(problem.get("status", 500)), problem)
@@ -206,9 +213,14 @@ class PendingVectorStep:
                 result = session.recover(obs, error)
             rewards[i] = result.rewards[0]
             hidden[i] = result.hidden[0]
+            if cell is not None:
+                if result.cell is None:
+                    cell = None
+                else:
+                    cell[i] = result.cell
         if failed is not None:
             raise failed
-        self._result = VectorStepResult(rewards, hidden)
+        self._result = VectorStepResult(rewards, hidden, cell)
         return self._result
 
     def cancel(self) -> None:

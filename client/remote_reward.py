@@ -32,7 +32,7 @@ from client.reward_client import RewardClient, connect
 from client.reward_wrapper import RewardModelWrapper
 from client.session import Session
 from client.session_pool import SessionPool
-from client.wire import F32, StepResult
+from client.wire import F32, Observe, StepResult, observed_state
 
 __all__ = ["RemoteReward"]
 
@@ -51,6 +51,8 @@ class RemoteReward(RewardModelWrapper):
         version: pin a model version (default: the latest when the wrapper is made).
         token: bearer token (default ``$SPECTATOR_TOKEN``), when no ``client`` is given.
         record: ask the server to record the episodes (for labelling them later).
+        observe: append ``"h"`` (default, as the paper) or ``"hc"``, h and the LSTM cell
+            state c: the model's whole recurrent state (:mod:`client.reward_wrapper`).
 
     Example:
         >>> from tasks import make_env                                  # doctest: +SKIP
@@ -70,12 +72,24 @@ class RemoteReward(RewardModelWrapper):
         version: int | None = None,
         token: str | None = None,
         record: bool = False,
+        observe: Observe = "h",
     ) -> None:
         self.client, self._owns_client, served = connect(
             model, url=url, client=client, version=version, token=token
         )
+        try:
+            state0 = served.initial_state(observe)
+        except ValueError:
+            if self._owns_client:
+                self.client.close()
+            raise
         super().__init__(
-            env, model=served.name, version=served.version, obs_dim=served.obs_dim, h0=served.h0
+            env,
+            model=served.name,
+            version=served.version,
+            obs_dim=served.obs_dim,
+            h0=state0,
+            observe=observe,
         )
         self._pool = SessionPool(self.client, served.name, served.version, spares=1, record=record)
         self.session: Session | None = None
@@ -96,7 +110,7 @@ class RemoteReward(RewardModelWrapper):
         result = self._pending.result()
         self._pending = None
         self.last_step = result
-        return result.reward, result.h
+        return result.reward, observed_state(result.h, result.cell, self.observe)
 
     def _end(self) -> None:
         self._pending = None

@@ -23,6 +23,12 @@ once (the remote wrapper sends the request in a background thread as soon as s_t
 and :meth:`_receive` waits for it, when the reward is needed, after the environment has
 stepped. The observation is returned as float32 (the model's precision), with the hidden
 dimensions bounded by ±inf; a model without hidden state (Instance Space NN) appends none.
+
+What is appended (``observe``): ``"h"``, the LSTM's hidden state h_t, as the paper does; or
+``"hc"``, h_t and the cell state c_t, the model's whole recurrent state. The learnt reward of
+the next step is then a function of the observation, as a Markovian reward must be; with h
+alone it need not be, where the model keeps what it remembers in c and its output gate hides
+it from h (measured on Charger: docs/rl.md).
 """
 
 from __future__ import annotations
@@ -35,7 +41,7 @@ import numpy as np
 from gymnasium import spaces
 from numpy.typing import NDArray
 
-from client.wire import F32
+from client.wire import F32, Observe, check_observe
 
 __all__ = ["RewardModelWrapper", "SpectatorInfo", "augmented_space"]
 
@@ -89,17 +95,27 @@ class RewardModelWrapper(gym.Wrapper[NDArray[Any], Any, NDArray[Any], Any]):
         model: the model's name, for infos and messages.
         version: the model version.
         obs_dim: D.
-        h0: the learnt initial hidden state (H,); H = 0 appends nothing.
+        h0: what the first observation of an episode appends: the learnt initial hidden
+            state (H,), or for ``observe="hc"`` h0 and c0 (2H,); H = 0 appends nothing.
+        observe: ``"h"`` or ``"hc"`` (see the module's docstring).
     """
 
     def __init__(
-        self, env: gym.Env[Any, Any], *, model: str, version: int, obs_dim: int, h0: F32
+        self,
+        env: gym.Env[Any, Any],
+        *,
+        model: str,
+        version: int,
+        obs_dim: int,
+        h0: F32,
+        observe: Observe = "h",
     ) -> None:
         super().__init__(env)
         self.model_name = model
         self.model_version = version
+        self.observe = check_observe(observe)
         self.h0 = np.asarray(h0, dtype=np.float32).reshape(-1)
-        self.hidden_size = int(self.h0.shape[0])
+        self.hidden_size = int(self.h0.shape[0])  # the dimensions appended
         self.observation_space = augmented_space(
             env.observation_space, obs_dim, self.hidden_size, model
         )
@@ -115,7 +131,8 @@ class RewardModelWrapper(gym.Wrapper[NDArray[Any], Any, NDArray[Any], Any]):
         raise NotImplementedError
 
     def _receive(self) -> tuple[float, F32]:
-        """The reward and h (H,) of the state sent last, waiting for them if need be."""
+        """The reward of the state sent last and what to append after it (h, or h and c),
+        waiting for them if need be."""
         raise NotImplementedError
 
     def _end(self) -> None:

@@ -30,6 +30,7 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnvObs, VecEnvStepR
 from client.reward_client import RewardClient, connect
 from client.reward_wrapper import SpectatorInfo, augmented_space
 from client.vector_stream import VectorStream
+from client.wire import Observe
 
 __all__ = ["VecRemoteReward"]
 
@@ -45,6 +46,7 @@ class VecRemoteReward(VecEnvWrapper):
         version: pin a model version (default: the latest when the wrapper is made).
         token: bearer token, when no ``client`` is given.
         record: ask the server to record the episodes.
+        observe: append ``"h"`` (default) or ``"hc"``, h and the LSTM cell state c.
 
     Example:
         >>> from stable_baselines3 import DQN                          # doctest: +SKIP
@@ -64,17 +66,22 @@ class VecRemoteReward(VecEnvWrapper):
         version: int | None = None,
         token: str | None = None,
         record: bool = False,
+        observe: Observe = "h",
     ) -> None:
         rc, own, served = connect(model, url=url, client=client, version=version, token=token)
-        space = augmented_space(
-            venv.observation_space, served.obs_dim, served.hidden_size, served.name
-        )
+        try:
+            size = served.initial_state(observe).shape[0]
+        except ValueError:
+            if own:
+                rc.close()
+            raise
+        space = augmented_space(venv.observation_space, served.obs_dim, size, served.name)
         super().__init__(venv, observation_space=space)
         self.client = rc
         self._owns_client = own
         self.served = served
-        self.stream = VectorStream(rc, served, venv.num_envs, record=record)
-        self._h = np.zeros((venv.num_envs, served.hidden_size), np.float32)
+        self.stream = VectorStream(rc, served, venv.num_envs, record=record, observe=observe)
+        self._h = np.zeros((venv.num_envs, size), np.float32)
         self._started = False
 
     def reset(self) -> VecEnvObs:
@@ -83,7 +90,7 @@ class VecRemoteReward(VecEnvWrapper):
         everyone = np.arange(self.num_envs)
         self.stream.discard()
         self.stream.restart(everyone)
-        self._h[:] = self.served.h0
+        self._h[:] = self.stream.h0
         self.stream.send(everyone, states)
         self._started = True
         self.reset_infos = [
@@ -111,7 +118,7 @@ class VecRemoteReward(VecEnvWrapper):
         ended = np.flatnonzero(dones)
         if ended.size:
             self.stream.restart(ended)  # closes the old sessions in the background
-            self._h[ended] = self.served.h0
+            self._h[ended] = self.stream.h0
         self.stream.send(np.arange(self.num_envs), states)
         return self._observe(states), rewards, np.asarray(dones), out_infos
 

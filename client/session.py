@@ -21,7 +21,7 @@ from numpy.typing import ArrayLike
 from client.errors import SESSION_LOST, APIError
 from client.pending_call import PendingStep, PendingVectorStep
 from client.session_state import SessionState
-from client.wire import F32, StepResult, as_observations, as_rows
+from client.wire import F32, StepResult, as_observations, as_rows, parse_cell
 
 if TYPE_CHECKING:
     from client.reward_client import RewardClient
@@ -106,6 +106,7 @@ class Session:
             self.state.rebind(created)
             rewards: list[F32] = []
             hidden: list[F32] = []
+            cell: F32 | None = None
             try:
                 for t, chunk in self.state.replay_plan(x, REPLAY_CHUNK):
                     data = self.client.request(
@@ -113,12 +114,15 @@ class Session:
                     )
                     rewards.append(np.asarray(data["rewards"], np.float32).reshape(-1))
                     hidden.append(as_rows(data["hidden"], chunk.shape[0]))
+                    cell = parse_cell(data.get("cell"), hidden[-1].shape[1])
             except SESSION_LOST:
                 self.state.t = history_len
                 if attempt == 2:
                     raise
                 continue
-            return self.state.finish_replay(x, np.concatenate(rewards), np.concatenate(hidden))
+            return self.state.finish_replay(
+                x, np.concatenate(rewards), np.concatenate(hidden), cell
+            )
         raise AssertionError("unreachable")
 
     def label(

@@ -110,9 +110,11 @@ class SessionState:
         for start in range(0, full.shape[0], chunk):
             yield start, full[start : start + chunk]
 
-    def finish_replay(self, x: F32, rewards: F32, hidden: F32) -> StepResult:
-        """After a replay whose answers were rewards (T + n,), hidden (T + n, H): records x
-        (n, D) and returns its part of the answer."""
+    def finish_replay(
+        self, x: F32, rewards: F32, hidden: F32, cell: F32 | None = None
+    ) -> StepResult:
+        """After a replay whose answers were rewards (T + n,), hidden (T + n, H) and the last
+        answer's cell state (H,): records x (n, D) and returns its part of the answer."""
         n = x.shape[0]
         past = rewards[:-n]
         if self._rewards:
@@ -138,4 +140,4 @@ class SessionState:
             self.version,
             self.session_id,
         )
-        return StepResult(rewards[-n:].copy(), hidden[-n:].copy(), self.t, replayed=True)
+        return StepResult(rewards[-n:].copy(), hidden[-n:].copy(), self.t, replayed=True, cell=cell)

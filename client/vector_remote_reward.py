@@ -30,7 +30,7 @@ from numpy.typing import NDArray
 from client.reward_client import RewardClient, connect
 from client.reward_wrapper import augmented_space
 from client.vector_stream import VectorStream
-from client.wire import F32
+from client.wire import F32, Observe
 
 __all__ = ["VectorRemoteReward"]
 
@@ -46,6 +46,7 @@ class VectorRemoteReward(VectorWrapper):
         version: pin a model version (default: the latest when the wrapper is made).
         token: bearer token, when no ``client`` is given.
         record: ask the server to record the episodes.
+        observe: append ``"h"`` (default) or ``"hc"``, h and the LSTM cell state c.
 
     Example:
         >>> from gymnasium.vector import SyncVectorEnv                  # doctest: +SKIP
@@ -65,21 +66,30 @@ class VectorRemoteReward(VectorWrapper):
         version: int | None = None,
         token: str | None = None,
         record: bool = False,
+        observe: Observe = "h",
     ) -> None:
         super().__init__(env)
         self.client, self._owns_client, served = connect(
             model, url=url, client=client, version=version, token=token
         )
         self.served = served
+        try:
+            size = served.initial_state(observe).shape[0]
+        except ValueError:
+            if self._owns_client:
+                self.client.close()
+            raise
         self.single_observation_space = augmented_space(
-            env.single_observation_space, served.obs_dim, served.hidden_size, served.name
+            env.single_observation_space, served.obs_dim, size, served.name
         )
         self.observation_space = batch_space(self.single_observation_space, env.num_envs)
         mode = env.metadata.get("autoreset_mode", AutoresetMode.NEXT_STEP)
         self.autoreset_mode = AutoresetMode(mode) if isinstance(mode, str) else mode
-        self.stream = VectorStream(self.client, served, env.num_envs, record=record)
+        self.stream = VectorStream(
+            self.client, served, env.num_envs, record=record, observe=observe
+        )
         n = env.num_envs
-        self._h = np.zeros((n, served.hidden_size), np.float32)  # h in the last observation
+        self._h = np.zeros((n, size), np.float32)  # what the last observation appended
         self._running = np.zeros(n, bool)  # an episode is under way (a state is in flight)
         self._autoreset = np.zeros(n, bool)  # NEXT_STEP: this step starts a new episode
 
@@ -98,7 +108,7 @@ class VectorRemoteReward(VectorWrapper):
             self.stream.drop(chosen)
         indices = np.flatnonzero(chosen)
         self.stream.restart(indices)
-        self._h[chosen] = self.served.h0
+        self._h[chosen] = self.stream.h0
         self._running[chosen] = True
         self._autoreset[chosen] = False
         self.stream.send(indices, states[indices])
@@ -129,7 +139,7 @@ class VectorRemoteReward(VectorWrapper):
         self._running[done] = False
         if starting.any():
             self.stream.restart(np.flatnonzero(starting))  # closes the old sessions too
-            self._h[starting] = self.served.h0
+            self._h[starting] = self.stream.h0
             self._running[starting] = True
         ids = [
             a if g else b for a, b, g in zip(scored_by, self.stream.session_ids(), got, strict=True)

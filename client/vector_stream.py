@@ -4,7 +4,8 @@ The engine of the two vector wrappers (:class:`client.VectorRemoteReward` for gy
 ``client.sb3.VecRemoteReward`` for Stable-Baselines3). Each environment of the vector has
 its own session; :meth:`send` writes one request for the states of the environments given
 and returns at once (:mod:`client.pending_call`), and :meth:`collect` reads every answer
-sent and returns the rewards and hidden states of the environments that had one. An
+sent and returns the rewards and appended states (h, or h and c: ``observe``) of the
+environments that had one. An
 environment has at most one request in flight, so several requests can be outstanding (a
 partial reset sends its first states separately) without reordering a session's steps.
 """
@@ -18,7 +19,7 @@ from client.pending_call import PendingVectorStep
 from client.reward_client import RewardClient
 from client.session import Session
 from client.session_pool import SessionPool
-from client.wire import F32, ModelVersion
+from client.wire import F32, ModelVersion, Observe, observed_state
 
 __all__ = ["VectorStream"]
 
@@ -31,15 +32,23 @@ class VectorStream:
         served: the model version (from :meth:`RewardClient.model`).
         num_envs: B.
         record: create recorded sessions.
+        observe: what :meth:`collect` returns per environment: ``"h"`` or ``"hc"``.
     """
 
     def __init__(
-        self, client: RewardClient, served: ModelVersion, num_envs: int, *, record: bool = False
+        self,
+        client: RewardClient,
+        served: ModelVersion,
+        num_envs: int,
+        *,
+        record: bool = False,
+        observe: Observe = "h",
     ) -> None:
         self.client = client
         self.served = served
         self.num_envs = num_envs
-        self.h0 = served.h0
+        self.observe = observe
+        self.h0 = served.initial_state(observe)  # what a new episode's observation appends
         self.pool = SessionPool(client, served.name, served.version, spares=num_envs, record=record)
         self.sessions: list[Session | None] = [None] * num_envs
         self.steps = np.zeros(num_envs, np.int64)  # index of each env's current state
@@ -47,7 +56,7 @@ class VectorStream:
         self._waiting = np.zeros(num_envs, bool)  # a request for this env is in flight
         # Answers read but not collected yet (see settle).
         self._rewards = np.zeros(num_envs, np.float32)
-        self._hidden = np.zeros((num_envs, served.hidden_size), np.float32)
+        self._hidden = np.zeros((num_envs, self.h0.shape[0]), np.float32)
         self._got = np.zeros(num_envs, bool)
 
     def restart(self, indices: NDArray[np.intp]) -> None:
@@ -95,13 +104,14 @@ class VectorStream:
             for indices, step in pending:
                 result = step.result()
                 self._rewards[indices] = result.rewards
-                self._hidden[indices] = result.hidden
+                self._hidden[indices] = observed_state(result.hidden, result.cell, self.observe)
                 self._got[indices] = True
         finally:
             self._waiting[:] = False
 
     def collect(self) -> tuple[F32, F32, NDArray[np.bool_]]:
-        """Reads every answer in flight: rewards (B,), hidden (B, H), which envs had one."""
+        """Reads every answer in flight: rewards (B,), appended states (B, H or 2H), which
+        envs had one."""
         self.settle()
         got = self._got.copy()
         rewards = np.where(got, self._rewards, np.float32(0.0)).astype(np.float32)

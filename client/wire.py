@@ -21,7 +21,7 @@ import json
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Literal, cast
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -30,14 +30,19 @@ __all__ = [
     "DEFAULT_URL",
     "F32",
     "JSON_HEADERS",
+    "OBSERVE_CHOICES",
     "ModelInfo",
     "ModelVersion",
+    "Observe",
     "ScoredTrajectories",
     "StepResult",
     "as_observations",
     "as_rows",
     "as_trajectory",
+    "check_observe",
     "dumps",
+    "observed_state",
+    "parse_cell",
     "parse_model_version",
     "parse_scored",
     "parse_step",
@@ -47,6 +52,12 @@ __all__ = [
 
 F32 = NDArray[np.float32]
 DEFAULT_URL = "http://127.0.0.1:8000"
+#: What a wrapper appends to the observation: the LSTM's h (the paper's choice), or h and the
+#: cell state c: the model's whole recurrent state, given which its next reward depends on
+#: the next state alone (except the Embedding Space LSTM's, which also subtracts its previous
+#: cumulative output).
+Observe = Literal["h", "hc"]
+OBSERVE_CHOICES: tuple[str, ...] = ("h", "hc")
 JSON_HEADERS = {"content-type": "application/json"}
 
 
@@ -142,6 +153,15 @@ class ModelVersion:
     hidden_size: int
     h0: F32
     details: dict[str, Any] = field(default_factory=dict, repr=False)
+    c0: F32 | None = None
+
+    def initial_state(self, observe: Observe) -> F32:
+        """What the first observation of an episode appends: h0, or h0 and c0."""
+        return observed_state(self.h0, self.c0, observe)
+
+    def state_size(self, observe: Observe) -> int:
+        """How many dimensions a wrapper appends: H, or 2H for ``observe="hc"``."""
+        return self.hidden_size * (2 if check_observe(observe) == "hc" else 1)
 
 
 def parse_model_version(data: dict[str, Any], version: int | None) -> ModelVersion:
@@ -156,7 +176,38 @@ def parse_model_version(data: dict[str, Any], version: int | None) -> ModelVersi
         hidden_size=int(chosen["hidden_size"]),
         h0=np.asarray(chosen["h0"], dtype=np.float32).reshape(int(chosen["hidden_size"])),
         details=dict(chosen),
+        c0=parse_cell(chosen.get("c0"), int(chosen["hidden_size"])),
     )
+
+
+def check_observe(observe: str) -> Observe:
+    """``observe`` if it is ``"h"`` or ``"hc"``; else a ``ValueError``."""
+    if observe not in OBSERVE_CHOICES:
+        raise ValueError(f"observe must be one of {', '.join(OBSERVE_CHOICES)}, got {observe!r}")
+    return cast(Observe, observe)
+
+
+def parse_cell(value: Any, hidden_size: int) -> F32 | None:
+    """A ``cell`` (or ``c0``) field as float32 (H,); None where the server sent none."""
+    if value is None:
+        return None
+    return np.asarray(value, dtype=np.float32).reshape(hidden_size)
+
+
+def observed_state(h: F32, c: F32 | None, observe: Observe) -> F32:
+    """What a wrapper appends for h (..., H) and c (..., H): h, or [h ; c] for ``"hc"``.
+
+    Raises ``ValueError`` for ``"hc"`` when the server sent no cell state (a server older
+    than the ``cell`` field).
+    """
+    if check_observe(observe) == "h":
+        return h
+    if c is None:
+        raise ValueError(
+            "observe='hc' needs the LSTM cell state, and this server sends none (it predates "
+            "the API's cell field): upgrade the server, or observe='h'"
+        )
+    return np.concatenate([h, c], axis=-1).astype(np.float32, copy=False)
 
 
 @dataclass(frozen=True)
@@ -169,12 +220,15 @@ class StepResult:
         t: the session's next step index.
         replayed: the server answered a repeat of the last request (a retry that had
             already landed) or the client rebuilt the session by replaying the episode.
+        cell: the LSTM cell state c after the last step (H,); None from a server older
+            than the API's ``cell`` field.
     """
 
     rewards: F32
     hidden: F32
     t: int
     replayed: bool = False
+    cell: F32 | None = None
 
     @property
     def reward(self) -> float:
@@ -195,7 +249,8 @@ def parse_step(data: dict[str, Any], t: int, n: int, replayed: bool = False) -> 
     next_t = int(data["t"])
     if next_t != t + n:
         raise ValueError(f"the server answered t = {next_t} for {n} steps sent at t = {t}")
-    return StepResult(rewards, hidden, next_t, replayed)
+    cell = parse_cell(data.get("cell"), hidden.shape[1])
+    return StepResult(rewards, hidden, next_t, replayed, cell)
 
 
 @dataclass(frozen=True)

@@ -9,6 +9,8 @@
 #                or local (in-process); without shipped checkpoints (models/checkpoints/
 #                <task>-<arch>/) a learnt reward falls back to --via local on
 #                runs/<task>/<arch>/r00/model.safetensors, as docs/rl.md says.
+#   OBSERVE=h    what a learnt reward appends: h (as the paper) or hc (h and the LSTM cell
+#                state c; runs go to OUT/<task>/<reward>-hc-<via>/)
 #   URL=http://127.0.0.1:8000   use a server that is already running
 #   PORT=8791  MODELS=models/checkpoints   EPISODES= (default: the task's, seed F)
 #   OUT=runs/rl
@@ -20,6 +22,7 @@ read -r -a tasks <<< "${TASKS:-timer moving key charger}"
 read -r -a rewards <<< "${REWARDS:-oracle oracle-no-hidden csc}"
 seeds=${SEEDS:-3}
 via=${VIA:-http}
+observe=${OBSERVE:-h}
 port=${PORT:-8791}
 models=${MODELS:-models/checkpoints}
 out=${OUT:-runs/rl}
@@ -64,13 +67,16 @@ if [ -z "${URL:-}" ] && [[ "$(queue)" == *" http "* ]]; then
 fi
 export URL
 
-queue | OUT="$out" EPISODES="${EPISODES:-}" xargs -P "$jobs" -L 1 bash -c '
+queue | OUT="$out" EPISODES="${EPISODES:-}" OBSERVE="$observe" xargs -P "$jobs" -L 1 bash -c '
     task=$0 reward=$1 seed=$2 via=$3 ckpt=$4
-    case "$reward" in oracle | oracle-no-hidden) source=$reward ;; *) source=$reward-$via ;; esac
+    case "$reward" in
+        oracle | oracle-no-hidden) source=$reward ;;
+        *) [ "$OBSERVE" = hc ] && source=$reward-hc-$via || source=$reward-$via ;;
+    esac
     dir="$OUT/$task/$source/s$(printf %02d "$seed")"
     [ -f "$dir/summary.json" ] && exit 0
     args=(--task "$task" --reward "$reward" --seeds 1 --first-seed "$seed" --out "$OUT")
-    [ "$via" != - ] && args+=(--via "$via")
+    [ "$via" != - ] && args+=(--via "$via" --observe "$OBSERVE")
     [ "$via" = http ] && args+=(--url "$URL")
     [ "$ckpt" != - ] && args+=(--checkpoint "$ckpt")
     [ -n "$EPISODES" ] && args+=(--episodes "$EPISODES")

@@ -72,12 +72,13 @@ class ServedModel:
     checkpoint: Checkpoint
     stepper: NumpyStepper = field(repr=False)
     h0: F32 = field(repr=False)
+    c0: F32 = field(repr=False)
 
     @classmethod
     def from_checkpoint(cls, checkpoint: Checkpoint) -> ServedModel:
         stepper = NumpyStepper.from_model(checkpoint.model)
-        h, _, _ = stepper.initial_state(1)
-        return cls(checkpoint, stepper, h[0].copy())
+        h, c, _ = stepper.initial_state(1)
+        return cls(checkpoint, stepper, h[0].copy(), c[0].copy())
 
     # -- identity ----------------------------------------------------------------------------
     @property
@@ -129,6 +130,7 @@ class ServedModel:
             "obs_names": list(cfg.obs_names),
             "hidden_size": self.hidden_size,
             "h0": self.h0.tolist(),
+            "c0": self.c0.tolist(),
             "label_scale": cfg.label_scale,
             "normaliser": cfg.normaliser.kind,
             "parameters": meta.get("parameters"),

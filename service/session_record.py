@@ -71,13 +71,20 @@ class SessionRecord:
         """The current h, (H,)."""
         return np.frombuffer(self.state, np.float32, self.hidden_size)
 
+    def cell(self) -> F32:
+        """The current LSTM cell state c, (H,)."""
+        hs = self.hidden_size
+        return np.frombuffer(self.state, np.float32, hs, offset=4 * hs)
+
 
 @dataclass(frozen=True, slots=True)
 class StepAnswer:
-    """What a steps request answers: rewards (n,), hidden (n, H) after each step, next ``t``."""
+    """What a steps request answers: rewards (n,), hidden (n, H) after each step, the cell
+    state c (H,) after the last step, and the next ``t``."""
 
     rewards: F32
     hidden: F32
+    cell: F32
     t: int
     replayed: bool = False
 

@@ -209,7 +209,8 @@ class SessionService:
                 )
             self.metrics.replays.inc()
             rewards, hidden = unpack_answer(rec.last_answer, rec.hidden_size)
-            return StepAnswer(rewards, hidden, rec.t, replayed=True)
+            # The record's state is the one the last request left: its c is the retry's.
+            return StepAnswer(rewards, hidden, rec.cell().copy(), rec.t, replayed=True)
         retry = f"; t = {rec.last_t} repeats the last request" if rec.last_t >= 0 else ""
         raise ProblemError(
             "step-out-of-order",
@@ -288,7 +289,7 @@ class SessionService:
             if await self._advance(new, rec.t, x):
                 self.metrics.child(self.metrics.steps, rec.model).inc(x.shape[0])
                 log.debug("session %s stepped t=%d..%d", session_id, rec.t, new.t - 1)
-                return StepAnswer(rewards, hidden, new.t)
+                return StepAnswer(rewards, hidden, c[0], new.t)
         raise ProblemError(
             "session-busy",
             f"session {session_id} kept changing while this request ran (concurrent requests "

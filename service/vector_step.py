@@ -186,7 +186,7 @@ class VectorStep:
             if isinstance(ok, SessionMissingError):
                 self.results[i] = self.sessions.missing(ok)
             elif ok:
-                self.results[i] = StepAnswer(rewards[k : k + 1], h[k : k + 1], new[k].t)
+                self.results[i] = StepAnswer(rewards[k : k + 1], h[k : k + 1], c[k], new[k].t)
                 stepped += 1
             else:
                 self.later.append(i)

@@ -29,6 +29,16 @@ def rl(
     model: Annotated[
         str | None, typer.Option(help="Served model name with --via http (default TASK-REWARD).")
     ] = None,
+    observe: Annotated[
+        str,
+        typer.Option(
+            help=(
+                "What a learnt reward appends to the observation: h (the LSTM hidden state, "
+                "as the paper) or hc (h and the cell state c, the model's whole recurrent "
+                "state). Runs with hc go to OUT/<task>/<reward>-hc-<via>/."
+            )
+        ),
+    ] = "h",
     checkpoint: Annotated[
         Path | None,
         typer.Option(
@@ -69,6 +79,7 @@ def rl(
             via=via,
             url=url,
             model=model,
+            observe=observe,
             checkpoint=checkpoint,
             episodes=episodes,
             seeds=seeds,

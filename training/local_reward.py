@@ -20,7 +20,7 @@ import gymnasium as gym
 import numpy as np
 
 from client.reward_wrapper import RewardModelWrapper
-from client.wire import F32
+from client.wire import F32, Observe, observed_state
 from models import Checkpoint, StepState, load_checkpoint
 
 __all__ = ["LocalReward"]
@@ -35,6 +35,7 @@ class LocalReward(RewardModelWrapper):
         env: an environment of the model's task (observes what the model observes).
         checkpoint: a checkpoint path (``models/checkpoints/key-csc/v1.safetensors``) or a
             loaded :class:`models.Checkpoint`.
+        observe: append ``"h"`` (default) or ``"hc"``, h and the LSTM cell state c.
 
     Example:
         >>> from tasks import make_env                                  # doctest: +SKIP
@@ -43,12 +44,23 @@ class LocalReward(RewardModelWrapper):
         >>> obs, reward, terminated, truncated, info = env.step(2)
     """
 
-    def __init__(self, env: gym.Env[Any, Any], checkpoint: str | Path | Checkpoint) -> None:
+    def __init__(
+        self,
+        env: gym.Env[Any, Any],
+        checkpoint: str | Path | Checkpoint,
+        observe: Observe = "h",
+    ) -> None:
         ckpt = checkpoint if isinstance(checkpoint, Checkpoint) else load_checkpoint(checkpoint)
         model = ckpt.model.eval()
-        h0 = model.initial_state(1).h[0].detach().numpy().astype(np.float32)  # H
+        start = model.initial_state(1)
+        h0 = observed_state(_row(start.h), _row(start.c), observe)  # H or 2H
         super().__init__(
-            env, model=ckpt.name, version=ckpt.version, obs_dim=model.config.obs_dim, h0=h0
+            env,
+            model=ckpt.name,
+            version=ckpt.version,
+            obs_dim=model.config.obs_dim,
+            h0=h0,
+            observe=observe,
         )
         self.checkpoint = ckpt
         self._model = model
@@ -59,11 +71,17 @@ class LocalReward(RewardModelWrapper):
         self._state = None  # predict_step starts from the learnt (h0, c0)
 
     def _send(self, state: F32) -> None:
-        rewards, h, self._state = self._model.predict_step(state[None, :], self._state)  # 1,D
-        self._last = (float(rewards[0]), np.array(h[0], dtype=np.float32))
+        rewards, _, self._state = self._model.predict_step(state[None, :], self._state)  # 1,D
+        appended = observed_state(_row(self._state.h), _row(self._state.c), self.observe)
+        self._last = (float(rewards[0]), appended)
 
     def _receive(self) -> tuple[float, F32]:
         return self._last
 
     def _end(self) -> None:
         self._state = None
+
+
+def _row(t: Any) -> F32:
+    """The first row of a (1, H) tensor as a float32 numpy copy (H,)."""
+    return np.array(t[0].detach().numpy(), dtype=np.float32)

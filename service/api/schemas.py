@@ -56,6 +56,7 @@ class SessionCreated(BaseModel):
     model: str
     version: int
     hidden: list[float] = Field(description="h0, the learnt initial hidden state (H,).")
+    cell: list[float] = Field(description="c0, the learnt initial LSTM cell state (H,).")
     t: int = Field(description="The next step index: 0.")
     expires_at: str = Field(description="RFC 3339 UTC; every request pushes it back.")
     record: bool = False
@@ -69,6 +70,12 @@ class StepRequest(_Body):
 class StepResponse(BaseModel):
     rewards: list[float] = Field(description="One reward per observation (n,).")
     hidden: list[list[float]] = Field(description="h after each step (n, H).")
+    cell: list[float] = Field(
+        description=(
+            "c, the LSTM cell state after the last step (H,). With h it is the model's whole "
+            "recurrent state: the reward of the next step is a function of (s, h, c)."
+        )
+    )
     t: int = Field(description="The next step index: the request's t + n.")
 
 
@@ -86,6 +93,7 @@ class VectorItemResult(BaseModel):
     session_id: str
     reward: float | None = None
     hidden: list[float] | None = None
+    cell: list[float] | None = None
     t: int | None = None
     error: dict[str, Any] | None = Field(
         default=None, description="A problem object, if this item failed."
@@ -106,6 +114,7 @@ class SessionSummary(BaseModel):
     steps: int
     return_: float = Field(alias="return", description="Predicted return: Σ rewards streamed.")
     hidden: list[float]
+    cell: list[float]
 
 
 class SessionInfo(SessionSummary):

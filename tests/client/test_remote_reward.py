@@ -27,12 +27,13 @@ def _actions(rng: np.random.Generator) -> np.ndarray:
     return rng.integers(0, 5, size=T)
 
 
-@pytest.mark.parametrize("arch", ["csc", "isnn"])
+@pytest.mark.parametrize(("arch", "observe"), [("csc", "h"), ("csc", "hc"), ("isnn", "hc")])
 def test_check_env_passes_on_both_wrappers(
-    arch: str, reward_client: RewardClient, client_models: Path
+    arch: str, observe: str, reward_client: RewardClient, client_models: Path
 ) -> None:
-    remote = RemoteReward(make_env("key"), f"key-{arch}", client=reward_client)
-    local = LocalReward(make_env("key"), client_models / f"key-{arch}" / "v1.safetensors")
+    remote = RemoteReward(make_env("key"), f"key-{arch}", client=reward_client, observe=observe)
+    path = client_models / f"key-{arch}" / "v1.safetensors"
+    local = LocalReward(make_env("key"), path, observe=observe)
     for env in (remote, local):
         with warnings.catch_warnings():
             warnings.filterwarnings("ignore", message=".*is different from the unwrapped")
@@ -61,12 +62,13 @@ def test_the_hidden_dims_are_unbounded_and_absent_without_hidden_state(
         RemoteReward(make_env("key", append_hidden=True), "key-csc", client=reward_client)
 
 
+@pytest.mark.parametrize("observe", ["h", "hc"])
 def test_remote_and_local_give_identical_episodes(
-    reward_client: RewardClient, key_csc: Path, rng: np.random.Generator
+    observe: str, reward_client: RewardClient, key_csc: Path, rng: np.random.Generator
 ) -> None:
     actions = _actions(rng)
-    remote = RemoteReward(make_env("key"), "key-csc", client=reward_client)
-    local = LocalReward(make_env("key"), key_csc)
+    remote = RemoteReward(make_env("key"), "key-csc", client=reward_client, observe=observe)
+    local = LocalReward(make_env("key"), key_csc, observe=observe)
     r_obs, r_rewards, r_infos = run_episodes(remote, [3, 4], actions)
     l_obs, l_rewards, l_infos = run_episodes(local, [3, 4], actions)
     for a, b in zip(r_obs + r_rewards, l_obs + l_rewards, strict=True):
@@ -75,6 +77,35 @@ def test_remote_and_local_give_identical_episodes(
     assert np.ptp(r_rewards[0]) > 0.01  # the rewards move: a constant would prove nothing
     assert [i["spectator"] for i in r_infos[0]] == [i["spectator"] for i in l_infos[0]]
     remote.close()
+
+
+def test_observe_hc_appends_the_models_own_h_and_c(
+    reward_client: RewardClient, key_csc: Path, rng: np.random.Generator
+) -> None:
+    """[s_{t+1} ; h_t ; c_t], checked against the torch model stepped by hand."""
+    actions = _actions(rng)
+    env = RemoteReward(make_env("key"), "key-csc", client=reward_client, observe="hc")
+    assert env.observation_space.shape == (6,)
+    obs, rewards, _ = run_episodes(env, [5], actions)
+    env.close()
+    model = load_checkpoint(key_csc).model
+    states = obs[0][:, :2]  # s_0 … s_T
+    start = model.initial_state(1)
+    np.testing.assert_allclose(obs[0][0, 2:], np.r_[start.h[0], start.c[0]], atol=1e-6)
+    state = None
+    for t in range(T):
+        reward, h, state = model.predict_step(states[t : t + 1], state)
+        np.testing.assert_allclose(rewards[0][t], reward[0], atol=1e-5)
+        np.testing.assert_allclose(obs[0][t + 1, 2:4], h[0], atol=1e-5)
+        np.testing.assert_allclose(obs[0][t + 1, 4:], state.c[0].numpy(), atol=1e-5, rtol=1e-5)
+    assert np.ptp(obs[0][:, 4:]) > 0.1  # c moves
+
+
+def test_observe_is_checked(reward_client: RewardClient, key_csc: Path) -> None:
+    with pytest.raises(ValueError, match="observe must be one of h, hc"):
+        RemoteReward(make_env("key"), "key-csc", client=reward_client, observe="c")
+    with pytest.raises(ValueError, match="observe must be one of h, hc"):
+        LocalReward(make_env("key"), key_csc, observe="hidden")
 
 
 def test_the_reward_of_a_step_scores_the_state_the_action_was_taken_in(key_csc: Path) -> None:
@@ -167,11 +198,12 @@ def test_the_request_for_a_state_leaves_before_the_agent_acts_and_the_env_steps_
         env.close()
 
 
+@pytest.mark.parametrize("observe", ["h", "hc"])
 def test_the_wrapper_recovers_a_lost_session_with_identical_rewards(
-    app, reward_client: RewardClient, key_csc: Path, rng: np.random.Generator
+    observe: str, app, reward_client: RewardClient, key_csc: Path, rng: np.random.Generator
 ) -> None:
     actions = _actions(rng)
-    env = RemoteReward(make_env("key"), "key-csc", client=reward_client)
+    env = RemoteReward(make_env("key"), "key-csc", client=reward_client, observe=observe)
     _, info = env.reset(seed=9)
     rewards, obs = [], []
     for k, action in enumerate(actions):
@@ -181,7 +213,8 @@ def test_the_wrapper_recovers_a_lost_session_with_identical_rewards(
         rewards.append(r)
         obs.append(o)
     assert truncated and info["spectator"].replays == 1
-    l_obs, l_rewards, _ = run_episodes(LocalReward(make_env("key"), key_csc), [9], actions)
+    local = LocalReward(make_env("key"), key_csc, observe=observe)
+    l_obs, l_rewards, _ = run_episodes(local, [9], actions)
     np.testing.assert_allclose(rewards, l_rewards[0], atol=1e-5, rtol=1e-5)
     np.testing.assert_allclose(np.stack(obs), l_obs[0][1:], atol=1e-5, rtol=1e-5)
     env.close()

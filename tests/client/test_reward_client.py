@@ -192,3 +192,34 @@ def test_labels_against_the_real_app(
             unrecorded.label(2.0)
     stats = reward_client.label_stats()
     assert "key-csc" in str(stats)
+
+
+def test_observe_hc_needs_a_server_that_sends_the_cell_state() -> None:
+    """A server older than the API's cell field: h still works, hc says what to do."""
+    from client.wire import observed_state, parse_model_version, parse_step
+
+    old = {
+        "name": "key-csc",
+        "versions": [
+            {
+                "version": 1,
+                "obs_dim": 2,
+                "obs_names": ["x", "y"],
+                "hidden_size": 2,
+                "h0": [0.1, 0.2],
+            }
+        ],
+    }
+    served = parse_model_version(old, None)
+    assert served.c0 is None and served.state_size("h") == 2 and served.state_size("hc") == 4
+    np.testing.assert_array_equal(served.initial_state("h"), np.float32([0.1, 0.2]))
+    with pytest.raises(ValueError, match="upgrade the server, or observe='h'"):
+        served.initial_state("hc")
+    step = parse_step({"rewards": [0.5], "hidden": [[0.1, 0.2]], "t": 1}, 0, 1)
+    assert step.cell is None
+    with pytest.raises(ValueError, match="sends none"):
+        observed_state(step.h, step.cell, "hc")
+    new = parse_step({"rewards": [0.5], "hidden": [[0.1, 0.2]], "cell": [1.5, -2.0], "t": 1}, 0, 1)
+    np.testing.assert_array_equal(
+        observed_state(new.h, new.cell, "hc"), np.float32([0.1, 0.2, 1.5, -2.0])
+    )

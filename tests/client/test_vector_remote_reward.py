@@ -29,8 +29,10 @@ def _sub(max_steps: int) -> Callable[[], gym.Env[Any, Any]]:
     return lambda: OracleReward(NavigationEnv(max_steps=max_steps), KeyOracle())
 
 
-def _references(key_csc: Path, seed: int) -> tuple[list[LocalReward], np.ndarray]:
-    envs = [LocalReward(_sub(n)(), key_csc) for n in LENGTHS]
+def _references(
+    key_csc: Path, seed: int, observe: str = "h"
+) -> tuple[list[LocalReward], np.ndarray]:
+    envs = [LocalReward(_sub(n)(), key_csc, observe=observe) for n in LENGTHS]
     return envs, np.stack([e.reset(seed=seed + i)[0] for i, e in enumerate(envs)])
 
 
@@ -38,23 +40,33 @@ def _vector_steps(forwarder: Forwarder) -> int:
     return forwarder.count("POST", "/v1/steps")
 
 
-@pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
+@pytest.mark.parametrize(
+    ("mode", "observe"),
+    [
+        (AutoresetMode.NEXT_STEP, "h"),
+        (AutoresetMode.SAME_STEP, "h"),
+        (AutoresetMode.SAME_STEP, "hc"),
+    ],
+)
 def test_gymnasium_vector_episodes_equal_single_local_runs(
     mode: AutoresetMode,
+    observe: str,
     reward_client: RewardClient,
     forwarder: Forwarder,
     key_csc: Path,
     rng: np.random.Generator,
 ) -> None:
     actions = rng.integers(0, 5, size=(STEPS, len(LENGTHS)))
-    refs, ref_obs = _references(key_csc, seed=10)
+    refs, ref_obs = _references(key_csc, seed=10, observe=observe)
     envs = VectorRemoteReward(
         SyncVectorEnv([_sub(n) for n in LENGTHS], autoreset_mode=mode),
         "key-csc",
         client=reward_client,
+        observe=observe,
     )
-    assert envs.single_observation_space.shape == (4,)
-    assert envs.observation_space.shape == (3, 4)
+    width = 4 if observe == "h" else 6  # [x, y, h_1, h_2 (, c_1, c_2)]
+    assert envs.single_observation_space.shape == (width,)
+    assert envs.observation_space.shape == (3, width)
     obs, info = envs.reset(seed=10)
     np.testing.assert_allclose(obs, ref_obs, **TOL)
     assert list(info["spectator"]["t"]) == [0, 0, 0]
@@ -117,7 +129,9 @@ def test_gymnasium_vector_partial_resets_without_autoreset(
     envs.close()
 
 
+@pytest.mark.parametrize("observe", ["h", "hc"])
 def test_sb3_vec_env_episodes_equal_single_local_runs(
+    observe: str,
     reward_client: RewardClient,
     forwarder: Forwarder,
     app,
@@ -125,9 +139,12 @@ def test_sb3_vec_env_episodes_equal_single_local_runs(
     rng: np.random.Generator,
 ) -> None:
     actions = rng.integers(0, 5, size=(STEPS, len(LENGTHS)))
-    refs, ref_obs = _references(key_csc, seed=30)
-    venv = VecRemoteReward(DummyVecEnv([_sub(n) for n in LENGTHS]), "key-csc", client=reward_client)
-    assert venv.observation_space.shape == (4,)
+    refs, ref_obs = _references(key_csc, seed=30, observe=observe)
+    venv = VecRemoteReward(
+        DummyVecEnv([_sub(n) for n in LENGTHS]), "key-csc", client=reward_client, observe=observe
+    )
+    width = 4 if observe == "h" else 6
+    assert venv.observation_space.shape == (width,)
     venv.seed(30)
     obs = venv.reset()
     np.testing.assert_allclose(obs, ref_obs, **TOL)
@@ -146,7 +163,7 @@ def test_sb3_vec_env_episodes_equal_single_local_runs(
             assert bool(dones[i]) == (term or trunc)
             if dones[i]:
                 terminal = infos[i]["terminal_observation"]
-                assert terminal.shape == (4,)  # [s_T ; h_{T-1}]: the h is appended here too
+                assert terminal.shape == (width,)  # [s_T ; h_{T-1}]: h is appended here too
                 np.testing.assert_allclose(terminal, expected, **TOL)
                 expected, _ = ref.reset()
                 terminals += 1

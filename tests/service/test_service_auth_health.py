@@ -136,10 +136,11 @@ def test_the_openapi_document_lists_the_contract(client) -> None:
     ]:
         assert method in paths[path], path
     created = spec["components"]["schemas"]["SessionCreated"]["properties"]
-    assert {"session_id", "model", "version", "hidden", "t", "expires_at"} <= set(created)
+    assert {"session_id", "model", "version", "hidden", "cell", "t", "expires_at"} <= set(created)
     assert set(spec["components"]["schemas"]["StepResponse"]["properties"]) == {
         "rewards",
         "hidden",
+        "cell",
         "t",
     }
     assert {"rewards", "returns", "hidden"} <= set(

@@ -39,6 +39,7 @@ def test_streamed_rewards_equal_the_model_and_the_scoring_endpoint(
     created = _create(client, name)
     H = model.hidden_size
     np.testing.assert_allclose(created["hidden"], model.initial_state(1).h[0].numpy(), atol=1e-7)
+    np.testing.assert_allclose(created["cell"], model.initial_state(1).c[0].numpy(), atol=1e-7)
     assert created["t"] == 0 and created["version"] == 1 and created["expires_at"].endswith("Z")
 
     sid = created["session_id"]
@@ -57,6 +58,13 @@ def test_streamed_rewards_equal_the_model_and_the_scoring_endpoint(
     for t in range(9):
         r, h, c, prev = stepper.step(obs[t : t + 1], h, c, prev)
         assert rewards[t] == pytest.approx(float(r[0]), abs=1e-6)
+        # cell: c after a request's last step (the rest of the recurrent state, with h)
+        if t < 4:
+            np.testing.assert_allclose(one_by_one[t]["cell"], c[0], atol=1e-6, rtol=1e-6)
+    np.testing.assert_allclose(rest["cell"], c[0], atol=1e-6, rtol=1e-6)
+    assert len(rest["cell"]) == H
+    if H:
+        assert np.ptp([a["cell"] for a in one_by_one]) > 0  # it moves
 
     scored = client.post("/v1/rewards", json={"model": name, "trajectories": [obs.tolist()]})
     assert scored.status_code == 200, scored.text
@@ -71,6 +79,7 @@ def test_streamed_rewards_equal_the_model_and_the_scoring_endpoint(
     assert s["return"] == pytest.approx(float(expected.returns), abs=1e-5)
     assert s["return"] == pytest.approx(body["returns"][0], abs=1e-5)
     np.testing.assert_allclose(s["hidden"], hidden[-1], atol=1e-7)
+    np.testing.assert_allclose(s["cell"], rest["cell"], atol=1e-7)
     assert client.delete(f"/v1/sessions/{sid}").status_code == 404
 
 

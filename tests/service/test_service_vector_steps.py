@@ -31,6 +31,7 @@ def test_a_vector_step_equals_stepping_each_session(
     toggle_obs = rng.uniform(size=(4, 2)).astype(np.float32)
     got = np.zeros((5, 4), np.float32)
     got_h = np.zeros((5, 4, 2), np.float32)
+    got_c = np.zeros((5, 4, 2), np.float32)
     for t in range(4):
         items = [
             {"session_id": s, "t": t, "observation": obs[b, t].tolist()} for b, s in enumerate(sids)
@@ -44,7 +45,13 @@ def test_a_vector_step_equals_stepping_each_session(
         assert [a["session_id"] for a in answers] == sids and all(a["t"] == t + 1 for a in answers)
         got[:, t] = [a["reward"] for a in answers]
         got_h[:, t] = [a["hidden"] for a in answers]
+        got_c[:, t] = [a["cell"] for a in answers]
     expected = model.predict(list(obs))
+    for b in range(5):  # the cell state, stepped by hand
+        state = None
+        for t in range(4):
+            _, _, state = model.predict_step(obs[b, t : t + 1], state)
+            np.testing.assert_allclose(got_c[b, t], state.c[0].numpy(), atol=1e-6, rtol=1e-6)
     for b in range(5):
         np.testing.assert_allclose(got[b], expected[b].rewards, atol=1e-6, rtol=1e-6)
         np.testing.assert_allclose(got_h[b], expected[b].hidden, atol=1e-6, rtol=1e-6)

@@ -31,10 +31,12 @@ from training.rl.experiment import (
     RLRunSpec,
     RunFinishedError,
     final_return,
+    make_reward_env,
     read_episodes,
     run_experiment,
 )
 from training.rl.oracle_monitor import OracleReturnMonitor
+from training.rl.rl_cli import RLUsageError, run_rl
 
 
 @pytest.fixture(autouse=True)
@@ -175,20 +177,28 @@ def test_final_return_is_the_mean_of_the_last_50() -> None:
 
 
 def test_curves_and_table_from_finished_runs(tmp_path: Path) -> None:
-    for source, level in (("oracle", 80.0), ("csc-http", 75.0)):
+    for source, level in (("oracle", 80.0), ("csc-http", 75.0), ("csc-hc-http", 65.0)):
         for seed in range(3):
             _write_fake_run(tmp_path / "key" / source / f"s{seed:02d}", level + seed)
     _write_fake_run(tmp_path / "key" / "csc-local" / "s00", 1.0, finished=False)
     runs = collect_runs(tmp_path)
-    assert set(runs) == {("key", "oracle"), ("key", "csc-http")}
+    assert set(runs) == {("key", "oracle"), ("key", "csc-http"), ("key", "csc-hc-http")}
     mean, sem, n = final_stats(runs[("key", "oracle")])
     assert (mean, n) == (pytest.approx(81.0), 3) and sem == pytest.approx(1 / np.sqrt(3))
     table = final_table(runs)
     assert "| oracle + hidden state | 81.0 ± 0.6 (n=3) | 85.7 ± 0.2 |" in table
-    assert "CSC Instance LSTM (http) | 76.0 ± 0.6 (n=3) | 72.6 ± 2.3 |" in table
-    assert "| CSC Instance LSTM (http) / oracle + hidden state | 0.94 |" in ratio_table(runs)
+    assert "| CSC Instance LSTM, h (http) | 76.0 ± 0.6 (n=3) | 72.6 ± 2.3 |" in table
+    assert "| CSC Instance LSTM, h and c (http) | 66.0 ± 0.6 (n=3) | 72.6 ± 2.3 |" in table
+    ratios = ratio_table(runs)
+    assert "| CSC Instance LSTM, h (http) / oracle + hidden state | 0.94 |" in ratios
+    assert "| CSC Instance LSTM, h and c (http) / oracle + hidden state | 0.81 |" in ratios
     assert "| oracle + hidden state | 250 (250–250) |" in throughput_table(tmp_path)
-    assert "0.94 of the oracle agent's final return (target 0.90: met)" in verdicts(runs)
+    verdict = verdicts(runs)
+    assert "h (http) reaches 0.94 of the oracle agent's final return (target 0.90: met)" in verdict
+    assert (
+        "h and c (http) reaches 0.81 of the oracle agent's final return (target 0.90: missed)"
+        in verdict
+    )
     png = plot_task("key", runs, tmp_path / "rl-key.png")
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
@@ -240,3 +250,27 @@ def test_a_learnt_reward_run_is_judged_by_the_oracle(tmp_path: Path, key_checkpo
     assert summary["final_oracle_return"] == pytest.approx(
         np.mean([e.oracle_return for e in episodes])
     )
+    assert summary["observe"] == "h" and summary["source"] == "csc-local"
+
+
+def test_an_agent_can_see_h_and_c(tmp_path: Path, key_checkpoint: Path) -> None:
+    spec = _spec(
+        tmp_path, reward="csc", via="local", checkpoint=key_checkpoint, episodes=1, observe="hc"
+    )
+    env = make_reward_env(spec)
+    assert env.observation_space.shape == (6,)  # x, y, h_1, h_2, c_1, c_2
+    env.close()
+    summary = run_experiment(spec)
+    assert spec.directory == tmp_path / "key" / "csc-hc-local" / "s03"
+    assert summary["observe"] == "hc" and summary["source"] == "csc-hc-local"
+    with pytest.raises(ValueError, match="observe must be one of h, hc"):
+        _spec(tmp_path, reward="csc", observe="c")
+
+
+def test_observe_is_for_learnt_rewards_only() -> None:
+    with pytest.raises(RLUsageError, match="--observe hc is for a learnt reward"):
+        run_rl(
+            task="key", reward="oracle", via="local", url=None, model=None, checkpoint=None,
+            episodes=1, seeds=1, first_seed=0, train_freq=None, out=Path("unused"),
+            progress=False, observe="hc",
+        )  # fmt: skip

@@ -84,6 +84,8 @@ SOURCE_ORDER = (
     "oracle-no-hidden",
     "csc-http",
     "csc-local",
+    "csc-hc-http",
+    "csc-hc-local",
     "ins-http",
     "ins-local",
     "emb-http",
@@ -114,13 +116,28 @@ Runs = dict[tuple[str, str], list[NDArray[np.float64]]]
 
 
 def _reward_of(source: str) -> str:
-    return source.rsplit("-", 1)[0] if source.endswith(("-http", "-local")) else source
+    """``csc-http`` and ``csc-hc-http`` → ``csc``; an oracle source is itself."""
+    if not source.endswith(("-http", "-local")):
+        return source
+    reward = source.rsplit("-", 1)[0]
+    return reward.removesuffix("-hc")
+
+
+def _sees_cell(source: str) -> bool:
+    return source.endswith(("-hc-http", "-hc-local"))
 
 
 def _label(source: str) -> str:
     reward = _reward_of(source)
     label = SOURCE_LABELS.get(reward, reward)
-    return f"{label} ({source.rsplit('-', 1)[1]})" if reward != source else label
+    if reward == source:
+        return label
+    seen = "h and c" if _sees_cell(source) else "h"
+    return f"{label}, {seen} ({source.rsplit('-', 1)[1]})"
+
+
+def _colour(source: str) -> str | None:
+    return "tab:orange" if _sees_cell(source) else COLOURS.get(_reward_of(source))
 
 
 def collect_runs(out: Path) -> Runs:
@@ -165,7 +182,7 @@ def plot_task(task: str, runs: Runs, path: Path) -> Path:
         smoothed = np.stack([_smooth(c[:length]) for c in curves])  # (seeds, episodes)
         q25, median, q75 = np.percentile(smoothed, [25, 50, 75], axis=0)
         episodes = np.arange(1, length + 1)
-        colour = COLOURS.get(_reward_of(source))
+        colour = _colour(source)
         style = "--" if source.endswith("-local") else "-"
         ax.plot(
             episodes,
@@ -259,18 +276,24 @@ def throughput_table(out: Path) -> str:
 TARGET_SHARE = 0.90
 
 
-def verdicts(runs: Runs, learnt: str = "csc-http", baseline: str = "oracle") -> str:
-    """One generated line per task: the learnt reward's share of ``baseline``'s final return
-    against :data:`TARGET_SHARE`, and the no-hidden-state agent's share."""
+def verdicts(
+    runs: Runs,
+    learnt: Sequence[str] = ("csc-http", "csc-hc-http"),
+    baseline: str = "oracle",
+) -> str:
+    """One generated line per task: each learnt reward's share of ``baseline``'s final
+    return against :data:`TARGET_SHARE`, and the no-hidden-state agent's share."""
     lines = []
     for task in [t for t in TASK_ORDER if (t, baseline) in runs]:
         base = final_stats(runs[(task, baseline)])[0]
         parts = [f"- **{task}**:"]
-        if (task, learnt) in runs:
-            share = final_stats(runs[(task, learnt)])[0] / base
+        for source in learnt:
+            if (task, source) not in runs:
+                continue
+            share = final_stats(runs[(task, source)])[0] / base
             verdict = "met" if share >= TARGET_SHARE else "missed"
             parts.append(
-                f"{_label(learnt)} reaches {share:.2f} of the oracle agent's final return "
+                f"{_label(source)} reaches {share:.2f} of the oracle agent's final return "
                 f"(target {TARGET_SHARE:.2f}: {verdict});"
             )
         if (task, "oracle-no-hidden") in runs:

@@ -32,6 +32,7 @@ from typing import Any, Literal
 import gymnasium as gym
 import numpy as np
 
+from client.wire import Observe, check_observe
 from tasks.registry import get_task, make_env, make_oracle
 from training.rl.agents import DQNSettings, SACSettings, make_dqn, make_sac
 from training.rl.oracle_monitor import EpisodeRecord, OracleReturnMonitor
@@ -84,6 +85,8 @@ class RLRunSpec:
         via: where a learnt reward runs: ``local`` (in-process) or ``http`` (the service).
         url: the service's base URL for ``via="http"`` (``None``: the client's default).
         model: the served model name for ``via="http"`` (default ``<task>-<reward>``).
+        observe: what a learnt reward appends: ``"h"`` (as the paper) or ``"hc"`` (h and
+            the LSTM cell state c); ignored by the oracle sources.
         checkpoint: the checkpoint for ``via="local"`` (default: the shipped one).
         dqn: DQN settings (2D tasks).
         sac: SAC settings (Lunar Lander).
@@ -97,6 +100,7 @@ class RLRunSpec:
     via: Via = "local"
     url: str | None = None
     model: str | None = None
+    observe: Observe = "h"
     checkpoint: Path | None = None
     dqn: DQNSettings = field(default_factory=DQNSettings)
     sac: SACSettings = field(default_factory=SACSettings)
@@ -114,6 +118,7 @@ class RLRunSpec:
             )
         if self.via not in ("local", "http"):
             raise ValueError(f"via must be 'local' or 'http', got {self.via!r}")
+        check_observe(self.observe)
         if self.episodes is not None and self.episodes < 1:
             raise ValueError(f"episodes must be at least 1, got {self.episodes}")
 
@@ -131,12 +136,17 @@ class RLRunSpec:
 
     @property
     def directory(self) -> Path:
-        return run_dir(self.out, self.task, source_name(self.reward, self.via), self.seed)
+        return run_dir(
+            self.out, self.task, source_name(self.reward, self.via, self.observe), self.seed
+        )
 
 
-def source_name(reward: str, via: str) -> str:
-    """The run-directory name of a reward source: ``oracle``, ``csc-http``, ``ins-local``…"""
-    return f"{reward}-{via}" if reward in LEARNT_REWARDS else reward
+def source_name(reward: str, via: str, observe: str = "h") -> str:
+    """The run-directory name of a reward source: ``oracle``, ``csc-http``, ``ins-local``,
+    ``csc-hc-http`` (h and c appended)…"""
+    if reward not in LEARNT_REWARDS:
+        return reward
+    return f"{reward}-hc-{via}" if observe == "hc" else f"{reward}-{via}"
 
 
 def run_dir(out: Path, task: str, source: str, seed: int) -> Path:
@@ -173,10 +183,11 @@ def make_reward_env(spec: RLRunSpec) -> gym.Env[Any, Any]:
     if spec.via == "local":
         from training.local_reward import LocalReward
 
-        return LocalReward(env, spec.checkpoint or default_checkpoint(spec.task, spec.reward))
+        checkpoint = spec.checkpoint or default_checkpoint(spec.task, spec.reward)
+        return LocalReward(env, checkpoint, observe=spec.observe)
     from client import RemoteReward
 
-    return RemoteReward(env, spec.model_name, url=spec.url)
+    return RemoteReward(env, spec.model_name, url=spec.url, observe=spec.observe)
 
 
 def final_return(returns: Sequence[float], last: int = FINAL_EPISODES) -> float:
@@ -210,7 +221,7 @@ def _describe_reward(spec: RLRunSpec, env: gym.Env[Any, Any]) -> dict[str, Any]:
     from client import RemoteReward
     from training.local_reward import LocalReward
 
-    described: dict[str, Any] = {"reward": spec.reward, "via": spec.via}
+    described: dict[str, Any] = {"reward": spec.reward, "via": spec.via, "observe": spec.observe}
     if isinstance(env, RemoteReward):
         served = env.client.model(env.model_name, version=env.model_version)
         described.update(url=env.client.base_url, content_hash=served.details.get("content_hash"))
@@ -275,7 +286,7 @@ def run_experiment(
     steps = episodes[-1].env_steps if episodes else 0
     summary = {
         "task": spec.task,
-        "source": source_name(spec.reward, spec.via),
+        "source": source_name(spec.reward, spec.via, spec.observe),
         "seed": spec.seed,
         "episodes": len(episodes),
         "env_steps": steps,

@@ -14,6 +14,7 @@ import numpy as np
 import typer
 
 from client import SpectatorError
+from client.wire import OBSERVE_CHOICES
 from tasks.registry import TASKS, UnknownTaskError, get_task
 from training.rl.agents import DQNSettings, SACSettings
 from training.rl.experiment import (
@@ -40,7 +41,7 @@ class RLServiceError(RuntimeError):
     """The reward service could not be used (unreachable, unknown model, an error)."""
 
 
-def _validate(task: str, reward: str, via: str, checkpoint: Path | None) -> None:
+def _validate(task: str, reward: str, via: str, observe: str, checkpoint: Path | None) -> None:
     try:
         spec = get_task(task)
     except UnknownTaskError as exc:
@@ -54,6 +55,13 @@ def _validate(task: str, reward: str, via: str, checkpoint: Path | None) -> None
         raise RLUsageError(f"unknown reward {reward!r}: choose one of {', '.join(REWARD_SOURCES)}")
     if via not in ("local", "http"):
         raise RLUsageError(f"--via must be local or http, got {via!r}")
+    if observe not in OBSERVE_CHOICES:
+        raise RLUsageError(f"--observe must be h or hc, got {observe!r}")
+    if observe != "h" and reward not in LEARNT_REWARDS:
+        raise RLUsageError(
+            f"--observe {observe} is for a learnt reward; the {reward} source appends the "
+            "oracle's own hidden state (or none)"
+        )
     if reward in LEARNT_REWARDS and via == "local":
         if checkpoint is not None and not checkpoint.is_file():
             raise RLUsageError(f"no checkpoint at {checkpoint}")
@@ -87,6 +95,7 @@ def run_rl(
     model: str | None,
     checkpoint: Path | None,
     episodes: int | None,
+    observe: str = "h",
     seeds: int,
     first_seed: int,
     train_freq: int | None,
@@ -94,7 +103,7 @@ def run_rl(
     progress: bool,
 ) -> list[dict[str, Any]]:
     """Runs (or skips, if finished) seeds ``first_seed … first_seed + seeds − 1``."""
-    _validate(task, reward, via, checkpoint)
+    _validate(task, reward, via, observe, checkpoint)
     dqn, sac = DQNSettings(), SACSettings()
     if train_freq is not None:
         dqn = replace(dqn, train_freq=train_freq)
@@ -110,6 +119,7 @@ def run_rl(
             via=via,  # type: ignore[arg-type]  # validated above
             url=url,
             model=model,
+            observe=observe,  # type: ignore[arg-type]  # validated above
             checkpoint=checkpoint,
             dqn=dqn,
             sac=sac,

@@ -39,6 +39,7 @@ def _summary(rec: SessionRecord) -> dict[str, Any]:
         "steps": rec.t,
         "return": rec.total,
         "hidden": np.ascontiguousarray(rec.hidden()),
+        "cell": np.ascontiguousarray(rec.cell()),
     }
 
 
@@ -61,6 +62,7 @@ async def create_session(request: Request, sessions: SessionsDep) -> Response:
         "model": rec.model,
         "version": rec.version,
         "hidden": np.ascontiguousarray(rec.hidden()),
+        "cell": np.ascontiguousarray(rec.cell()),
         "t": rec.t,
         "expires_at": rfc3339(rec.expires_at),
         "record": rec.record,

@@ -54,7 +54,12 @@ async def step_session(session_id: str, request: Request) -> Response:
     check_client_token(request, state.settings)
     body = await read_json(request, StepRequest)
     answer = await state.sessions.step(session_id, body.t, body.observations)
-    content = {"rewards": answer.rewards, "hidden": answer.hidden, "t": answer.t}
+    content = {
+        "rewards": answer.rewards,
+        "hidden": answer.hidden,
+        "cell": answer.cell,
+        "t": answer.t,
+    }
     headers = {"X-Spectator-Replayed": "1"} if answer.replayed else None
     return json_response(content, headers=headers)
 
@@ -93,6 +98,7 @@ async def step_vector(request: Request) -> Response:
                     "session_id": item.session_id,
                     "reward": result.rewards[0],
                     "hidden": result.hidden[0],
+                    "cell": result.cell,
                     "t": result.t,
                 }
             )
