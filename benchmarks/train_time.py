@@ -1,9 +1,13 @@
-"""Wall time to early stop for CSC models, from the sweep's own records.
+"""Wall time to early stop for CSC models, from the sweep's own records and fresh runs.
 
-Run: ``python -m benchmarks.train_time [--runs runs]`` after ``scripts/train_all.sh``.
-Writes its section of docs/benchmarks.md. Each run records the seconds ``train_model``
-took (epochs until early stopping or the epoch limit, validation included) while the sweep
-ran two jobs at once, one torch thread each: the way this machine is meant to be used.
+Run: ``python -m benchmarks.train_time [--runs runs] [--fresh TASK ...]`` after
+``scripts/train_all.sh``. Writes its section of docs/benchmarks.md. Each run records the
+seconds ``train_model`` took (epochs until early stopping or the epoch limit, validation
+included). The sweep's runs shared the machine with whatever else ran then (sometimes a
+third job: their load average is not recorded), so ``--fresh TASK`` also trains one CSC
+model of TASK now, with the task's recipe and seed 0, into a temporary directory, and
+times it with the load average beside it: run it with at most one other job on the
+machine, one torch thread each, the way this machine is meant to be used.
 Targets (issue 4): ≤ 2 minutes on a 2D task, ≤ 20 minutes on Lunar Lander.
 """
 
@@ -11,7 +15,10 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
+import subprocess
+import tempfile
 from pathlib import Path
 
 from benchmarks.report import machine_line, markdown_table, write_section
@@ -24,6 +31,13 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=Path, default=Path("runs"))
     parser.add_argument("--arch", default="csc")
+    parser.add_argument(
+        "--fresh",
+        nargs="*",
+        default=[],
+        metavar="TASK",
+        help="also train one model of each TASK now (seed 0, the recipe) and time it",
+    )
     args = parser.parse_args()
     rows = []
     for task_dir in sorted(p for p in args.runs.iterdir() if (p / args.arch).is_dir()):
@@ -56,8 +70,46 @@ def main() -> None:
         f"{machine_line()} {args.arch.upper()} runs of `scripts/train_all.sh`, two jobs at "
         "once with one torch thread each.\n\n" + markdown_table(header, rows)
     )
+    if args.fresh:
+        text += "\n\n" + fresh_runs(args.fresh, args.arch)
     print(text)
     write_section("train_time", text)
+
+
+def fresh_runs(tasks: list[str], arch: str) -> str:
+    """Trains one model per task now and tabulates its wall time and the load around it."""
+    rows = []
+    for task in tasks:
+        before = os.getloadavg()[0]
+        with tempfile.TemporaryDirectory() as out:
+            subprocess.run(
+                ["spectator", "train", "--task", task, "--model", arch, "--repeats", "1",
+                 "--out", out, "--quiet"],
+                check=True,
+                env={**os.environ, "OMP_NUM_THREADS": "1", "SPECTATOR_TORCH_THREADS": "1"},
+            )  # fmt: skip
+            metrics = json.loads(next(Path(out).glob("**/metrics.json")).read_text())
+        after = os.getloadavg()[0]
+        target = TARGET_S.get(task, DEFAULT_TARGET_S)
+        seconds = metrics["train_seconds"]
+        rows.append(
+            [
+                task,
+                f"{seconds:.0f}",
+                str(metrics["epochs_run"]),
+                f"{seconds / metrics['epochs_run']:.2f}",
+                f"{metrics['test_reward_mse']:.3g}",
+                f"{before:.1f} → {after:.1f}",
+                f"{target:.0f} {'met' if seconds <= target else 'missed'}",
+            ]
+        )
+    header = [
+        "task", "s", "epochs", "s / epoch", "test reward MSE", "load average (1 min)", "target s",
+    ]  # fmt: skip
+    return (
+        f"Fresh {arch.upper()} runs (`--fresh`): seed 0, the task's recipe, one torch thread, "
+        "while at most one other job ran:\n\n" + markdown_table(header, rows)
+    )
 
 
 if __name__ == "__main__":

@@ -19,7 +19,7 @@ So the k-th ``step`` of an episode returns the reward of s_{k-1}, exactly where
 ``OracleReward`` returns the oracle's ``R(s_{k-1}, ·)``.
 
 Subclasses only say how a state is scored: :meth:`_send` may start the work and return at
-once (the remote wrapper sends the request in a background thread as soon as s_t is known),
+once (the remote wrapper writes the request to the socket as soon as s_t is known),
 and :meth:`_receive` waits for it, when the reward is needed, after the environment has
 stepped. The observation is returned as float32 (the model's precision), with the hidden
 dimensions bounded by ±inf; a model without hidden state (Instance Space NN) appends none.

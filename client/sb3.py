@@ -13,7 +13,7 @@ the new episode's ``[s_0 ; h0]`` (a new session), and
 ``infos[i]["spectator"]`` is a :class:`~client.reward_wrapper.SpectatorInfo` naming the
 session that scored the step.
 
-The request for the next states leaves, in a background thread, at the end of
+The request for the next states is written to the socket at the end of
 ``step_wait``; the next ``step_wait`` steps the environments first and only then waits for
 the answer, so the round trip overlaps the agent's own work.
 """

@@ -274,3 +274,22 @@ def test_observe_is_for_learnt_rewards_only() -> None:
             episodes=1, seeds=1, first_seed=0, train_freq=None, out=Path("unused"),
             progress=False, observe="hc",
         )  # fmt: skip
+
+
+def test_the_cell_probe_tabulates_h_and_c_beside_the_oracle(
+    tmp_path: Path, key_checkpoint: Path
+) -> None:
+    from training.rl.cell_probe import main as cell_probe
+    from training.rl.cell_probe import probe_table
+
+    table = probe_table("key", key_checkpoint, [0.5, 0.5], steps=20, every=10)
+    rows = [line for line in table.splitlines() if line.startswith("| ") and line[2].isdigit()]
+    assert [row.split(" | ")[0] for row in rows] == ["| 1", "| 10", "| 20"]
+    doc = tmp_path / "rl.md"
+    doc.write_text("<!-- BEGIN cell-probe -->\n<!-- END cell-probe -->\n")
+    cell_probe(["--task", "key", "--at", "0.5", "0.5", "--steps", "20", "--checkpoint",
+                str(key_checkpoint), "--doc", str(doc)])  # fmt: skip
+    assert (
+        "key-csc v1" in doc.read_text()
+        and "From `python -m training.rl.cell_probe" in doc.read_text()
+    )
