@@ -49,7 +49,6 @@ def main() -> None:
             continue
         seconds = [m["train_seconds"] for m in metrics]
         per_epoch = [m["train_seconds"] / m["epochs_run"] for m in metrics]
-        target = TARGET_S.get(task_dir.name, DEFAULT_TARGET_S)
         median = statistics.median(seconds)
         rows.append(
             [
@@ -59,7 +58,7 @@ def main() -> None:
                 f"{min(seconds):.0f}–{max(seconds):.0f}",
                 f"{statistics.median(m['epochs_run'] for m in metrics):.0f}",
                 f"{statistics.median(per_epoch):.2f}",
-                f"{target:.0f} {'met' if median <= target else 'missed'}",
+                _against_target(task_dir.name, median),
             ]
         )
     header = [
@@ -76,6 +75,11 @@ def main() -> None:
     write_section("train_time", text)
 
 
+def _against_target(task: str, seconds: float) -> str:
+    target = TARGET_S.get(task, DEFAULT_TARGET_S)
+    return f"{target:.0f} {'met' if seconds <= target else 'missed'}"
+
+
 def fresh_runs(tasks: list[str], arch: str) -> str:
     """Trains one model per task now and tabulates its wall time and the load around it."""
     rows = []
@@ -90,7 +94,6 @@ def fresh_runs(tasks: list[str], arch: str) -> str:
             )  # fmt: skip
             metrics = json.loads(next(Path(out).glob("**/metrics.json")).read_text())
         after = os.getloadavg()[0]
-        target = TARGET_S.get(task, DEFAULT_TARGET_S)
         seconds = metrics["train_seconds"]
         rows.append(
             [
@@ -100,7 +103,7 @@ def fresh_runs(tasks: list[str], arch: str) -> str:
                 f"{seconds / metrics['epochs_run']:.2f}",
                 f"{metrics['test_reward_mse']:.3g}",
                 f"{before:.1f} → {after:.1f}",
-                f"{target:.0f} {'met' if seconds <= target else 'missed'}",
+                _against_target(task, seconds),
             ]
         )
     header = [
