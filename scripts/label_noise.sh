@@ -17,9 +17,10 @@ done | xargs -P "$jobs" -L 1 bash -c '
     [ -f "runs/$0/csc/noise$1/r0$2/metrics.json" ] && exit 0
     log="runs/logs/$0-csc-noise$1-r$2.log"
     # Each run holds a lock while it trains (as in train_all.sh): two sweeps side by side
-    # never train the same run.
-    flock -n "runs/logs/$0-csc-noise$1-r$2.lock" \
-        spectator train --task "$0" --model csc --label-noise "$1" --first-repeat "$2" --quiet \
-        > "$log" 2>&1 && tail -n 1 "$log" || { [ -f "runs/$0/csc/noise$1/r0$2/metrics.json" ] \
-            || echo "FAILED or running elsewhere: $0 noise $1 r$2 (see $log)"; }
+    # never train the same run, nor write to its log.
+    exec 9> "runs/logs/$0-csc-noise$1-r$2.lock"
+    flock -n 9 || { echo "running elsewhere: $0 noise $1 r$2"; exit 0; }
+    [ -f "runs/$0/csc/noise$1/r0$2/metrics.json" ] && exit 0  # finished while we looked
+    spectator train --task "$0" --model csc --label-noise "$1" --first-repeat "$2" --quiet \
+        > "$log" 2>&1 && tail -n 1 "$log" || echo "FAILED $0 noise $1 r$2 (see $log)"
 '

@@ -48,8 +48,9 @@ queue() {
 queue | xargs -P "$jobs" -L 1 bash -c '
     log="runs/logs/$0-$1-r$2.log"
     if [ -f "runs/$0/$1/r$(printf %02d "$2")/metrics.json" ]; then exit 0; fi
-    flock -n "runs/logs/$0-$1-r$2.lock" \
-        spectator train --task "$0" --model "$1" --repeats 1 --first-repeat "$2" --quiet > "$log" 2>&1 \
-        && tail -n 1 "$log" || { [ -f "runs/$0/$1/r$(printf %02d "$2")/metrics.json" ] \
-            || echo "FAILED or running elsewhere: $0 $1 r$2 (see $log)"; }
+    exec 9> "runs/logs/$0-$1-r$2.lock"  # held until this run ends, by the trainer too
+    flock -n 9 || { echo "running elsewhere: $0 $1 r$2"; exit 0; }
+    [ -f "runs/$0/$1/r$(printf %02d "$2")/metrics.json" ] && exit 0  # finished while we looked
+    spectator train --task "$0" --model "$1" --repeats 1 --first-repeat "$2" --quiet > "$log" 2>&1 \
+        && tail -n 1 "$log" || echo "FAILED $0 $1 r$2 (see $log)"
 '

@@ -1,0 +1,100 @@
+"""scripts/train_all.sh and scripts/label_noise.sh: two sweeps started side by side train each
+run once, finished runs are skipped, and a run in progress keeps its log.
+
+The scripts run on a copy in a temporary directory with a fake ``spectator`` on PATH that
+records each call, sleeps a little and writes the run's metrics.json.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import stat
+import subprocess
+from collections import Counter
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+
+FAKE_SPECTATOR = r"""#!/usr/bin/env bash
+echo "$*" >> "$CALLS"
+if [ "$1" = data ]; then mkdir -p data && touch "data/$3.npz" && exit 0; fi
+task= model= repeat=0 noise=
+while [ $# -gt 0 ]; do
+    case "$1" in
+        --task) task=$2; shift ;;
+        --model) model=$2; shift ;;
+        --first-repeat) repeat=$2; shift ;;
+        --label-noise) noise=$2; shift ;;
+    esac
+    shift
+done
+dir="runs/$task/$model${noise:+/noise$noise}/r$(printf %02d "$repeat")"
+echo "training $dir"
+sleep 0.3
+mkdir -p "$dir" && echo '{}' > "$dir/metrics.json"
+echo "trained $dir"
+"""
+
+
+@pytest.fixture
+def sandbox(tmp_path: Path) -> tuple[Path, dict[str, str]]:
+    (tmp_path / "scripts").mkdir()
+    for name in ("train_all.sh", "label_noise.sh"):
+        shutil.copy(ROOT / "scripts" / name, tmp_path / "scripts" / name)
+    bin_dir = tmp_path / "bin"
+    bin_dir.mkdir()
+    fake = bin_dir / "spectator"
+    fake.write_text(FAKE_SPECTATOR)
+    fake.chmod(fake.stat().st_mode | stat.S_IEXEC)
+    env = {
+        **os.environ,
+        "PATH": f"{bin_dir}:{os.environ['PATH']}",
+        "CALLS": str(tmp_path / "calls"),
+    }
+    return tmp_path, env
+
+
+def _trainings(root: Path) -> Counter[str]:
+    calls = (root / "calls").read_text().splitlines() if (root / "calls").exists() else []
+    return Counter(c for c in calls if c.startswith("train "))
+
+
+def _run_side_by_side(root: Path, env: dict[str, str], *args: str) -> None:
+    procs = [
+        subprocess.Popen(["bash", str(root / "scripts" / args[0]), *args[1:]], env=env,
+                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        for _ in range(2)
+    ]  # fmt: skip
+    for proc in procs:
+        out, _ = proc.communicate(timeout=120)
+        assert proc.returncode == 0, out
+        assert "FAILED" not in out, out
+
+
+def test_two_label_noise_sweeps_train_each_run_once(sandbox: tuple[Path, dict[str, str]]) -> None:
+    root, env = sandbox
+    done = root / "runs" / "timer" / "csc" / "noise0.1" / "r00"
+    done.mkdir(parents=True)
+    (done / "metrics.json").write_text("{}")
+    _run_side_by_side(root, env, "label_noise.sh", "1", "timer")
+    trainings = _trainings(root)
+    assert sum(trainings.values()) == 11  # 4 noise levels × 3 repeats, one already finished
+    assert set(trainings.values()) == {1}
+    assert not any("--label-noise 0.1 --first-repeat 0" in c for c in trainings)
+    for log in (root / "runs" / "logs").glob("timer-csc-noise*.log"):
+        text = log.read_text()
+        assert text.startswith("training ") and "trained " in text, log  # never truncated
+
+
+def test_two_training_sweeps_train_each_run_once(sandbox: tuple[Path, dict[str, str]]) -> None:
+    root, env = sandbox
+    _run_side_by_side(root, env, "train_all.sh", "1", "dial")
+    trainings = _trainings(root)
+    assert sum(trainings.values()) == 10 + 3 * 5  # CSC 10 repeats, each baseline 5
+    assert set(trainings.values()) == {1}
+    for log in (root / "runs" / "logs").glob("dial-*.log"):
+        text = log.read_text()
+        assert text.startswith("training ") and "trained " in text, log
