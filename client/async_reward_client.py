@@ -206,9 +206,7 @@ class AsyncRewardClient:
         ]
         data = await self.request("POST", "/v1/steps", {"items": items})
         hidden_size = sessions[0].state.hidden_size if sessions else 0
-        rewards = np.empty(len(sessions), np.float32)
-        hidden = np.empty((len(sessions), hidden_size), np.float32)
-        cell: F32 | None = np.empty((len(sessions), hidden_size), np.float32)
+        steps: list[StepResult] = []
         failed: APIError | None = None
         for i, (session, answer) in enumerate(zip(sessions, data["items"], strict=True)):
             obs = x[i : i + 1]
@@ -226,16 +224,10 @@ class AsyncRewardClient:
                     failed = failed or error
                     continue
                 result = await session.recover(obs, error)
-            rewards[i] = result.rewards[0]
-            hidden[i] = result.hidden[0]
-            if cell is not None:
-                if result.cell is None:
-                    cell = None
-                else:
-                    cell[i] = result.cell
+            steps.append(result)
         if failed is not None:
             raise failed
-        return VectorStepResult(rewards, hidden, cell)
+        return VectorStepResult.from_steps(steps, hidden_size)
 
     async def rewards(
         self, model: str, trajectories: Sequence[ArrayLike], *, version: int | None = None

@@ -50,6 +50,17 @@ class VectorStepResult:
         self.hidden = hidden
         self.cell = cell
 
+    @classmethod
+    def from_steps(cls, steps: list[StepResult], hidden_size: int) -> VectorStepResult:
+        """Joins B one-step answers, one per session; ``cell`` is None if any lacks it."""
+        shape = (len(steps), hidden_size)
+        rewards = np.array([s.rewards[0] for s in steps], np.float32)
+        hidden = np.array([s.hidden[0] for s in steps], np.float32).reshape(shape)
+        cells = [s.cell for s in steps]
+        if any(c is None for c in cells):
+            return cls(rewards, hidden, None)
+        return cls(rewards, hidden, np.array(cells, np.float32).reshape(shape))
+
 
 class PendingCall:
     """One API call in flight; :meth:`result` gives the decoded answer (with retries)."""
@@ -191,9 +202,7 @@ class PendingVectorStep:
                 session.in_flight = None
         sessions, x = self.sessions, self.x
         hidden_size = sessions[0].state.hidden_size if sessions else 0
-        rewards = np.empty(len(sessions), np.float32)
-        hidden = np.empty((len(sessions), hidden_size), np.float32)
-        cell: F32 | None = np.empty((len(sessions), hidden_size), np.float32)
+        steps: list[StepResult] = []
         failed: APIError | None = None
         for i, (session, answer) in enumerate(zip(sessions, data["items"], strict=True)):
             obs = x[i : i + 1]  # 1,D
@@ -211,16 +220,10 @@ class PendingVectorStep:
                     failed = failed or error
                     continue
                 result = session.recover(obs, error)
-            rewards[i] = result.rewards[0]
-            hidden[i] = result.hidden[0]
-            if cell is not None:
-                if result.cell is None:
-                    cell = None
-                else:
-                    cell[i] = result.cell
+            steps.append(result)
         if failed is not None:
             raise failed
-        self._result = VectorStepResult(rewards, hidden, cell)
+        self._result = VectorStepResult.from_steps(steps, hidden_size)
         return self._result
 
     def cancel(self) -> None:

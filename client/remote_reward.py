@@ -75,20 +75,14 @@ class RemoteReward(RewardModelWrapper):
         observe: Observe = "h",
     ) -> None:
         self.client, self._owns_client, served = connect(
-            model, url=url, client=client, version=version, token=token
+            model, url=url, client=client, version=version, token=token, observe=observe
         )
-        try:
-            state0 = served.initial_state(observe)
-        except ValueError:
-            if self._owns_client:
-                self.client.close()
-            raise
         super().__init__(
             env,
             model=served.name,
             version=served.version,
             obs_dim=served.obs_dim,
-            h0=state0,
+            h0=served.initial_state(observe),
             observe=observe,
         )
         self._pool = SessionPool(self.client, served.name, served.version, spares=1, record=record)

@@ -48,6 +48,7 @@ from client.wire import (
     JSON_HEADERS,
     ModelInfo,
     ModelVersion,
+    Observe,
     ScoredTrajectories,
     as_observations,
     as_trajectory,
@@ -388,16 +389,18 @@ def connect(
     client: RewardClient | None,
     version: int | None,
     token: str | None,
+    observe: Observe = "h",
 ) -> tuple[RewardClient, bool, ModelVersion]:
     """What a wrapper starts from: ``(client, owns_client, served model)``.
 
     The wrapper's own client (from ``url`` and ``token``) unless ``client`` is given; an own
-    client is closed again when the model cannot be found, so a failed wrapper leaks no
-    connection pool.
+    client is closed again when the model cannot be found or cannot give what ``observe``
+    asks for (a server without the cell state), so a failed wrapper leaks no connection pool.
     """
     rc = client if client is not None else RewardClient(url, token=token)
     try:
         served = rc.model(model, version=version)
+        served.initial_state(observe)  # ValueError: bad observe, or no c0 for "hc"
     except BaseException:
         if client is None:
             rc.close()

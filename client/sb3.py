@@ -68,13 +68,10 @@ class VecRemoteReward(VecEnvWrapper):
         record: bool = False,
         observe: Observe = "h",
     ) -> None:
-        rc, own, served = connect(model, url=url, client=client, version=version, token=token)
-        try:
-            size = served.initial_state(observe).shape[0]
-        except ValueError:
-            if own:
-                rc.close()
-            raise
+        rc, own, served = connect(
+            model, url=url, client=client, version=version, token=token, observe=observe
+        )
+        size = served.state_size(observe)
         space = augmented_space(venv.observation_space, served.obs_dim, size, served.name)
         super().__init__(venv, observation_space=space)
         self.client = rc

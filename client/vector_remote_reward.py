@@ -70,15 +70,10 @@ class VectorRemoteReward(VectorWrapper):
     ) -> None:
         super().__init__(env)
         self.client, self._owns_client, served = connect(
-            model, url=url, client=client, version=version, token=token
+            model, url=url, client=client, version=version, token=token, observe=observe
         )
         self.served = served
-        try:
-            size = served.initial_state(observe).shape[0]
-        except ValueError:
-            if self._owns_client:
-                self.client.close()
-            raise
+        size = served.state_size(observe)
         self.single_observation_space = augmented_space(
             env.single_observation_space, served.obs_dim, size, served.name
         )

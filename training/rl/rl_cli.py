@@ -14,7 +14,7 @@ import numpy as np
 import typer
 
 from client import SpectatorError
-from client.wire import OBSERVE_CHOICES
+from client.wire import OBSERVE_CHOICES, check_observe
 from tasks.registry import TASKS, UnknownTaskError, get_task
 from training.rl.agents import DQNSettings, SACSettings
 from training.rl.experiment import (
@@ -119,7 +119,7 @@ def run_rl(
             via=via,  # type: ignore[arg-type]  # validated above
             url=url,
             model=model,
-            observe=observe,  # type: ignore[arg-type]  # validated above
+            observe=check_observe(observe),
             checkpoint=checkpoint,
             dqn=dqn,
             sac=sac,
