@@ -51,8 +51,9 @@ class RemoteReward(RewardModelWrapper):
         version: pin a model version (default: the latest when the wrapper is made).
         token: bearer token (default ``$SPECTATOR_TOKEN``), when no ``client`` is given.
         record: ask the server to record the episodes (for labelling them later).
-        observe: append ``"h"`` (default, as the paper) or ``"hc"``, h and the LSTM cell
-            state c: the model's whole recurrent state (:mod:`client.reward_wrapper`).
+        observe: append ``"h"`` (default, as the paper), ``"hc"``, h and the LSTM cell
+            state c: the model's whole recurrent state, or ``"htc"``, h and tanh(c): the
+            same state bounded (:mod:`client.reward_wrapper`).
 
     Example:
         >>> from tasks import make_env                                  # doctest: +SKIP

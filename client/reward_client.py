@@ -400,7 +400,7 @@ def connect(
     rc = client if client is not None else RewardClient(url, token=token)
     try:
         served = rc.model(model, version=version)
-        served.initial_state(observe)  # ValueError: bad observe, or no c0 for "hc"
+        served.initial_state(observe)  # ValueError: bad observe, or no c0 for "hc"/"htc"
     except BaseException:
         if client is None:
             rc.close()

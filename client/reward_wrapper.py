@@ -28,7 +28,9 @@ What is appended (``observe``): ``"h"``, the LSTM's hidden state h_t, as the pap
 ``"hc"``, h_t and the cell state c_t, the model's whole recurrent state. The learnt reward of
 the next step is then a function of the observation, as a Markovian reward must be; with h
 alone it need not be, where the model keeps what it remembers in c and its output gate hides
-it from h (measured on Charger: docs/rl.md).
+it from h (measured on Charger: docs/rl.md). ``"htc"`` appends h_t and tanh(c_t): the same
+information as ``"hc"``, bounded like h (c grows while a model counts, and the agent's
+Q-network then sees inputs beyond any it was trained on).
 """
 
 from __future__ import annotations
@@ -96,8 +98,8 @@ class RewardModelWrapper(gym.Wrapper[NDArray[Any], Any, NDArray[Any], Any]):
         version: the model version.
         obs_dim: D.
         h0: what the first observation of an episode appends: the learnt initial hidden
-            state (H,), or for ``observe="hc"`` h0 and c0 (2H,); H = 0 appends nothing.
-        observe: ``"h"`` or ``"hc"`` (see the module's docstring).
+            state (H,), or with c (``observe="hc"``/``"htc"``) 2H values; H = 0 appends nothing.
+        observe: ``"h"``, ``"hc"`` or ``"htc"`` (see the module's docstring).
     """
 
     def __init__(

@@ -46,7 +46,8 @@ class VectorRemoteReward(VectorWrapper):
         version: pin a model version (default: the latest when the wrapper is made).
         token: bearer token, when no ``client`` is given.
         record: ask the server to record the episodes.
-        observe: append ``"h"`` (default) or ``"hc"``, h and the LSTM cell state c.
+        observe: append ``"h"`` (default), ``"hc"`` (h and the LSTM cell state c) or
+            ``"htc"`` (h and tanh(c)).
 
     Example:
         >>> from gymnasium.vector import SyncVectorEnv                  # doctest: +SKIP

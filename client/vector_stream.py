@@ -32,7 +32,7 @@ class VectorStream:
         served: the model version (from :meth:`RewardClient.model`).
         num_envs: B.
         record: create recorded sessions.
-        observe: what :meth:`collect` returns per environment: ``"h"`` or ``"hc"``.
+        observe: what :meth:`collect` returns per environment: ``"h"``, ``"hc"`` or ``"htc"``.
     """
 
     def __init__(

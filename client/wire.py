@@ -52,12 +52,15 @@ __all__ = [
 
 F32 = NDArray[np.float32]
 DEFAULT_URL = "http://127.0.0.1:8000"
-#: What a wrapper appends to the observation: the LSTM's h (the paper's choice), or h and the
-#: cell state c: the model's whole recurrent state, given which its next reward depends on
-#: the next state alone (except the Embedding Space LSTM's, which also subtracts its previous
-#: cumulative output).
-Observe = Literal["h", "hc"]
-OBSERVE_CHOICES: tuple[str, ...] = ("h", "hc")
+#: What a wrapper appends to the observation: ``"h"``, the LSTM's h (the paper's choice);
+#: ``"hc"``, h and the cell state c: the model's whole recurrent state, given which its next
+#: reward depends on the next state alone (except the Embedding Space LSTM's, which also
+#: subtracts its previous cumulative output); or ``"htc"``, h and tanh(c): the same
+#: information (tanh is one-to-one), bounded in (-1, 1) like h, where c itself grows without
+#: bound while a model counts (the agent's Q-network then meets inputs far outside what it
+#: was trained on: docs/rl.md).
+Observe = Literal["h", "hc", "htc"]
+OBSERVE_CHOICES: tuple[str, ...] = ("h", "hc", "htc")
 JSON_HEADERS = {"content-type": "application/json"}
 
 
@@ -160,8 +163,8 @@ class ModelVersion:
         return observed_state(self.h0, self.c0, observe)
 
     def state_size(self, observe: Observe) -> int:
-        """How many dimensions a wrapper appends: H, or 2H for ``observe="hc"``."""
-        return self.hidden_size * (2 if check_observe(observe) == "hc" else 1)
+        """How many dimensions a wrapper appends: H, or 2H where ``observe`` includes c."""
+        return self.hidden_size * (1 if check_observe(observe) == "h" else 2)
 
 
 def parse_model_version(data: dict[str, Any], version: int | None) -> ModelVersion:
@@ -181,7 +184,7 @@ def parse_model_version(data: dict[str, Any], version: int | None) -> ModelVersi
 
 
 def check_observe(observe: str) -> Observe:
-    """``observe`` if it is ``"h"`` or ``"hc"``; else a ``ValueError``."""
+    """``observe`` if it is one of :data:`OBSERVE_CHOICES`; else a ``ValueError``."""
     if observe not in OBSERVE_CHOICES:
         raise ValueError(f"observe must be one of {', '.join(OBSERVE_CHOICES)}, got {observe!r}")
     return cast(Observe, observe)
@@ -195,19 +198,22 @@ def parse_cell(value: Any, hidden_size: int) -> F32 | None:
 
 
 def observed_state(h: F32, c: F32 | None, observe: Observe) -> F32:
-    """What a wrapper appends for h (..., H) and c (..., H): h, or [h ; c] for ``"hc"``.
+    """What a wrapper appends for h (..., H) and c (..., H): h for ``"h"``, [h ; c] for
+    ``"hc"``, [h ; tanh(c)] for ``"htc"``.
 
-    Raises ``ValueError`` for ``"hc"`` when the server sent no cell state (a server older
-    than the ``cell`` field).
+    Raises ``ValueError`` for ``"hc"`` and ``"htc"`` when the server sent no cell state (a
+    server older than the ``cell`` field).
     """
-    if check_observe(observe) == "h":
+    observe = check_observe(observe)
+    if observe == "h":
         return h
     if c is None:
         raise ValueError(
-            "observe='hc' needs the LSTM cell state, and this server sends none (it predates "
-            "the API's cell field): upgrade the server, or observe='h'"
+            f"observe={observe!r} needs the LSTM cell state, and this server sends none (it "
+            "predates the API's cell field): upgrade the server, or observe='h'"
         )
-    return np.concatenate([h, c], axis=-1).astype(np.float32, copy=False)
+    cell = np.tanh(c) if observe == "htc" else c
+    return np.concatenate([h, cell], axis=-1).astype(np.float32, copy=False)
 
 
 @dataclass(frozen=True)

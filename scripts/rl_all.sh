@@ -9,8 +9,9 @@
 #                or local (in-process); without shipped checkpoints (models/checkpoints/
 #                <task>-<arch>/) a learnt reward falls back to --via local on
 #                runs/<task>/<arch>/r00/model.safetensors, as docs/rl.md says.
-#   OBSERVE=h    what a learnt reward appends: h (as the paper) or hc (h and the LSTM cell
-#                state c; runs go to OUT/<task>/<reward>-hc-<via>/)
+#   OBSERVE=h    what a learnt reward appends: h (as the paper), hc (h and the LSTM cell
+#                state c) or htc (h and tanh(c)); with hc or htc runs go to
+#                OUT/<task>/<reward>-<observe>-<via>/
 #   URL=http://127.0.0.1:8000   use a server that is already running
 #   PORT=8791  MODELS=models/checkpoints   EPISODES= (default: the task's, seed F)
 #   OUT=runs/rl
@@ -71,7 +72,7 @@ queue | OUT="$out" EPISODES="${EPISODES:-}" OBSERVE="$observe" xargs -P "$jobs" 
     task=$0 reward=$1 seed=$2 via=$3 ckpt=$4
     case "$reward" in
         oracle | oracle-no-hidden) source=$reward ;;
-        *) [ "$OBSERVE" = hc ] && source=$reward-hc-$via || source=$reward-$via ;;
+        *) [ "$OBSERVE" = h ] && source=$reward-$via || source=$reward-$OBSERVE-$via ;;
     esac
     dir="$OUT/$task/$source/s$(printf %02d "$seed")"
     [ -f "$dir/summary.json" ] && exit 0

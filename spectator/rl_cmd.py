@@ -34,8 +34,9 @@ def rl(
         typer.Option(
             help=(
                 "What a learnt reward appends to the observation: h (the LSTM hidden state, "
-                "as the paper) or hc (h and the cell state c, the model's whole recurrent "
-                "state). Runs with hc go to OUT/<task>/<reward>-hc-<via>/."
+                "as the paper), hc (h and the cell state c, the model's whole recurrent "
+                "state) or htc (h and tanh(c): the same state, bounded like h). Runs with "
+                "hc or htc go to OUT/<task>/<reward>-<observe>-<via>/."
             )
         ),
     ] = "h",

@@ -35,7 +35,8 @@ class LocalReward(RewardModelWrapper):
         env: an environment of the model's task (observes what the model observes).
         checkpoint: a checkpoint path (``models/checkpoints/key-csc/v1.safetensors``) or a
             loaded :class:`models.Checkpoint`.
-        observe: append ``"h"`` (default) or ``"hc"``, h and the LSTM cell state c.
+        observe: append ``"h"`` (default), ``"hc"`` (h and the LSTM cell state c) or
+            ``"htc"`` (h and tanh(c)).
 
     Example:
         >>> from tasks import make_env                                  # doctest: +SKIP

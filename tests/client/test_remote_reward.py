@@ -62,7 +62,7 @@ def test_the_hidden_dims_are_unbounded_and_absent_without_hidden_state(
         RemoteReward(make_env("key", append_hidden=True), "key-csc", client=reward_client)
 
 
-@pytest.mark.parametrize("observe", ["h", "hc"])
+@pytest.mark.parametrize("observe", ["h", "hc", "htc"])
 def test_remote_and_local_give_identical_episodes(
     observe: str, reward_client: RewardClient, key_csc: Path, rng: np.random.Generator
 ) -> None:
@@ -101,10 +101,29 @@ def test_observe_hc_appends_the_models_own_h_and_c(
     assert np.ptp(obs[0][:, 4:]) > 0.1  # c moves
 
 
+def test_observe_htc_appends_h_and_tanh_of_c(
+    reward_client: RewardClient, key_csc: Path, rng: np.random.Generator
+) -> None:
+    """The same episode with "htc" is the "hc" one with tanh applied to the c half only."""
+    actions = _actions(rng)
+    episodes = {}
+    for observe in ("hc", "htc"):
+        env = RemoteReward(make_env("key"), "key-csc", client=reward_client, observe=observe)
+        assert env.observation_space.shape == (6,)
+        episodes[observe] = run_episodes(env, [5], actions)
+        env.close()
+    (hc,), hc_rewards, _ = episodes["hc"]
+    (htc,), htc_rewards, _ = episodes["htc"]
+    np.testing.assert_array_equal(hc_rewards[0], htc_rewards[0])
+    np.testing.assert_array_equal(htc[:, :4], hc[:, :4])
+    np.testing.assert_allclose(htc[:, 4:], np.tanh(hc[:, 4:]), atol=1e-6)
+    assert np.abs(hc[:, 4:]).max() > 1.0 >= np.abs(htc[:, 4:]).max()  # tanh bounded something
+
+
 def test_observe_is_checked(reward_client: RewardClient, key_csc: Path) -> None:
-    with pytest.raises(ValueError, match="observe must be one of h, hc"):
+    with pytest.raises(ValueError, match="observe must be one of h, hc, htc"):
         RemoteReward(make_env("key"), "key-csc", client=reward_client, observe="c")
-    with pytest.raises(ValueError, match="observe must be one of h, hc"):
+    with pytest.raises(ValueError, match="observe must be one of h, hc, htc"):
         LocalReward(make_env("key"), key_csc, observe="hidden")
 
 

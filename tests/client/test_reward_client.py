@@ -219,7 +219,13 @@ def test_observe_hc_needs_a_server_that_sends_the_cell_state() -> None:
     assert step.cell is None
     with pytest.raises(ValueError, match="sends none"):
         observed_state(step.h, step.cell, "hc")
+    with pytest.raises(ValueError, match="observe='htc' needs the LSTM cell state"):
+        observed_state(step.h, step.cell, "htc")
     new = parse_step({"rewards": [0.5], "hidden": [[0.1, 0.2]], "cell": [1.5, -2.0], "t": 1}, 0, 1)
     np.testing.assert_array_equal(
         observed_state(new.h, new.cell, "hc"), np.float32([0.1, 0.2, 1.5, -2.0])
     )
+    np.testing.assert_allclose(
+        observed_state(new.h, new.cell, "htc"), np.float32([0.1, 0.2, np.tanh(1.5), np.tanh(-2)])
+    )
+    assert served.state_size("htc") == 4

@@ -177,18 +177,20 @@ def test_final_return_is_the_mean_of_the_last_50() -> None:
 
 
 def test_curves_and_table_from_finished_runs(tmp_path: Path) -> None:
-    for source, level in (("oracle", 80.0), ("csc-http", 75.0), ("csc-hc-http", 65.0)):
+    sources = (("oracle", 80.0), ("csc-http", 75.0), ("csc-hc-http", 65.0), ("csc-htc-http", 79))
+    for source, level in sources:
         for seed in range(3):
             _write_fake_run(tmp_path / "key" / source / f"s{seed:02d}", level + seed)
     _write_fake_run(tmp_path / "key" / "csc-local" / "s00", 1.0, finished=False)
     runs = collect_runs(tmp_path)
-    assert set(runs) == {("key", "oracle"), ("key", "csc-http"), ("key", "csc-hc-http")}
+    assert set(runs) == {("key", source) for source, _ in sources}
     mean, sem, n = final_stats(runs[("key", "oracle")])
     assert (mean, n) == (pytest.approx(81.0), 3) and sem == pytest.approx(1 / np.sqrt(3))
     table = final_table(runs)
     assert "| oracle + hidden state | 81.0 ± 0.6 (n=3) | 85.7 ± 0.2 |" in table
     assert "| CSC Instance LSTM, h (http) | 76.0 ± 0.6 (n=3) | 72.6 ± 2.3 |" in table
     assert "| CSC Instance LSTM, h and c (http) | 66.0 ± 0.6 (n=3) | 72.6 ± 2.3 |" in table
+    assert "| CSC Instance LSTM, h and tanh(c) (http) | 80.0 ± 0.6 (n=3) | 72.6 ± 2.3 |" in table
     ratios = ratio_table(runs)
     assert "| CSC Instance LSTM, h (http) / oracle + hidden state | 0.94 |" in ratios
     assert "| CSC Instance LSTM, h and c (http) / oracle + hidden state | 0.81 |" in ratios
@@ -263,7 +265,10 @@ def test_an_agent_can_see_h_and_c(tmp_path: Path, key_checkpoint: Path) -> None:
     summary = run_experiment(spec)
     assert spec.directory == tmp_path / "key" / "csc-hc-local" / "s03"
     assert summary["observe"] == "hc" and summary["source"] == "csc-hc-local"
-    with pytest.raises(ValueError, match="observe must be one of h, hc"):
+    assert _spec(tmp_path, reward="csc", via="http", observe="htc").directory == (
+        tmp_path / "key" / "csc-htc-http" / "s03"
+    )
+    with pytest.raises(ValueError, match="observe must be one of h, hc, htc"):
         _spec(tmp_path, reward="csc", observe="c")
 
 

@@ -86,6 +86,8 @@ SOURCE_ORDER = (
     "csc-local",
     "csc-hc-http",
     "csc-hc-local",
+    "csc-htc-http",
+    "csc-htc-local",
     "ins-http",
     "ins-local",
     "emb-http",
@@ -116,15 +118,22 @@ Runs = dict[tuple[str, str], list[NDArray[np.float64]]]
 
 
 def _reward_of(source: str) -> str:
-    """``csc-http`` and ``csc-hc-http`` → ``csc``; an oracle source is itself."""
+    """``csc-http``, ``csc-hc-http`` and ``csc-htc-http`` → ``csc``; an oracle source is
+    itself."""
     if not source.endswith(("-http", "-local")):
         return source
-    reward = source.rsplit("-", 1)[0]
-    return reward.removesuffix("-hc")
+    return source.split("-", 1)[0]
 
 
-def _sees_cell(source: str) -> bool:
-    return source.endswith(("-hc-http", "-hc-local"))
+def _observed(source: str) -> str:
+    """What a learnt source appended: ``h``, ``hc`` or ``htc`` (from its name)."""
+    parts = source.split("-")
+    return parts[1] if len(parts) == 3 else "h"
+
+
+#: How the curves and tables name what a learnt source appended.
+OBSERVED_LABELS = {"h": "h", "hc": "h and c", "htc": "h and tanh(c)"}
+OBSERVED_COLOURS = {"hc": "tab:orange", "htc": "tab:brown"}
 
 
 def _label(source: str) -> str:
@@ -132,12 +141,12 @@ def _label(source: str) -> str:
     label = SOURCE_LABELS.get(reward, reward)
     if reward == source:
         return label
-    seen = "h and c" if _sees_cell(source) else "h"
+    seen = OBSERVED_LABELS[_observed(source)]
     return f"{label}, {seen} ({source.rsplit('-', 1)[1]})"
 
 
 def _colour(source: str) -> str | None:
-    return "tab:orange" if _sees_cell(source) else COLOURS.get(_reward_of(source))
+    return OBSERVED_COLOURS.get(_observed(source), COLOURS.get(_reward_of(source)))
 
 
 def collect_runs(out: Path) -> Runs:
@@ -278,7 +287,7 @@ TARGET_SHARE = 0.90
 
 def verdicts(
     runs: Runs,
-    learnt: Sequence[str] = ("csc-http", "csc-hc-http"),
+    learnt: Sequence[str] = ("csc-http", "csc-hc-http", "csc-htc-http"),
     baseline: str = "oracle",
 ) -> str:
     """One generated line per task: each learnt reward's share of ``baseline``'s final

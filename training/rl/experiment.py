@@ -85,8 +85,9 @@ class RLRunSpec:
         via: where a learnt reward runs: ``local`` (in-process) or ``http`` (the service).
         url: the service's base URL for ``via="http"`` (``None``: the client's default).
         model: the served model name for ``via="http"`` (default ``<task>-<reward>``).
-        observe: what a learnt reward appends: ``"h"`` (as the paper) or ``"hc"`` (h and
-            the LSTM cell state c); ignored by the oracle sources.
+        observe: what a learnt reward appends: ``"h"`` (as the paper), ``"hc"`` (h and
+            the LSTM cell state c) or ``"htc"`` (h and tanh(c)); ignored by the oracle
+            sources.
         checkpoint: the checkpoint for ``via="local"`` (default: the shipped one).
         dqn: DQN settings (2D tasks).
         sac: SAC settings (Lunar Lander).
@@ -143,10 +144,10 @@ class RLRunSpec:
 
 def source_name(reward: str, via: str, observe: str = "h") -> str:
     """The run-directory name of a reward source: ``oracle``, ``csc-http``, ``ins-local``,
-    ``csc-hc-http`` (h and c appended)…"""
+    ``csc-hc-http`` (h and c appended), ``csc-htc-http`` (h and tanh(c))…"""
     if reward not in LEARNT_REWARDS:
         return reward
-    return f"{reward}-hc-{via}" if observe == "hc" else f"{reward}-{via}"
+    return f"{reward}-{via}" if observe == "h" else f"{reward}-{observe}-{via}"
 
 
 def run_dir(out: Path, task: str, source: str, seed: int) -> Path:

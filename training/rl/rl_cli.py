@@ -56,7 +56,9 @@ def _validate(task: str, reward: str, via: str, observe: str, checkpoint: Path |
     if via not in ("local", "http"):
         raise RLUsageError(f"--via must be local or http, got {via!r}")
     if observe not in OBSERVE_CHOICES:
-        raise RLUsageError(f"--observe must be h or hc, got {observe!r}")
+        raise RLUsageError(
+            f"--observe must be one of {', '.join(OBSERVE_CHOICES)}, got {observe!r}"
+        )
     if observe != "h" and reward not in LEARNT_REWARDS:
         raise RLUsageError(
             f"--observe {observe} is for a learnt reward; the {reward} source appends the "
