@@ -74,16 +74,16 @@ class SpectatorInfo:
     replays: int = field(default=0, compare=False)
 
 
-def augmented_space(space: gym.Space[Any], obs_dim: int, hidden_size: int, name: str) -> spaces.Box:
-    """``space`` (a Box of shape (obs_dim,)) with ``hidden_size`` dims of ±inf appended."""
+def augmented_space(space: gym.Space[Any], obs_dim: int, appended: int, name: str) -> spaces.Box:
+    """``space`` (a Box of shape (obs_dim,)) with ``appended`` dims of ±inf appended."""
     if not isinstance(space, spaces.Box) or space.shape != (obs_dim,):
         raise ValueError(
             f"{name} scores observations of shape ({obs_dim},), but the environment observes "
             f"{space}: wrap an environment of the model's task (GET /v1/models lists what each "
             "model observes)"
         )
-    low = np.concatenate([space.low.astype(np.float32), np.full(hidden_size, -np.inf, np.float32)])
-    high = np.concatenate([space.high.astype(np.float32), np.full(hidden_size, np.inf, np.float32)])
+    low = np.concatenate([space.low.astype(np.float32), np.full(appended, -np.inf, np.float32)])
+    high = np.concatenate([space.high.astype(np.float32), np.full(appended, np.inf, np.float32)])
     return spaces.Box(low, high, dtype=np.float32)
 
 
@@ -117,9 +117,9 @@ class RewardModelWrapper(gym.Wrapper[NDArray[Any], Any, NDArray[Any], Any]):
         self.model_version = version
         self.observe = check_observe(observe)
         self.h0 = np.asarray(h0, dtype=np.float32).reshape(-1)
-        self.hidden_size = int(self.h0.shape[0])  # the dimensions appended
+        self.appended_size = int(self.h0.shape[0])  # H, or 2H where c is appended too
         self.observation_space = augmented_space(
-            env.observation_space, obs_dim, self.hidden_size, model
+            env.observation_space, obs_dim, self.appended_size, model
         )
         self._t = -1  # index of the current state; -1: no episode running
 

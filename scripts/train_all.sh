@@ -10,47 +10,52 @@
 # tasks; 5 for CSC and 2 for the others on Lunar Lander.
 # Afterwards: spectator evaluate --ship models/checkpoints
 set -euo pipefail
-cd "$(dirname "$0")/.."
-jobs=${1:-2}
-shift || true
-tasks=("$@")
-[ ${#tasks[@]} -gt 0 ] || tasks=(timer key charger moving toggle_switch push_switch dial lunar_lander)
-mkdir -p runs/logs
+# The whole script is one function, read before it runs: editing this file while a sweep
+# runs does not change (or break) the running sweep.
+main() {
+    cd "$(dirname "$0")/.."
+    jobs=${1:-2}
+    shift || true
+    tasks=("$@")
+    [ ${#tasks[@]} -gt 0 ] || tasks=(timer key charger moving toggle_switch push_switch dial lunar_lander)
+    mkdir -p runs/logs
 
-for task in "${tasks[@]}"; do
-    [ -f "data/$task.npz" ] || spectator data generate "$task" --out "data/$task.npz"
-done
-
-# Repeat-major order, CSC first, then the three baselines round by round: every task gets a
-# first model of each architecture early, so a sweep cut short still leaves something to
-# ship and evaluate everywhere.
-repeats() {  # task arch -> number of repeats
-    if [ "$1" = lunar_lander ]; then [ "$2" = csc ] && echo 5 || echo 2
-    else [ "$2" = csc ] && echo 10 || echo 5; fi
-}
-queue() {
-    for ((r = 0; r < 10; r++)); do
-        for task in "${tasks[@]}"; do
-            [ "$r" -lt "$(repeats "$task" csc)" ] && echo "$task csc $r"
-        done
+    for task in "${tasks[@]}"; do
+        [ -f "data/$task.npz" ] || spectator data generate "$task" --out "data/$task.npz"
     done
-    for ((r = 0; r < 5; r++)); do
-        for arch in ins emb isnn; do
+
+    # Repeat-major order, CSC first, then the three baselines round by round: every task gets a
+    # first model of each architecture early, so a sweep cut short still leaves something to
+    # ship and evaluate everywhere.
+    repeats() {  # task arch -> number of repeats
+        if [ "$1" = lunar_lander ]; then [ "$2" = csc ] && echo 5 || echo 2
+        else [ "$2" = csc ] && echo 10 || echo 5; fi
+    }
+    queue() {
+        for ((r = 0; r < 10; r++)); do
             for task in "${tasks[@]}"; do
-                [ "$r" -lt "$(repeats "$task" "$arch")" ] && echo "$task $arch $r"
+                [ "$r" -lt "$(repeats "$task" csc)" ] && echo "$task csc $r"
             done
         done
-    done
-}
+        for ((r = 0; r < 5; r++)); do
+            for arch in ins emb isnn; do
+                for task in "${tasks[@]}"; do
+                    [ "$r" -lt "$(repeats "$task" "$arch")" ] && echo "$task $arch $r"
+                done
+            done
+        done
+    }
 
-# A run holds runs/logs/<task>-<arch>-rN.lock (flock) while it trains, so two sweeps started
-# side by side never train the same run; the lock goes with the process.
-queue | xargs -P "$jobs" -L 1 bash -c '
-    log="runs/logs/$0-$1-r$2.log"
-    if [ -f "runs/$0/$1/r$(printf %02d "$2")/metrics.json" ]; then exit 0; fi
-    exec 9> "runs/logs/$0-$1-r$2.lock"  # held until this run ends, by the trainer too
-    flock -n 9 || { echo "running elsewhere: $0 $1 r$2"; exit 0; }
-    [ -f "runs/$0/$1/r$(printf %02d "$2")/metrics.json" ] && exit 0  # finished while we looked
-    spectator train --task "$0" --model "$1" --repeats 1 --first-repeat "$2" --quiet > "$log" 2>&1 \
-        && tail -n 1 "$log" || echo "FAILED $0 $1 r$2 (see $log)"
-'
+    # A run holds runs/logs/<task>-<arch>-rN.lock (flock) while it trains, so two sweeps started
+    # side by side never train the same run; the lock goes with the process.
+    queue | xargs -P "$jobs" -L 1 bash -c '
+        log="runs/logs/$0-$1-r$2.log"
+        if [ -f "runs/$0/$1/r$(printf %02d "$2")/metrics.json" ]; then exit 0; fi
+        exec 9> "runs/logs/$0-$1-r$2.lock"  # held until this run ends, by the trainer too
+        flock -n 9 || { echo "running elsewhere: $0 $1 r$2"; exit 0; }
+        [ -f "runs/$0/$1/r$(printf %02d "$2")/metrics.json" ] && exit 0  # finished while we looked
+        spectator train --task "$0" --model "$1" --repeats 1 --first-repeat "$2" --quiet > "$log" 2>&1 \
+            && tail -n 1 "$log" || echo "FAILED $0 $1 r$2 (see $log)"
+    '
+}
+main "$@"; exit  # one line: bash has read it all before main runs

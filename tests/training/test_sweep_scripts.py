@@ -1,5 +1,6 @@
 """scripts/train_all.sh and scripts/label_noise.sh: two sweeps started side by side train each
-run once, finished runs are skipped, and a run in progress keeps its log.
+run once, finished runs are skipped, and a run in progress keeps its log; editing a script
+while it runs does not change the running sweep.
 
 The scripts run on a copy in a temporary directory with a fake ``spectator`` on PATH that
 records each call, sleeps a little and writes the run's metrics.json.
@@ -20,21 +21,33 @@ ROOT = Path(__file__).resolve().parents[2]
 
 FAKE_SPECTATOR = r"""#!/usr/bin/env bash
 echo "$*" >> "$CALLS"
+if [ -n "${CLOBBER:-}" ] && [ "$1" != data ]; then
+    # Rewrite the running sweep script in place (same file, as an editor saving it does),
+    # longer than it was: a bash that reads its script as it goes would run the new tail.
+    { head -c 20000 /dev/zero | tr '\0' '\n'; echo 'echo CLOBBERED; exit 7'; } > "$CLOBBER"
+fi
 if [ "$1" = data ]; then mkdir -p data && touch "data/$3.npz" && exit 0; fi
-task= model= repeat=0 noise=
+command=$1 task= model= repeat=0 noise= reward= seed=0 out=
 while [ $# -gt 0 ]; do
     case "$1" in
         --task) task=$2; shift ;;
         --model) model=$2; shift ;;
         --first-repeat) repeat=$2; shift ;;
         --label-noise) noise=$2; shift ;;
+        --reward) reward=$2; shift ;;
+        --first-seed) seed=$2; shift ;;
+        --out) out=$2; shift ;;
     esac
     shift
 done
-dir="runs/$task/$model${noise:+/noise$noise}/r$(printf %02d "$repeat")"
+if [ "$command" = rl ]; then
+    dir="$out/$task/$reward/s$(printf %02d "$seed")" file=summary.json
+else
+    dir="runs/$task/$model${noise:+/noise$noise}/r$(printf %02d "$repeat")" file=metrics.json
+fi
 echo "training $dir"
 sleep 0.3
-mkdir -p "$dir" && echo '{}' > "$dir/metrics.json"
+mkdir -p "$dir" && echo '{}' > "$dir/$file"
 echo "trained $dir"
 """
 
@@ -42,7 +55,7 @@ echo "trained $dir"
 @pytest.fixture
 def sandbox(tmp_path: Path) -> tuple[Path, dict[str, str]]:
     (tmp_path / "scripts").mkdir()
-    for name in ("train_all.sh", "label_noise.sh"):
+    for name in ("train_all.sh", "label_noise.sh", "rl_all.sh"):
         shutil.copy(ROOT / "scripts" / name, tmp_path / "scripts" / name)
     bin_dir = tmp_path / "bin"
     bin_dir.mkdir()
@@ -59,7 +72,7 @@ def sandbox(tmp_path: Path) -> tuple[Path, dict[str, str]]:
 
 def _trainings(root: Path) -> Counter[str]:
     calls = (root / "calls").read_text().splitlines() if (root / "calls").exists() else []
-    return Counter(c for c in calls if c.startswith("train "))
+    return Counter(c for c in calls if c.startswith(("train ", "rl ")))
 
 
 def _run_side_by_side(root: Path, env: dict[str, str], *args: str) -> None:
@@ -98,3 +111,25 @@ def test_two_training_sweeps_train_each_run_once(sandbox: tuple[Path, dict[str, 
     for log in (root / "runs" / "logs").glob("dial-*.log"):
         text = log.read_text()
         assert text.startswith("training ") and "trained " in text, log
+
+
+@pytest.mark.parametrize(
+    ("script", "args", "runs"),
+    [
+        ("train_all.sh", ["1", "dial"], 25),
+        ("label_noise.sh", ["1", "key"], 12),
+        ("rl_all.sh", ["1"], 4),
+    ],
+)
+def test_a_script_edited_while_it_runs_finishes_as_it_started(
+    sandbox: tuple[Path, dict[str, str]], script: str, args: list[str], runs: int
+) -> None:
+    root, env = sandbox
+    path = root / "scripts" / script
+    rl = {"TASKS": "key", "REWARDS": "oracle oracle-no-hidden", "SEEDS": "2"}  # no server
+    proc = subprocess.run(["bash", str(path), *args], env={**env, **rl, "CLOBBER": str(path)},
+                          capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert "CLOBBERED" in path.read_text()  # the fake did rewrite it
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "CLOBBERED" not in proc.stdout
+    assert sum(_trainings(root).values()) == runs
