@@ -7,10 +7,11 @@ rerun replaces only its own section, so benchmarks can be run in any order.
 from __future__ import annotations
 
 import platform
-import re
 import subprocess
 from datetime import UTC, datetime
 from pathlib import Path
+
+from training import doc_sections
 
 __all__ = ["BENCHMARKS_MD", "machine_line", "markdown_table", "write_section"]
 
@@ -63,13 +64,4 @@ def markdown_table(header: list[str], rows: list[list[str]]) -> str:
 
 def write_section(name: str, body: str, path: Path = BENCHMARKS_MD) -> None:
     """Replaces (or appends) the section ``name`` of ``path`` with ``body``."""
-    begin, end = f"<!-- BEGIN {name} -->", f"<!-- END {name} -->"
-    block = f"{begin}\n{body.rstrip()}\n{end}\n"
-    text = path.read_text() if path.exists() else _TITLE
-    pattern = re.compile(re.escape(begin) + r".*?" + re.escape(end) + r"\n?", re.DOTALL)
-    if pattern.search(text):
-        text = pattern.sub(lambda _: block, text)
-    else:
-        text = text.rstrip() + "\n\n" + block
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(text)
+    doc_sections.write_section(path, name, body, new_page=_TITLE)
