@@ -24,6 +24,7 @@ from training.rl.curves import (
     main,
     plot_task,
     ratio_table,
+    seed_table,
     throughput_table,
     verdicts,
 )
@@ -201,6 +202,17 @@ def test_curves_and_table_from_finished_runs(tmp_path: Path) -> None:
         "h and c (http) reaches 0.81 of the oracle agent's final return (target 0.90: missed)"
         in verdict
     )
+    assert seed_table(runs) == ""  # 3 seeds a cell: nothing to list
+    for seed in range(3, 6):
+        _write_fake_run(tmp_path / "key" / "oracle" / f"s{seed:02d}", 80.0)
+        _write_fake_run(tmp_path / "key" / "csc-htc-http" / f"s{seed:02d}", 10.0 * seed - 30)
+    per_seed = seed_table(collect_runs(tmp_path))
+    assert (
+        "| key | oracle + hidden state | 80.0, 81.0, 82.0, 80.0, 80.0, 80.0 | 0 of 6 |" in per_seed
+    )
+    # 0, 10 and 20 are below 0.25 of the oracle agent's mean, 80.5:
+    row = "CSC Instance LSTM, h and tanh(c) (http) | 79.0, 80.0, 81.0, 0.0, 10.0, 20.0 | 3 of 6 |"
+    assert f"| key | {row}" in per_seed
     png = plot_task("key", runs, tmp_path / "rl-key.png")
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
@@ -298,3 +310,29 @@ def test_the_cell_probe_tabulates_h_and_c_beside_the_oracle(
         "key-csc v1" in doc.read_text()
         and "From `python -m training.rl.cell_probe" in doc.read_text()
     )
+
+
+def test_the_models_table_finds_each_runs_checkpoint_by_its_hash(
+    tmp_path: Path, key_checkpoint: Path
+) -> None:
+    from models import ModelConfig, build_model, save_checkpoint
+    from models.checkpoint_format import read_checkpoint
+    from training.rl.curves import models_table
+
+    digest = read_checkpoint(key_checkpoint).metadata["content_hash"]
+    runs = tmp_path / "runs"
+    _write_fake_run(runs / "key" / "csc-htc-http" / "s00", 80.0)
+    summary = runs / "key" / "csc-htc-http" / "s00" / "summary.json"
+    summary.write_text(json.dumps({"model": "key-csc", "model_version": 1, "content_hash": digest}))
+    # A copy with the same name and version but other weights comes first: it must be skipped.
+    other = tmp_path / "copy" / "key-csc" / "v1.safetensors"
+    other.parent.mkdir(parents=True)
+    save_checkpoint(build_model(ModelConfig.from_preset("csc", "nav2d", obs_names=("x", "y"))),
+                    other, task="key", seed=1)  # fmt: skip
+    other.with_suffix(".json").write_text('{"test_reward_mse": 9.0, "run": "runs/key/csc/r09"}')
+    key_checkpoint.with_suffix(".json").write_text(
+        '{"test_reward_mse": 0.25, "test_return_mse": 0.5, "run": "runs/key/csc/r03"}'
+    )
+    table = models_table(runs, [other.parent.parent, key_checkpoint.parent.parent])
+    assert f"| key-csc v1 | `{digest[:15]}` | 1 | 0.25 | 0.5 | runs/key/csc/r03 |" in table
+    assert "| – | – | – |" in models_table(runs, [other.parent.parent])

@@ -18,10 +18,13 @@ import argparse
 import json
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
+import models
+from models.checkpoint_format import CheckpointError, read_checkpoint
 from training.doc_sections import write_section
 from training.rl.experiment import FINAL_EPISODES, final_return, is_finished, read_episodes
 
@@ -112,6 +115,8 @@ COLOURS = {
     "isnn": "tab:purple",
 }
 SMOOTHING = 10
+#: The shipped checkpoints, where runs served from models/checkpoints find their metrics.
+SHIPPED_MODELS = Path(models.__file__).parent / "checkpoints"
 
 #: (task, source) -> one array of per-episode oracle returns per finished run (seed order).
 Runs = dict[tuple[str, str], list[NDArray[np.float64]]]
@@ -241,6 +246,41 @@ def final_table(runs: Runs) -> str:
     return "\n".join(lines)
 
 
+#: A seed whose final return is below this share of the baseline's mean has collapsed.
+COLLAPSED_SHARE = 0.25
+
+
+def seed_table(runs: Runs, baseline: str = "oracle", min_seeds: int = 5) -> str:
+    """Each seed's final oracle return, for the (task, source) cells with ``min_seeds`` or
+    more runs, and how many seeds ended below :data:`COLLAPSED_SHARE` of ``baseline``'s
+    mean (an agent that stopped reaching the goal): a mean over seeds hides whether a
+    source is uniformly worse or fails on a few seeds."""
+    lines = [
+        f"| task | reward source | final oracle return per seed | seeds below "
+        f"{COLLAPSED_SHARE:.2f} of the oracle agent's mean |",
+        "|---|---|---|---|",
+    ]
+    for task, source in _ordered(runs):
+        returns = runs[(task, source)]
+        if len(returns) < min_seeds or (task, baseline) not in runs:
+            continue
+        finals = [final_return(list(r)) for r in returns]
+        floor = COLLAPSED_SHARE * final_stats(runs[(task, baseline)])[0]
+        collapsed = sum(f < floor for f in finals)
+        lines.append(
+            f"| {task} | {_label(source)} | {', '.join(f'{f:.1f}' for f in finals)} | "
+            f"{collapsed} of {len(finals)} |"
+        )
+    return "\n".join(lines) if len(lines) > 2 else ""
+
+
+def _ordered(runs: Runs) -> list[tuple[str, str]]:
+    """The (task, source) cells of ``runs`` in table order."""
+    rank = {s: i for i, s in enumerate(SOURCE_ORDER)}
+    tasks = {t: i for i, t in enumerate(TASK_ORDER)}
+    return sorted(runs, key=lambda k: (tasks.get(k[0], 99), rank.get(k[1], 99), k[1]))
+
+
 def ratio_table(runs: Runs, baseline: str = "oracle") -> str:
     """A markdown table of each source's final return over ``baseline``'s, per task."""
     tasks = [t for t in TASK_ORDER if (t, baseline) in runs]
@@ -312,10 +352,12 @@ def verdicts(
     return "\n".join(lines)
 
 
-def models_table(out: Path, models: Path | None = None) -> str:
+def models_table(out: Path, models: Sequence[Path] | None = None) -> str:
     """The learnt-reward checkpoints behind the finished runs under ``out``: name, version,
-    content hash and, where ``models/<name>/v<N>.json`` exists, its test metrics."""
-    models = models or out / "served-models"
+    content hash and the test metrics of the checkpoint with that hash in ``models``
+    (default: the sweep's copy ``<out>/served-models`` and the shipped ``models/checkpoints``;
+    the hash decides, so a re-shipped version of the same number is never mistaken)."""
+    model_dirs = models if models is not None else (out / "served-models", SHIPPED_MODELS)
     seen: dict[tuple[str, int, str], int] = {}
     for path in sorted(out.glob("*/*/s*/summary.json")):
         summary = json.loads(path.read_text())
@@ -327,8 +369,7 @@ def models_table(out: Path, models: Path | None = None) -> str:
         "|---|---|---|---|---|---|",
     ]
     for (name, version, digest), count in sorted(seen.items()):
-        meta_path = models / name / f"v{version}.json"
-        meta = json.loads(meta_path.read_text()) if meta_path.exists() else {}
+        meta = _checkpoint_metrics(model_dirs, name, version, digest)
         reward = f"{meta['test_reward_mse']:.3g}" if "test_reward_mse" in meta else "–"
         ret = f"{meta['test_return_mse']:.3g}" if "test_return_mse" in meta else "–"
         lines.append(
@@ -338,9 +379,29 @@ def models_table(out: Path, models: Path | None = None) -> str:
     return "\n".join(lines)
 
 
+def _checkpoint_metrics(
+    model_dirs: Sequence[Path], name: str, version: int, digest: str
+) -> dict[str, Any]:
+    """``<dir>/<name>/v<version>.json`` of the first directory whose checkpoint has
+    ``digest``; empty where none has."""
+    for directory in model_dirs:
+        checkpoint = directory / name / f"v{version}.safetensors"
+        meta_path = checkpoint.with_suffix(".json")
+        if not (checkpoint.exists() and meta_path.exists()):
+            continue
+        try:
+            stored = read_checkpoint(checkpoint, verify=False).metadata.get("content_hash")
+        except CheckpointError:
+            continue
+        if stored == digest:
+            return dict(json.loads(meta_path.read_text()))
+    return {}
+
+
 def results_section(runs: Runs, out: Path) -> str:
     """The generated results of ``docs/rl.md``: tables, verdicts and env-steps/s."""
     seeds = sorted({len(r) for r in runs.values()})
+    per_seed = seed_table(runs)
     return "\n\n".join(
         [
             f"Final oracle return: each run's mean oracle return over its last "
@@ -351,6 +412,7 @@ def results_section(runs: Runs, out: Path) -> str:
             "Each source's final return over the oracle agent's (the paper's ratio below):",
             ratio_table(runs),
             verdicts(runs),
+            *(["Per seed, where a cell has 5 or more (seed order):", per_seed] if per_seed else []),
             "The learnt rewards came from these checkpoints (hashes from each run's "
             "`summary.json`):",
             models_table(out),
