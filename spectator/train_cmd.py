@@ -37,6 +37,14 @@ def train(
             "active on (data-dependent initialisation; see training/relu_init.py).",
         ),
     ] = None,
+    restarts: Annotated[
+        int | None,
+        typer.Option(
+            min=1,
+            help="Override how many independent starts a run trains; the one with the lowest "
+            "validation return MSE is kept (metrics.json lists every start).",
+        ),
+    ] = None,
     label_noise: Annotated[
         float,
         typer.Option(
@@ -71,6 +79,7 @@ def train(
             "max_epochs": max_epochs,
             "patience": patience,
             "encoder_active": encoder_active,
+            "restarts": restarts,
             "threads": threads,
         },
         label_noise=label_noise,

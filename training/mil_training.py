@@ -41,6 +41,9 @@ class TrainConfig:
     # Start every encoder ReLU unit active on this fraction of training steps
     # (training.relu_init); None keeps torch's default initialisation.
     encoder_active: float | None = None
+    # Independent starts per run (training.runs.train_run): each trains from its own
+    # initialisation and the one with the lowest validation return MSE is kept.
+    restarts: int = 1
     seed: int = 0
     threads: int = 1
 

@@ -30,10 +30,20 @@ _TOY = TrainConfig(lr=3e-3, batch_size=32, max_epochs=150, patience=40, min_lr_r
 # seeds failed at 0.9 against 2 of 6 by default), so Push keeps the default.
 _TOGGLE = replace(_TOY, encoder_active=0.9)
 _DIAL = replace(_TOY, encoder_active=1.0)
+# Push (the reward follows the parity of the pushes so far) is bimodal across seeds: with
+# the toy recipe 5 of 10 CSC repeats stalled on a plateau (validation return MSE 1.2–2.3,
+# test reward MSE 0.04–0.09 against 0.008–0.012 for the rest; mean 0.038, paper 0.012).
+# Trials on the same seeds (`spectator train --task push_switch --model csc` with
+# overrides): batch 8 lowered the stalled seeds to 0.009–0.041 at 2–3× the time; lr 1e-2
+# at batch 32 to 0.0002–0.034 in the same time (33 s a run); with 300 epochs as well, two
+# seeds stayed stalled (0.029, 0.031) and one that had succeeded (3) stalled instead
+# (0.135): which seeds stall changes, not that some do. So Push keeps the best of three
+# independent starts by validation return MSE (training.runs), at lr 1e-2.
+_PUSH = replace(_TOY, lr=1e-2, restarts=3)
 
 RECIPES: dict[str, TrainConfig] = {
     "toggle_switch": _TOGGLE,
-    "push_switch": _TOY,
+    "push_switch": _PUSH,
     "dial": _DIAL,
     "timer": _NAV,
     "moving": _NAV,

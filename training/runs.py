@@ -2,9 +2,12 @@
 
 Holds :class:`RunSpec`, :func:`run_dir` and :func:`train_run`. A run is (task, architecture,
 repeat): repeat ``k`` uses split seed ``k`` (80/10/10) and torch/numpy seed ``seed + k``,
-so a rerun reproduces it. Its directory holds ``model.safetensors`` (metrics in the
-metadata), ``metrics.json`` (written last, atomically: a run is finished exactly when it
-exists, so reruns skip it) and ``history.json`` (loss per epoch).
+so a rerun reproduces it. A recipe with ``restarts`` > 1 trains that many independent starts
+per run (start j with seed ``seed + k + j ·`` :data:`RESTART_SEED_STRIDE`, on the same split)
+and keeps the one with the lowest validation return MSE. Its directory holds
+``model.safetensors`` (metrics in the metadata), ``metrics.json`` (written last,
+atomically: a run is finished exactly when it exists, so reruns skip it) and
+``history.json`` (loss per epoch).
 """
 
 from __future__ import annotations
@@ -20,7 +23,14 @@ from typing import Any
 import numpy as np
 import torch
 
-from models import ModelConfig, build_model, fit_minmax, fit_zscore, save_checkpoint
+from models import (
+    MILRewardModel,
+    ModelConfig,
+    build_model,
+    fit_minmax,
+    fit_zscore,
+    save_checkpoint,
+)
 from models.config import Architecture
 from tasks.registry import get_task
 from training.bags import Bags
@@ -117,17 +127,16 @@ def train_run(
         label_scale=task.label_scale,
     )
     seed = spec.train.seed + spec.repeat
-    torch.manual_seed(seed)
-    model = build_model(config)
-    train_config = TrainConfig(**{**spec.train.as_dict(), "seed": seed})
     revision, dirty = code_revision()
-    result = train_model(model, train, val, train_config, on_epoch=on_epoch)
+    model, train_config, result, starts = _best_start(
+        config, train, val, spec.train, seed, on_epoch
+    )
     val_m, test_m = evaluate_bags(model, val), evaluate_bags(model, test)
     metrics = {
         "task": spec.task,
         "arch": spec.arch,
         "repeat": spec.repeat,
-        "seed": seed,
+        "seed": train_config.seed,
         "split_seed": spec.repeat,
         "label_noise": spec.label_noise,
         "val_return_mse": val_m.return_mse,
@@ -136,11 +145,13 @@ def train_run(
         "test_reward_mse": test_m.reward_mse,
         "best_epoch": result.best_epoch,
         "epochs_run": result.epochs_run,
-        "train_seconds": round(result.seconds, 2),
+        "train_seconds": round(sum(start["seconds"] for start in starts), 2),
         "units": f"label-scaled (returns and rewards ÷ {task.label_scale:g})",
         "bags": {"train": len(train), "val": len(val), "test": len(test)},
         "code_revision": revision + ("+dirty" if dirty else ""),
     }
+    if len(starts) > 1:
+        metrics["starts"] = starts  # the kept one is the start whose seed is metrics' "seed"
     save_checkpoint(
         model,
         folder / "model.safetensors",
@@ -153,7 +164,7 @@ def train_run(
             "label_noise": spec.label_noise,
             "code_revision": metrics["code_revision"],
         },
-        seed=seed,
+        seed=train_config.seed,
         metrics={k: v for k, v in metrics.items() if k.endswith("_mse")},
     )
     write_json(
@@ -165,3 +176,42 @@ def train_run(
     )
     write_json(done, metrics)
     return metrics
+
+
+#: Start k > 0 of a run trains with seed ``seed + k * RESTART_SEED_STRIDE``, far from the
+#: seeds of the other repeats (``seed + repeat``), so no two starts of a sweep share one.
+RESTART_SEED_STRIDE = 100_003
+
+
+def _best_start(
+    config: ModelConfig,
+    train: Bags,
+    val: Bags,
+    recipe: TrainConfig,
+    seed: int,
+    on_epoch: Callable[[EpochLog, TrainResult], None] | None,
+) -> tuple[MILRewardModel, TrainConfig, TrainResult, list[dict[str, Any]]]:
+    """Trains ``recipe.restarts`` models from independent initialisations and returns the
+    one with the lowest validation return MSE (its config and result), with a record of
+    every start. One start (the default) is the plain run with ``seed``."""
+    best: tuple[MILRewardModel, TrainConfig, TrainResult] | None = None
+    starts: list[dict[str, Any]] = []
+    for k in range(max(recipe.restarts, 1)):
+        start_seed = seed + k * RESTART_SEED_STRIDE
+        torch.manual_seed(start_seed)
+        model = build_model(config)
+        start_config = TrainConfig(**{**recipe.as_dict(), "seed": start_seed})
+        result = train_model(model, train, val, start_config, on_epoch=on_epoch)
+        starts.append(
+            {
+                "seed": start_seed,
+                "best_val_return_mse": result.best_val_return_mse,
+                "best_epoch": result.best_epoch,
+                "epochs_run": result.epochs_run,
+                "seconds": round(result.seconds, 2),
+            }
+        )
+        if best is None or result.best_val_return_mse < best[2].best_val_return_mse:
+            best = (model, start_config, result)
+    assert best is not None
+    return (*best, starts)

@@ -61,7 +61,7 @@ def run_training(
         if bags is None:
             bags, meta = dataset_bags(data)
         bar = tqdm(
-            total=config.max_epochs,
+            total=config.max_epochs * config.restarts,  # early stopping may end a start sooner
             desc=f"{task}-{arch} r{repeat:02d}",
             disable=not progress,
             unit="epoch",

@@ -139,3 +139,30 @@ def test_shipping_again_keeps_the_version_until_the_best_run_changes(
         "v2.safetensors",
     ]
     assert load_checkpoint(path).version == 2
+
+
+def test_restarts_keep_the_start_with_the_best_validation_loss(
+    dataset_path: Path, tmp_path: Path
+) -> None:
+    out = tmp_path / "runs"
+    _train(dataset_path, out, "--restarts", "3", "--first-repeat", "2")
+    run = out / "push_switch" / "csc" / "r02"
+    metrics = json.loads((run / "metrics.json").read_text())
+    starts = metrics["starts"]
+    assert [s["seed"] for s in starts] == [2, 2 + 100_003, 2 + 2 * 100_003]
+    assert sum(s["seconds"] for s in starts) == pytest.approx(metrics["train_seconds"], abs=0.05)
+    kept = min(starts, key=lambda s: s["best_val_return_mse"])
+    assert metrics["seed"] == kept["seed"] and metrics["best_epoch"] == kept["best_epoch"]
+    assert metrics["val_return_mse"] == pytest.approx(kept["best_val_return_mse"], rel=1e-5)
+    assert len({s["best_val_return_mse"] for s in starts}) == 3  # three different models
+    ckpt = load_checkpoint(run / "model.safetensors")
+    assert ckpt.metadata["training"]["restarts"] == 3
+    assert ckpt.metadata["training"]["seed"] == kept["seed"]
+    assert len(json.loads((run / "history.json").read_text())) == kept["epochs_run"]
+
+    # One start is the plain run: the same model as a run trained without the option.
+    _train(dataset_path, out / "one", "--restarts", "1", "--first-repeat", "2")
+    _train(dataset_path, out / "plain", "--first-repeat", "2")
+    one, plain = (json.loads((out / d / "push_switch/csc/r02/metrics.json").read_text())
+                  for d in ("one", "plain"))  # fmt: skip
+    assert "starts" not in one and one["test_return_mse"] == plain["test_return_mse"]
