@@ -111,8 +111,9 @@ def recipes_markdown() -> str:
     from training.recipes import RECIPES, recipe_for
 
     lines = [
-        "| task | lr | batch | epochs (CSC / others) | patience | cosine floor | encoder start |",
-        "|---|---|---|---|---|---|---|",
+        "| task | lr | batch | epochs (CSC / others) | patience | cosine floor | encoder start "
+        "| starts |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for task, csc in RECIPES.items():
         other = recipe_for(task, "ins")
@@ -121,7 +122,8 @@ def recipes_markdown() -> str:
         )
         lines.append(
             f"| {TITLES[task]} | {csc.lr:g} | {csc.batch_size} | {csc.max_epochs} / "
-            f"{other.max_epochs} | {csc.patience} | {csc.min_lr_ratio:g} × lr | {start} |"
+            f"{other.max_epochs} | {csc.patience} | {csc.min_lr_ratio:g} × lr | {start} | "
+            f"{csc.restarts} |"
         )
     return "\n".join(lines) + "\n"
 
@@ -148,7 +150,9 @@ def results_markdown(found: dict[tuple[str, str], list[dict[str, Any]]], command
         "Adam on the bag-return MSE, gradient norm clipped at 1, cosine decay of the learning "
         "rate to the floor over the epoch limit, early stopping on the validation return MSE "
         "restoring the best epoch (`training/recipes.py` says why each choice was made; "
-        "*encoder start*: `training/relu_init.py`). Each run's checkpoint records its full "
+        "*encoder start*: `training/relu_init.py`; *starts*: independent initialisations "
+        "per run, the one with the lowest validation return MSE kept, each start's figures in "
+        "the run's `metrics.json`). Each run's checkpoint records its full "
         "configuration; runs trained since the second session also record the code revision "
         "(`metrics.json`), and use a numpy-drawn dropout mask (`models.FastDropout`, same "
         "rate) where earlier runs used torch's.\n\n" + recipes_markdown()
