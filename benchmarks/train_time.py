@@ -20,6 +20,7 @@ import statistics
 import subprocess
 import tempfile
 from pathlib import Path
+from typing import Any
 
 from benchmarks.report import machine_line, markdown_table, write_section
 
@@ -48,7 +49,7 @@ def main() -> None:
         if not metrics:
             continue
         seconds = [m["train_seconds"] for m in metrics]
-        per_epoch = [m["train_seconds"] / m["epochs_run"] for m in metrics]
+        per_epoch = [m["train_seconds"] / _epochs(m) for m in metrics]
         median = statistics.median(seconds)
         rows.append(
             [
@@ -56,13 +57,14 @@ def main() -> None:
                 str(len(metrics)),
                 f"{median:.0f}",
                 f"{min(seconds):.0f}–{max(seconds):.0f}",
-                f"{statistics.median(m['epochs_run'] for m in metrics):.0f}",
+                f"{statistics.median(_epochs(m) for m in metrics):.0f}",
                 f"{statistics.median(per_epoch):.2f}",
                 _against_target(task_dir.name, median),
             ]
         )
     header = [
-        "task", "runs", "median s", "range s", "median epochs", "s / epoch", "target s",
+        "task", "runs", "median s", "range s", "median epochs (all starts)", "s / epoch",
+        "target s",
     ]  # fmt: skip
     text = (
         f"## Training time to early stop (`python -m benchmarks.train_time`)\n\n"
@@ -78,6 +80,11 @@ def main() -> None:
 def _against_target(task: str, seconds: float) -> str:
     target = TARGET_S.get(task, DEFAULT_TARGET_S)
     return f"{target:.0f} {'met' if seconds <= target else 'missed'}"
+
+
+def _epochs(metrics: dict[str, Any]) -> int:
+    """Epochs trained in a run: over all its starts where the recipe trains several."""
+    return sum(s["epochs_run"] for s in metrics.get("starts", [metrics]))
 
 
 def fresh_runs(tasks: list[str], arch: str) -> str:
@@ -99,8 +106,8 @@ def fresh_runs(tasks: list[str], arch: str) -> str:
             [
                 task,
                 f"{seconds:.0f}",
-                str(metrics["epochs_run"]),
-                f"{seconds / metrics['epochs_run']:.2f}",
+                str(_epochs(metrics)),
+                f"{seconds / _epochs(metrics):.2f}",
                 f"{metrics['test_reward_mse']:.3g}",
                 f"{before:.1f} → {after:.1f}",
                 _against_target(task, seconds),
