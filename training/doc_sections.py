@@ -23,8 +23,9 @@ def write_section(path: Path, name: str, body: str, *, new_page: str | None = No
     begin, end = f"<!-- BEGIN {name} -->", f"<!-- END {name} -->"
     if new_page is not None and not path.exists():
         path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(new_page)
-    text = path.read_text()
+        text = new_page
+    else:
+        text = path.read_text()
     head, found, rest = text.partition(begin)
     _, found_end, tail = rest.partition(end)
     if not (found and found_end):

@@ -260,12 +260,13 @@ def seed_table(runs: Runs, baseline: str = "oracle", min_seeds: int = 5) -> str:
         f"{COLLAPSED_SHARE:.2f} of the oracle agent's mean |",
         "|---|---|---|---|",
     ]
+    floors = {t: COLLAPSED_SHARE * final_stats(r)[0] for (t, s), r in runs.items() if s == baseline}
     for task, source in _ordered(runs):
         returns = runs[(task, source)]
-        if len(returns) < min_seeds or (task, baseline) not in runs:
+        if len(returns) < min_seeds or task not in floors:
             continue
         finals = [final_return(list(r)) for r in returns]
-        floor = COLLAPSED_SHARE * final_stats(runs[(task, baseline)])[0]
+        floor = floors[task]
         collapsed = sum(f < floor for f in finals)
         lines.append(
             f"| {task} | {_label(source)} | {', '.join(f'{f:.1f}' for f in finals)} | "
@@ -276,9 +277,8 @@ def seed_table(runs: Runs, baseline: str = "oracle", min_seeds: int = 5) -> str:
 
 def _ordered(runs: Runs) -> list[tuple[str, str]]:
     """The (task, source) cells of ``runs`` in table order."""
-    rank = {s: i for i, s in enumerate(SOURCE_ORDER)}
     tasks = {t: i for i, t in enumerate(TASK_ORDER)}
-    return sorted(runs, key=lambda k: (tasks.get(k[0], 99), rank.get(k[1], 99), k[1]))
+    return sorted(runs, key=lambda k: (tasks.get(k[0], len(tasks)), _source_rank(k[1]), k[1]))
 
 
 def ratio_table(runs: Runs, baseline: str = "oracle") -> str:

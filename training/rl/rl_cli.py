@@ -14,7 +14,7 @@ import numpy as np
 import typer
 
 from client import SpectatorError
-from client.wire import OBSERVE_CHOICES, check_observe
+from client.wire import check_observe
 from tasks.registry import TASKS, UnknownTaskError, get_task
 from training.rl.agents import DQNSettings, SACSettings
 from training.rl.experiment import (
@@ -55,10 +55,10 @@ def _validate(task: str, reward: str, via: str, observe: str, checkpoint: Path |
         raise RLUsageError(f"unknown reward {reward!r}: choose one of {', '.join(REWARD_SOURCES)}")
     if via not in ("local", "http"):
         raise RLUsageError(f"--via must be local or http, got {via!r}")
-    if observe not in OBSERVE_CHOICES:
-        raise RLUsageError(
-            f"--observe must be one of {', '.join(OBSERVE_CHOICES)}, got {observe!r}"
-        )
+    try:
+        check_observe(observe)
+    except ValueError as exc:
+        raise RLUsageError(f"--{exc}") from None
     if observe != "h" and reward not in LEARNT_REWARDS:
         raise RLUsageError(
             f"--observe {observe} is for a learnt reward; the {reward} source appends the "
