@@ -5,7 +5,8 @@
 #
 # Runs `spectator train` once per (task, architecture, repeat), JOBS at a time with one
 # torch thread each (two jobs on two cores was as fast as one job with two threads).
-# Finished repeats are skipped, so rerunning after an interruption resumes. Datasets are
+# Finished repeats are skipped, so rerunning after an interruption resumes (a repeat with
+# fewer starts than its recipe now asks trains only the missing ones). Datasets are
 # generated first if missing. Repeats: 10 for CSC and 5 for the others on the toy and 2D
 # tasks; 5 for CSC and 2 for the others on Lunar Lander.
 # Afterwards: spectator evaluate --ship models/checkpoints
@@ -46,14 +47,15 @@ main() {
         done
     }
 
-    # A run holds runs/logs/<task>-<arch>-rN.lock (flock) while it trains, so two sweeps started
+    # `spectator pending` drops the finished runs (those with as many starts as their recipe
+    # asks; a run with fewer is pending and `spectator train` adds the missing starts). A run
+    # holds runs/logs/<task>-<arch>-rN.lock (flock) while it trains, so two sweeps started
     # side by side never train the same run; the lock goes with the process.
-    queue | xargs -P "$jobs" -L 1 bash -c '
+    queue | spectator pending --out runs | xargs -P "$jobs" -L 1 bash -c '
         log="runs/logs/$0-$1-r$2.log"
-        if [ -f "runs/$0/$1/r$(printf %02d "$2")/metrics.json" ]; then exit 0; fi
         exec 9> "runs/logs/$0-$1-r$2.lock"  # held until this run ends, by the trainer too
         flock -n 9 || { echo "running elsewhere: $0 $1 r$2"; exit 0; }
-        [ -f "runs/$0/$1/r$(printf %02d "$2")/metrics.json" ] && exit 0  # finished while we looked
+        [ -n "$(echo "$0 $1 $2" | spectator pending --out runs)" ] || exit 0  # finished while we looked
         spectator train --task "$0" --model "$1" --repeats 1 --first-repeat "$2" --quiet > "$log" 2>&1 \
             && tail -n 1 "$log" || echo "FAILED $0 $1 r$2 (see $log)"
     '

@@ -13,7 +13,7 @@ from spectator.probe_cmd import probe
 from spectator.retrain_cmd import retrain
 from spectator.rl_cmd import rl
 from spectator.serve_cmd import serve
-from spectator.train_cmd import train
+from spectator.train_cmd import pending, train
 
 __all__ = ["app", "main"]
 
@@ -32,6 +32,7 @@ app.add_typer(data_app, name="data")
 app.add_typer(labels_app, name="labels")
 app.command("serve")(serve)
 app.command("train")(train)
+app.command("pending")(pending)
 app.command("evaluate")(evaluate)
 app.command("probe")(probe)
 app.command("retrain")(retrain)

@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-__all__ = ["train"]
+__all__ = ["pending", "train"]
 
 ARCH_HELP = "isnn (Instance Space NN), emb (Embedding Space LSTM), ins (Instance Space LSTM), csc"
 
@@ -60,8 +60,12 @@ def train(
     """Train a MIL reward model on a task's return labels, with early stopping.
 
     Each repeat writes OUT/<task>/<arch>/rNN/{model.safetensors, metrics.json,
-    history.json}; finished repeats (metrics.json present) are skipped, so an interrupted
-    sweep resumes where it stopped. Generate the dataset first with `spectator data generate`.
+    history.json}. A repeat whose metrics.json records as many starts as the recipe asks is
+    finished and skipped, so an interrupted sweep resumes where it stopped; one with fewer
+    starts (interrupted between starts, or trained before the recipe asked for more) trains
+    only the missing starts and keeps the best of all. A finished repeat trained with
+    another recipe is kept as it is (the message says how it differs). Generate the dataset
+    first with `spectator data generate`.
     """
     from training.train_cli import run_training
 
@@ -85,3 +89,22 @@ def train(
         label_noise=label_noise,
         progress=not quiet,
     )
+
+
+def pending(
+    out: Annotated[Path, typer.Option(help="Where runs go: OUT/<task>/<arch>/rNN/.")] = Path(
+        "runs"
+    ),
+) -> None:
+    """Filter a sweep's queue to the runs that still need training (for scripts).
+
+    Reads lines `TASK ARCH REPEAT` on stdin and prints those whose run under OUT is not
+    finished under the task's recipe (as `spectator train` would decide), in order.
+    scripts/train_all.sh uses it to skip finished runs without starting one trainer each.
+    """
+    import sys
+
+    from training.train_cli import pending_runs
+
+    for line in pending_runs(sys.stdin, out):
+        typer.echo(line)

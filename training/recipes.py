@@ -12,7 +12,7 @@ from typing import Any
 
 from training.mil_training import TrainConfig
 
-__all__ = ["BASELINE_MAX_EPOCHS", "RECIPES", "recipe_for"]
+__all__ = ["BASELINE_MAX_EPOCHS", "BASELINE_RESTARTS", "RECIPES", "recipe_for"]
 
 # Measured on Timer CSC (seeds 0–3, one core each, two jobs): batch 32 with lr 3e-3 decayed
 # by a cosine to 2 % escaped the predict-the-mean plateau where batch 64 / lr 2e-3 had not
@@ -45,7 +45,12 @@ RECIPES: dict[str, TrainConfig] = {
     "toggle_switch": _TOGGLE,
     "push_switch": _PUSH,
     "dial": _DIAL,
-    "timer": _NAV,
+    # Timer CSC is bimodal across seeds: ten one-start repeats reached test reward MSE
+    # 0.0005–0.27 (mean 0.098, paper 0.073) with validation return MSE 0.03–3.96. Over those
+    # ten, keeping the lowest validation return MSE of every 2 (3) of them would average
+    # 0.056 (0.044), hence three starts; start 0 is the one-start run, so the sweep trained
+    # before this recipe is extended, not redone (training.runs).
+    "timer": replace(_NAV, restarts=3),
     "moving": _NAV,
     "key": replace(_NAV, max_epochs=100),
     "charger": _NAV,
@@ -58,8 +63,10 @@ RECIPES: dict[str, TrainConfig] = {
 
 # The baselines' paper figures are far looser than CSC's (e.g. Timer reward MSE 0.263 for the
 # Instance Space LSTM against 0.073), and compute is what limits the sweep: the other
-# architectures train for 100 epochs on the tasks whose recipe allows more.
+# architectures train for 100 epochs on the tasks whose recipe allows more, with one start
+# except on the tasks listed here (Push: its baselines stalled like its CSC repeats).
 BASELINE_MAX_EPOCHS = 100
+BASELINE_RESTARTS: dict[str, int] = {"push_switch": 3}
 
 
 def recipe_for(task: str, arch: str = "csc", **overrides: Any) -> TrainConfig:
@@ -70,6 +77,10 @@ def recipe_for(task: str, arch: str = "csc", **overrides: Any) -> TrainConfig:
         raise KeyError(
             f"no training recipe for task {task!r}: known {', '.join(RECIPES)}"
         ) from None
-    if arch != "csc" and base.max_epochs > BASELINE_MAX_EPOCHS:
-        base = replace(base, max_epochs=BASELINE_MAX_EPOCHS)
+    if arch != "csc":
+        base = replace(
+            base,
+            max_epochs=min(base.max_epochs, BASELINE_MAX_EPOCHS),
+            restarts=BASELINE_RESTARTS.get(task, 1),
+        )
     return replace(base, **{k: v for k, v in overrides.items() if v is not None})

@@ -112,7 +112,7 @@ def recipes_markdown() -> str:
 
     lines = [
         "| task | lr | batch | epochs (CSC / others) | patience | cosine floor | encoder start "
-        "| starts |",
+        "| starts (CSC / others) |",
         "|---|---|---|---|---|---|---|---|",
     ]
     for task, csc in RECIPES.items():
@@ -123,7 +123,7 @@ def recipes_markdown() -> str:
         lines.append(
             f"| {TITLES[task]} | {csc.lr:g} | {csc.batch_size} | {csc.max_epochs} / "
             f"{other.max_epochs} | {csc.patience} | {csc.min_lr_ratio:g} × lr | {start} | "
-            f"{csc.restarts} |"
+            f"{csc.restarts} / {other.restarts} |"
         )
     return "\n".join(lines) + "\n"
 

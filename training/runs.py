@@ -6,8 +6,13 @@ so a rerun reproduces it. A recipe with ``restarts`` > 1 trains that many indepe
 per run (start j with seed ``seed + k + j ·`` :data:`RESTART_SEED_STRIDE`, on the same split)
 and keeps the one with the lowest validation return MSE. Its directory holds
 ``model.safetensors`` (metrics in the metadata), ``metrics.json`` (written last,
-atomically: a run is finished exactly when it exists, so reruns skip it) and
-``history.json`` (loss per epoch).
+atomically, after every start) and ``history.json`` (loss per epoch of the kept start).
+
+A run is finished when its ``metrics.json`` records as many starts as the recipe asks
+(:func:`run_status`), so reruns skip it. A run with fewer (interrupted between starts, or
+trained before its recipe asked for more) is *extended*: the missing starts train and the
+best of all is kept; start 0 of a multi-start run is the one-start run, so none is wasted.
+A finished run trained under another recipe (other than in ``restarts``) is left alone.
 """
 
 from __future__ import annotations
@@ -29,8 +34,10 @@ from models import (
     build_model,
     fit_minmax,
     fit_zscore,
+    load_checkpoint,
     save_checkpoint,
 )
+from models.checkpoint_format import read_checkpoint
 from models.config import Architecture
 from tasks.registry import get_task
 from training.bags import Bags
@@ -38,7 +45,16 @@ from training.datasets import code_revision, load_dataset, split_indices
 from training.metrics import evaluate_bags
 from training.mil_training import EpochLog, TrainConfig, TrainResult, train_model
 
-__all__ = ["RunSpec", "dataset_bags", "permute_labels", "run_dir", "train_run", "write_json"]
+__all__ = [
+    "RunSpec",
+    "RunStatus",
+    "dataset_bags",
+    "permute_labels",
+    "run_dir",
+    "run_status",
+    "train_run",
+    "write_json",
+]
 
 
 @dataclass(frozen=True)
@@ -55,6 +71,68 @@ class RunSpec:
 def run_dir(out: Path, task: str, arch: str, repeat: int, label_noise: float = 0.0) -> Path:
     leaf = f"r{repeat:02d}" if label_noise == 0 else f"noise{label_noise:g}/r{repeat:02d}"
     return out / task / arch / leaf
+
+
+#: Recipe fields that may differ between the starts of one run (``restarts`` is what an
+#: extension changes; ``threads`` does not change what is trained).
+_PER_START_FIELDS = frozenset({"seed", "restarts", "threads"})
+
+
+@dataclass(frozen=True)
+class RunStatus:
+    """How far a run's directory is: ``starts_done`` of the ``starts_wanted`` its recipe asks.
+
+    ``other_recipe`` says how the recipe the run was trained with differs from the one asked
+    for (beyond ``restarts``), or is ``None``; such a run counts as finished and is kept.
+    """
+
+    starts_done: int
+    starts_wanted: int
+    other_recipe: str | None = None
+
+    @property
+    def finished(self) -> bool:
+        return self.other_recipe is not None or self.starts_done >= self.starts_wanted
+
+
+def _recorded_starts(metrics: dict[str, Any]) -> list[dict[str, Any]]:
+    """The starts a run's ``metrics.json`` records (a one-start run lists none itself)."""
+    if "starts" in metrics:
+        return list(metrics["starts"])
+    return [
+        {
+            "seed": metrics["seed"],
+            "best_val_return_mse": metrics["val_return_mse"],
+            "best_epoch": metrics["best_epoch"],
+            "epochs_run": metrics["epochs_run"],
+            "seconds": metrics["train_seconds"],
+        }
+    ]
+
+
+def _recipe_difference(trained: dict[str, Any], recipe: TrainConfig) -> str | None:
+    """How the recipe in a checkpoint's metadata differs from ``recipe``, or ``None``."""
+    wanted = recipe.as_dict()
+    differ = [
+        f"{key} {trained.get(key)!r} (asked {wanted[key]!r})"
+        for key in wanted
+        if key not in _PER_START_FIELDS and trained.get(key, wanted[key]) != wanted[key]
+    ]
+    return ", ".join(differ) or None
+
+
+def run_status(spec: RunSpec) -> RunStatus:
+    """Where ``spec``'s run stands: starts done, starts its recipe asks, recipe mismatch."""
+    folder = run_dir(spec.out, spec.task, spec.arch, spec.repeat, spec.label_noise)
+    wanted = max(spec.train.restarts, 1)
+    done = folder / "metrics.json"
+    if not done.exists():
+        return RunStatus(0, wanted)
+    starts = _recorded_starts(json.loads(done.read_text()))
+    if len(starts) >= wanted:
+        return RunStatus(len(starts), wanted)
+    trained = read_checkpoint(folder / "model.safetensors", verify=False).metadata["training"]
+    return RunStatus(len(starts), wanted, _recipe_difference(trained, spec.train))
 
 
 def permute_labels(returns: np.ndarray, fraction: float, rng: np.random.Generator) -> np.ndarray:
@@ -100,10 +178,15 @@ def train_run(
     data_meta: dict[str, Any] | None = None,
     on_epoch: Callable[[EpochLog, TrainResult], None] | None = None,
 ) -> dict[str, Any]:
-    """Trains, evaluates and saves one run; returns its metrics (read back if already done)."""
+    """Trains, evaluates and saves one run; returns its metrics.
+
+    A finished run (:func:`run_status`) is read back, not retrained; a run with fewer
+    starts than its recipe asks is extended with the missing ones.
+    """
     folder = run_dir(spec.out, spec.task, spec.arch, spec.repeat, spec.label_noise)
     done = folder / "metrics.json"
-    if done.exists():
+    status = run_status(spec)
+    if status.finished:
         metrics: dict[str, Any] = json.loads(done.read_text())
         return metrics
     if bags is None:
@@ -126,55 +209,64 @@ def train_run(
         normaliser=fit(train.valid_steps()),
         label_scale=task.label_scale,
     )
-    seed = spec.train.seed + spec.repeat
     revision, dirty = code_revision()
-    model, train_config, result, starts = _best_start(
-        config, train, val, spec.train, seed, on_epoch
-    )
-    val_m, test_m = evaluate_bags(model, val), evaluate_bags(model, test)
-    metrics = {
-        "task": spec.task,
-        "arch": spec.arch,
-        "repeat": spec.repeat,
-        "seed": train_config.seed,
-        "split_seed": spec.repeat,
-        "label_noise": spec.label_noise,
-        "val_return_mse": val_m.return_mse,
-        "val_reward_mse": val_m.reward_mse,
-        "test_return_mse": test_m.return_mse,
-        "test_reward_mse": test_m.reward_mse,
-        "best_epoch": result.best_epoch,
-        "epochs_run": result.epochs_run,
-        "train_seconds": round(sum(start["seconds"] for start in starts), 2),
-        "units": f"label-scaled (returns and rewards ÷ {task.label_scale:g})",
-        "bags": {"train": len(train), "val": len(val), "test": len(test)},
-        "code_revision": revision + ("+dirty" if dirty else ""),
-    }
-    if len(starts) > 1:
-        metrics["starts"] = starts  # the kept one is the start whose seed is metrics' "seed"
-    save_checkpoint(
-        model,
-        folder / "model.safetensors",
-        task=spec.task,
-        training={
-            **train_config.as_dict(),
-            "dataset": str(spec.data),
-            "dataset_config": (data_meta or {}).get("config"),
+
+    def save(kept: _Start, starts: list[dict[str, Any]]) -> dict[str, Any]:
+        model, train_config, result = kept
+        val_m, test_m = evaluate_bags(model, val), evaluate_bags(model, test)
+        metrics = {
+            "task": spec.task,
+            "arch": spec.arch,
+            "repeat": spec.repeat,
+            "seed": train_config.seed,
             "split_seed": spec.repeat,
             "label_noise": spec.label_noise,
-            "code_revision": metrics["code_revision"],
-        },
-        seed=train_config.seed,
-        metrics={k: v for k, v in metrics.items() if k.endswith("_mse")},
-    )
-    write_json(
-        folder / "history.json",
-        [
-            {"epoch": h.epoch, "train_loss": h.train_loss, "val_return_mse": h.val_return_mse}
-            for h in result.history
-        ],
-    )
-    write_json(done, metrics)
+            "val_return_mse": val_m.return_mse,
+            "val_reward_mse": val_m.reward_mse,
+            "test_return_mse": test_m.return_mse,
+            "test_reward_mse": test_m.reward_mse,
+            "best_epoch": result.best_epoch,
+            "epochs_run": result.epochs_run,
+            "train_seconds": round(sum(start["seconds"] for start in starts), 2),
+            "units": f"label-scaled (returns and rewards ÷ {task.label_scale:g})",
+            "bags": {"train": len(train), "val": len(val), "test": len(test)},
+            "code_revision": revision + ("+dirty" if dirty else ""),
+        }
+        if len(starts) > 1:
+            metrics["starts"] = starts  # the kept one is the start whose seed is metrics' "seed"
+        save_checkpoint(
+            model,
+            folder / "model.safetensors",
+            task=spec.task,
+            training={
+                **train_config.as_dict(),
+                "restarts": len(starts),
+                "dataset": str(spec.data),
+                "dataset_config": (data_meta or {}).get("config"),
+                "split_seed": spec.repeat,
+                "label_noise": spec.label_noise,
+                "code_revision": metrics["code_revision"],
+            },
+            seed=train_config.seed,
+            metrics={k: v for k, v in metrics.items() if k.endswith("_mse")},
+        )
+        write_json(
+            folder / "history.json",
+            [
+                {"epoch": h.epoch, "train_loss": h.train_loss, "val_return_mse": h.val_return_mse}
+                for h in result.history
+            ],
+        )
+        write_json(done, metrics)
+        return metrics
+
+    kept, starts = _read_run(folder, spec.train) if status.starts_done else (None, [])
+    metrics = {}
+    for k in range(len(starts), status.starts_wanted):
+        kept = _train_start(
+            config, train, val, spec.train, spec.train.seed + spec.repeat, k, kept, starts, on_epoch
+        )
+        metrics = save(kept, starts)
     return metrics
 
 
@@ -183,35 +275,57 @@ def train_run(
 RESTART_SEED_STRIDE = 100_003
 
 
-def _best_start(
+_Start = tuple[MILRewardModel, TrainConfig, TrainResult]
+
+
+def _read_run(folder: Path, recipe: TrainConfig) -> tuple[_Start, list[dict[str, Any]]]:
+    """The kept start of an unfinished run (model, its config, result) and its start records."""
+    metrics = json.loads((folder / "metrics.json").read_text())
+    model = load_checkpoint(folder / "model.safetensors").model
+    history = [
+        EpochLog(h["epoch"], h["train_loss"], h["val_return_mse"], 0.0)
+        for h in json.loads((folder / "history.json").read_text())
+    ]
+    starts = _recorded_starts(metrics)
+    kept = next(s for s in starts if s["seed"] == metrics["seed"])
+    result = TrainResult(
+        best_epoch=kept["best_epoch"],
+        best_val_return_mse=kept["best_val_return_mse"],
+        epochs_run=kept["epochs_run"],
+        seconds=kept["seconds"],
+        history=history,
+    )
+    return (model, replace(recipe, seed=metrics["seed"]), result), starts
+
+
+def _train_start(
     config: ModelConfig,
     train: Bags,
     val: Bags,
     recipe: TrainConfig,
     seed: int,
+    k: int,
+    kept: _Start | None,
+    starts: list[dict[str, Any]],
     on_epoch: Callable[[EpochLog, TrainResult], None] | None,
-) -> tuple[MILRewardModel, TrainConfig, TrainResult, list[dict[str, Any]]]:
-    """Trains ``recipe.restarts`` models from independent initialisations and returns the
-    one with the lowest validation return MSE (its config and result), with a record of
-    every start. One start (the default) is the plain run with ``seed``."""
-    best: tuple[MILRewardModel, TrainConfig, TrainResult] | None = None
-    starts: list[dict[str, Any]] = []
-    for k in range(max(recipe.restarts, 1)):
-        start_seed = seed + k * RESTART_SEED_STRIDE
-        torch.manual_seed(start_seed)
-        model = build_model(config)
-        start_config = TrainConfig(**{**recipe.as_dict(), "seed": start_seed})
-        result = train_model(model, train, val, start_config, on_epoch=on_epoch)
-        starts.append(
-            {
-                "seed": start_seed,
-                "best_val_return_mse": result.best_val_return_mse,
-                "best_epoch": result.best_epoch,
-                "epochs_run": result.epochs_run,
-                "seconds": round(result.seconds, 2),
-            }
-        )
-        if best is None or result.best_val_return_mse < best[2].best_val_return_mse:
-            best = (model, start_config, result)
-    assert best is not None
-    return (*best, starts)
+) -> _Start:
+    """Trains start ``k`` of a run (seed ``seed + k ·`` :data:`RESTART_SEED_STRIDE`), appends
+    its record to ``starts`` and returns whichever of it and ``kept`` has the lower
+    validation return MSE. Start 0 is the plain one-start run with ``seed``."""
+    start_seed = seed + k * RESTART_SEED_STRIDE
+    torch.manual_seed(start_seed)
+    model = build_model(config)
+    start_config = replace(recipe, seed=start_seed)
+    result = train_model(model, train, val, start_config, on_epoch=on_epoch)
+    starts.append(
+        {
+            "seed": start_seed,
+            "best_val_return_mse": result.best_val_return_mse,
+            "best_epoch": result.best_epoch,
+            "epochs_run": result.epochs_run,
+            "seconds": round(result.seconds, 2),
+        }
+    )
+    if kept is None or result.best_val_return_mse < kept[2].best_val_return_mse:
+        return model, start_config, result
+    return kept

@@ -6,6 +6,7 @@ Holds :func:`run_training`. Kept out of ``spectator/`` so the CLI module imports
 from __future__ import annotations
 
 import statistics
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -16,9 +17,9 @@ from models.config import ARCHITECTURES
 from tasks.registry import get_task
 from training.mil_training import EpochLog, TrainResult
 from training.recipes import recipe_for
-from training.runs import RunSpec, dataset_bags, run_dir, train_run
+from training.runs import RunSpec, dataset_bags, run_dir, run_status, train_run
 
-__all__ = ["run_training"]
+__all__ = ["pending_runs", "run_training"]
 
 
 def _fail(message: str) -> typer.Exit:
@@ -54,14 +55,26 @@ def run_training(
     for repeat in range(first_repeat, first_repeat + repeats):
         spec = RunSpec(task, arch, repeat, data, out, config, label_noise)
         folder = run_dir(out, task, arch, repeat, label_noise)
-        if (folder / "metrics.json").exists():
-            typer.echo(f"{task}-{arch} r{repeat:02d}: done already ({folder}), skipped")
+        status = run_status(spec)
+        if status.finished:
+            why = (
+                f"; trained with another recipe: {status.other_recipe}"
+                if status.other_recipe
+                else ""
+            )
+            typer.echo(f"{task}-{arch} r{repeat:02d}: done already ({folder}{why}), skipped")
             results.append(train_run(spec))
             continue
+        if status.starts_done:
+            typer.echo(
+                f"{task}-{arch} r{repeat:02d}: {status.starts_done} of {status.starts_wanted} "
+                f"starts done ({folder}), training the rest"
+            )
         if bags is None:
             bags, meta = dataset_bags(data)
         bar = tqdm(
-            total=config.max_epochs * config.restarts,  # early stopping may end a start sooner
+            total=config.max_epochs
+            * (status.starts_wanted - status.starts_done),  # early stopping may end a start sooner
             desc=f"{task}-{arch} r{repeat:02d}",
             disable=not progress,
             unit="epoch",
@@ -93,3 +106,28 @@ def run_training(
                 f"{key}: mean {statistics.mean(values):.4g} ± {sem:.2g} (SEM, n={len(values)})"
             )
     return results
+
+
+def pending_runs(lines: Iterable[str], out: Path) -> Iterator[str]:
+    """The ``TASK ARCH REPEAT`` lines whose run under ``out`` is not finished, stripped.
+
+    "Finished" is :func:`training.runs.run_status` under the task's default recipe, so a
+    run with fewer starts than the recipe asks is pending. Blank lines are dropped; a line
+    that is not ``TASK ARCH REPEAT`` with a known task and architecture ends with an error.
+    """
+    for line in lines:
+        fields = line.split()
+        if not fields:
+            continue
+        if len(fields) != 3 or not fields[2].isdigit():
+            raise _fail(f"expected lines `TASK ARCH REPEAT`, got {line.strip()!r}")
+        task, arch, repeat = fields[0], fields[1], int(fields[2])
+        if arch not in ARCHITECTURES:
+            raise _fail(f"unknown model {arch!r}: choose one of {', '.join(ARCHITECTURES)}")
+        try:
+            recipe = recipe_for(task, arch)
+        except KeyError as exc:
+            raise _fail(str(exc.args[0])) from None
+        spec = RunSpec(task, arch, repeat, Path(), out, recipe)
+        if not run_status(spec).finished:
+            yield f"{task} {arch} {repeat}"

@@ -166,3 +166,75 @@ def test_restarts_keep_the_start_with_the_best_validation_loss(
     one, plain = (json.loads((out / d / "push_switch/csc/r02/metrics.json").read_text())
                   for d in ("one", "plain"))  # fmt: skip
     assert "starts" not in one and one["test_return_mse"] == plain["test_return_mse"]
+
+
+def test_a_run_with_fewer_starts_than_its_recipe_is_extended_not_retrained(
+    dataset_path: Path, tmp_path: Path
+) -> None:
+    out = tmp_path / "runs"
+    run = out / "push_switch" / "csc" / "r01"
+    _train(dataset_path, out, "--restarts", "1", "--first-repeat", "1")
+    one = json.loads((run / "metrics.json").read_text())
+
+    # Asking for three starts trains the two missing ones (start 0 is the run above)...
+    output = _train(dataset_path, out, "--restarts", "2", "--first-repeat", "1")
+    assert "1 of 2 starts done" in output
+    output = _train(dataset_path, out, "--restarts", "3", "--first-repeat", "1")
+    assert "2 of 3 starts done" in output
+    extended = json.loads((run / "metrics.json").read_text())
+    assert extended["starts"][0]["seed"] == one["seed"]
+    assert extended["starts"][0]["epochs_run"] == one["epochs_run"]
+    assert extended["starts"][0]["seconds"] == one["train_seconds"]
+    assert load_checkpoint(run / "model.safetensors").metadata["training"]["restarts"] == 3
+
+    # ...and ends where a run trained with three starts from the beginning does.
+    _train(dataset_path, out / "fresh", "--restarts", "3", "--first-repeat", "1")
+    fresh = json.loads((out / "fresh/push_switch/csc/r01/metrics.json").read_text())
+    assert [s["best_val_return_mse"] for s in extended["starts"]] == [
+        s["best_val_return_mse"] for s in fresh["starts"]
+    ]
+    for key in ("seed", "best_epoch", "test_return_mse", "test_reward_mse"):
+        assert extended[key] == fresh[key], key
+    kept_history = json.loads((run / "history.json").read_text())
+    assert kept_history == json.loads((out / "fresh/push_switch/csc/r01/history.json").read_text())
+
+    # Finished now: asking again, or for fewer starts, trains nothing.
+    for restarts in ("3", "1"):
+        assert "done already" in _train(
+            dataset_path, out, "--restarts", restarts, "--first-repeat", "1"
+        )
+    assert json.loads((run / "metrics.json").read_text()) == extended
+
+
+def test_a_run_trained_under_another_recipe_is_kept_and_says_why(
+    dataset_path: Path, tmp_path: Path
+) -> None:
+    out = tmp_path / "runs"
+    _train(dataset_path, out, "--lr", "0.02", "--restarts", "1")
+    metrics = (out / "push_switch/csc/r00/metrics.json").read_text()
+    output = _train(dataset_path, out, "--lr", "0.01", "--restarts", "2")
+    assert "done already" in output and "another recipe: lr 0.02 (asked 0.01)" in output
+    assert (out / "push_switch/csc/r00/metrics.json").read_text() == metrics
+
+
+def test_pending_lists_the_runs_a_sweep_still_has_to_train(
+    dataset_path: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import training.train_cli as train_cli
+    from training.recipes import recipe_for
+
+    out = tmp_path / "runs"
+    _train(dataset_path, out, "--restarts", "1")  # r00: one start, 4 epochs
+    queue = ["push_switch csc 0\n", "\n", "push_switch csc 1\n"]
+    # Under the shipped recipe (150 epochs) r00 is a finished run of another recipe: kept.
+    assert list(train_cli.pending_runs(queue, out)) == ["push_switch csc 1"]
+    # Under a recipe that differs only in asking for three starts, r00 still needs two.
+    monkeypatch.setattr(
+        train_cli, "recipe_for", lambda task, arch: recipe_for(task, arch, max_epochs=4)
+    )
+    assert list(train_cli.pending_runs(queue, out)) == ["push_switch csc 0", "push_switch csc 1"]
+
+    result = runner.invoke(app, ["pending", "--out", str(out)], input="push_switch csc x\n")
+    assert result.exit_code == 2 and "TASK ARCH REPEAT" in result.output
+    result = runner.invoke(app, ["pending", "--out", str(out)], input="push_switch cnn 0\n")
+    assert result.exit_code == 2 and "unknown model 'cnn'" in result.output

@@ -27,6 +27,13 @@ if [ -n "${CLOBBER:-}" ] && [ "$1" != data ]; then
     { head -c 20000 /dev/zero | tr '\0' '\n'; echo 'echo CLOBBERED; exit 7'; } > "$CLOBBER"
 fi
 if [ "$1" = data ]; then mkdir -p data && touch "data/$3.npz" && exit 0; fi
+if [ "$1" = pending ]; then  # a run is finished when its metrics.json exists
+    while read -r task model repeat; do
+        run="runs/$task/$model/r$(printf %02d "$repeat")"
+        [ -f "$run/metrics.json" ] || echo "$task $model $repeat"
+    done
+    exit 0
+fi
 command=$1 task= model= repeat=0 noise= reward= seed=0 out=
 while [ $# -gt 0 ]; do
     case "$1" in
