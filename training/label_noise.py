@@ -2,7 +2,8 @@
 
 Holds :func:`noise_table` and :func:`write_noise_report`; run as
 ``python -m training.label_noise [--runs runs]`` after ``scripts/label_noise.sh``. Noise 0
-is the main sweep's runs (``runs/<task>/<arch>/rNN``); noise F>0 lives in
+is the main sweep's runs (``runs/<task>/<arch>/rNN``, start 0 of those that train several,
+as every noisy run trains one); noise F>0 lives in
 ``runs/<task>/<arch>/noiseF/rNN``. Writes ``docs/label_noise.md`` and
 ``docs/label_noise.png`` (mean ± SEM over repeats).
 """
@@ -13,14 +14,23 @@ import argparse
 import json
 import statistics
 from pathlib import Path
+from typing import Any
 
 __all__ = ["noise_table", "write_noise_report"]
 
 NOISE_LEVELS = (0.0, 0.1, 0.2, 0.3, 0.5)
 
 
+def _one_start(metrics: dict[str, Any], key: str) -> float:
+    """A run's ``key`` as one start would have scored it: the label-noise runs train one
+    start, so a main run that kept the best of several gives its start 0 (the one-start
+    run) here, where its record has the figure."""
+    starts = metrics.get("starts") or [{}]
+    return float(starts[0].get(key, metrics[key]))
+
+
 def _metric(paths: list[Path], key: str) -> tuple[float, float, int] | None:
-    values = [json.loads(p.read_text())[key] for p in paths]
+    values = [_one_start(json.loads(p.read_text()), key) for p in paths]
     if not values:
         return None
     sem = statistics.stdev(values) / len(values) ** 0.5 if len(values) > 1 else 0.0
@@ -59,7 +69,9 @@ def write_noise_report(runs: Path, docs: Path, command: str) -> Path:
         "# Label noise\n",
         f"Produced by `{command}`. CSC Instance Space LSTM; a fraction of the training and "
         "validation labels is permuted among bags (paper §4.4); the test split is scored "
-        "against the oracle. Test reward MSE, mean ± SEM over repeats (n).\n",
+        "against the oracle. Noise 0 is the main sweep's first repeats (their start 0 where "
+        "the recipe trains several starts: every noisy run trains one). Test reward MSE, "
+        "mean ± SEM over repeats (n).\n",
         "| task | " + " | ".join(f"noise {n:g}" for n in NOISE_LEVELS) + " |",
         "|---|" + "---|" * len(NOISE_LEVELS),
     ]

@@ -106,6 +106,8 @@ def _recorded_starts(metrics: dict[str, Any]) -> list[dict[str, Any]]:
             "best_epoch": metrics["best_epoch"],
             "epochs_run": metrics["epochs_run"],
             "seconds": metrics["train_seconds"],
+            "test_return_mse": metrics["test_return_mse"],
+            "test_reward_mse": metrics["test_reward_mse"],
         }
     ]
 
@@ -264,7 +266,16 @@ def train_run(
     metrics = {}
     for k in range(len(starts), status.starts_wanted):
         kept = _train_start(
-            config, train, val, spec.train, spec.train.seed + spec.repeat, k, kept, starts, on_epoch
+            config,
+            train,
+            val,
+            test,
+            spec.train,
+            spec.train.seed + spec.repeat,
+            k,
+            kept,
+            starts,
+            on_epoch,
         )
         metrics = save(kept, starts)
     return metrics
@@ -302,6 +313,7 @@ def _train_start(
     config: ModelConfig,
     train: Bags,
     val: Bags,
+    test: Bags,
     recipe: TrainConfig,
     seed: int,
     k: int,
@@ -309,14 +321,17 @@ def _train_start(
     starts: list[dict[str, Any]],
     on_epoch: Callable[[EpochLog, TrainResult], None] | None,
 ) -> _Start:
-    """Trains start ``k`` of a run (seed ``seed + k ·`` :data:`RESTART_SEED_STRIDE`), appends
-    its record to ``starts`` and returns whichever of it and ``kept`` has the lower
-    validation return MSE. Start 0 is the plain one-start run with ``seed``."""
+    """Trains start ``k`` of a run (seed ``seed + k ·`` :data:`RESTART_SEED_STRIDE`).
+
+    Appends its record (test MSEs included) to ``starts`` and returns whichever of it and
+    ``kept`` has the lower validation return MSE. Start 0 is the one-start run with ``seed``.
+    """
     start_seed = seed + k * RESTART_SEED_STRIDE
     torch.manual_seed(start_seed)
     model = build_model(config)
     start_config = replace(recipe, seed=start_seed)
     result = train_model(model, train, val, start_config, on_epoch=on_epoch)
+    scored = evaluate_bags(model, test)
     starts.append(
         {
             "seed": start_seed,
@@ -324,6 +339,9 @@ def _train_start(
             "best_epoch": result.best_epoch,
             "epochs_run": result.epochs_run,
             "seconds": round(result.seconds, 2),
+            # Reported, never used to choose: start 0 alone is the one-start run's figure.
+            "test_return_mse": scored.return_mse,
+            "test_reward_mse": scored.reward_mse,
         }
     )
     if kept is None or result.best_val_return_mse < kept[2].best_val_return_mse:

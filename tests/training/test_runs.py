@@ -195,6 +195,9 @@ def test_a_run_with_fewer_starts_than_its_recipe_is_extended_not_retrained(
     ]
     for key in ("seed", "best_epoch", "test_return_mse", "test_reward_mse"):
         assert extended[key] == fresh[key], key
+    timeless = [{k: v for k, v in s.items() if k != "seconds"} for s in fresh["starts"]]
+    assert [{k: v for k, v in s.items() if k != "seconds"} for s in extended["starts"]] == timeless
+    assert timeless[0]["test_reward_mse"] == one["test_reward_mse"]  # start 0: the one-start run
     kept_history = json.loads((run / "history.json").read_text())
     assert kept_history == json.loads((out / "fresh/push_switch/csc/r01/history.json").read_text())
 
