@@ -51,7 +51,13 @@ RECIPES: dict[str, TrainConfig] = {
     # 0.056 (0.044), hence three starts; start 0 is the one-start run, so the sweep trained
     # before this recipe is extended, not redone (training.runs).
     "timer": replace(_NAV, restarts=3),
-    "moving": _NAV,
+    # Moving CSC was still learning at epoch 150 on every repeat (best epochs 120–149; test
+    # reward MSE 0.018–0.135, mean 0.055, paper 0.026). Trials on the two worst repeats
+    # (`spectator train --task moving --model csc --first-repeat K` with overrides): 300
+    # epochs took repeat 5 from 0.135 to 0.022 and repeat 2 from 0.062 to 0.022 (validation
+    # return MSE 14.2 → 3.1; patience was 60 there, but neither waited more than 27 epochs
+    # for a better one); lr 1e-2 stalled both on the plateau (0.068, 0.064).
+    "moving": replace(_NAV, max_epochs=300),
     "key": replace(_NAV, max_epochs=100),
     "charger": _NAV,
     # ≈12 s an epoch over ~7,800 bags of up to 500 steps (DESIGN §6): 100 epochs ≈ 20 min.
