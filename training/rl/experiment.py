@@ -34,6 +34,7 @@ import numpy as np
 
 from client.wire import Observe, check_observe
 from tasks.registry import get_task, make_env, make_oracle
+from training.rl.ablation import SWAPS, Swap, SwappedSource
 from training.rl.agents import DQNSettings, SACSettings, make_dqn, make_sac
 from training.rl.oracle_monitor import EpisodeRecord, OracleReturnMonitor
 from training.runs import write_json
@@ -89,6 +90,9 @@ class RLRunSpec:
             the LSTM cell state c) or ``"htc"`` (h and tanh(c)); ignored by the oracle
             sources.
         checkpoint: the checkpoint for ``via="local"`` (default: the shipped one).
+        swap: an ablation (``training.rl.ablation``): ``"oracle-state"`` or
+            ``"oracle-reward"`` replaces that half of the learnt source by the oracle's
+            (``via="local"`` only); ``None`` runs the source as it is.
         dqn: DQN settings (2D tasks).
         sac: SAC settings (Lunar Lander).
     """
@@ -103,6 +107,7 @@ class RLRunSpec:
     model: str | None = None
     observe: Observe = "h"
     checkpoint: Path | None = None
+    swap: Swap | None = None
     dqn: DQNSettings = field(default_factory=DQNSettings)
     sac: SACSettings = field(default_factory=SACSettings)
 
@@ -120,6 +125,11 @@ class RLRunSpec:
         if self.via not in ("local", "http"):
             raise ValueError(f"via must be 'local' or 'http', got {self.via!r}")
         check_observe(self.observe)
+        if self.swap is not None:
+            if self.swap not in SWAPS:
+                raise ValueError(f"unknown swap {self.swap!r}: choose one of {', '.join(SWAPS)}")
+            if not self.learnt or self.via != "local":
+                raise ValueError("a swap ablates a learnt reward run in-process (via='local')")
         if self.episodes is not None and self.episodes < 1:
             raise ValueError(f"episodes must be at least 1, got {self.episodes}")
 
@@ -137,17 +147,18 @@ class RLRunSpec:
 
     @property
     def directory(self) -> Path:
-        return run_dir(
-            self.out, self.task, source_name(self.reward, self.via, self.observe), self.seed
-        )
+        source = source_name(self.reward, self.via, self.observe, self.swap)
+        return run_dir(self.out, self.task, source, self.seed)
 
 
-def source_name(reward: str, via: str, observe: str = "h") -> str:
+def source_name(reward: str, via: str, observe: str = "h", swap: str | None = None) -> str:
     """The run-directory name of a reward source: ``oracle``, ``csc-http``, ``ins-local``,
-    ``csc-hc-http`` (h and c appended), ``csc-htc-http`` (h and tanh(c))…"""
+    ``csc-hc-http`` (h and c appended), ``csc-htc-http`` (h and tanh(c)), an ablation
+    ``csc-htc-local-oracle-reward``…"""
     if reward not in LEARNT_REWARDS:
         return reward
-    return f"{reward}-{via}" if observe == "h" else f"{reward}-{observe}-{via}"
+    name = f"{reward}-{via}" if observe == "h" else f"{reward}-{observe}-{via}"
+    return name if swap is None else f"{name}-{swap}"
 
 
 def run_dir(out: Path, task: str, source: str, seed: int) -> Path:
@@ -180,12 +191,17 @@ def make_reward_env(spec: RLRunSpec) -> gym.Env[Any, Any]:
         return make_env(spec.task, append_hidden=True)
     if spec.reward == "oracle-no-hidden":
         return make_env(spec.task, append_hidden=False)
-    env = make_env(spec.task, oracle_reward=False)
+    # An ablation needs the oracle's reward and hidden state alongside (in ``info``).
+    env = make_env(spec.task, oracle_reward=spec.swap is not None)
     if spec.via == "local":
         from training.local_reward import LocalReward
 
         checkpoint = spec.checkpoint or default_checkpoint(spec.task, spec.reward)
-        return LocalReward(env, checkpoint, observe=spec.observe)
+        learnt = LocalReward(env, checkpoint, observe=spec.observe)
+        if spec.swap is None:
+            return learnt
+        oracle = make_oracle(spec.task)
+        return SwappedSource(learnt, spec.swap, oracle, obs_dim=len(get_task(spec.task).obs_names))
     from client import RemoteReward
 
     return RemoteReward(env, spec.model_name, url=spec.url, observe=spec.observe)
@@ -287,7 +303,7 @@ def run_experiment(
     steps = episodes[-1].env_steps if episodes else 0
     summary = {
         "task": spec.task,
-        "source": source_name(spec.reward, spec.via, spec.observe),
+        "source": source_name(spec.reward, spec.via, spec.observe, spec.swap),
         "seed": spec.seed,
         "episodes": len(episodes),
         "env_steps": steps,
