@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -17,14 +18,8 @@ from training.rl.experiment import RLRunSpec, make_reward_env, run_experiment
 
 
 @pytest.fixture
-def charger_checkpoint(tmp_path: Path) -> Path:
-    from models import ModelConfig, build_model, save_checkpoint
-
-    path = tmp_path / "charger-csc" / "v1.safetensors"
-    path.parent.mkdir()
-    model = build_model(ModelConfig.from_preset("csc", "nav2d", obs_names=("x", "y")))
-    save_checkpoint(model, path, task="charger", seed=0)
-    return path
+def charger_checkpoint(nav_checkpoint: Callable[[str], Path]) -> Path:
+    return nav_checkpoint("charger")
 
 
 def _episode(env: gym.Env[Any, Any], actions: list[int]) -> tuple[np.ndarray, np.ndarray]:

@@ -6,7 +6,7 @@ import csv
 import json
 import os
 import subprocess
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import replace
 from pathlib import Path
 
@@ -242,14 +242,8 @@ def _write_fake_run(directory: Path, level: float, finished: bool = True) -> Non
 
 
 @pytest.fixture
-def key_checkpoint(tmp_path: Path) -> Path:
-    from models import ModelConfig, build_model, save_checkpoint
-
-    path = tmp_path / "key-csc" / "v1.safetensors"
-    path.parent.mkdir()
-    model = build_model(ModelConfig.from_preset("csc", "nav2d", obs_names=("x", "y")))
-    save_checkpoint(model, path, task="key", seed=0)
-    return path
+def key_checkpoint(nav_checkpoint: Callable[[str], Path]) -> Path:
+    return nav_checkpoint("key")
 
 
 def test_a_learnt_reward_run_is_judged_by_the_oracle(tmp_path: Path, key_checkpoint: Path) -> None:
