@@ -74,6 +74,7 @@ __all__ = [
     "ValidationError",
     "error_from_problem",
     "error_from_response",
+    "transport_error",
 ]
 
 TYPE_PREFIX = "urn:spectator:problem:"
@@ -306,3 +307,23 @@ def error_from_response(response: httpx.Response) -> APIError:
             "detail": text or f"HTTP {response.status_code} without a problem body",
         }
     return error_from_problem(response.status_code, body, response.headers)
+
+
+def transport_error(
+    method: str, path: str, base_url: str, exc: httpx.TransportError
+) -> TransportError:
+    """An httpx transport failure of ``method path`` on ``base_url`` as this package's
+    exception: :class:`RequestTimeout` for a timeout, :class:`TransportError` otherwise."""
+    url = base_url + path
+    if isinstance(exc, httpx.TimeoutException):
+        return RequestTimeout(
+            f"{method} {path}: no answer from {base_url} within the timeout ({exc!r})",
+            method=method,
+            url=url,
+        )
+    return TransportError(
+        f"{method} {path}: cannot reach {base_url} ({exc!r}); is the server running "
+        "(spectator serve)?",
+        method=method,
+        url=url,
+    )

@@ -24,10 +24,10 @@ from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
 import httpx
-import numpy as np
 
-from client.errors import SESSION_LOST, APIError, SpectatorError, error_from_problem
-from client.wire import F32, StepResult
+from client import api_calls
+from client.errors import SESSION_LOST, SpectatorError
+from client.wire import F32, StepResult, VectorStepResult
 
 if TYPE_CHECKING:
     from client.keepalive_transport import Exchange
@@ -37,29 +37,6 @@ if TYPE_CHECKING:
 __all__ = ["PendingCall", "PendingStep", "PendingVectorStep", "VectorStepResult"]
 
 log = logging.getLogger(__name__)
-
-
-class VectorStepResult:
-    """The answer to one ``POST /v1/steps``: rewards (B,), hidden states (B, H) and cell
-    states (B, H); ``cell`` is None from a server older than the API's ``cell`` field."""
-
-    __slots__ = ("cell", "hidden", "rewards")
-
-    def __init__(self, rewards: F32, hidden: F32, cell: F32 | None = None) -> None:
-        self.rewards = rewards
-        self.hidden = hidden
-        self.cell = cell
-
-    @classmethod
-    def from_steps(cls, steps: list[StepResult], hidden_size: int) -> VectorStepResult:
-        """Joins B one-step answers, one per session; ``cell`` is None if any lacks it."""
-        shape = (len(steps), hidden_size)
-        rewards = np.array([s.rewards[0] for s in steps], np.float32)
-        hidden = np.array([s.hidden[0] for s in steps], np.float32).reshape(shape)
-        cells = [s.cell for s in steps]
-        if any(c is None for c in cells):
-            return cls(rewards, hidden, None)
-        return cls(rewards, hidden, np.array(cells, np.float32).reshape(shape))
 
 
 class PendingCall:
@@ -200,30 +177,9 @@ class PendingVectorStep:
         finally:
             for session in self.sessions:
                 session.in_flight = None
-        sessions, x = self.sessions, self.x
-        hidden_size = sessions[0].state.hidden_size if sessions else 0
-        steps: list[StepResult] = []
-        failed: APIError | None = None
-        for i, (session, answer) in enumerate(zip(sessions, data["items"], strict=True)):
-            obs = x[i : i + 1]  # 1,D
-            problem = answer.get("error")
-            if problem is None:
-                one = {
-                    "rewards": [answer["reward"]],
-                    "hidden": [answer["hidden"]],
-                    "cell": answer.get("cell"),
-                }
-                result = session.state.advance(obs, one | {"t": answer["t"]})
-            else:
-                error = error_from_problem(int(problem.get("status", 500)), problem)
-                if not (isinstance(error, SESSION_LOST) and session.state.can_recover()):
-                    failed = failed or error
-                    continue
-                result = session.recover(obs, error)
-            steps.append(result)
-        if failed is not None:
-            raise failed
-        self._result = VectorStepResult.from_steps(steps, hidden_size)
+        client = self.call.client
+        states = [session.state for session in self.sessions]
+        self._result = client.run(api_calls.vector_steps(states, self.x, data))
         return self._result
 
     def cancel(self) -> None:

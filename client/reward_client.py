@@ -22,22 +22,21 @@ from __future__ import annotations
 
 import logging
 import time
-import uuid
 from collections.abc import Sequence
 from types import TracebackType
-from typing import Any
-from urllib.parse import quote
+from typing import Any, TypeVar
 
 import httpx
 import numpy as np
 from numpy.typing import ArrayLike
 
+from client import api_calls
 from client.errors import (
     APIError,
-    RequestTimeout,
     SpectatorError,
     TransportError,
     error_from_response,
+    transport_error,
 )
 from client.keepalive_transport import KeepAliveTransport
 from client.pending_call import PendingCall, PendingVectorStep, VectorStepResult
@@ -50,12 +49,8 @@ from client.wire import (
     ModelVersion,
     Observe,
     ScoredTrajectories,
-    as_observations,
-    as_trajectory,
+    client_headers,
     dumps,
-    parse_model_version,
-    parse_scored,
-    resolve_token,
     resolve_url,
 )
 
@@ -63,23 +58,10 @@ __all__ = ["DEFAULT_TIMEOUT", "RewardClient", "connect"]
 
 log = logging.getLogger(__name__)
 
+T = TypeVar("T")
+
 #: 5 s to connect, 30 s for everything else (a large ``/v1/rewards`` call takes seconds).
 DEFAULT_TIMEOUT = httpx.Timeout(30.0, connect=5.0)
-
-
-def model_path(name: str, version: int | None) -> str:
-    """``GET /v1/models/{name}`` or ``…/{name}@{version}``."""
-    return "/v1/models/" + quote(name, safe="") + (f"@{version}" if version is not None else "")
-
-
-def split_ref(model: str, version: int | None = None) -> tuple[str, int | None]:
-    """``"key-csc@2"`` → ``("key-csc", 2)``; an explicit ``version`` wins."""
-    name, _, pinned = model.partition("@")
-    if version is None and pinned:
-        if not pinned.isdigit():
-            raise ValueError(f"{model!r}: the version after '@' must be a positive integer")
-        version = int(pinned)
-    return name, version
 
 
 def _routes_to(http: httpx.Client, transport: httpx.BaseTransport) -> bool:
@@ -125,10 +107,7 @@ class RewardClient:
         http_client: httpx.Client | None = None,
     ) -> None:
         self.retry = RetryPolicy.coerce(retries)
-        headers = {"user-agent": "spectator-client"}
-        token = resolve_token(token)
-        if token:
-            headers["authorization"] = f"Bearer {token}"
+        headers = client_headers(token)
         self._direct: httpx.BaseTransport | None = None
         if http_client is not None:
             self._http = http_client
@@ -199,19 +178,7 @@ class RewardClient:
 
     def transport_error(self, method: str, path: str, exc: httpx.TransportError) -> TransportError:
         """An httpx transport failure as this client's exception."""
-        url = self.base_url + path
-        if isinstance(exc, httpx.TimeoutException):
-            return RequestTimeout(
-                f"{method} {path}: no answer from {self.base_url} within the timeout ({exc!r})",
-                method=method,
-                url=url,
-            )
-        return TransportError(
-            f"{method} {path}: cannot reach {self.base_url} ({exc!r}); is the server running "
-            "(spectator serve)?",
-            method=method,
-            url=url,
-        )
+        return transport_error(method, path, self.base_url, exc)
 
     @staticmethod
     def api_error(response: httpx.Response) -> APIError:
@@ -259,35 +226,28 @@ class RewardClient:
         return f"RewardClient({self.base_url!r})"
 
     # -- models ------------------------------------------------------------------------------
+    def run(self, plan: api_calls.Plan[T]) -> T:
+        """Runs one of :mod:`client.api_calls`' plans with this client's requests."""
+        return api_calls.run(plan, self.request)
+
     def ready(self) -> bool:
         """Whether the server has loaded its models (``GET /readyz`` answers 200)."""
-        try:
-            self.request("GET", "/readyz")
-        except SpectatorError:
-            return False
-        return True
+        return self.run(api_calls.ready())
 
     def models(self) -> list[ModelInfo]:
         """Every served model (``GET /v1/models``)."""
-        data = self.request("GET", "/v1/models")
-        return [ModelInfo.from_json(m) for m in data["models"]]
+        return self.run(api_calls.models())
 
     def model(self, model: str, *, version: int | None = None) -> ModelVersion:
         """One model version's details: the latest, unless ``key-csc@2`` or ``version`` pins one."""
-        name, version = split_ref(model, version)
-        return parse_model_version(self.request("GET", model_path(name, version)), version)
+        return self.run(api_calls.model(model, version))
 
     # -- sessions ----------------------------------------------------------------------------
     def create_session(
         self, model: str, *, version: int | None = None, record: bool = False
     ) -> dict[str, Any]:
         """``POST /v1/sessions``: the server's answer as it is."""
-        name, version = split_ref(model, version)
-        body: dict[str, Any] = {"model": name, "record": record}
-        if version is not None:
-            body["version"] = version
-        created: dict[str, Any] = self.request("POST", "/v1/sessions", body)
-        return created
+        return self.run(api_calls.create_session(model, version, record))
 
     def session(
         self,
@@ -315,15 +275,10 @@ class RewardClient:
         """Sends one step for each session in one ``POST /v1/steps`` (observations (B, D));
         returns at once, ``result()`` reads the answer."""
         x = np.asarray(observations, dtype=np.float32)
-        if x.ndim != 2 or x.shape[0] != len(sessions):
-            raise ValueError(f"expected observations of shape ({len(sessions)}, D), got {x.shape}")
+        body = api_calls.vector_body([s.state for s in sessions], x)
         for session in sessions:
             session.check_idle()
-        items = [
-            {"session_id": s.state.session_id, "t": s.state.t, "observation": row}
-            for s, row in zip(sessions, x.tolist(), strict=True)
-        ]
-        pending = PendingVectorStep(sessions, x, self.start("POST", "/v1/steps", {"items": items}))
+        pending = PendingVectorStep(sessions, x, self.start("POST", "/v1/steps", body))
         for session in sessions:
             session.in_flight = pending
         return pending
@@ -343,12 +298,7 @@ class RewardClient:
     ) -> ScoredTrajectories:
         """Scores whole trajectories (each (T_i, D)) from the learnt initial state, without a
         session (``POST /v1/rewards``): equal to streaming each through a session."""
-        name, version = split_ref(model, version)
-        arrays = [as_trajectory(t) for t in trajectories]
-        body: dict[str, Any] = {"model": name, "trajectories": [a.tolist() for a in arrays]}
-        if version is not None:
-            body["version"] = version
-        return parse_scored(self.request("POST", "/v1/rewards", body), [len(a) for a in arrays])
+        return self.run(api_calls.rewards(model, trajectories, version))
 
     def label(
         self,
@@ -365,21 +315,11 @@ class RewardClient:
         a resent request cannot store the label twice. The answer is returned as the
         server sent it (it carries the ``episode_id``).
         """
-        body: dict[str, Any] = {
-            "model": model,
-            "observations": as_observations(observations).tolist(),
-            "return": float(ret),
-            "episode_id": episode_id if episode_id is not None else uuid.uuid4().hex,
-        }
-        if source is not None:
-            body["source"] = source
-        answer: dict[str, Any] = self.request("POST", "/v1/labels", body)
-        return answer
+        return self.run(api_calls.label(model, observations, ret, episode_id, source))
 
     def label_stats(self) -> dict[str, Any]:
         """``GET /v1/labels/stats``."""
-        stats: dict[str, Any] = self.request("GET", "/v1/labels/stats")
-        return stats
+        return self.run(api_calls.label_stats())
 
 
 def connect(

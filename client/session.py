@@ -15,13 +15,14 @@ import logging
 from types import TracebackType
 from typing import TYPE_CHECKING, Any
 
-import numpy as np
 from numpy.typing import ArrayLike
 
-from client.errors import SESSION_LOST, APIError
+from client import api_calls
+from client.api_calls import REPLAY_CHUNK
+from client.errors import APIError
 from client.pending_call import PendingStep, PendingVectorStep
-from client.session_state import SessionState
-from client.wire import F32, StepResult, as_observations, as_rows, parse_cell
+from client.session_state import SessionState, SessionView
+from client.wire import F32, StepResult, as_observations
 
 if TYPE_CHECKING:
     from client.reward_client import RewardClient
@@ -30,11 +31,8 @@ __all__ = ["REPLAY_CHUNK", "Session"]
 
 log = logging.getLogger(__name__)
 
-#: Observations per steps call when replaying an episode (the server's default limit).
-REPLAY_CHUNK = 1024
 
-
-class Session:
+class Session(SessionView):
     """One episode on one pinned model version.
 
     Attributes:
@@ -53,28 +51,6 @@ class Session:
         self.client = client
         self.state = state
         self.in_flight: PendingStep | PendingVectorStep | None = None
-
-    @property
-    def id(self) -> str:
-        return self.state.session_id
-
-    @property
-    def model(self) -> str:
-        return self.state.model
-
-    @property
-    def version(self) -> int:
-        return self.state.version
-
-    @property
-    def t(self) -> int:
-        """The next step index (of the answers read so far)."""
-        return self.state.t
-
-    @property
-    def h0(self) -> F32:
-        """The learnt initial hidden state (H,)."""
-        return self.state.h0
 
     def send(self, observations: ArrayLike) -> PendingStep:
         """Sends one observation (D,) or several consecutive ones (n, D); returns at once."""
@@ -97,33 +73,7 @@ class Session:
 
     def recover(self, x: F32, cause: APIError) -> StepResult:
         """Replays the episode and x (n, D) into a new session on the same model version."""
-        log.warning("session %s lost (%s): replaying %d steps", self.id, cause.type, self.t)
-        for attempt in range(3):
-            created = self.client.create_session(
-                self.model, version=self.version, record=self.state.record
-            )
-            history_len = self.state.t
-            self.state.rebind(created)
-            rewards: list[F32] = []
-            hidden: list[F32] = []
-            cell: F32 | None = None
-            try:
-                for t, chunk in self.state.replay_plan(x, REPLAY_CHUNK):
-                    data = self.client.request(
-                        "POST", self.state.path + "/steps", {"t": t, "observations": chunk.tolist()}
-                    )
-                    rewards.append(np.asarray(data["rewards"], np.float32).reshape(-1))
-                    hidden.append(as_rows(data["hidden"], chunk.shape[0]))
-                    cell = parse_cell(data.get("cell"), hidden[-1].shape[1])
-            except SESSION_LOST:
-                self.state.t = history_len
-                if attempt == 2:
-                    raise
-                continue
-            return self.state.finish_replay(
-                x, np.concatenate(rewards), np.concatenate(hidden), cell
-            )
-        raise AssertionError("unreachable")
+        return self.client.run(api_calls.replay(self.state, x, cause))
 
     def label(
         self, ret: float, *, episode_id: str | None = None, source: str | None = None
@@ -132,26 +82,13 @@ class Session:
         (``POST /v1/sessions/{id}/label``); the server's episode id, ``session-<id>`` unless
         given, makes a resend store it once."""
         self.check_idle()
-        body: dict[str, Any] = {"return": float(ret)}
-        if episode_id is not None:
-            body["episode_id"] = episode_id
-        if source is not None:
-            body["source"] = source
-        answer: dict[str, Any] = self.client.request("POST", self.state.path + "/label", body)
-        return answer
+        return self.client.run(api_calls.label_session(self.state, ret, episode_id, source))
 
     def close(self) -> dict[str, Any] | None:
         """Ends the episode (``DELETE``): its summary, or None if the server no longer had it."""
-        if self.state.closed:
-            return None
-        if self.in_flight is not None:
+        if self.in_flight is not None and not self.state.closed:
             self.in_flight.cancel()
-        self.state.closed = True
-        try:
-            summary: dict[str, Any] = self.client.request("DELETE", self.state.path)
-        except SESSION_LOST:
-            return None
-        return summary
+        return self.client.run(api_calls.close_session(self.state))
 
     def __enter__(self) -> Session:
         return self
@@ -163,6 +100,3 @@ class Session:
         tb: TracebackType | None,
     ) -> None:
         self.close()
-
-    def __repr__(self) -> str:
-        return f"Session({self.id!r}, {self.model}@{self.version}, t={self.t})"

@@ -23,7 +23,7 @@ import numpy as np
 
 from client.wire import F32, StepResult, parse_step
 
-__all__ = ["REPLAY_TOLERANCE", "SessionState"]
+__all__ = ["REPLAY_TOLERANCE", "SessionState", "SessionView"]
 
 log = logging.getLogger(__name__)
 
@@ -141,3 +141,34 @@ class SessionState:
             self.session_id,
         )
         return StepResult(rewards[-n:].copy(), hidden[-n:].copy(), self.t, replayed=True, cell=cell)
+
+
+class SessionView:
+    """What both clients' sessions show of their :class:`SessionState` (``self.state``)."""
+
+    state: SessionState
+
+    @property
+    def id(self) -> str:
+        return self.state.session_id
+
+    @property
+    def model(self) -> str:
+        return self.state.model
+
+    @property
+    def version(self) -> int:
+        return self.state.version
+
+    @property
+    def t(self) -> int:
+        """The next step index (of the answers read so far)."""
+        return self.state.t
+
+    @property
+    def h0(self) -> F32:
+        """The learnt initial hidden state (H,)."""
+        return self.state.h0
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}({self.id!r}, {self.model}@{self.version}, t={self.t})"

@@ -36,10 +36,12 @@ __all__ = [
     "Observe",
     "ScoredTrajectories",
     "StepResult",
+    "VectorStepResult",
     "as_observations",
     "as_rows",
     "as_trajectory",
     "check_observe",
+    "client_headers",
     "dumps",
     "observed_state",
     "parse_cell",
@@ -73,6 +75,16 @@ def resolve_url(url: str | None) -> str:
 def resolve_token(token: str | None) -> str | None:
     """``token`` if given, else ``$SPECTATOR_TOKEN`` (unset: no token)."""
     return token if token is not None else (os.environ.get("SPECTATOR_TOKEN") or None)
+
+
+def client_headers(token: str | None) -> dict[str, str]:
+    """The headers every request of a client carries: its user agent and, with a token
+    (``token`` or ``$SPECTATOR_TOKEN``), the bearer authorisation."""
+    headers = {"user-agent": "spectator-client"}
+    token = resolve_token(token)
+    if token:
+        headers["authorization"] = f"Bearer {token}"
+    return headers
 
 
 def dumps(body: Any) -> bytes:
@@ -289,3 +301,26 @@ def parse_scored(data: dict[str, Any], lengths: Sequence[int]) -> ScoredTrajecto
         returns=np.asarray(data["returns"], dtype=np.float32),
         hidden=hidden,
     )
+
+
+class VectorStepResult:
+    """The answer to one ``POST /v1/steps``: rewards (B,), hidden states (B, H) and cell
+    states (B, H); ``cell`` is None from a server older than the API's ``cell`` field."""
+
+    __slots__ = ("cell", "hidden", "rewards")
+
+    def __init__(self, rewards: F32, hidden: F32, cell: F32 | None = None) -> None:
+        self.rewards = rewards
+        self.hidden = hidden
+        self.cell = cell
+
+    @classmethod
+    def from_steps(cls, steps: list[StepResult], hidden_size: int) -> VectorStepResult:
+        """Joins B one-step answers, one per session; ``cell`` is None if any lacks it."""
+        shape = (len(steps), hidden_size)
+        rewards = np.array([s.rewards[0] for s in steps], np.float32)
+        hidden = np.array([s.hidden[0] for s in steps], np.float32).reshape(shape)
+        cells = [s.cell for s in steps]
+        if any(c is None for c in cells):
+            return cls(rewards, hidden, None)
+        return cls(rewards, hidden, np.array(cells, np.float32).reshape(shape))
