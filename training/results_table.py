@@ -152,7 +152,9 @@ def results_markdown(found: dict[tuple[str, str], list[dict[str, Any]]], command
         "restoring the best epoch (`training/recipes.py` says why each choice was made; "
         "*encoder start*: `training/relu_init.py`; *starts*: independent initialisations "
         "per run, the one with the lowest validation return MSE kept, each start's figures in "
-        "the run's `metrics.json`). Each run's checkpoint records its full "
+        "the run's `metrics.json`; start 0 is the one-start run, so a run trained before its "
+        "recipe asked for more starts was extended with the missing ones, not retrained). "
+        "Each run's checkpoint records its full "
         "configuration; runs trained since the second session also record the code revision "
         "(`metrics.json`), and use a numpy-drawn dropout mask (`models.FastDropout`, same "
         "rate) where earlier runs used torch's.\n\n" + recipes_markdown()
