@@ -37,6 +37,42 @@ def _metric(paths: list[Path], key: str) -> tuple[float, float, int] | None:
     return statistics.fmean(values), sem, len(values)
 
 
+#: Recipe fields that decide what a run learns (not its seed, starts or thread count).
+RECIPE_FIELDS = ("lr", "batch_size", "max_epochs", "patience", "min_lr_ratio", "encoder_active")
+
+
+def _level_dir(task_dir: Path, arch: str, noise: float) -> Path:
+    return task_dir / arch if noise == 0 else task_dir / arch / f"noise{noise:g}"
+
+
+def recipe_note(runs: Path, task: str, arch: str = "csc", repeats: int = 3) -> str | None:
+    """How the recipes of a task's runs differ between noise levels (from each checkpoint's
+    metadata), e.g. ``noise 0: max_epochs 300; noise 0.1–0.5: max_epochs 150``; ``None``
+    when every level was trained with the same recipe."""
+    from models.checkpoint_format import read_checkpoint
+
+    recipes: dict[float, set[tuple[object, ...]]] = {}
+    for noise in NOISE_LEVELS:
+        for k in range(repeats):
+            path = _level_dir(runs / task, arch, noise) / f"r{k:02d}" / "model.safetensors"
+            if path.exists():
+                training = read_checkpoint(path, verify=False).metadata.get("training", {})
+                recipes.setdefault(noise, set()).add(tuple(training.get(f) for f in RECIPE_FIELDS))
+    if len({r for found in recipes.values() for r in found}) <= 1:
+        return None
+    differ = [
+        i for i, _ in enumerate(RECIPE_FIELDS)
+        if len({r[i] for found in recipes.values() for r in found}) > 1
+    ]  # fmt: skip
+    groups: dict[str, list[str]] = {}
+    for noise, found in recipes.items():
+        described = " / ".join(
+            ", ".join(f"{RECIPE_FIELDS[i]} {r[i]}" for i in differ) for r in sorted(found, key=str)
+        )
+        groups.setdefault(described, []).append(f"{noise:g}")
+    return "; ".join(f"noise {', '.join(levels)}: {d}" for d, levels in groups.items())
+
+
 def noise_table(
     runs: Path, arch: str = "csc", repeats: int = 3
 ) -> dict[str, dict[float, tuple[float, float, int]]]:
@@ -45,7 +81,7 @@ def noise_table(
     for task_dir in sorted(p for p in runs.iterdir() if (p / arch).is_dir()):
         rows = {}
         for noise in NOISE_LEVELS:
-            sub = task_dir / arch if noise == 0 else task_dir / arch / f"noise{noise:g}"
+            sub = _level_dir(task_dir, arch, noise)
             paths = [sub / f"r{k:02d}" / "metrics.json" for k in range(repeats)]
             found = _metric([p for p in paths if p.exists()], "test_reward_mse")
             if found is not None:
@@ -86,6 +122,14 @@ def write_noise_report(runs: Path, docs: Path, command: str) -> Path:
             for n in NOISE_LEVELS
         ]
         lines.append(f"| {task} | " + " | ".join(cells) + " |")
+    notes = [(task, recipe_note(runs, task)) for task in table]
+    for task, note in notes:
+        if note is not None:
+            lines.append(
+                f"\n**{task}**: the levels were trained with different recipes ({note}): the "
+                "task's recipe changed after its noisy runs were trained, so noise 0 is not "
+                "their exact baseline."
+            )
     ax.set_xlabel("fraction of labels permuted")
     ax.set_ylabel("test reward MSE")
     ax.set_yscale("log")

@@ -45,12 +45,15 @@ RECIPES: dict[str, TrainConfig] = {
     "toggle_switch": _TOGGLE,
     "push_switch": _PUSH,
     "dial": _DIAL,
-    # Timer CSC is bimodal across seeds: ten one-start repeats reached test reward MSE
-    # 0.0005–0.27 (mean 0.098, paper 0.073) with validation return MSE 0.03–3.96. Over those
-    # ten, keeping the lowest validation return MSE of every 2 (3) of them would average
-    # 0.056 (0.044), hence three starts; start 0 is the one-start run, so the sweep trained
-    # before this recipe is extended, not redone (training.runs).
-    "timer": replace(_NAV, restarts=3),
+    # Timer CSC is bimodal across seeds: ten one-start repeats at 150 epochs reached test
+    # reward MSE 0.0005–0.27 (mean 0.098, paper 0.073). Three starts kept by validation return
+    # MSE (tried on repeats 0–2, runs/archive/timer-csc-3starts-r00-r02) can pick the wrong
+    # one: on repeat 2 the start with the best validation return MSE (0.27, against 0.40 and
+    # 0.56) had reward MSE 0.60 (against 0.14 and 0.06), so 0.139 became 0.603. A return fit
+    # does not pin down when the treasure turns from −1 to +1. With the epoch limit at 300
+    # (as Moving; the cosine decays more slowly, early stopping ends runs at 140–170 epochs)
+    # repeat 2 reached 0.011 and repeat 4 0.239 (was 0.223).
+    "timer": replace(_NAV, max_epochs=300),
     # Moving CSC was still learning at epoch 150 on every repeat (best epochs 120–149; test
     # reward MSE 0.018–0.135, mean 0.055, paper 0.026). Trials on the two worst repeats
     # (`spectator train --task moving --model csc --first-repeat K` with overrides): 300

@@ -33,3 +33,25 @@ def test_noise_zero_reads_start_zero_of_a_multi_start_run(tmp_path: Path) -> Non
     mean, _, n = table[0.0]
     assert n == 3 and mean == pytest.approx((0.30 + 0.02 + 0.04) / 3)
     assert table[0.1][0] == pytest.approx(0.6) and table[0.1][2] == 2
+
+
+def test_the_page_says_when_noise_levels_were_trained_with_different_recipes(
+    tmp_path: Path,
+) -> None:
+    from models import ModelConfig, build_model, save_checkpoint
+    from training.label_noise import recipe_note
+
+    model = build_model(ModelConfig.from_preset("csc", "nav2d", obs_names=("x", "y")))
+    for sub, epochs in (("r00", 300), ("noise0.1/r00", 150), ("noise0.2/r00", 150)):
+        save_checkpoint(
+            model, tmp_path / "timer" / "csc" / sub / "model.safetensors", task="timer",
+            training={"lr": 0.003, "max_epochs": epochs, "seed": 0},
+        )  # fmt: skip
+    assert (
+        recipe_note(tmp_path, "timer") == "noise 0: max_epochs 300; noise 0.1, 0.2: max_epochs 150"
+    )
+    save_checkpoint(
+        model, tmp_path / "timer" / "csc" / "r00" / "model.safetensors", task="timer",
+        training={"lr": 0.003, "max_epochs": 150, "seed": 5},
+    )  # fmt: skip
+    assert recipe_note(tmp_path, "timer") is None  # seeds differ, recipes do not
