@@ -157,6 +157,7 @@ def run(steps_1: int, steps_8: int, rounds: int) -> str:
     from training import LocalReward
 
     torch.set_num_threads(1)
+    load_before = os.getloadavg()
     with tempfile.TemporaryDirectory() as tmp:
         scratch = Path(tmp)
         models_dir, checkpoint, what = _checkpoint_dir(scratch)
@@ -232,9 +233,10 @@ def run(steps_1: int, steps_8: int, rounds: int) -> str:
         ],
         rows,
     )
+    after = ", ".join(f"{x:.1f}" for x in load_after)
     return f"""## Client throughput (`python -m benchmarks.client_throughput`)
 
-{machine_line()} Load average after the run: {", ".join(f"{x:.1f}" for x in load_after)}; the
+{machine_line(load_before)} Load average after the run: {after}; the
 server, the agent and the machine's other work compete for the same 2 cores.
 
 SB3 DQN (seed F settings: 256-128-64, buffer 5e4, batch 128, lr 1e-3, γ 0.99, Polyak 5e-3,

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import platform
 import subprocess
+from collections.abc import Sequence
 from datetime import UTC, datetime
 from pathlib import Path
 
@@ -23,8 +24,9 @@ _TITLE = (
 )
 
 
-def machine_line() -> str:
-    """Where and when: CPU model, cores, Python, torch, git revision."""
+def machine_line(load_at_start: Sequence[float] | None = None) -> str:
+    """Where and when: CPU model, cores, Python, torch, git revision and the load average:
+    ``load_at_start`` (read when the measurement started) if given, else the load now."""
     cpu = platform.processor() or platform.machine()
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
@@ -51,8 +53,9 @@ def machine_line() -> str:
     return (
         f"Measured {when} on {cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, "
         f"torch {torch_version}, revision {rev}, load average "
-        + ", ".join(f"{v:.1f}" for v in os.getloadavg())
-        + " when it started (other work shares this machine)."
+        + ", ".join(f"{v:.1f}" for v in (load_at_start or os.getloadavg()))
+        + (" when it started" if load_at_start else " when this was written")
+        + " (other work shares this machine)."
     )
 
 
