@@ -115,6 +115,7 @@ def ablation_table(ablations: Path, runs: Path, task: str | None = None) -> str:
     and how many seeds ended below the collapse line of ``training.rl.curves``."""
     from training.rl.curves import (
         COLLAPSED_SHARE,
+        SOURCE_LABELS,
         _label,
         _source_rank,
         collect_runs,
@@ -126,27 +127,35 @@ def ablation_table(ablations: Path, runs: Path, task: str | None = None) -> str:
     base = collect_runs(runs)
     tasks = sorted({t for t, _ in swapped if task in (None, t)})
     lines = [
-        "| task | reward source | final oracle return per seed | mean ± SEM | seeds below "
-        f"{COLLAPSED_SHARE:.2f} of the oracle agent's mean |",
-        "|---|---|---|---|---|",
+        "| task | reward source | final oracle return per seed | mean ± SEM | share of the "
+        f"oracle agent's | seeds below {COLLAPSED_SHARE:.2f} of the oracle agent's mean |",
+        "|---|---|---|---|---|---|",
     ]
     for t in tasks:
         if (t, "oracle") not in base:
             continue
-        floor = COLLAPSED_SHARE * final_stats(base[(t, "oracle")])[0]
+        oracle_mean = final_stats(base[(t, "oracle")])[0]
+        floor = COLLAPSED_SHARE * oracle_mean
         in_task = sorted((s for bt, s in base if bt == t), key=lambda s: (_source_rank(s), s))
         rows = [(s, base[(t, s)], _label(s)) for s in in_task]
         rows = [r for r in rows if len(r[1]) >= 5 and r[0] != "oracle-no-hidden"]
         for (st, source), returns in sorted(swapped.items()):
             if st == t:
                 learnt, swap = source.rsplit("-local-", 1)
-                rows.append((source, returns, f"{_label(learnt + '-local')}: {SWAP_LABELS[swap]}"))
+                # With the oracle's state, what the model's would have been is beside the point.
+                name = (
+                    f"{SOURCE_LABELS[learnt.split('-')[0]]} (local)"
+                    if swap == "oracle-state"
+                    else _label(learnt + "-local")
+                )
+                rows.append((source, returns, f"{name}: {SWAP_LABELS[swap]}"))
         for _, returns, label in rows:
             finals = [final_return(list(r)) for r in returns]
             mean, sem, n = final_stats(returns)
             lines.append(
                 f"| {t} | {label} | {', '.join(f'{f:.1f}' for f in finals)} | "
-                f"{mean:.1f} ± {sem:.1f} (n={n}) | {sum(f < floor for f in finals)} of {n} |"
+                f"{mean:.1f} ± {sem:.1f} (n={n}) | {mean / oracle_mean:.2f} | "
+                f"{sum(f < floor for f in finals)} of {n} |"
             )
     return "\n".join(lines)
 
