@@ -406,7 +406,7 @@ def results_section(runs: Runs, out: Path) -> str:
         [
             f"Final oracle return: each run's mean oracle return over its last "
             f"{FINAL_EPISODES} episodes, then mean ± SEM over seeds (the paper's measure; the "
-            f"paper ran 10 seeds; here {'–'.join(str(n) for n in seeds)} per cell, n in the "
+            f"paper ran 10 seeds; here {seeds[0]}–{seeds[-1]} per cell, n in the "
             "table).",
             final_table(runs),
             "Each source's final return over the oracle agent's (the paper's ratio below):",
