@@ -37,10 +37,6 @@ def _metric(paths: list[Path], key: str) -> tuple[float, float, int] | None:
     return statistics.fmean(values), sem, len(values)
 
 
-#: Recipe fields that decide what a run learns (not its seed, starts or thread count).
-RECIPE_FIELDS = ("lr", "batch_size", "max_epochs", "patience", "min_lr_ratio", "encoder_active")
-
-
 def _level_dir(task_dir: Path, arch: str, noise: float) -> Path:
     return task_dir / arch if noise == 0 else task_dir / arch / f"noise{noise:g}"
 
@@ -49,7 +45,8 @@ def recipe_note(runs: Path, task: str, arch: str = "csc", repeats: int = 3) -> s
     """How the recipes of a task's runs differ between noise levels (from each checkpoint's
     metadata), e.g. ``noise 0: max_epochs 300; noise 0.1–0.5: max_epochs 150``; ``None``
     when every level was trained with the same recipe."""
-    from models.checkpoint_format import read_checkpoint
+    from models import read_checkpoint
+    from training.runs import RECIPE_FIELDS
 
     recipes: dict[float, set[tuple[object, ...]]] = {}
     for noise in NOISE_LEVELS:

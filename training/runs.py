@@ -21,7 +21,7 @@ import json
 import os
 import tempfile
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -35,9 +35,9 @@ from models import (
     fit_minmax,
     fit_zscore,
     load_checkpoint,
+    read_checkpoint,
     save_checkpoint,
 )
-from models.checkpoint_format import read_checkpoint
 from models.config import Architecture
 from tasks.registry import get_task
 from training.bags import Bags
@@ -46,6 +46,7 @@ from training.metrics import evaluate_bags
 from training.mil_training import EpochLog, TrainConfig, TrainResult, train_model
 
 __all__ = [
+    "RECIPE_FIELDS",
     "RunSpec",
     "RunStatus",
     "dataset_bags",
@@ -73,9 +74,11 @@ def run_dir(out: Path, task: str, arch: str, repeat: int, label_noise: float = 0
     return out / task / arch / leaf
 
 
-#: Recipe fields that may differ between the starts of one run (``restarts`` is what an
-#: extension changes; ``threads`` does not change what is trained).
-_PER_START_FIELDS = frozenset({"seed", "restarts", "threads"})
+#: The fields of a recipe that decide what a run learns: all of :class:`TrainConfig` but the
+#: seed, ``restarts`` (what an extension changes) and ``threads``.
+RECIPE_FIELDS: tuple[str, ...] = tuple(
+    f.name for f in fields(TrainConfig) if f.name not in {"seed", "restarts", "threads"}
+)
 
 
 @dataclass(frozen=True)
@@ -117,8 +120,8 @@ def _recipe_difference(trained: dict[str, Any], recipe: TrainConfig) -> str | No
     wanted = recipe.as_dict()
     differ = [
         f"{key} {trained.get(key)!r} (asked {wanted[key]!r})"
-        for key in wanted
-        if key not in _PER_START_FIELDS and trained.get(key, wanted[key]) != wanted[key]
+        for key in RECIPE_FIELDS
+        if trained.get(key, wanted[key]) != wanted[key]
     ]
     return ", ".join(differ) or None
 
