@@ -12,7 +12,14 @@ from typing import Any
 
 from training.mil_training import TrainConfig
 
-__all__ = ["BASELINE_MAX_EPOCHS", "BASELINE_RESTARTS", "RECIPES", "recipe_for"]
+__all__ = [
+    "BASELINE_FULL_LENGTH",
+    "BASELINE_MAX_EPOCHS",
+    "BASELINE_OVERRIDES",
+    "BASELINE_RESTARTS",
+    "RECIPES",
+    "recipe_for",
+]
 
 # Measured on Timer CSC (seeds 0–3, one core each, two jobs): batch 32 with lr 3e-3 decayed
 # by a cosine to 2 % escaped the predict-the-mean plateau where batch 64 / lr 2e-3 had not
@@ -76,6 +83,20 @@ RECIPES: dict[str, TrainConfig] = {
 # except on the tasks listed here (Push: its baselines stalled like its CSC repeats).
 BASELINE_MAX_EPOCHS = 100
 BASELINE_RESTARTS: dict[str, int] = {"push_switch": 3}
+# Tasks whose baselines train as long as their CSC model. At 100 epochs the Embedding and
+# Instance Space LSTMs were still improving when the limit stopped them (best epochs 92–99
+# on Dial, 73–98 on Moving and Charger) and missed their paper figures there (Dial emb
+# return MSE 2.36 against 0.43 ± 0.08; Moving emb and ins return, Charger emb and ins
+# reward); the Instance Space NN, which stops early on every task, loses nothing by it.
+BASELINE_FULL_LENGTH = frozenset({"dial", "moving", "charger"})
+# Fields one baseline trains with in place of its task's. Toggle's reward switch · v needs
+# a unit that is off while the switch is: the 90 % active start tuned for CSC left the
+# Instance Space NN's repeat 0 on a plateau (test return MSE 0.31, all three of three
+# starts tried), torch's default start left two of five there (0.67, 3.9), starting the
+# units active on half the steps fitted all five (test return MSE ≤ 2e-7).
+BASELINE_OVERRIDES: dict[tuple[str, str], dict[str, Any]] = {
+    ("toggle_switch", "isnn"): {"encoder_active": 0.5},
+}
 
 
 def recipe_for(task: str, arch: str = "csc", **overrides: Any) -> TrainConfig:
@@ -89,7 +110,12 @@ def recipe_for(task: str, arch: str = "csc", **overrides: Any) -> TrainConfig:
     if arch != "csc":
         base = replace(
             base,
-            max_epochs=min(base.max_epochs, BASELINE_MAX_EPOCHS),
+            max_epochs=(
+                base.max_epochs
+                if task in BASELINE_FULL_LENGTH
+                else min(base.max_epochs, BASELINE_MAX_EPOCHS)
+            ),
             restarts=BASELINE_RESTARTS.get(task, 1),
+            **BASELINE_OVERRIDES.get((task, arch), {}),
         )
     return replace(base, **{k: v for k, v in overrides.items() if v is not None})

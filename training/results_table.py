@@ -108,7 +108,7 @@ def _table(
 
 def recipes_markdown() -> str:
     """The training recipes (training/recipes.py) as a table, so the page says what ran."""
-    from training.recipes import RECIPES, recipe_for
+    from training.recipes import BASELINE_OVERRIDES, RECIPES, recipe_for
 
     lines = [
         "| task | lr | batch | epochs (CSC / others) | patience | cosine floor | encoder start "
@@ -125,6 +125,13 @@ def recipes_markdown() -> str:
             f"{other.max_epochs} | {csc.patience} | {csc.min_lr_ratio:g} × lr | {start} | "
             f"{csc.restarts} / {other.restarts} |"
         )
+    arch_titles: dict[str, str] = {str(k): v for k, v in ARCH_TITLES.items()}
+    for (task, arch), fields in BASELINE_OVERRIDES.items():
+        changed = ", ".join(
+            f"encoder start {v:.0%} active" if k == "encoder_active" else f"{k} {v:g}"
+            for k, v in fields.items()
+        )
+        lines.append(f"\n{TITLES[task]}, {arch_titles[arch]}: {changed} (instead of the above).")
     return "\n".join(lines) + "\n"
 
 
@@ -142,7 +149,11 @@ def results_markdown(found: dict[tuple[str, str], list[dict[str, Any]]], command
         + _table(found, TOY_TASKS, "return")
         + "\n### Reward MSE\n\n"
         + _table(found, TOY_TASKS, "reward")
-        + "\n## RL tasks\n\n### Return MSE\n\n"
+        + "\nThe Instance Space NN has no memory, so on Push and Dial no training takes its "
+        "return MSE below that of the best additive predictor `Σ_t f(s_t)`: "
+        "[memoryless_fit.md](memoryless_fit.md) fits one by least squares on each repeat's "
+        "split (`python -m training.memoryless_fit --runs runs --doc docs/memoryless_fit.md`)."
+        "\n\n## RL tasks\n\n### Return MSE\n\n"
         + _table(found, RL_TASKS, "return")
         + "\n### Reward MSE (Lunar Lander in units of 1e-5)\n\n"
         + _table(found, RL_TASKS, "reward")

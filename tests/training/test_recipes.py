@@ -1,0 +1,52 @@
+"""The per-task recipes and the rules that derive the baselines' recipes from them."""
+
+from __future__ import annotations
+
+import pytest
+
+from training.recipes import (
+    BASELINE_FULL_LENGTH,
+    BASELINE_MAX_EPOCHS,
+    BASELINE_OVERRIDES,
+    RECIPES,
+    recipe_for,
+)
+
+
+def test_csc_trains_its_task_recipe() -> None:
+    for task, recipe in RECIPES.items():
+        assert recipe_for(task, "csc") == recipe
+
+
+@pytest.mark.parametrize("arch", ["isnn", "emb", "ins"])
+def test_baselines_are_capped_except_on_full_length_tasks(arch: str) -> None:
+    for task, recipe in RECIPES.items():
+        got = recipe_for(task, arch).max_epochs
+        if task in BASELINE_FULL_LENGTH:
+            assert got == recipe.max_epochs
+        else:
+            assert got == min(recipe.max_epochs, BASELINE_MAX_EPOCHS)
+    # The rule matters somewhere: a full-length task whose CSC limit is above the cap.
+    assert any(RECIPES[t].max_epochs > BASELINE_MAX_EPOCHS for t in BASELINE_FULL_LENGTH)
+
+
+def test_a_baseline_override_applies_to_that_architecture_only() -> None:
+    assert recipe_for("toggle_switch", "isnn").encoder_active == 0.5
+    assert (
+        recipe_for("toggle_switch", "emb").encoder_active == RECIPES["toggle_switch"].encoder_active
+    )
+    assert recipe_for("toggle_switch", "csc").encoder_active == 0.9
+    for (task, arch), fields in BASELINE_OVERRIDES.items():
+        recipe = recipe_for(task, arch)
+        assert all(getattr(recipe, k) == v for k, v in fields.items())
+
+
+def test_explicit_overrides_win_and_none_is_ignored() -> None:
+    assert recipe_for("toggle_switch", "isnn", encoder_active=0.7).encoder_active == 0.7
+    assert recipe_for("dial", "emb", max_epochs=5, lr=None).max_epochs == 5
+    assert recipe_for("dial", "emb", lr=None).lr == RECIPES["dial"].lr
+
+
+def test_unknown_task_names_the_known_ones() -> None:
+    with pytest.raises(KeyError, match=r"known .*timer"):
+        recipe_for("nope")
