@@ -20,10 +20,11 @@ Holds:
 ``SPECTATOR_URL`` sets the default server (else ``http://127.0.0.1:8000``) and
 ``SPECTATOR_TOKEN`` the default bearer token.
 
-Example:
-    >>> from client import RemoteReward                                  # doctest: +SKIP
-    >>> from tasks import make_env
-    >>> env = RemoteReward(make_env("key"), "key-csc")   # reward from the served model
+Example (it needs a running server, so it is not a doctest)::
+
+    from client import RemoteReward
+    from tasks import make_env
+    env = RemoteReward(make_env("key"), "key-csc")   # reward from the served model
 """
 
 from client.async_reward_client import AsyncRewardClient, AsyncSession

@@ -55,12 +55,13 @@ class RemoteReward(RewardModelWrapper):
             state c: the model's whole recurrent state, or ``"htc"``, h and tanh(c): the
             same state bounded (:mod:`client.reward_wrapper`).
 
-    Example:
-        >>> from tasks import make_env                                  # doctest: +SKIP
-        >>> env = RemoteReward(make_env("key"), "key-csc", url="http://127.0.0.1:8000")
-        >>> obs, info = env.reset(seed=0)                  # [x, y, h_1, h_2]
-        >>> obs, reward, terminated, truncated, info = env.step(2)
-        >>> info["spectator"].session_id, info["spectator"].t
+    Example (it needs a running server, so it is not a doctest)::
+
+        from tasks import make_env
+        env = RemoteReward(make_env("key"), "key-csc", url="http://127.0.0.1:8000")
+        obs, info = env.reset(seed=0)                  # [x, y, h_1, h_2]
+        obs, reward, terminated, truncated, info = env.step(2)
+        info["spectator"].session_id, info["spectator"].t
     """
 
     def __init__(

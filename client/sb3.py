@@ -49,12 +49,13 @@ class VecRemoteReward(VecEnvWrapper):
         observe: append ``"h"`` (default), ``"hc"`` (h and the LSTM cell state c) or
             ``"htc"`` (h and tanh(c)).
 
-    Example:
-        >>> from stable_baselines3 import DQN                          # doctest: +SKIP
-        >>> from stable_baselines3.common.env_util import make_vec_env
-        >>> from tasks import make_env
-        >>> venv = VecRemoteReward(make_vec_env(lambda: make_env("key"), 8), "key-csc")
-        >>> DQN("MlpPolicy", venv).learn(10_000)
+    Example (it needs a running server, so it is not a doctest)::
+
+        from stable_baselines3 import DQN
+        from stable_baselines3.common.env_util import make_vec_env
+        from tasks import make_env
+        venv = VecRemoteReward(make_vec_env(lambda: make_env("key"), 8), "key-csc")
+        DQN("MlpPolicy", venv).learn(10_000)
     """
 
     def __init__(

@@ -39,12 +39,13 @@ class Session(SessionView):
         state: the bookkeeping (id, version, ``t``, the episode so far).
         in_flight: the step sent and not read yet, if any.
 
-    Example:
-        >>> session = client.session("key-csc")    # doctest: +SKIP
-        >>> session.step([[0.15, 0.5], [0.25, 0.5]]).rewards.shape
-        (2,)
-        >>> pending = session.send([0.35, 0.5])    # returns at once
-        >>> pending.result().reward                 # waits for the answer
+    Example (it needs a running server, so it is not a doctest)::
+
+        session = client.session("key-csc")
+        session.step([[0.15, 0.5], [0.25, 0.5]]).rewards.shape
+        # -> (2,)
+        pending = session.send([0.35, 0.5])    # returns at once
+        pending.result().reward                 # waits for the answer
     """
 
     def __init__(self, client: RewardClient, state: SessionState) -> None:

@@ -49,12 +49,13 @@ class VectorRemoteReward(VectorWrapper):
         observe: append ``"h"`` (default), ``"hc"`` (h and the LSTM cell state c) or
             ``"htc"`` (h and tanh(c)).
 
-    Example:
-        >>> from gymnasium.vector import SyncVectorEnv                  # doctest: +SKIP
-        >>> from tasks import make_env
-        >>> envs = VectorRemoteReward(SyncVectorEnv([lambda: make_env("key")] * 8), "key-csc")
-        >>> obs, info = envs.reset(seed=0)                             # (8, 4)
-        >>> obs, rewards, terminated, truncated, info = envs.step(envs.action_space.sample())
+    Example (it needs a running server, so it is not a doctest)::
+
+        from gymnasium.vector import SyncVectorEnv
+        from tasks import make_env
+        envs = VectorRemoteReward(SyncVectorEnv([lambda: make_env("key")] * 8), "key-csc")
+        obs, info = envs.reset(seed=0)                             # (8, 4)
+        obs, rewards, terminated, truncated, info = envs.step(envs.action_space.sample())
     """
 
     def __init__(
