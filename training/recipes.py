@@ -13,7 +13,8 @@ from typing import Any
 from training.mil_training import TrainConfig
 
 __all__ = [
-    "BASELINE_FULL_LENGTH",
+    "BASELINE_LONG",
+    "BASELINE_LONG_EPOCHS",
     "BASELINE_MAX_EPOCHS",
     "BASELINE_OVERRIDES",
     "BASELINE_RESTARTS",
@@ -83,12 +84,14 @@ RECIPES: dict[str, TrainConfig] = {
 # except on the tasks listed here (Push: its baselines stalled like its CSC repeats).
 BASELINE_MAX_EPOCHS = 100
 BASELINE_RESTARTS: dict[str, int] = {"push_switch": 3}
-# Tasks whose baselines train as long as their CSC model. At 100 epochs the Embedding and
-# Instance Space LSTMs were still improving when the limit stopped them (best epochs 92–99
-# on Dial, 73–98 on Moving and Charger) and missed their paper figures there (Dial emb
-# return MSE 2.36 against 0.43 ± 0.08; Moving emb and ins return, Charger emb and ins
-# reward); the Instance Space NN, which stops early on every task, loses nothing by it.
-BASELINE_FULL_LENGTH = frozenset({"dial", "moving", "charger"})
+# Tasks whose baselines train longer, up to BASELINE_LONG_EPOCHS (within their task's limit).
+# At 100 epochs the Embedding and Instance Space LSTMs were still improving when the limit
+# stopped them (best epochs 92–99 on Dial, 73–98 on Moving and Charger) and missed their
+# paper figures there (Dial emb return MSE 2.36 against 0.43 ± 0.08; Moving emb and ins
+# return, Charger emb and ins reward). Not Moving's full 300: a 300-epoch Moving run costs
+# 5–8 minutes of a core, and ten of them did not fit the session that trained these.
+BASELINE_LONG_EPOCHS = 150
+BASELINE_LONG = frozenset({"dial", "moving", "charger"})
 # Fields one baseline trains with in place of its task's. Toggle's reward switch · v needs
 # a unit that is off while the switch is: the 90 % active start tuned for CSC left the
 # Instance Space NN's repeat 0 on a plateau (test return MSE 0.31, all three of three
@@ -110,10 +113,9 @@ def recipe_for(task: str, arch: str = "csc", **overrides: Any) -> TrainConfig:
     if arch != "csc":
         base = replace(
             base,
-            max_epochs=(
-                base.max_epochs
-                if task in BASELINE_FULL_LENGTH
-                else min(base.max_epochs, BASELINE_MAX_EPOCHS)
+            max_epochs=min(
+                base.max_epochs,
+                BASELINE_LONG_EPOCHS if task in BASELINE_LONG else BASELINE_MAX_EPOCHS,
             ),
             restarts=BASELINE_RESTARTS.get(task, 1),
             **BASELINE_OVERRIDES.get((task, arch), {}),

@@ -5,7 +5,8 @@ from __future__ import annotations
 import pytest
 
 from training.recipes import (
-    BASELINE_FULL_LENGTH,
+    BASELINE_LONG,
+    BASELINE_LONG_EPOCHS,
     BASELINE_MAX_EPOCHS,
     BASELINE_OVERRIDES,
     RECIPES,
@@ -19,15 +20,12 @@ def test_csc_trains_its_task_recipe() -> None:
 
 
 @pytest.mark.parametrize("arch", ["isnn", "emb", "ins"])
-def test_baselines_are_capped_except_on_full_length_tasks(arch: str) -> None:
+def test_baselines_are_capped_and_longer_on_the_long_tasks(arch: str) -> None:
     for task, recipe in RECIPES.items():
-        got = recipe_for(task, arch).max_epochs
-        if task in BASELINE_FULL_LENGTH:
-            assert got == recipe.max_epochs
-        else:
-            assert got == min(recipe.max_epochs, BASELINE_MAX_EPOCHS)
-    # The rule matters somewhere: a full-length task whose CSC limit is above the cap.
-    assert any(RECIPES[t].max_epochs > BASELINE_MAX_EPOCHS for t in BASELINE_FULL_LENGTH)
+        cap = BASELINE_LONG_EPOCHS if task in BASELINE_LONG else BASELINE_MAX_EPOCHS
+        assert recipe_for(task, arch).max_epochs == min(recipe.max_epochs, cap)
+    assert recipe_for("moving", arch).max_epochs == 150 < RECIPES["moving"].max_epochs
+    assert recipe_for("dial", arch).max_epochs == 150 > recipe_for("key", arch).max_epochs
 
 
 def test_a_baseline_override_applies_to_that_architecture_only() -> None:
