@@ -86,6 +86,26 @@ def test_the_logged_oracle_return_is_the_oracles_sum_over_the_episode(
     assert episode.oracle_return == pytest.approx(episode.agent_return, abs=1e-9)
 
 
+@pytest.mark.parametrize("task", ["key", "charger"])
+def test_an_episode_records_where_it_ended(task: str, tmp_path: Path) -> None:
+    env, states, _ = _random_episode(task, append_hidden=True)
+    (episode,) = env.episodes
+    assert episode.end_state == tuple(float(v) for v in states[-1])
+    trace = make_oracle(task).run(states[:-1])
+    assert episode.end_hidden == pytest.approx(tuple(trace.hidden[-1]), abs=1e-12)
+    if task == "charger":  # the charge banked: 0.02 a step in the zone, at most 1
+        in_zone = int(np.sum(states[:-1, 1] <= 0.3))
+        assert episode.end_hidden == pytest.approx((min(0.02 * in_zone, 1.0),))
+
+
+def test_episode_files_written_before_the_end_fields_still_read(tmp_path: Path) -> None:
+    (tmp_path / "episodes.csv").write_text(
+        "episode,length,env_steps,oracle_return,agent_return,seconds\n0,100,100,1.5,1.25,0.5\n"
+    )
+    (episode,) = read_episodes(tmp_path)
+    assert episode.oracle_return == 1.5 and episode.end_state == () == episode.end_hidden
+
+
 def test_the_oracle_return_does_not_depend_on_the_agents_reward() -> None:
     # A rewardless env (the agent learns from 0): the monitor still scores with the oracle.
     env, states, rewards = _random_episode("charger", append_hidden=False, oracle_reward=False)
@@ -119,6 +139,7 @@ def test_a_run_writes_episodes_and_a_summary(tmp_path: Path) -> None:
     assert spec.directory == tmp_path / "key" / "oracle" / "s03"
     episodes = read_episodes(spec.directory)
     assert [e.episode for e in episodes] == [0, 1, 2]
+    assert all(len(e.end_state) == 2 and len(e.end_hidden) == 1 for e in episodes)
     assert [e.env_steps for e in episodes] == [100, 200, 300]
     on_disk = json.loads((spec.directory / "summary.json").read_text())
     assert on_disk == summary

@@ -65,7 +65,27 @@ REWARD_SOURCES: tuple[str, ...] = ("oracle", "oracle-no-hidden", *LEARNT_REWARDS
 DEFAULT_EPISODES: dict[str, int] = {"nav2d": 400, "lunar": 800}
 #: The paper's RL figure: each run's mean oracle return over its last 50 episodes.
 FINAL_EPISODES = 50
-EPISODE_FIELDS = ("episode", "length", "env_steps", "oracle_return", "agent_return", "seconds")
+EPISODE_FIELDS = (
+    "episode",
+    "length",
+    "env_steps",
+    "oracle_return",
+    "agent_return",
+    "seconds",
+    "end_state",
+    "end_hidden",
+)
+# Vector fields of a row: space-separated numbers (empty in files written before they were).
+_VECTOR_FIELDS = ("end_state", "end_hidden")
+
+
+def _csv_value(episode: EpisodeRecord, field: str) -> Any:
+    value = getattr(episode, field)
+    return " ".join(f"{v:.6g}" for v in value) if field in _VECTOR_FIELDS else value
+
+
+def _vector(text: str | None) -> tuple[float, ...]:
+    return tuple(float(v) for v in (text or "").split())
 
 
 class RunFinishedError(Exception):
@@ -226,6 +246,8 @@ def read_episodes(directory: Path) -> list[EpisodeRecord]:
                 oracle_return=float(row["oracle_return"]),
                 agent_return=float(row["agent_return"]),
                 seconds=float(row["seconds"]),
+                end_state=_vector(row.get("end_state")),
+                end_hidden=_vector(row.get("end_hidden")),
             )
             for row in csv.DictReader(f)
         ]
@@ -277,7 +299,7 @@ def run_experiment(
         writer.writeheader()
 
         def record(episode: EpisodeRecord) -> None:
-            writer.writerow({k: getattr(episode, k) for k in EPISODE_FIELDS})
+            writer.writerow({k: _csv_value(episode, k) for k in EPISODE_FIELDS})
             f.flush()
             if on_episode is not None:
                 on_episode(episode)

@@ -36,6 +36,9 @@ class EpisodeRecord:
         oracle_return: the oracle's return over the episode's states.
         agent_return: the return of the reward the agent learnt from.
         seconds: wall time since the monitor was created.
+        end_state: the task state the episode ended in (``[x, y]`` on the 2D tasks), so a
+            run's file shows where an agent that stopped earning went instead.
+        end_hidden: the oracle's hidden state at the end (Charger: the charge banked).
     """
 
     episode: int
@@ -44,6 +47,8 @@ class EpisodeRecord:
     oracle_return: float
     agent_return: float
     seconds: float
+    end_state: tuple[float, ...] = ()
+    end_hidden: tuple[float, ...] = ()
 
 
 class OracleReturnMonitor(gym.Wrapper[Any, Any, Any, Any]):
@@ -118,6 +123,8 @@ class OracleReturnMonitor(gym.Wrapper[Any, Any, Any, Any]):
                 oracle_return=self._oracle_return,
                 agent_return=self._agent_return,
                 seconds=time.perf_counter() - self._start,
+                end_state=tuple(float(v) for v in self._state),
+                end_hidden=tuple(float(v) for v in np.ravel(self._hidden)),
             )
             self.episodes.append(record)
             self._state = None
