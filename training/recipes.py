@@ -90,6 +90,10 @@ BASELINE_RESTARTS: dict[str, int] = {"push_switch": 3}
 # paper figures there (Dial emb return MSE 2.36 against 0.43 ± 0.08; Moving emb and ins
 # return, Charger emb and ins reward). Not Moving's full 300: a 300-epoch Moving run costs
 # 5–8 minutes of a core, and ten of them did not fit the session that trained these.
+# At 150 (five repeats each): Dial emb return 2.36 → 1.27 (still missed; a 300-epoch trial
+# of repeat 0 reached 0.93, best epoch 267), Dial ins reward 0.031 → 0.018, Moving emb
+# return 14.6 → 12.6, Moving ins return 15.5 → 14.7 (missed), Charger emb reward 0.148 →
+# 0.014 and ins reward 0.0093 → 0.0048.
 BASELINE_LONG_EPOCHS = 150
 BASELINE_LONG = frozenset({"dial", "moving", "charger"})
 # Fields one baseline trains with in place of its task's. Toggle's reward switch · v needs
