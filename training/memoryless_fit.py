@@ -47,15 +47,23 @@ def _bag_features(
     return np.stack([c.sum(axis=1) for c in columns], axis=1)
 
 
-def additive_fit_mse(dataset_path: Path, repeat: int, degree: int = 3) -> float:
-    """Test return MSE of the least-squares additive predictor fitted on ``repeat``'s
-    training split."""
-    data = load_dataset(dataset_path)
-    x = _bag_features(data.observations, data.lengths, degree)
-    y = data.returns.astype(np.float64)
+def _fit_mse(x: NDArray[np.float64], y: NDArray[np.float64], repeat: int) -> float:
     train, _, test = split_indices(len(y), seed=repeat)
     weights, *_ = np.linalg.lstsq(x[train], y[train], rcond=None)
     return float(np.mean((x[test] @ weights - y[test]) ** 2))
+
+
+def _features_and_returns(
+    dataset_path: Path, degree: int
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    data = load_dataset(dataset_path)
+    return _bag_features(data.observations, data.lengths, degree), data.returns.astype(np.float64)
+
+
+def additive_fit_mse(dataset_path: Path, repeat: int, degree: int = 3) -> float:
+    """Test return MSE of the least-squares additive predictor fitted on ``repeat``'s
+    training split."""
+    return _fit_mse(*_features_and_returns(dataset_path, degree), repeat)
 
 
 def _mean_sem(values: list[float]) -> str:
@@ -74,10 +82,14 @@ def memoryless_table(runs: Path, data: Path, degree: int = 3) -> str:
         dataset = data / f"{task}.npz"
         if not dataset.exists():
             continue
-        metrics = sorted((runs / task / "isnn").glob("r*/metrics.json"))
-        repeats = [json.loads(p.read_text())["split_seed"] for p in metrics] or [0, 1, 2, 3, 4]
-        isnn = [json.loads(p.read_text())["test_return_mse"] for p in metrics]
-        fits = [additive_fit_mse(dataset, r, degree) for r in repeats]
+        metrics = [
+            json.loads(p.read_text())
+            for p in sorted((runs / task / "isnn").glob("r*/metrics.json"))
+        ]
+        repeats = [m["split_seed"] for m in metrics] or [0, 1, 2, 3, 4]
+        isnn = [m["test_return_mse"] for m in metrics]
+        x, y = _features_and_returns(dataset, degree)  # once per task, not per repeat
+        fits = [_fit_mse(x, y, r) for r in repeats]
         paper_mean, paper_sem = PAPER_MSE[task]["isnn"]["return"]
         lines.append(
             f"| {task} | {', '.join(f'{v:.3f}' for v in fits)} | {_mean_sem(fits)} | "

@@ -13,8 +13,7 @@ from typing import Any
 from training.mil_training import TrainConfig
 
 __all__ = [
-    "BASELINE_LONG",
-    "BASELINE_LONG_EPOCHS",
+    "BASELINE_EPOCHS",
     "BASELINE_MAX_EPOCHS",
     "BASELINE_OVERRIDES",
     "BASELINE_RESTARTS",
@@ -84,7 +83,7 @@ RECIPES: dict[str, TrainConfig] = {
 # except on the tasks listed here (Push: its baselines stalled like its CSC repeats).
 BASELINE_MAX_EPOCHS = 100
 BASELINE_RESTARTS: dict[str, int] = {"push_switch": 3}
-# Tasks whose baselines train longer, up to BASELINE_LONG_EPOCHS (within their task's limit).
+# Tasks whose baselines train longer than BASELINE_MAX_EPOCHS (within their task's limit).
 # At 100 epochs the Embedding and Instance Space LSTMs were still improving when the limit
 # stopped them (best epochs 92–99 on Dial, 73–98 on Moving and Charger) and missed their
 # paper figures there (Dial emb return MSE 2.36 against 0.43 ± 0.08; Moving emb and ins
@@ -94,8 +93,7 @@ BASELINE_RESTARTS: dict[str, int] = {"push_switch": 3}
 # of repeat 0 reached 0.93, best epoch 267), Dial ins reward 0.031 → 0.018, Moving emb
 # return 14.6 → 12.6, Moving ins return 15.5 → 14.7 (missed), Charger emb reward 0.148 →
 # 0.014 and ins reward 0.0093 → 0.0048.
-BASELINE_LONG_EPOCHS = 150
-BASELINE_LONG = frozenset({"dial", "moving", "charger"})
+BASELINE_EPOCHS: dict[str, int] = {"dial": 150, "moving": 150, "charger": 150}
 # Fields one baseline trains with in place of its task's. Toggle's reward switch · v needs
 # a unit that is off while the switch is: the 90 % active start tuned for CSC left the
 # Instance Space NN's repeat 0 on a plateau (test return MSE 0.31, all three of three
@@ -117,10 +115,7 @@ def recipe_for(task: str, arch: str = "csc", **overrides: Any) -> TrainConfig:
     if arch != "csc":
         base = replace(
             base,
-            max_epochs=min(
-                base.max_epochs,
-                BASELINE_LONG_EPOCHS if task in BASELINE_LONG else BASELINE_MAX_EPOCHS,
-            ),
+            max_epochs=min(base.max_epochs, BASELINE_EPOCHS.get(task, BASELINE_MAX_EPOCHS)),
             restarts=BASELINE_RESTARTS.get(task, 1),
             **BASELINE_OVERRIDES.get((task, arch), {}),
         )

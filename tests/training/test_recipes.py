@@ -5,8 +5,7 @@ from __future__ import annotations
 import pytest
 
 from training.recipes import (
-    BASELINE_LONG,
-    BASELINE_LONG_EPOCHS,
+    BASELINE_EPOCHS,
     BASELINE_MAX_EPOCHS,
     BASELINE_OVERRIDES,
     RECIPES,
@@ -22,7 +21,7 @@ def test_csc_trains_its_task_recipe() -> None:
 @pytest.mark.parametrize("arch", ["isnn", "emb", "ins"])
 def test_baselines_are_capped_and_longer_on_the_long_tasks(arch: str) -> None:
     for task, recipe in RECIPES.items():
-        cap = BASELINE_LONG_EPOCHS if task in BASELINE_LONG else BASELINE_MAX_EPOCHS
+        cap = BASELINE_EPOCHS.get(task, BASELINE_MAX_EPOCHS)
         assert recipe_for(task, arch).max_epochs == min(recipe.max_epochs, cap)
     assert recipe_for("moving", arch).max_epochs == 150 < RECIPES["moving"].max_epochs
     assert recipe_for("dial", arch).max_epochs == 150 > recipe_for("key", arch).max_epochs

@@ -87,7 +87,7 @@ def test_the_logged_oracle_return_is_the_oracles_sum_over_the_episode(
 
 
 @pytest.mark.parametrize("task", ["key", "charger"])
-def test_an_episode_records_where_it_ended(task: str, tmp_path: Path) -> None:
+def test_an_episode_records_where_it_ended(task: str) -> None:
     env, states, _ = _random_episode(task, append_hidden=True)
     (episode,) = env.episodes
     assert episode.end_state == tuple(float(v) for v in states[-1])
