@@ -59,6 +59,16 @@ def rl(
             help="Env steps between gradient steps (default 1, as in the paper; a speed knob).",
         ),
     ] = None,
+    normalize_obs: Annotated[
+        bool,
+        typer.Option(
+            help=(
+                "Standardise each observation feature by its running mean and variance "
+                "(SB3's VecNormalize; not the paper's setting). Recorded in summary.json; "
+                "give such runs their own --out."
+            )
+        ),
+    ] = False,
     out: Annotated[Path, typer.Option(help="Runs go to OUT/<task>/<source>/sNN/.")] = Path(
         "runs/rl"
     ),
@@ -86,6 +96,7 @@ def rl(
             seeds=seeds,
             first_seed=first_seed,
             train_freq=train_freq,
+            normalize_obs=normalize_obs,
             out=out,
             progress=not quiet,
         )

@@ -98,3 +98,17 @@ def test_an_unreachable_service_exits_1_saying_so(tmp_path: Path) -> None:
     assert result.exit_code == 1
     out = _plain(result.output)
     assert "the reward service failed" in out and "is the server running" in out
+
+
+def test_a_finished_run_with_other_observation_settings_is_not_taken_for_this_one(
+    tmp_path: Path,
+) -> None:
+    args = ["rl", "--task", "timer", "--reward", "oracle", "--episodes", "1", "--seeds", "1"]
+    args += ["--out", str(tmp_path), "--quiet"]
+    assert runner.invoke(app, args).exit_code == 0
+    result = runner.invoke(app, [*args, "--normalize-obs"])
+    assert result.exit_code == 2
+    assert "trained without --normalize-obs" in _plain(result.output)
+    assert "own --out" in _plain(result.output)
+    normalised = runner.invoke(app, [*args[:-3], "--out", str(tmp_path / "n"), "--normalize-obs"])
+    assert normalised.exit_code == 0, normalised.output

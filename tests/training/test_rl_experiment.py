@@ -27,6 +27,7 @@ from training.rl.curves import (
     seed_table,
     throughput_table,
     verdicts,
+    with_baseline,
 )
 from training.rl.experiment import (
     RLRunSpec,
@@ -35,6 +36,7 @@ from training.rl.experiment import (
     make_reward_env,
     read_episodes,
     run_experiment,
+    standardised_env,
 )
 from training.rl.oracle_monitor import OracleReturnMonitor
 from training.rl.rl_cli import RLUsageError, run_rl
@@ -165,6 +167,33 @@ def _run(spec: RLRunSpec) -> Path:
     return spec.directory
 
 
+def test_standardised_observations_change_what_the_agent_learns_from(tmp_path: Path) -> None:
+    plain = _run(_spec(tmp_path / "a", task="timer"))
+    spec = _spec(tmp_path / "b", task="timer", dqn=replace(TINY, normalize_obs=True))
+    summary = run_experiment(spec)
+    assert summary["settings"]["normalize_obs"] is True
+    assert json.loads((plain / "summary.json").read_text())["settings"]["normalize_obs"] is False
+    assert _rows(plain) != _rows(spec.directory)
+    # The oracle still judges the raw episode: every return is a sum of Timer's ±1 payments.
+    assert all(float(r["oracle_return"]).is_integer() for r in _rows(spec.directory))
+
+
+def test_the_standardised_env_standardises_each_feature_and_keeps_rewards() -> None:
+    env = standardised_env(make_env("timer", append_hidden=True))
+    env.seed(0)
+    env.action_space.seed(0)
+    obs = [env.reset()]
+    rewards = []
+    for _ in range(300):
+        ob, reward, _, _ = env.step(np.array([env.action_space.sample()]))
+        obs.append(ob)
+        rewards.append(float(reward[0]))
+    late = np.concatenate(obs[100:])
+    # The step counter (0–100, unscaled) is the feature that would dwarf x and y.
+    assert np.abs(late).max() < 5 and abs(late[:, 2].mean()) < 1
+    assert set(rewards) <= {-1.0, 0.0, 1.0}  # the oracle's payments, not standardised
+
+
 def test_finished_runs_are_skipped_and_unfinished_ones_rerun(tmp_path: Path) -> None:
     spec = _spec(tmp_path, episodes=1)
     run_experiment(spec)
@@ -236,6 +265,28 @@ def test_curves_and_table_from_finished_runs(tmp_path: Path) -> None:
     assert f"| key | {row}" in per_seed
     png = plot_task("key", runs, tmp_path / "rl-key.png")
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_a_variant_in_its_own_root_is_compared_with_the_baselines_oracle_agent(
+    tmp_path: Path,
+) -> None:
+    for seed in range(5):
+        _write_fake_run(tmp_path / "rl" / "key" / "oracle" / f"s{seed:02d}", 80.0)
+        _write_fake_run(tmp_path / "rl" / "moving" / "oracle" / f"s{seed:02d}", 50.0)
+        _write_fake_run(tmp_path / "variant" / "key" / "csc-htc-local" / f"s{seed:02d}", 60.0)
+    runs = with_baseline(collect_runs(tmp_path / "variant"), collect_runs(tmp_path / "rl"))
+    assert set(runs) == {("key", "oracle"), ("key", "csc-htc-local")}  # not moving's
+    assert "| CSC Instance LSTM, h and tanh(c) (local) / oracle + hidden state | 0.75 |" in (
+        ratio_table(runs)
+    )
+    assert verdicts(runs) == ""  # no served source to judge against the target
+    doc = tmp_path / "rl.md"
+    doc.write_text("<!-- BEGIN variant -->\nold\n<!-- END variant -->\n")
+    roots = ["--runs", str(tmp_path / "variant"), "--baseline-runs", str(tmp_path / "rl")]
+    main([*roots, "--out", str(tmp_path), "--doc", str(doc), "--section", "variant"])
+    assert "| key | oracle + hidden state | 80.0, 80.0, 80.0, 80.0, 80.0 | 0 of 5 |" in (
+        doc.read_text()
+    )
 
 
 def test_doc_section_is_replaced_and_the_rest_kept(tmp_path: Path) -> None:

@@ -116,7 +116,10 @@ class DQNSettings:
     truncation, which with the Timer's step count in the observation asks the network
     for values at step counts it never acts in (Timer, seed 0: final oracle return 0.1
     that way, 13.2 without). Updates start once a batch is in the buffer
-    (``learning_starts`` = 128), as in the paper's code.
+    (``learning_starts`` = 128), as in the paper's code. ``normalize_obs`` (ours, off by
+    default) standardises every observation feature by its running mean and variance (SB3's
+    ``VecNormalize``; the replay buffer keeps raw observations and normalises each batch
+    with the current statistics).
     """
 
     net_arch: tuple[int, ...] = (256, 128, 64)
@@ -133,6 +136,7 @@ class DQNSettings:
     exploration_final_eps: float = 0.05
     exploration_fraction: float = 0.5
     timeout_is_terminal: bool = True
+    normalize_obs: bool = False
 
     def as_dict(self) -> dict[str, Any]:
         return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
@@ -158,6 +162,7 @@ class SACSettings:
     gradient_steps: int = 1
     learning_starts: int = 128
     timeout_is_terminal: bool = True
+    normalize_obs: bool = False
 
     def as_dict(self) -> dict[str, Any]:
         return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}

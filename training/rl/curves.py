@@ -2,7 +2,7 @@
 
 Holds :data:`PAPER_FINAL`, :func:`collect_runs`, :func:`final_stats`, :func:`plot_task`,
 :func:`final_table`, :func:`ratio_table`, :func:`throughput_table`, :func:`verdicts`,
-:func:`results_section`, :func:`models_table` and :func:`main`
+:func:`with_baseline`, :func:`results_section`, :func:`models_table` and :func:`main`
 (``python -m training.rl.curves``, which with ``--doc docs/rl.md`` rewrites that page's
 generated results section).
 
@@ -40,6 +40,7 @@ __all__ = [
     "results_section",
     "throughput_table",
     "verdicts",
+    "with_baseline",
 ]
 
 #: The paper's final oracle returns (mean ± SEM over 10 runs; SAC on lunar_lander, 800
@@ -165,6 +166,13 @@ def collect_runs(out: Path) -> Runs:
         returns = np.array([e.oracle_return for e in read_episodes(directory)])
         runs.setdefault((task, source), []).append(returns)
     return runs
+
+
+def with_baseline(runs: Runs, baseline: Runs, source: str = "oracle") -> Runs:
+    """``runs`` with ``baseline``'s ``source`` runs added for each of its tasks that lacks them."""
+    tasks = {t for t, _ in runs}
+    added = {(t, s): r for (t, s), r in baseline.items() if s == source and t in tasks}
+    return {**added, **runs}
 
 
 def final_stats(returns: Sequence[NDArray[np.float64]]) -> tuple[float, float, int]:
@@ -348,7 +356,8 @@ def verdicts(
         if (task, "oracle-no-hidden") in runs:
             share = final_stats(runs[(task, "oracle-no-hidden")])[0] / base
             parts.append(f"without the hidden state the oracle agent reaches {share:.2f}.")
-        lines.append(" ".join(parts))
+        if len(parts) > 1:
+            lines.append(" ".join(parts))
     return "\n".join(lines)
 
 
@@ -403,7 +412,8 @@ def results_section(runs: Runs, out: Path) -> str:
     seeds = sorted({len(r) for r in runs.values()})
     per_seed = seed_table(runs)
     return "\n\n".join(
-        [
+        part
+        for part in [
             f"Final oracle return: each run's mean oracle return over its last "
             f"{FINAL_EPISODES} episodes, then mean ± SEM over seeds (the paper's measure; the "
             f"paper ran 10 seeds; here {seeds[0]}–{seeds[-1]} per cell, n in the "
@@ -421,6 +431,7 @@ def results_section(runs: Runs, out: Path) -> str:
             "HTTP against local rewards properly; docs/benchmarks.md):",
             throughput_table(out),
         ]
+        if part
     )
 
 
@@ -445,17 +456,31 @@ def main(argv: Sequence[str] | None = None) -> None:
         default=None,
         help="also replace the rl-summary section (the final-return table) of README.md",
     )
+    parser.add_argument(
+        "--baseline-runs",
+        type=Path,
+        default=None,
+        help="take the oracle agent's runs from here where --runs has none (to compare a "
+        "variant kept in its own --out, e.g. runs/rl-normobs, against runs/rl's oracle agent)",
+    )
+    parser.add_argument(
+        "--section",
+        default="rl-results",
+        help="the section of --doc to replace (default rl-results)",
+    )
     args = parser.parse_args(argv)
     runs = collect_runs(args.runs)
     if not runs:
         parser.error(f"no finished runs under {args.runs}: run `spectator rl` first")
+    if args.baseline_runs is not None:
+        runs = with_baseline(runs, collect_runs(args.baseline_runs))
     for task in sorted({t for t, _ in runs}, key=TASK_ORDER.index):
         print(f"wrote {plot_task(task, runs, args.out / f'rl-{task}.png')}")
     section = results_section(runs, args.runs)
     print(section)
     if args.doc is not None:
-        write_section(args.doc, "rl-results", section)
-        print(f"wrote the rl-results section of {args.doc}")
+        write_section(args.doc, args.section, section)
+        print(f"wrote the {args.section} section of {args.doc}")
     if args.readme is not None:
         command = "python -m training.rl.curves --runs runs/rl --out docs --doc docs/rl.md"
         summary = f"{final_table(runs)}\n\nFrom `{command} --readme README.md`."

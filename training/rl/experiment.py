@@ -1,8 +1,8 @@
 """One RL run: a task's environment, a reward source, an agent, and the oracle's verdict.
 
 Holds :data:`REWARD_SOURCES`, :class:`RLRunSpec`, :func:`run_dir`, :func:`is_finished`,
-:func:`make_reward_env`, :func:`final_return`, :func:`run_experiment` and
-:class:`RunFinishedError`.
+:func:`make_reward_env`, :func:`standardised_env`, :func:`final_return`,
+:func:`run_experiment` and :class:`RunFinishedError`.
 
 Reward sources (seed F): ``oracle`` (the oracle's reward, its hidden state appended to the
 observation), ``oracle-no-hidden`` (the oracle's reward, the raw state only), and the four
@@ -54,6 +54,7 @@ __all__ = [
     "run_dir",
     "run_experiment",
     "source_name",
+    "standardised_env",
 ]
 
 log = logging.getLogger(__name__)
@@ -160,6 +161,11 @@ class RLRunSpec:
     @property
     def n_episodes(self) -> int:
         return self.episodes or DEFAULT_EPISODES[get_task(self.task).preset]
+
+    @property
+    def agent_settings(self) -> DQNSettings | SACSettings:
+        """The settings of the agent this task trains: SAC on Lunar Lander, else DQN."""
+        return self.sac if get_task(self.task).preset == "lunar" else self.dqn
 
     @property
     def model_name(self) -> str:
@@ -274,6 +280,13 @@ def _describe_reward(spec: RLRunSpec, env: gym.Env[Any, Any]) -> dict[str, Any]:
     return described
 
 
+def standardised_env(env: gym.Env[Any, Any]) -> Any:
+    """``env`` as a one-env ``VecNormalize`` that standardises observations, not rewards."""
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    return VecNormalize(DummyVecEnv([lambda: env]), norm_obs=True, norm_reward=False)
+
+
 def run_experiment(
     spec: RLRunSpec, on_episode: Callable[[EpisodeRecord], None] | None = None
 ) -> dict[str, Any]:
@@ -307,11 +320,12 @@ def run_experiment(
         env = OracleReturnMonitor(reward_env, make_oracle(spec.task), on_episode=record)
         started = time.perf_counter()
         try:
+            agent_env = standardised_env(env) if spec.agent_settings.normalize_obs else env
             if task.preset == "lunar":
-                agent: Any = make_sac(env, spec.seed, spec.sac)
+                agent: Any = make_sac(agent_env, spec.seed, spec.sac)
                 settings = {"agent": "SAC", **spec.sac.as_dict()}
             else:
-                agent = make_dqn(env, spec.seed, spec.dqn)
+                agent = make_dqn(agent_env, spec.seed, spec.dqn)
                 settings = {"agent": "DoubleDQN", **spec.dqn.as_dict()}
             agent.learn(
                 total_timesteps=spec.n_episodes * task.max_steps,

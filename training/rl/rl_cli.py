@@ -103,6 +103,7 @@ def run_rl(
     train_freq: int | None,
     out: Path,
     progress: bool,
+    normalize_obs: bool = False,
 ) -> list[dict[str, Any]]:
     """Runs (or skips, if finished) seeds ``first_seed … first_seed + seeds − 1``."""
     _validate(task, reward, via, observe, checkpoint)
@@ -110,6 +111,9 @@ def run_rl(
     if train_freq is not None:
         dqn = replace(dqn, train_freq=train_freq)
         sac = replace(sac, train_freq=train_freq)
+    if normalize_obs:
+        dqn = replace(dqn, normalize_obs=True)
+        sac = replace(sac, normalize_obs=True)
     summaries = []
     for seed in range(first_seed, first_seed + seeds):
         spec = RLRunSpec(
@@ -135,6 +139,13 @@ def run_rl(
             import json
 
             summary = json.loads((spec.directory / "summary.json").read_text())
+            trained = bool(summary.get("settings", {}).get("normalize_obs", False))
+            if trained != normalize_obs:
+                raise RLUsageError(
+                    f"{spec.directory} is a finished run trained "
+                    f"{'with' if trained else 'without'} --normalize-obs: give runs "
+                    "with other settings their own --out"
+                ) from None
             typer.echo(f"skipped {spec.directory} (finished)")
         else:
             typer.echo(
