@@ -106,9 +106,13 @@ def _table(
     return "\n".join(lines) + "\n"
 
 
+#: How the recipe table names a :class:`~training.mil_training.TrainConfig` field.
+_FIELD_TITLES = {"max_epochs": "epochs", "restarts": "starts", "batch_size": "batch"}
+
+
 def recipes_markdown() -> str:
     """The training recipes (training/recipes.py) as a table, so the page says what ran."""
-    from training.recipes import BASELINE_OVERRIDES, RECIPES, recipe_for
+    from training.recipes import BASELINE_OVERRIDES, RECIPES, baseline_recipe
 
     lines = [
         "| task | lr | batch | epochs (CSC / others) | patience | cosine floor | encoder start "
@@ -116,7 +120,7 @@ def recipes_markdown() -> str:
         "|---|---|---|---|---|---|---|---|",
     ]
     for task, csc in RECIPES.items():
-        other = recipe_for(task, "ins")
+        other = baseline_recipe(task)
         start = (
             "torch default" if csc.encoder_active is None else f"{csc.encoder_active:.0%} active"
         )
@@ -128,7 +132,9 @@ def recipes_markdown() -> str:
     arch_titles: dict[str, str] = {str(k): v for k, v in ARCH_TITLES.items()}
     for (task, arch), fields in BASELINE_OVERRIDES.items():
         changed = ", ".join(
-            f"encoder start {v:.0%} active" if k == "encoder_active" else f"{k} {v:g}"
+            f"encoder start {v:.0%} active"
+            if k == "encoder_active"
+            else f"{_FIELD_TITLES.get(k, k)} {v:g}"
             for k, v in fields.items()
         )
         lines.append(f"\n{TITLES[task]}, {arch_titles[arch]}: {changed} (instead of the above).")
@@ -204,6 +210,8 @@ def ship_best(
     ``shipped_from`` and weights), N is the shipped version + 1 and the older files are
     removed (the repository keeps one version per model; a running server keeps serving
     sessions pinned to versions it already loaded). Metrics go beside it as ``vN.json``.
+    The same run with the same weights keeps its version (only ``vN.json`` is rewritten),
+    even where the run's metadata changed, e.g. after an extra start that was not kept.
     """
     shipped = []
     for (task, arch), runs in sorted(found.items()):
@@ -211,13 +219,23 @@ def ship_best(
         source = load_checkpoint(Path(best["_dir"]) / "model.safetensors")
         folder = dest / f"{task}-{arch}"
         current = _shipped_versions(folder)
+        record = {k: v for k, v in best.items() if not k.startswith("_")}
+        record.update(selected_from_repeats=len(runs), selected_by="lowest validation return MSE")
+        record.update(run=best["_dir"])
         if current:
-            latest = read_checkpoint(current[max(current)]).metadata
-            if (
-                latest.get("shipped_from") == best["_dir"]
-                and latest.get("weights_hash") == (source.metadata["content_hash"])
+            latest = read_checkpoint(current[max(current)])
+            if latest.metadata.get("shipped_from") == best["_dir"] and (
+                latest.metadata.get("weights_hash") == source.metadata["content_hash"]
+                or latest.tensors
+                == read_checkpoint(Path(best["_dir"]) / "model.safetensors").tensors
             ):
-                continue  # already shipped
+                # Already shipped. A run whose bookkeeping changed but not its weights (a
+                # second start trained and not kept) keeps its version; its sidecar is
+                # brought up to date.
+                record.update(version=max(current))
+                sidecar = current[max(current)].with_suffix(".json")
+                sidecar.write_text(json.dumps(record, indent=2, sort_keys=True) + "\n")
+                continue
         version = max(current, default=0) + 1
         meta = source.metadata
         target = folder / f"v{version}.safetensors"
@@ -235,13 +253,7 @@ def ship_best(
             if old != target:
                 old.unlink()
                 old.with_suffix(".json").unlink(missing_ok=True)
-        record = {k: v for k, v in best.items() if not k.startswith("_")}
-        record.update(
-            version=version,
-            selected_from_repeats=len(runs),
-            selected_by="lowest validation return MSE",
-            run=best["_dir"],
-        )
+        record.update(version=version)
         target.with_suffix(".json").write_text(json.dumps(record, indent=2, sort_keys=True) + "\n")
         shipped.append((f"{task}-{arch}", target, record))
     return shipped

@@ -9,6 +9,7 @@ from training.recipes import (
     BASELINE_MAX_EPOCHS,
     BASELINE_OVERRIDES,
     RECIPES,
+    baseline_recipe,
     recipe_for,
 )
 
@@ -21,10 +22,20 @@ def test_csc_trains_its_task_recipe() -> None:
 @pytest.mark.parametrize("arch", ["isnn", "emb", "ins"])
 def test_baselines_are_capped_and_longer_on_the_long_tasks(arch: str) -> None:
     for task, recipe in RECIPES.items():
+        if "max_epochs" in BASELINE_OVERRIDES.get((task, arch), {}):
+            continue
         cap = BASELINE_EPOCHS.get(task, BASELINE_MAX_EPOCHS)
         assert recipe_for(task, arch).max_epochs == min(recipe.max_epochs, cap)
-    assert recipe_for("moving", arch).max_epochs == 150 < RECIPES["moving"].max_epochs
-    assert recipe_for("dial", arch).max_epochs == 150 > recipe_for("key", arch).max_epochs
+    assert recipe_for("moving", "emb").max_epochs == 150 < RECIPES["moving"].max_epochs
+    assert recipe_for("dial", "ins").max_epochs == 150 > recipe_for("key", arch).max_epochs
+
+
+def test_an_override_may_lift_a_baseline_above_the_cap() -> None:
+    assert recipe_for("moving", "ins").max_epochs == 500 > RECIPES["moving"].max_epochs
+    assert recipe_for("moving", "ins").restarts == 1 < RECIPES["moving"].restarts
+    dial_emb = recipe_for("dial", "emb")
+    assert (dial_emb.lr, dial_emb.max_epochs, dial_emb.patience) == (1e-2, 300, 60)
+    assert recipe_for("dial", "ins").lr == RECIPES["dial"].lr
 
 
 def test_a_baseline_override_applies_to_that_architecture_only() -> None:
@@ -41,9 +52,20 @@ def test_a_baseline_override_applies_to_that_architecture_only() -> None:
 def test_explicit_overrides_win_and_none_is_ignored() -> None:
     assert recipe_for("toggle_switch", "isnn", encoder_active=0.7).encoder_active == 0.7
     assert recipe_for("dial", "emb", max_epochs=5, lr=None).max_epochs == 5
-    assert recipe_for("dial", "emb", lr=None).lr == RECIPES["dial"].lr
+    assert recipe_for("dial", "ins", lr=None).lr == RECIPES["dial"].lr
+    assert recipe_for("dial", "emb", lr=None).lr == 1e-2
 
 
 def test_unknown_task_names_the_known_ones() -> None:
     with pytest.raises(KeyError, match=r"known .*timer"):
         recipe_for("nope")
+
+
+def test_the_recipe_table_shows_the_shared_baseline_recipe_and_lists_overrides() -> None:
+    from training.results_table import recipes_markdown
+
+    table = recipes_markdown()
+    assert "| Moving | 0.003 | 32 | 300 / 150 | 40 | 0.02 × lr | torch default | 2 / 1 |" in table
+    assert "Moving, Instance Space LSTM: epochs 500 (instead of the above)." in table
+    assert "Dial, Embedding Space LSTM: lr 0.01, epochs 300, patience 60" in table
+    assert baseline_recipe("moving") == recipe_for("moving", "emb") != recipe_for("moving", "ins")

@@ -7,9 +7,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 from typer.testing import CliRunner
 
-from models import load_checkpoint
+from models import load_checkpoint, save_checkpoint
 from spectator.cli import app
 from training.datasets import generate_dataset, load_dataset, save_dataset, split_indices
 
@@ -127,18 +128,34 @@ def test_shipping_again_keeps_the_version_until_the_best_run_changes(
     first = ship_best(collect_runs(out), ship)
     assert [r["version"] for _, _, r in first] == [1]
     assert ship_best(collect_runs(out), ship) == []  # nothing new
-    # A better repeat appears: version 2 replaces version 1.
+    # The run's file is rewritten with other metadata but the same weights (as when a
+    # second start trains and is not kept): still version 1, its sidecar brought up to date.
+    run = out / "push_switch" / "csc" / "r00"
+    ckpt = load_checkpoint(run / "model.safetensors")
+    save_checkpoint(ckpt.model, run / "model.safetensors", task="push_switch", extra={"x": 1})
+    metrics = json.loads((run / "metrics.json").read_text())
+    (run / "metrics.json").write_text(json.dumps({**metrics, "train_seconds": 123.0}))
+    assert ship_best(collect_runs(out), ship) == []
+    sidecar = json.loads((ship / "push_switch-csc" / "v1.json").read_text())
+    assert sidecar["version"] == 1 and sidecar["train_seconds"] == 123.0
+    # Other weights from the same run are a new version.
+    with torch.no_grad():
+        next(ckpt.model.parameters()).add_(0.5)
+    save_checkpoint(ckpt.model, run / "model.safetensors", task="push_switch")
+    [(_, path, record)] = ship_best(collect_runs(out), ship)
+    assert record["version"] == 2 and path.name == "v2.safetensors"
+    # A better repeat appears: version 3 replaces version 2.
     _train(dataset_path, out, "--first-repeat", "1")
     found = collect_runs(out)
-    for run in found[("push_switch", "csc")]:
-        run["val_return_mse"] = 0.0 if run["repeat"] == 1 else 1.0
+    for run_record in found[("push_switch", "csc")]:
+        run_record["val_return_mse"] = 0.0 if run_record["repeat"] == 1 else 1.0
     [(_, path, record)] = ship_best(found, ship)
-    assert record["version"] == 2 and path.name == "v2.safetensors"
+    assert record["version"] == 3 and path.name == "v3.safetensors"
     assert sorted(p.name for p in (ship / "push_switch-csc").iterdir()) == [
-        "v2.json",
-        "v2.safetensors",
+        "v3.json",
+        "v3.safetensors",
     ]
-    assert load_checkpoint(path).version == 2
+    assert load_checkpoint(path).version == 3
 
 
 def test_restarts_keep_the_start_with_the_best_validation_loss(
