@@ -73,7 +73,8 @@ RECIPES: dict[str, TrainConfig] = {
     # stopped at 276), which alone put the mean at 0.030 against the paper's 0.026. On
     # Moving the return fit does identify the reward (the ten repeats' validation return
     # and test reward MSE rank alike), so unlike Timer two starts kept by validation
-    # return MSE are safe here.
+    # return MSE are safe here. They were: the kept start had the lower test reward MSE in
+    # 9 of 10 repeats (repeat 7: 0.103 → 0.020), and the mean went 0.030 → 0.020.
     "moving": replace(_NAV, max_epochs=300, restarts=2),
     "key": replace(_NAV, max_epochs=100),
     "charger": _NAV,

@@ -220,8 +220,11 @@ def ship_best(
         folder = dest / f"{task}-{arch}"
         current = _shipped_versions(folder)
         record = {k: v for k, v in best.items() if not k.startswith("_")}
-        record.update(selected_from_repeats=len(runs), selected_by="lowest validation return MSE")
-        record.update(run=best["_dir"])
+        record.update(
+            selected_from_repeats=len(runs),
+            selected_by="lowest validation return MSE",
+            run=best["_dir"],
+        )
         if current:
             latest = read_checkpoint(current[max(current)])
             if latest.metadata.get("shipped_from") == best["_dir"] and (
