@@ -107,13 +107,11 @@ def run_rl(
 ) -> list[dict[str, Any]]:
     """Runs (or skips, if finished) seeds ``first_seed … first_seed + seeds − 1``."""
     _validate(task, reward, via, observe, checkpoint)
-    dqn, sac = DQNSettings(), SACSettings()
+    # Options that both agents' settings share.
+    shared: dict[str, Any] = {"normalize_obs": normalize_obs}
     if train_freq is not None:
-        dqn = replace(dqn, train_freq=train_freq)
-        sac = replace(sac, train_freq=train_freq)
-    if normalize_obs:
-        dqn = replace(dqn, normalize_obs=True)
-        sac = replace(sac, normalize_obs=True)
+        shared["train_freq"] = train_freq
+    dqn, sac = replace(DQNSettings(), **shared), replace(SACSettings(), **shared)
     summaries = []
     for seed in range(first_seed, first_seed + seeds):
         spec = RLRunSpec(
