@@ -108,7 +108,7 @@ def test_a_finished_run_with_other_observation_settings_is_not_taken_for_this_on
     assert runner.invoke(app, args).exit_code == 0
     result = runner.invoke(app, [*args, "--normalize-obs"])
     assert result.exit_code == 2
-    assert "trained without --normalize-obs" in _plain(result.output)
+    assert "normalize_obs: False there, True here" in _plain(result.output)
     assert "own --out" in _plain(result.output)
     normalised = runner.invoke(app, [*args[:-3], "--out", str(tmp_path / "n"), "--normalize-obs"])
     assert normalised.exit_code == 0, normalised.output

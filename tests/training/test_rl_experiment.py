@@ -30,9 +30,11 @@ from training.rl.curves import (
     with_baseline,
 )
 from training.rl.experiment import (
+    FinishedRunConflictError,
     RLRunSpec,
     RunFinishedError,
     final_return,
+    finished_run_conflicts,
     make_reward_env,
     read_episodes,
     run_experiment,
@@ -204,6 +206,40 @@ def test_finished_runs_are_skipped_and_unfinished_ones_rerun(tmp_path: Path) -> 
     (spec.directory / "summary.json").unlink()  # interrupted before the end: runs again
     run_experiment(spec)
     assert len(read_episodes(spec.directory)) == 1
+
+
+def test_a_finished_run_with_other_settings_is_refused_not_skipped(tmp_path: Path) -> None:
+    spec = _spec(tmp_path, episodes=1)
+    run_experiment(spec)
+    summary_file = spec.directory / "summary.json"
+    before = summary_file.read_text()
+    other = replace(spec, dqn=replace(spec.dqn, train_freq=4))
+    with pytest.raises(FinishedRunConflictError, match=r"train_freq: 1 there, 4 here"):
+        run_experiment(other)
+    with pytest.raises(FinishedRunConflictError, match=r"episodes: 1 there, 2 here"):
+        run_experiment(replace(spec, episodes=2))
+    assert summary_file.read_text() == before  # refused, not rerun
+    # A summary written before a setting existed was trained with that setting's default.
+    summary = json.loads(before)
+    del summary["settings"]["normalize_obs"]
+    summary_file.write_text(json.dumps(summary))
+    with pytest.raises(RunFinishedError):
+        run_experiment(spec)
+    with pytest.raises(FinishedRunConflictError, match="normalize_obs: False there, True here"):
+        run_experiment(replace(spec, dqn=replace(spec.dqn, normalize_obs=True)))
+
+
+def test_a_finished_run_on_another_named_checkpoint_conflicts(tmp_path: Path) -> None:
+    spec = replace(_spec(tmp_path), reward="csc", checkpoint=tmp_path / "a.safetensors")
+    summary = {"settings": spec.dqn.as_dict(), "episodes": spec.n_episodes}
+    assert finished_run_conflicts(spec, {**summary, "checkpoint": str(spec.checkpoint)}) == []
+    assert finished_run_conflicts(spec, {**summary, "checkpoint": str(tmp_path / "b.safetensors")})
+    # The shipped default is not compared: a re-ship does not orphan the finished runs.
+    shipped = replace(spec, checkpoint=None)
+    assert (
+        finished_run_conflicts(shipped, {**summary, "checkpoint": "models/x/v1.safetensors"}) == []
+    )
+    assert finished_run_conflicts(spec, {}) == []  # nothing recorded, nothing to compare
 
 
 def test_the_sweep_script_skips_finished_runs(tmp_path: Path) -> None:

@@ -2,7 +2,7 @@
 
 Holds :data:`REWARD_SOURCES`, :class:`RLRunSpec`, :func:`run_dir`, :func:`is_finished`,
 :func:`make_reward_env`, :func:`standardised_env`, :func:`final_return`,
-:func:`run_experiment` and :class:`RunFinishedError`.
+:func:`run_experiment`, :class:`RunFinishedError` and :class:`FinishedRunConflictError`.
 
 Reward sources (seed F): ``oracle`` (the oracle's reward, its hidden state appended to the
 observation), ``oracle-no-hidden`` (the oracle's reward, the raw state only), and the four
@@ -14,7 +14,9 @@ DoubleDQN`, Lunar Lander :class:`~training.rl.agents.SplitLRSAC`.
 A run's directory ``<out>/<task>/<source>/s<seed>`` (``<source>`` is the reward, with
 ``-local`` or ``-http`` for learnt ones) holds ``episodes.csv`` (one row per episode,
 written as episodes finish) and ``summary.json`` (written last, atomically: a run is
-finished exactly when it exists, so a sweep that is rerun skips it). Seeds fix the agent's
+finished exactly when it exists, so a sweep that is rerun skips it; a finished run that
+recorded other settings than the rerun asks for is refused instead of being taken for
+one). Seeds fix the agent's
 initialisation, exploration and the environment's noise: a run is reproducible on one
 thread.
 """
@@ -22,6 +24,7 @@ thread.
 from __future__ import annotations
 
 import csv
+import json
 import logging
 import time
 from collections.abc import Callable, Sequence
@@ -44,10 +47,12 @@ __all__ = [
     "FINAL_EPISODES",
     "LEARNT_REWARDS",
     "REWARD_SOURCES",
+    "FinishedRunConflictError",
     "RLRunSpec",
     "RunFinishedError",
     "default_checkpoint",
     "final_return",
+    "finished_run_conflicts",
     "is_finished",
     "make_reward_env",
     "read_episodes",
@@ -91,6 +96,11 @@ def _vector(text: str | None) -> tuple[float, ...]:
 
 class RunFinishedError(Exception):
     """The run is already finished (its ``summary.json`` exists); nothing was run."""
+
+
+class FinishedRunConflictError(ValueError):
+    """A finished run in the spec's directory was trained with other settings than the spec
+    asks for; nothing was run (skipping it would pass its result off as this spec's)."""
 
 
 @dataclass(frozen=True)
@@ -195,6 +205,38 @@ def is_finished(directory: Path) -> bool:
     return (directory / "summary.json").is_file()
 
 
+def finished_run_conflicts(spec: RLRunSpec, summary: dict[str, Any]) -> list[str]:
+    """How the finished run whose ``summary`` is given differs from what ``spec`` would
+    train, one ``"name: recorded there, asked here"`` line per difference (none: it is this
+    spec's run).
+
+    Compared: the agent's settings (a setting that a run's summary predates counts as its
+    default then), the episode count, and, when ``spec`` names a checkpoint, the checkpoint.
+    The shipped default checkpoint and a served model's version are not compared: a finished
+    run records its model's name, version and content hash for the results page to show.
+    """
+    conflicts = []
+    recorded = summary.get("settings")
+    if isinstance(recorded, dict):
+        settings = spec.agent_settings
+        defaults = type(settings)().as_dict()
+        for name, asked in settings.as_dict().items():
+            had = recorded.get(name, defaults[name])
+            if had != asked:
+                conflicts.append(f"{name}: {had!r} there, {asked!r} here")
+    episodes = summary.get("episodes")
+    if episodes is not None and episodes != spec.n_episodes:
+        conflicts.append(f"episodes: {episodes} there, {spec.n_episodes} here")
+    checkpoint = summary.get("checkpoint")
+    if (
+        spec.checkpoint is not None
+        and checkpoint is not None
+        and Path(checkpoint).resolve() != spec.checkpoint.resolve()
+    ):
+        conflicts.append(f"checkpoint: {checkpoint} there, {spec.checkpoint} here")
+    return conflicts
+
+
 def default_checkpoint(task: str, arch: str) -> Path:
     """The highest shipped version ``models/checkpoints/<task>-<arch>/v<N>.safetensors``."""
     import models
@@ -290,7 +332,10 @@ def standardised_env(env: gym.Env[Any, Any]) -> Any:
 def run_experiment(
     spec: RLRunSpec, on_episode: Callable[[EpisodeRecord], None] | None = None
 ) -> dict[str, Any]:
-    """Trains one agent and returns (and writes) its summary; raises :class:`RunFinishedError`.
+    """Trains one agent and returns (and writes) its summary.
+
+    Raises :class:`RunFinishedError` if the run is finished, or
+    :class:`FinishedRunConflictError` if a finished run there had other settings.
 
     ``on_episode`` is called with each finished episode (progress reports).
     """
@@ -300,6 +345,13 @@ def run_experiment(
 
     directory = spec.directory
     if is_finished(directory):
+        conflicts = finished_run_conflicts(
+            spec, json.loads((directory / "summary.json").read_text())
+        )
+        if conflicts:
+            raise FinishedRunConflictError(
+                f"{directory} is a finished run with other settings ({'; '.join(conflicts)})"
+            )
         raise RunFinishedError(f"{directory} is finished (its summary.json exists)")
     torch.set_num_threads(1)
     directory.mkdir(parents=True, exist_ok=True)

@@ -6,6 +6,7 @@ prints it and exits with status 2).
 
 from __future__ import annotations
 
+import json
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -21,6 +22,7 @@ from training.rl.experiment import (
     FINAL_EPISODES,
     LEARNT_REWARDS,
     REWARD_SOURCES,
+    FinishedRunConflictError,
     RLRunSpec,
     RunFinishedError,
     default_checkpoint,
@@ -133,17 +135,10 @@ def run_rl(
             summary = run_experiment(spec, on_episode=_progress(seed, every) if progress else None)
         except SpectatorError as exc:
             raise RLServiceError(f"the reward service failed: {exc}") from exc
+        except FinishedRunConflictError as exc:
+            raise RLUsageError(f"{exc}: give runs with other settings their own --out") from None
         except RunFinishedError:
-            import json
-
             summary = json.loads((spec.directory / "summary.json").read_text())
-            trained = bool(summary.get("settings", {}).get("normalize_obs", False))
-            if trained != normalize_obs:
-                raise RLUsageError(
-                    f"{spec.directory} is a finished run trained "
-                    f"{'with' if trained else 'without'} --normalize-obs: give runs "
-                    "with other settings their own --out"
-                ) from None
             typer.echo(f"skipped {spec.directory} (finished)")
         else:
             typer.echo(
