@@ -24,6 +24,7 @@ from training.rl.curves import (
     main,
     plot_task,
     ratio_table,
+    fell_back,
     seed_table,
     throughput_table,
     verdicts,
@@ -294,13 +295,24 @@ def test_curves_and_table_from_finished_runs(tmp_path: Path) -> None:
         _write_fake_run(tmp_path / "key" / "csc-htc-http" / f"s{seed:02d}", 10.0 * seed - 30)
     per_seed = seed_table(collect_runs(tmp_path))
     assert (
-        "| key | oracle + hidden state | 80.0, 81.0, 82.0, 80.0, 80.0, 80.0 | 0 of 6 |" in per_seed
+        "| key | oracle + hidden state | 80.0, 81.0, 82.0, 80.0, 80.0, 80.0 | 0 of 6 | 0 of 6 |"
+        in per_seed
     )
     # 0, 10 and 20 are below 0.25 of the oracle agent's mean, 80.5:
-    row = "CSC Instance LSTM, h and tanh(c) (http) | 79.0, 80.0, 81.0, 0.0, 10.0, 20.0 | 3 of 6 |"
+    row = "CSC Instance LSTM, h and tanh(c) (http) | 79.0, 80.0, 81.0, 0.0, 10.0, 20.0 | 3 of 6 | 0"
     assert f"| key | {row}" in per_seed
     png = plot_task("key", runs, tmp_path / "rl-key.png")
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_a_run_fell_back_when_a_window_after_learning_dropped_below_the_line() -> None:
+    learnt, lost = [30.0] * 25, [5.0] * 25  # of a baseline mean of 40: 0.75 and 0.125
+    assert fell_back([0.0] * 25 + learnt + lost + learnt, 40.0)  # recovered: still counted
+    assert fell_back(learnt + lost, 40.0)
+    assert not fell_back([0.0] * 50 + learnt, 40.0)  # never lost what it learnt
+    assert not fell_back(lost + learnt, 40.0)  # low before learning is not falling back
+    assert not fell_back(learnt + [15.0] * 25, 40.0)  # 0.375: lower, not below the line
+    assert not fell_back(learnt + lost[:24], 40.0)  # an incomplete window is not judged
 
 
 def test_a_variant_in_its_own_root_is_compared_with_the_baselines_oracle_agent(

@@ -112,13 +112,16 @@ def _run_one(spec: Any) -> str:
 def ablation_table(ablations: Path, runs: Path, task: str | None = None) -> str:
     """Per-seed final oracle returns of every ablation under ``ablations``, beside the oracle
     agent and the learnt sources of the same tasks under ``runs`` (with five seeds or more),
-    and how many seeds ended below the collapse line of ``training.rl.curves``."""
+    how many seeds ended below the collapse line of ``training.rl.curves`` and how many fell
+    back after learning (:func:`~training.rl.curves.fell_back`)."""
     from training.rl.curves import (
         COLLAPSED_SHARE,
+        FELL_BACK_HEADER,
         SOURCE_LABELS,
         _label,
         _source_rank,
         collect_runs,
+        fell_back,
         final_stats,
     )
     from training.rl.experiment import final_return
@@ -128,8 +131,9 @@ def ablation_table(ablations: Path, runs: Path, task: str | None = None) -> str:
     tasks = sorted({t for t, _ in swapped if task in (None, t)})
     lines = [
         "| task | reward source | final oracle return per seed | mean ± SEM | share of the "
-        f"oracle agent's | seeds below {COLLAPSED_SHARE:.2f} of the oracle agent's mean |",
-        "|---|---|---|---|---|---|",
+        f"oracle agent's | seeds below {COLLAPSED_SHARE:.2f} of the oracle agent's mean | "
+        f"{FELL_BACK_HEADER} |",
+        "|---|---|---|---|---|---|---|",
     ]
     for t in tasks:
         if (t, "oracle") not in base:
@@ -155,7 +159,8 @@ def ablation_table(ablations: Path, runs: Path, task: str | None = None) -> str:
             lines.append(
                 f"| {t} | {label} | {', '.join(f'{f:.1f}' for f in finals)} | "
                 f"{mean:.1f} ± {sem:.1f} (n={n}) | {mean / oracle_mean:.2f} | "
-                f"{sum(f < floor for f in finals)} of {n} |"
+                f"{sum(f < floor for f in finals)} of {n} | "
+                f"{sum(fell_back(r, oracle_mean) for r in returns)} of {n} |"
             )
     return "\n".join(lines)
 

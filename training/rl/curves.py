@@ -1,7 +1,8 @@
 """Learning curves and final-return tables of finished RL runs, beside the paper's figures.
 
 Holds :data:`PAPER_FINAL`, :func:`collect_runs`, :func:`final_stats`, :func:`plot_task`,
-:func:`final_table`, :func:`ratio_table`, :func:`throughput_table`, :func:`verdicts`,
+:func:`final_table`, :func:`ratio_table`, :func:`seed_table`, :func:`fell_back`,
+:func:`throughput_table`, :func:`verdicts`,
 :func:`with_baseline`, :func:`results_section`, :func:`models_table` and :func:`main`
 (``python -m training.rl.curves``, which with ``--doc docs/rl.md`` rewrites that page's
 generated results section).
@@ -256,29 +257,56 @@ def final_table(runs: Runs) -> str:
 
 #: A seed whose final return is below this share of the baseline's mean has collapsed.
 COLLAPSED_SHARE = 0.25
+#: :func:`fell_back`: a seed has learnt once a window's mean reaches this share of the
+#: baseline's final mean; windows are this many episodes.
+LEARNT_SHARE = 0.6
+FALL_WINDOW = 25
+
+
+#: The column of :func:`fell_back` counts.
+FELL_BACK_HEADER = (
+    f"seeds that fell back after learning ({FALL_WINDOW}-episode means: from "
+    f"{LEARNT_SHARE:.2f} of the oracle agent's mean to below {COLLAPSED_SHARE:.2f})"
+)
+
+
+def fell_back(returns: Sequence[float], baseline_mean: float) -> bool:
+    """Whether a run, after it had learnt, fell back: some mean of ``returns`` over
+    :data:`FALL_WINDOW` consecutive episodes (windows 0–24, 25–49, …) reached
+    :data:`LEARNT_SHARE` of ``baseline_mean`` and a later one dropped below
+    :data:`COLLAPSED_SHARE` of it, whether or not the run recovered by its end."""
+    learnt = False
+    for start in range(0, len(returns) - FALL_WINDOW + 1, FALL_WINDOW):
+        window = float(np.mean(returns[start : start + FALL_WINDOW]))
+        if window >= LEARNT_SHARE * baseline_mean:
+            learnt = True
+        elif learnt and window < COLLAPSED_SHARE * baseline_mean:
+            return True
+    return False
 
 
 def seed_table(runs: Runs, baseline: str = "oracle", min_seeds: int = 5) -> str:
     """Each seed's final oracle return, for the (task, source) cells with ``min_seeds`` or
-    more runs, and how many seeds ended below :data:`COLLAPSED_SHARE` of ``baseline``'s
-    mean (an agent that stopped reaching the goal): a mean over seeds hides whether a
-    source is uniformly worse or fails on a few seeds."""
+    more runs, how many seeds ended below :data:`COLLAPSED_SHARE` of ``baseline``'s
+    mean (an agent that stopped reaching the goal), and how many :func:`fell_back` at some
+    point (recovered or not): a mean over seeds hides whether a source is uniformly worse
+    or fails on a few seeds."""
     lines = [
         f"| task | reward source | final oracle return per seed | seeds below "
-        f"{COLLAPSED_SHARE:.2f} of the oracle agent's mean |",
-        "|---|---|---|---|",
+        f"{COLLAPSED_SHARE:.2f} of the oracle agent's mean | {FELL_BACK_HEADER} |",
+        "|---|---|---|---|---|",
     ]
-    floors = {t: COLLAPSED_SHARE * final_stats(r)[0] for (t, s), r in runs.items() if s == baseline}
+    means = {t: final_stats(r)[0] for (t, s), r in runs.items() if s == baseline}
     for task, source in _ordered(runs):
         returns = runs[(task, source)]
-        if len(returns) < min_seeds or task not in floors:
+        if len(returns) < min_seeds or task not in means:
             continue
         finals = [final_return(list(r)) for r in returns]
-        floor = floors[task]
-        collapsed = sum(f < floor for f in finals)
+        collapsed = sum(f < COLLAPSED_SHARE * means[task] for f in finals)
+        fell = sum(fell_back(r, means[task]) for r in returns)
         lines.append(
             f"| {task} | {_label(source)} | {', '.join(f'{f:.1f}' for f in finals)} | "
-            f"{collapsed} of {len(finals)} |"
+            f"{collapsed} of {len(finals)} | {fell} of {len(finals)} |"
         )
     return "\n".join(lines) if len(lines) > 2 else ""
 
