@@ -270,7 +270,7 @@ FELL_BACK_HEADER = (
 )
 
 
-def fell_back(returns: Sequence[float], baseline_mean: float) -> bool:
+def fell_back(returns: Sequence[float] | NDArray[np.float64], baseline_mean: float) -> bool:
     """Whether a run, after it had learnt, fell back: some mean of ``returns`` over
     :data:`FALL_WINDOW` consecutive episodes (windows 0–24, 25–49, …) reached
     :data:`LEARNT_SHARE` of ``baseline_mean`` and a later one dropped below
