@@ -99,3 +99,18 @@ def test_ablation_runs_go_to_their_own_source_and_into_the_table(
     assert "oracle's reward, model's state" in table
     main(["--report", "--out", str(tmp_path / "abl"), "--runs", str(runs)])
     assert "oracle's reward, model's state" in capsys.readouterr().out
+
+
+def test_a_finished_ablation_run_with_other_settings_is_refused(
+    tmp_path: Path, charger_checkpoint: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    run_experiment(_spec(tmp_path, charger_checkpoint, "oracle-reward"))
+    args = ["--swap", "oracle-reward", "--observe", "htc", "--checkpoint", str(charger_checkpoint)]
+    args += ["--seeds", "1", "--jobs", "1", "--out", str(tmp_path / "abl")]
+    main([*args, "--episodes", "1"])
+    assert "finished already, skipped" in capsys.readouterr().out
+    with pytest.raises(SystemExit) as exit_info:
+        main([*args, "--episodes", "2"])
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert "episodes: 1 there, 2 here" in err and "own --out" in err

@@ -19,12 +19,12 @@ from training.doc_sections import write_section
 from training.rl.agents import DQNSettings
 from training.rl.curves import (
     collect_runs,
+    fell_back,
     final_stats,
     final_table,
     main,
     plot_task,
     ratio_table,
-    fell_back,
     seed_table,
     throughput_table,
     verdicts,

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import multiprocessing
+import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, Literal, SupportsFloat, get_args
@@ -99,14 +100,17 @@ class SwappedSource(gym.Wrapper[Any, Any, Any, Any]):
         return self._observe(obs, info), reward, terminated, truncated, info
 
 
-def _run_one(spec: Any) -> str:
-    from training.rl.experiment import RunFinishedError, run_experiment
+def _run_one(spec: Any) -> tuple[bool, str]:
+    """Runs one ablation seed: ``(refused, the line to print)``."""
+    from training.rl.experiment import FinishedRunConflictError, RunFinishedError, run_experiment
 
     try:
         summary = run_experiment(spec)
     except RunFinishedError:
-        return f"{spec.directory}: finished already, skipped"
-    return f"{spec.directory}: final oracle return {summary['final_oracle_return']:.1f}"
+        return False, f"{spec.directory}: finished already, skipped"
+    except FinishedRunConflictError as exc:
+        return True, f"refused: {exc}: give runs with other settings their own --out"
+    return False, f"{spec.directory}: final oracle return {summary['final_oracle_return']:.1f}"
 
 
 def ablation_table(ablations: Path, runs: Path, task: str | None = None) -> str:
@@ -215,9 +219,13 @@ def main(argv: Sequence[str] | None = None) -> None:
         )
         for seed in range(args.first_seed, args.first_seed + args.seeds)
     ]
+    refused = 0
     with multiprocessing.get_context("spawn").Pool(max(1, args.jobs)) as pool:
-        for line in pool.imap(_run_one, specs):
-            print(line, flush=True)
+        for was_refused, line in pool.imap(_run_one, specs):
+            refused += was_refused
+            print(line, file=sys.stderr if was_refused else sys.stdout, flush=True)
+    if refused:
+        parser.exit(2, f"{refused} of {len(specs)} runs refused (above)\n")
 
 
 if __name__ == "__main__":
