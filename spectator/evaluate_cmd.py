@@ -57,7 +57,10 @@ def evaluate(
         typer.echo(f"wrote the results section of {readme}")
     if ship is not None:
         for name, path, record in ship_best(found, ship):
+            figures = f"val return MSE {record['val_return_mse']:.4g}"
+            if record.get("val_reward_mse") is not None:
+                figures += f", reward MSE {record['val_reward_mse']:.4g}"
             typer.echo(
-                f"shipped {name} v{record['version']} (repeat {record['repeat']}, val return MSE "
-                f"{record['val_return_mse']:.4g}) → {path}"
+                f"shipped {name} v{record['version']} (repeat {record['repeat']}, {figures}; "
+                f"{record['selected_by']}) → {path}"
             )

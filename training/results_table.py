@@ -4,7 +4,8 @@ Holds :func:`collect_runs`, :func:`summarise`, :func:`results_markdown`,
 :func:`recipes_markdown`, :func:`ship_best` and :func:`readme_summary` (README.md's results
 section). Test-split figures are the mean ± SEM over repeats, beside the paper's
 (:mod:`training.paper_figures`). Shipped models are, per task and architecture, the repeat
-with the lowest *validation* return MSE (never chosen on the test split).
+with the lowest *validation* reward MSE, or return MSE where a repeat has no per-step
+figure (never chosen on the test split): :func:`selection`.
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ __all__ = [
     "collect_runs",
     "readme_summary",
     "results_markdown",
+    "selection",
     "ship_best",
     "summarise",
 ]
@@ -201,10 +203,25 @@ def _shipped_versions(folder: Path) -> dict[int, Path]:
     return versions
 
 
+def selection(runs: list[dict[str, Any]]) -> tuple[str, str]:
+    """Which validation figure picks the repeat to ship: ``(metric key, how it reads)``.
+
+    What a shipped model serves is per-step rewards, so the repeat whose per-step rewards
+    fit the validation split best (``val_reward_mse``, against the task's oracle rewards,
+    which every generated dataset carries) is shipped. Where a repeat lacks that figure (a
+    dataset of submitted return labels has no per-step rewards) the return fit decides, as
+    the paper's selection does. Training never sees per-step rewards either way.
+    """
+    if runs and all(r.get("val_reward_mse") is not None for r in runs):
+        return "val_reward_mse", "lowest validation reward MSE"
+    return "val_return_mse", "lowest validation return MSE"
+
+
 def ship_best(
     found: dict[tuple[str, str], list[dict[str, Any]]], dest: Path
 ) -> list[tuple[str, Path, dict[str, Any]]]:
-    """Publishes each (task, arch)'s best-validation repeat as ``dest/<task>-<arch>/vN``.
+    """Publishes each (task, arch)'s best-validation repeat (:func:`selection`) as
+    ``dest/<task>-<arch>/vN``.
 
     N is 1 for a new name; when the best run differs from the one shipped (its
     ``shipped_from`` and weights), N is the shipped version + 1 and the older files are
@@ -215,14 +232,15 @@ def ship_best(
     """
     shipped = []
     for (task, arch), runs in sorted(found.items()):
-        best = min(runs, key=lambda r: r["val_return_mse"])
+        metric, selected_by = selection(runs)
+        best = min(runs, key=lambda r: r[metric])
         source = load_checkpoint(Path(best["_dir"]) / "model.safetensors")
         folder = dest / f"{task}-{arch}"
         current = _shipped_versions(folder)
         record = {k: v for k, v in best.items() if not k.startswith("_")}
         record.update(
             selected_from_repeats=len(runs),
-            selected_by="lowest validation return MSE",
+            selected_by=selected_by,
             run=best["_dir"],
         )
         if current:

@@ -99,6 +99,10 @@ def test_ablation_runs_go_to_their_own_source_and_into_the_table(
     assert "oracle's reward, model's state" in table
     main(["--report", "--out", str(tmp_path / "abl"), "--runs", str(runs)])
     assert "oracle's reward, model's state" in capsys.readouterr().out
+    # Learnt runs kept in a root of their own take the oracle agent from the baseline root.
+    assert "oracle's reward" not in ablation_table(tmp_path / "abl", tmp_path / "elsewhere")
+    beside = ablation_table(tmp_path / "abl", tmp_path / "elsewhere", baseline=runs)
+    assert "| charger | oracle + hidden state | 40.0, 40.0, 40.0, 40.0, 40.0 |" in beside
 
 
 def test_a_finished_ablation_run_with_other_settings_is_refused(

@@ -148,8 +148,11 @@ def test_shipping_again_keeps_the_version_until_the_best_run_changes(
     _train(dataset_path, out, "--first-repeat", "1")
     found = collect_runs(out)
     for run_record in found[("push_switch", "csc")]:
-        run_record["val_return_mse"] = 0.0 if run_record["repeat"] == 1 else 1.0
+        # The per-step fit decides where every repeat has one, not the return fit.
+        run_record["val_reward_mse"] = 0.0 if run_record["repeat"] == 1 else 1.0
+        run_record["val_return_mse"] = 1.0 if run_record["repeat"] == 1 else 0.0
     [(_, path, record)] = ship_best(found, ship)
+    assert record["repeat"] == 1 and record["selected_by"] == "lowest validation reward MSE"
     assert record["version"] == 3 and path.name == "v3.safetensors"
     assert sorted(p.name for p in (ship / "push_switch-csc").iterdir()) == [
         "v3.json",
@@ -258,3 +261,14 @@ def test_pending_lists_the_runs_a_sweep_still_has_to_train(
     assert result.exit_code == 2 and "TASK ARCH REPEAT" in result.output
     result = runner.invoke(app, ["pending", "--out", str(out)], input="push_switch cnn 0\n")
     assert result.exit_code == 2 and "unknown model 'cnn'" in result.output
+
+
+def test_the_return_fit_picks_the_repeat_where_one_has_no_per_step_figure() -> None:
+    from training.results_table import selection
+
+    runs = [{"val_return_mse": 1.0, "val_reward_mse": 0.1}, {"val_return_mse": 2.0}]
+    assert selection(runs) == ("val_return_mse", "lowest validation return MSE")
+    runs[1]["val_reward_mse"] = 0.2
+    assert selection(runs) == ("val_reward_mse", "lowest validation reward MSE")
+    runs[1]["val_reward_mse"] = None  # as metrics.json writes a missing figure
+    assert selection(runs)[0] == "val_return_mse"

@@ -113,9 +113,12 @@ def _run_one(spec: Any) -> tuple[bool, str]:
     return False, f"{spec.directory}: final oracle return {summary['final_oracle_return']:.1f}"
 
 
-def ablation_table(ablations: Path, runs: Path, task: str | None = None) -> str:
+def ablation_table(
+    ablations: Path, runs: Path, task: str | None = None, baseline: Path | None = None
+) -> str:
     """Per-seed final oracle returns of every ablation under ``ablations``, beside the oracle
-    agent and the learnt sources of the same tasks under ``runs`` (with five seeds or more),
+    agent and the learnt sources of the same tasks under ``runs`` (with five seeds or more;
+    the oracle agent from ``baseline`` where ``runs`` has none, as ``curves --baseline-runs``),
     how many seeds ended below the collapse line of ``training.rl.curves`` and how many fell
     back after learning (:func:`~training.rl.curves.fell_back`)."""
     from training.rl.curves import (
@@ -132,6 +135,9 @@ def ablation_table(ablations: Path, runs: Path, task: str | None = None) -> str:
 
     swapped = collect_runs(ablations)
     base = collect_runs(runs)
+    if baseline is not None:
+        oracle = {k: r for k, r in collect_runs(baseline).items() if k[1] == "oracle"}
+        base = {**oracle, **base}  # the oracle agent of ``runs`` itself, where it has one
     tasks = sorted({t for t, _ in swapped if task in (None, t)})
     lines = [
         "| task | reward source | final oracle return per seed | mean ± SEM | share of the "
@@ -187,12 +193,17 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--jobs", type=int, default=2, help="runs at once, one core each")
     parser.add_argument("--out", type=Path, default=Path("runs/rl-ablation"))
     parser.add_argument("--runs", type=Path, default=Path("runs/rl"), help="for --report")
+    parser.add_argument(
+        "--baseline-runs", type=Path, help="for --report: the oracle agent's runs if not in --runs"
+    )
     parser.add_argument("--report", action="store_true", help="print (or --doc) the table")
     parser.add_argument("--doc", type=Path, help="with --report: write its ablation section")
     args = parser.parse_args(argv)
     if args.report:
-        table = ablation_table(args.out, args.runs)
+        table = ablation_table(args.out, args.runs, baseline=args.baseline_runs)
         command = f"python -m training.rl.ablation --report --out {args.out} --runs {args.runs}"
+        if args.baseline_runs is not None:
+            command += f" --baseline-runs {args.baseline_runs}"
         if args.doc is None:
             print(table)
             return
