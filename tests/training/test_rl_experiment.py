@@ -429,7 +429,7 @@ def test_the_cell_probe_tabulates_h_and_c_beside_the_oracle(
 def test_the_models_table_finds_each_runs_checkpoint_by_its_hash(
     tmp_path: Path, key_checkpoint: Path
 ) -> None:
-    from models import ModelConfig, build_model, save_checkpoint
+    from models import ModelConfig, build_model, load_checkpoint, save_checkpoint
     from models.checkpoint_format import read_checkpoint
     from training.rl.curves import models_table
 
@@ -450,3 +450,12 @@ def test_the_models_table_finds_each_runs_checkpoint_by_its_hash(
     table = models_table(runs, [other.parent.parent, key_checkpoint.parent.parent])
     assert f"| key-csc v1 | `{digest[:15]}` | 1 | 0.25 | 0.5 | runs/key/csc/r03 |" in table
     assert "| – | – | – |" in models_table(runs, [other.parent.parent])
+    # Runs on a run's own file, shipped since (other metadata, so another hash, but the
+    # shipped file records the run file's hash as its weights'): found by that.
+    shipped = tmp_path / "shipped" / "key-csc" / "v3.safetensors"
+    shipped.parent.mkdir(parents=True)
+    ckpt = load_checkpoint(key_checkpoint)
+    save_checkpoint(ckpt.model, shipped, task="key", version=3, extra={"weights_hash": digest})
+    shipped.with_suffix(".json").write_text('{"test_reward_mse": 0.25, "run": "runs/key/csc/r03"}')
+    table = models_table(runs, [other.parent.parent, shipped.parent.parent])
+    assert "| key-csc v3's weights (its run's own file) | " in table and "runs/key/csc/r03" in table

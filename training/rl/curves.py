@@ -407,11 +407,13 @@ def models_table(out: Path, models: Sequence[Path] | None = None) -> str:
     ]
     for (name, version, digest), count in sorted(seen.items()):
         meta = _checkpoint_metrics(model_dirs, name, version, digest)
+        label = f"{name} v{version}"
+        if "shipped_version" in meta:
+            label = f"{name} v{meta['shipped_version']}'s weights (its run's own file)"
         reward = f"{meta['test_reward_mse']:.3g}" if "test_reward_mse" in meta else "–"
         ret = f"{meta['test_return_mse']:.3g}" if "test_return_mse" in meta else "–"
         lines.append(
-            f"| {name} v{version} | `{digest[:15]}` | {count} | {reward} | {ret} | "
-            f"{meta.get('run', '–')} |"
+            f"| {label} | `{digest[:15]}` | {count} | {reward} | {ret} | {meta.get('run', '–')} |"
         )
     return "\n".join(lines)
 
@@ -420,19 +422,30 @@ def _checkpoint_metrics(
     model_dirs: Sequence[Path], name: str, version: int, digest: str
 ) -> dict[str, Any]:
     """``<dir>/<name>/v<version>.json`` of the first directory whose checkpoint has
-    ``digest``; empty where none has."""
+    ``digest``. Failing that, the sidecar of a shipped version made from a run's file with
+    that digest (a run given ``--checkpoint runs/.../model.safetensors``: shipping records
+    the file's hash as ``weights_hash``), with ``shipped_version`` added; empty where none."""
     for directory in model_dirs:
         checkpoint = directory / name / f"v{version}.safetensors"
-        meta_path = checkpoint.with_suffix(".json")
-        if not (checkpoint.exists() and meta_path.exists()):
-            continue
-        try:
-            stored = read_checkpoint(checkpoint, verify=False).metadata.get("content_hash")
-        except CheckpointError:
-            continue
-        if stored == digest:
-            return dict(json.loads(meta_path.read_text()))
+        if _metadata(checkpoint).get("content_hash") == digest:
+            return dict(json.loads(checkpoint.with_suffix(".json").read_text()))
+    for directory in model_dirs:
+        for checkpoint in sorted((directory / name).glob("v*.safetensors")):
+            meta = _metadata(checkpoint)
+            if meta.get("weights_hash") == digest:
+                sidecar = json.loads(checkpoint.with_suffix(".json").read_text())
+                return {**sidecar, "shipped_version": meta.get("version")}
     return {}
+
+
+def _metadata(checkpoint: Path) -> dict[str, Any]:
+    """A checkpoint's metadata where it has a sidecar ``.json`` beside it; else empty."""
+    if not (checkpoint.exists() and checkpoint.with_suffix(".json").exists()):
+        return {}
+    try:
+        return dict(read_checkpoint(checkpoint, verify=False).metadata)
+    except CheckpointError:
+        return {}
 
 
 def results_section(runs: Runs, out: Path) -> str:
