@@ -289,6 +289,10 @@ def test_curves_and_table_from_finished_runs(tmp_path: Path) -> None:
         "h and c (http) reaches 0.81 of the oracle agent's final return (target 0.90: missed)"
         in verdict
     )
+    # One sentence a task, parts joined by semicolons, with or without the no-hidden part.
+    without = verdicts({k: v for k, v in runs.items() if k[1] != "oracle-no-hidden"})
+    for line in (verdict, without):
+        assert line.endswith(").") and ";." not in line and "; ;" not in line
     assert seed_table(runs) == ""  # 3 seeds a cell: nothing to list
     for seed in range(3, 6):
         _write_fake_run(tmp_path / "key" / "oracle" / f"s{seed:02d}", 80.0)

@@ -379,13 +379,13 @@ def verdicts(
             verdict = "met" if share >= TARGET_SHARE else "missed"
             parts.append(
                 f"{_label(source)} reaches {share:.2f} of the oracle agent's final return "
-                f"(target {TARGET_SHARE:.2f}: {verdict});"
+                f"(target {TARGET_SHARE:.2f}: {verdict})"
             )
         if (task, "oracle-no-hidden") in runs:
             share = final_stats(runs[(task, "oracle-no-hidden")])[0] / base
-            parts.append(f"without the hidden state the oracle agent reaches {share:.2f}.")
+            parts.append(f"without the hidden state the oracle agent reaches {share:.2f}")
         if len(parts) > 1:
-            lines.append(" ".join(parts))
+            lines.append(f"{parts[0]} {'; '.join(parts[1:])}.")
     return "\n".join(lines)
 
 
