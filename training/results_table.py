@@ -234,7 +234,8 @@ def ship_best(
     for (task, arch), runs in sorted(found.items()):
         metric, selected_by = selection(runs)
         best = min(runs, key=lambda r: r[metric])
-        source = load_checkpoint(Path(best["_dir"]) / "model.safetensors")
+        run_file = Path(best["_dir"]) / "model.safetensors"
+        stored = read_checkpoint(run_file)
         folder = dest / f"{task}-{arch}"
         current = _shipped_versions(folder)
         record = {k: v for k, v in best.items() if not k.startswith("_")}
@@ -246,9 +247,8 @@ def ship_best(
         if current:
             latest = read_checkpoint(current[max(current)])
             if latest.metadata.get("shipped_from") == best["_dir"] and (
-                latest.metadata.get("weights_hash") == source.metadata["content_hash"]
-                or latest.tensors
-                == read_checkpoint(Path(best["_dir"]) / "model.safetensors").tensors
+                latest.metadata.get("weights_hash") == stored.metadata["content_hash"]
+                or latest.tensors == stored.tensors
             ):
                 # Already shipped. A run whose bookkeeping changed but not its weights (a
                 # second start trained and not kept) keeps its version; its sidecar is
@@ -258,6 +258,7 @@ def ship_best(
                 sidecar.write_text(json.dumps(record, indent=2, sort_keys=True) + "\n")
                 continue
         version = max(current, default=0) + 1
+        source = load_checkpoint(run_file)  # built only for a model that is shipped
         meta = source.metadata
         target = folder / f"v{version}.safetensors"
         save_checkpoint(

@@ -95,7 +95,14 @@ def _vector(text: str | None) -> tuple[float, ...]:
 
 
 class RunFinishedError(Exception):
-    """The run is already finished (its ``summary.json`` exists); nothing was run."""
+    """The run is already finished (its ``summary.json`` exists); nothing was run.
+
+    ``summary`` is that file's content, as read to compare its settings with the spec's.
+    """
+
+    def __init__(self, message: str, summary: dict[str, Any]) -> None:
+        super().__init__(message)
+        self.summary = summary
 
 
 class FinishedRunConflictError(ValueError):
@@ -345,14 +352,13 @@ def run_experiment(
 
     directory = spec.directory
     if is_finished(directory):
-        conflicts = finished_run_conflicts(
-            spec, json.loads((directory / "summary.json").read_text())
-        )
+        finished = json.loads((directory / "summary.json").read_text())
+        conflicts = finished_run_conflicts(spec, finished)
         if conflicts:
             raise FinishedRunConflictError(
                 f"{directory} is a finished run with other settings ({'; '.join(conflicts)})"
             )
-        raise RunFinishedError(f"{directory} is finished (its summary.json exists)")
+        raise RunFinishedError(f"{directory} is finished (its summary.json exists)", finished)
     torch.set_num_threads(1)
     directory.mkdir(parents=True, exist_ok=True)
     task = get_task(spec.task)

@@ -6,7 +6,6 @@ prints it and exits with status 2).
 
 from __future__ import annotations
 
-import json
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -137,8 +136,8 @@ def run_rl(
             raise RLServiceError(f"the reward service failed: {exc}") from exc
         except FinishedRunConflictError as exc:
             raise RLUsageError(f"{exc}: give runs with other settings their own --out") from None
-        except RunFinishedError:
-            summary = json.loads((spec.directory / "summary.json").read_text())
+        except RunFinishedError as finished:
+            summary = finished.summary
             typer.echo(f"skipped {spec.directory} (finished)")
         else:
             typer.echo(
