@@ -6,8 +6,10 @@ change the budget). Writes its section of docs/benchmarks.md.
 Remote: a real ``spectator serve`` (one uvicorn worker, memory store) on 127.0.0.1 serving
 a Key CSC model (the shipped ``models/checkpoints/key-csc`` if there is one, else a freshly
 built untrained one: the maths per step is the same), reached through
-:class:`client.RemoteReward` for one environment and :class:`client.sb3.VecRemoteReward`
-(one ``POST /v1/steps`` per vector step) for eight. Local: ``training.LocalReward`` in each
+:class:`spectator.client.RemoteReward` for one environment and
+:class:`spectator.client.sb3.VecRemoteReward`
+(one ``POST /v1/steps`` per vector step) for eight. Local: ``spectator.training.LocalReward`` in
+each
 environment of a ``DummyVecEnv``. Both learn with the same DQN (issue 6, seed F: layers
 256-128-64, buffer 5e4, batch 128, lr 1e-3, γ 0.99, Polyak 5e-3; SB3's ``train_freq=4``),
 one torch thread. Configurations run in interleaved rounds (local, remote, local, …) so
@@ -41,7 +43,7 @@ SHIPPED = ROOT / "models" / "checkpoints" / "key-csc"
 
 def _checkpoint_dir(scratch: Path) -> tuple[Path, Path, str]:
     """(models dir to serve, the key-csc checkpoint file, what it is)."""
-    from models import ModelConfig, build_model, load_checkpoint, save_checkpoint
+    from spectator.models import ModelConfig, build_model, load_checkpoint, save_checkpoint
 
     shipped = sorted(SHIPPED.glob("v*.safetensors"))
     if shipped:
@@ -151,10 +153,10 @@ def _steps_per_s(make_venv: Callable[[], Any], steps: int) -> float:
 def run(steps_1: int, steps_8: int, rounds: int) -> str:
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    from client import RemoteReward
-    from client.sb3 import VecRemoteReward
-    from tasks.registry import make_env
-    from training import LocalReward
+    from spectator.client import RemoteReward
+    from spectator.client.sb3 import VecRemoteReward
+    from spectator.tasks.registry import make_env
+    from spectator.training import LocalReward
 
     torch.set_num_threads(1)
     load_before = os.getloadavg()
@@ -241,7 +243,8 @@ server, the agent and the machine's other work compete for the same 2 cores.
 
 SB3 DQN (seed F settings: 256-128-64, buffer 5e4, batch 128, lr 1e-3, γ 0.99, Polyak 5e-3,
 `train_freq=4`, one torch thread) learning on the Key task, after 1,000 warm-up steps;
-medians of {rounds} interleaved rounds. Local: `training.LocalReward` (torch, in-process) in
+medians of {rounds} interleaved rounds. Local: `spectator.training.LocalReward` (torch, in-process)
+in
 each environment of a `DummyVecEnv`. HTTP: a real `spectator serve` (one uvicorn worker,
 memory store) on 127.0.0.1 with the {what}. Each state's request is written to its socket as
 soon as the state is known and its answer read only after the environment has stepped (no

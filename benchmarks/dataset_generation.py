@@ -16,7 +16,7 @@ import time
 from pathlib import Path
 
 from benchmarks.report import machine_line, markdown_table, write_section
-from training.datasets import generate_dataset
+from spectator.training.datasets import generate_dataset
 
 TASKS = ("toggle_switch", "push_switch", "dial", "key", "moving", "timer", "charger")
 TARGET_S = {"lunar_lander": 1800.0}

@@ -18,7 +18,7 @@ import torch
 from torch import nn
 
 from benchmarks.report import machine_line, markdown_table, write_section
-from models import MILRewardModel, ModelConfig, NumpyStepper, build_model
+from spectator.models import MILRewardModel, ModelConfig, NumpyStepper, build_model
 
 
 class BareCSC(nn.Module):

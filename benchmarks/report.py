@@ -12,7 +12,7 @@ from collections.abc import Sequence
 from datetime import UTC, datetime
 from pathlib import Path
 
-from training import doc_sections
+from experiments import doc_sections
 
 __all__ = ["BENCHMARKS_MD", "machine_line", "markdown_table", "write_section"]
 

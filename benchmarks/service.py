@@ -93,7 +93,7 @@ class Server:
 def _models_dir() -> Path:
     import torch
 
-    from models import ModelConfig, build_model, save_checkpoint
+    from spectator.models import ModelConfig, build_model, save_checkpoint
 
     root = Path(tempfile.mkdtemp(prefix="spectator-bench-"))
     torch.manual_seed(0)

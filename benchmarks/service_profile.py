@@ -79,7 +79,7 @@ def _layers(stats: pstats.Stats) -> list[tuple[str, float]]:
             "FastAPI/Starlette (routing, parameters, Request/Response), our 2 middlewares",
             total - endpoint,
         ),
-        ("session rules, record packing, store (service.sessions)", rules),
+        ("session rules, record packing, store (spectator.service.sessions)", rules),
         ("model maths (models.NumpyStepper.step)", maths),
         ("body parsing and validation (read_json)", body),
         ("response (orjson, Response)", response),
@@ -89,7 +89,7 @@ def _layers(stats: pstats.Stats) -> list[tuple[str, float]]:
 def asgi_profile(models_dir: Path, n: int = 3000) -> dict[str, Any]:
     """µs per request of the bare app and of our step endpoint, and a profile by package."""
     from benchmarks.service_bare import app as bare
-    from service import Settings, create_app
+    from spectator.service import Settings, create_app
 
     app = create_app(Settings(models_dir=models_dir, poll_interval_s=0))
     state = app.state.spectator
@@ -129,8 +129,8 @@ def asgi_profile(models_dir: Path, n: int = 3000) -> dict[str, Any]:
 
 def session_memory(models_dir: Path, n: int = 20_000) -> dict[str, float]:
     """Bytes of Python heap per session in the in-memory store: idle, and after one step."""
-    from service.api.state import AppState
-    from service.settings import Settings
+    from spectator.service.api.state import AppState
+    from spectator.service.settings import Settings
 
     state = AppState.build(Settings(models_dir=models_dir, max_sessions=n + 1))
     state.registry.scan()

@@ -1,7 +1,7 @@
 """Wall time to early stop for CSC models, from the sweep's own records and fresh runs.
 
 Run: ``python -m benchmarks.train_time [--runs runs] [--fresh TASK ...]`` after
-``scripts/train_all.sh``. Writes its section of docs/benchmarks.md. Each run records the
+``experiments/scripts/train_all.sh``. Writes its section of docs/benchmarks.md. Each run records the
 seconds ``train_model`` took (epochs until early stopping or the epoch limit, validation
 included). The sweep's runs shared the machine with whatever else ran then (sometimes a
 third job: their load average is not recorded), so ``--fresh TASK`` also trains one CSC
@@ -68,8 +68,8 @@ def main() -> None:
     ]  # fmt: skip
     text = (
         f"## Training time to early stop (`python -m benchmarks.train_time`)\n\n"
-        f"{machine_line()} {args.arch.upper()} runs of `scripts/train_all.sh`, two jobs at "
-        "once with one torch thread each.\n\n" + markdown_table(header, rows)
+        f"{machine_line()} {args.arch.upper()} runs of `experiments/scripts/train_all.sh`, "
+        "two jobs at once with one torch thread each.\n\n" + markdown_table(header, rows)
     )
     if args.fresh:
         text += "\n\n" + fresh_runs(args.fresh, args.arch)

@@ -4,17 +4,18 @@ Holds:
 
 - :class:`RewardClient` / :class:`AsyncRewardClient`: the HTTP API (models, sessions,
   vector steps, stateless scoring, labels), with timeouts, retries that resend the same
-  step index, and problem+json errors mapped onto :mod:`client.errors`.
+  step index, and problem+json errors mapped onto :mod:`spectator.client.errors`.
 - :class:`Session` / :class:`AsyncSession`: one episode; recovers a lost or expired
   session by replaying the episode into a new one. ``Session.send`` returns a
   :class:`PendingStep` (and ``RewardClient.send_vector`` a :class:`PendingVectorStep`):
   the request leaves at once, ``result()`` reads the answer later.
 - :class:`RemoteReward`: a gymnasium ``Wrapper`` that replaces the reward with a served
   model's and appends its hidden state to the observation (timing:
-  :mod:`client.reward_wrapper`); :class:`VectorRemoteReward` for gymnasium vector envs.
-- ``client.sb3.VecRemoteReward``: the Stable-Baselines3 ``VecEnvWrapper`` (import it from
-  ``client.sb3``; it is not loaded here, so ``import client`` needs no SB3 and no torch).
-- The exceptions (tree in :mod:`client.errors`), :class:`RetryPolicy`, the result types,
+  :mod:`spectator.client.reward_wrapper`); :class:`VectorRemoteReward` for gymnasium vector envs.
+- ``spectator.client.sb3.VecRemoteReward``: the Stable-Baselines3 ``VecEnvWrapper`` (import it from
+  ``spectator.client.sb3``; it is not loaded here, so ``import spectator.client`` needs no SB3 and
+  no torch).
+- The exceptions (tree in :mod:`spectator.client.errors`), :class:`RetryPolicy`, the result types,
   and :class:`KeepAliveTransport` (the lean HTTP/1.1 transport used for ``http://``).
 
 ``SPECTATOR_URL`` sets the default server (else ``http://127.0.0.1:8000``) and
@@ -22,13 +23,14 @@ Holds:
 
 Example (it needs a running server, so it is not a doctest)::
 
-    from client import RemoteReward
-    from tasks import make_env
+    from spectator.client import RemoteReward
+    from spectator.tasks import make_env
     env = RemoteReward(make_env("key"), "key-csc")   # reward from the served model
 """
 
-from client.async_reward_client import AsyncRewardClient, AsyncSession
-from client.errors import (
+from spectator import __version__
+from spectator.client.async_reward_client import AsyncRewardClient, AsyncSession
+from spectator.client.errors import (
     SESSION_LOST,
     APIError,
     Conflict,
@@ -50,17 +52,21 @@ from client.errors import (
     Unauthorized,
     ValidationError,
 )
-from client.keepalive_transport import KeepAliveTransport
-from client.pending_call import PendingStep, PendingVectorStep, VectorStepResult
-from client.remote_reward import RemoteReward
-from client.retry_policy import RetryPolicy
-from client.reward_client import DEFAULT_TIMEOUT, RewardClient
-from client.reward_wrapper import RewardModelWrapper, SpectatorInfo
-from client.session import Session
-from client.vector_remote_reward import VectorRemoteReward
-from client.wire import DEFAULT_URL, ModelInfo, ModelVersion, ScoredTrajectories, StepResult
-
-__version__ = "0.1.0"
+from spectator.client.keepalive_transport import KeepAliveTransport
+from spectator.client.pending_call import PendingStep, PendingVectorStep, VectorStepResult
+from spectator.client.remote_reward import RemoteReward
+from spectator.client.retry_policy import RetryPolicy
+from spectator.client.reward_client import DEFAULT_TIMEOUT, RewardClient
+from spectator.client.reward_wrapper import RewardModelWrapper, SpectatorInfo
+from spectator.client.session import Session
+from spectator.client.vector_remote_reward import VectorRemoteReward
+from spectator.client.wire import (
+    DEFAULT_URL,
+    ModelInfo,
+    ModelVersion,
+    ScoredTrajectories,
+    StepResult,
+)
 
 __all__ = [
     "DEFAULT_TIMEOUT",
@@ -102,4 +108,5 @@ __all__ = [
     "ValidationError",
     "VectorRemoteReward",
     "VectorStepResult",
+    "__version__",
 ]

@@ -1,8 +1,10 @@
 """What each API call sends and how its answer is read, once for both clients (sans-IO).
 
-Every call of :class:`client.RewardClient` and :class:`client.AsyncRewardClient` is written
+Every call of :class:`spectator.client.RewardClient` and
+:class:`spectator.client.AsyncRewardClient` is written
 here as a *plan*: a generator that yields the requests it needs, ``(method, path, body)``,
-is sent each decoded JSON answer (or has the client's :mod:`client.errors` exception thrown
+is sent each decoded JSON answer (or has the client's :mod:`spectator.client.errors` exception
+thrown
 in at its ``yield``) and returns the call's result. The synchronous client runs a plan with
 blocking requests (:func:`run`), the asyncio one with awaited requests (:func:`arun`), so
 request bodies, answer parsing and the recovery of a lost session (a new session on the
@@ -25,9 +27,9 @@ from urllib.parse import quote
 import numpy as np
 from numpy.typing import ArrayLike
 
-from client.errors import SESSION_LOST, APIError, SpectatorError, error_from_problem
-from client.session_state import SessionState
-from client.wire import (
+from spectator.client.errors import SESSION_LOST, APIError, SpectatorError, error_from_problem
+from spectator.client.session_state import SessionState
+from spectator.client.wire import (
     F32,
     ModelInfo,
     ModelVersion,

@@ -1,9 +1,9 @@
 """The asyncio client: :class:`AsyncRewardClient` and :class:`AsyncSession`.
 
-The same calls, errors, retries and recovery as :class:`client.RewardClient`, over one
+The same calls, errors, retries and recovery as :class:`spectator.client.RewardClient`, over one
 ``httpx.AsyncClient``, for agents that already run an event loop or that step many
 sessions concurrently. Both clients share their request bodies and bookkeeping
-(``client.wire``, ``client.session_state``), so they cannot drift apart.
+(``spectator.client.wire``, ``spectator.client.session_state``), so they cannot drift apart.
 
 Example:
     >>> async def episode(observations):    # doctest: +SKIP
@@ -24,17 +24,17 @@ import httpx
 import numpy as np
 from numpy.typing import ArrayLike
 
-from client import api_calls
-from client.errors import (
+from spectator.client import api_calls
+from spectator.client.errors import (
     APIError,
     SpectatorError,
     error_from_response,
     transport_error,
 )
-from client.retry_policy import RetryPolicy
-from client.reward_client import DEFAULT_TIMEOUT
-from client.session_state import SessionState, SessionView
-from client.wire import (
+from spectator.client.retry_policy import RetryPolicy
+from spectator.client.reward_client import DEFAULT_TIMEOUT
+from spectator.client.session_state import SessionState, SessionView
+from spectator.client.wire import (
     F32,
     JSON_HEADERS,
     ModelInfo,
@@ -90,7 +90,8 @@ class AsyncRewardClient:
             self._owns_http = True
 
     async def request(self, method: str, path: str, body: Any = None) -> Any:
-        """One API call with retries: the decoded JSON answer, or a :mod:`client.errors` error."""
+        """One API call with retries: the decoded JSON answer, or a :mod:`spectator.client.errors`
+        error."""
         content = dumps(body) if body is not None else None
         headers = JSON_HEADERS if body is not None else None
         attempt = 0
@@ -131,7 +132,7 @@ class AsyncRewardClient:
         return f"AsyncRewardClient({self.base_url!r})"
 
     async def run(self, plan: api_calls.Plan[T]) -> T:
-        """Runs one of :mod:`client.api_calls`' plans with this client's requests."""
+        """Runs one of :mod:`spectator.client.api_calls`' plans with this client's requests."""
         return await api_calls.arun(plan, self.request)
 
     async def ready(self) -> bool:

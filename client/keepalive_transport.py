@@ -1,6 +1,6 @@
 """A lean HTTP/1.1 transport for httpx: :class:`KeepAliveTransport` (stdlib ``http.client``).
 
-:class:`client.RewardClient` uses it for ``http://`` servers. A reward request is a few
+:class:`spectator.client.RewardClient` uses it for ``http://`` servers. A reward request is a few
 hundred bytes, and on this kind of machine its cost is mostly system calls: httpx's default
 transport (httpcore) writes the headers and the body in two ``send`` calls, which wakes the
 server twice, and parses with h11. This transport writes each request in one ``send`` on a
@@ -11,7 +11,7 @@ client's headers, timeouts, ``MockTransport`` in tests, proxies mounted from the
 environment.
 
 Errors are raised as httpx's own (``ConnectError``, ``ConnectTimeout``, ``ReadTimeout``,
-``WriteError``, ``RemoteProtocolError``…), so :class:`~client.retry_policy.RetryPolicy`
+``WriteError``, ``RemoteProtocolError``…), so :class:`~spectator.client.retry_policy.RetryPolicy`
 treats them like any transport failure. An idle connection the server has closed (its
 keep-alive timeout, a restart) is noticed before reuse and replaced.
 """

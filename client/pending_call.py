@@ -25,14 +25,14 @@ from typing import TYPE_CHECKING, Any
 
 import httpx
 
-from client import api_calls
-from client.errors import SESSION_LOST, SpectatorError
-from client.wire import F32, StepResult, VectorStepResult
+from spectator.client import api_calls
+from spectator.client.errors import SESSION_LOST, SpectatorError
+from spectator.client.wire import F32, StepResult, VectorStepResult
 
 if TYPE_CHECKING:
-    from client.keepalive_transport import Exchange
-    from client.reward_client import RewardClient
-    from client.session import Session
+    from spectator.client.keepalive_transport import Exchange
+    from spectator.client.reward_client import RewardClient
+    from spectator.client.session import Session
 
 __all__ = ["PendingCall", "PendingStep", "PendingVectorStep", "VectorStepResult"]
 
@@ -68,7 +68,7 @@ class PendingCall:
         return self._settled or self._exchange is None or self._exchange.ready()
 
     def result(self) -> Any:
-        """The decoded JSON answer, or the :mod:`client.errors` exception."""
+        """The decoded JSON answer, or the :mod:`spectator.client.errors` exception."""
         if not self._settled:
             try:
                 self._value = self._finish()
@@ -117,7 +117,7 @@ class PendingCall:
 
 
 class PendingStep:
-    """A session's steps call in flight (from :meth:`client.Session.send`)."""
+    """A session's steps call in flight (from :meth:`spectator.client.Session.send`)."""
 
     def __init__(self, session: Session, x: F32, call: PendingCall) -> None:
         self.session = session
@@ -156,7 +156,7 @@ class PendingStep:
 
 
 class PendingVectorStep:
-    """One ``POST /v1/steps`` in flight (from :meth:`client.RewardClient.send_vector`)."""
+    """One ``POST /v1/steps`` in flight (from :meth:`spectator.client.RewardClient.send_vector`)."""
 
     def __init__(self, sessions: Sequence[Session], x: F32, call: PendingCall) -> None:
         self.sessions = list(sessions)

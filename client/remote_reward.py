@@ -1,16 +1,17 @@
 """The ``RemoteReward`` wrapper: an environment's reward replaced by a served model's.
 
-Holds :class:`RemoteReward`. Timing as :mod:`client.reward_wrapper` states it (the reward
+Holds :class:`RemoteReward`. Timing as :mod:`spectator.client.reward_wrapper` states it (the reward
 of ``step(a_t)`` is the model's reward for s_t, the state the action was taken in; the
-observation is ``[s_{t+1} ; h_t]``), identical to ``tasks.OracleReward`` and to
-``training.LocalReward``.
+observation is ``[s_{t+1} ; h_t]``), identical to ``spectator.tasks.OracleReward`` and to
+``spectator.training.LocalReward``.
 
 Latency hiding: the request for s_t is written to the socket as soon as s_t is known (at
 ``reset``, and in ``step`` right after the environment returns it); ``step`` steps the
 environment first and only then reads the answer, so the server's work and the round trip
 overlap the agent's own work (action selection, gradient steps) and the simulation. No
-thread is involved (:mod:`client.pending_call` says why). Sessions for the next episode are
-asked for, and finished ones closed, the same way (:mod:`client.session_pool`).
+thread is involved (:mod:`spectator.client.pending_call` says why). Sessions for the next episode
+are
+asked for, and finished ones closed, the same way (:mod:`spectator.client.session_pool`).
 
 Recovery: when the server has lost the session (404, e.g. an in-memory server restarted)
 or expired it (410), the episode so far is replayed into a new session on the same model
@@ -27,12 +28,12 @@ from typing import Any
 
 import gymnasium as gym
 
-from client.pending_call import PendingStep
-from client.reward_client import RewardClient, connect
-from client.reward_wrapper import RewardModelWrapper
-from client.session import Session
-from client.session_pool import SessionPool
-from client.wire import F32, Observe, StepResult, observed_state
+from spectator.client.pending_call import PendingStep
+from spectator.client.reward_client import RewardClient, connect
+from spectator.client.reward_wrapper import RewardModelWrapper
+from spectator.client.session import Session
+from spectator.client.session_pool import SessionPool
+from spectator.client.wire import F32, Observe, StepResult, observed_state
 
 __all__ = ["RemoteReward"]
 
@@ -40,7 +41,7 @@ __all__ = ["RemoteReward"]
 class RemoteReward(RewardModelWrapper):
     """Replaces the reward with a served model's and appends its hidden state h.
 
-    ``info["spectator"]`` (a :class:`~client.reward_wrapper.SpectatorInfo`) carries the
+    ``info["spectator"]`` (a :class:`~spectator.client.reward_wrapper.SpectatorInfo`) carries the
     session id and step index.
 
     Args:
@@ -53,11 +54,11 @@ class RemoteReward(RewardModelWrapper):
         record: ask the server to record the episodes (for labelling them later).
         observe: append ``"h"`` (default, as the paper), ``"hc"``, h and the LSTM cell
             state c: the model's whole recurrent state, or ``"htc"``, h and tanh(c): the
-            same state bounded (:mod:`client.reward_wrapper`).
+            same state bounded (:mod:`spectator.client.reward_wrapper`).
 
     Example (it needs a running server, so it is not a doctest)::
 
-        from tasks import make_env
+        from spectator.tasks import make_env
         env = RemoteReward(make_env("key"), "key-csc", url="http://127.0.0.1:8000")
         obs, info = env.reset(seed=0)                  # [x, y, h_1, h_2]
         obs, reward, terminated, truncated, info = env.step(2)

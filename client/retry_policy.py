@@ -7,9 +7,9 @@ state twice. Labels carry an ``episode_id`` (the client makes one up when none i
 which makes them idempotent too. Only ``POST /v1/sessions`` is not: a retry after a lost
 answer may leave an unused session behind, which the server expires after its TTL.
 
-What is retried: :class:`~client.errors.TransportError` (refused, reset, timed out),
-:class:`~client.errors.ServiceUnavailable` (503) and 502/504 from a proxy, and
-:class:`~client.errors.RateLimited` (429) when its ``Retry-After`` is at most
+What is retried: :class:`~spectator.client.errors.TransportError` (refused, reset, timed out),
+:class:`~spectator.client.errors.ServiceUnavailable` (503) and 502/504 from a proxy, and
+:class:`~spectator.client.errors.RateLimited` (429) when its ``Retry-After`` is at most
 ``max_retry_after_s``. Nothing else: a 4xx will not succeed by being resent, and a 500 is a
 bug to report.
 
@@ -24,7 +24,7 @@ from __future__ import annotations
 import random
 from dataclasses import dataclass
 
-from client.errors import (
+from spectator.client.errors import (
     RateLimited,
     ServerError,
     ServiceUnavailable,

@@ -1,12 +1,13 @@
 """The synchronous client of the reward service: :class:`RewardClient`.
 
 ``RewardClient`` wraps one ``httpx.Client`` (keep-alive connections, timeouts) and turns
-error answers into :mod:`client.errors` exceptions; failed requests are resent as
-:class:`~client.retry_policy.RetryPolicy` says. A :class:`~client.session.Session` streams
+error answers into :mod:`spectator.client.errors` exceptions; failed requests are resent as
+:class:`~spectator.client.retry_policy.RetryPolicy` says. A
+:class:`~spectator.client.session.Session` streams
 one episode: each step carries the session's step index ``t`` (so a resend can never
 advance the hidden state twice) and a lost or expired session is replayed into a new one.
 ``start``/``send`` split a call into sending now and reading the answer later
-(:mod:`client.pending_call`), which is how the wrappers hide the network.
+(:mod:`spectator.client.pending_call`), which is how the wrappers hide the network.
 
 Tests point it at anything httpx can reach: ``transport=httpx.MockTransport(handler)``,
 or ``http_client=TestClient(app)`` for the real app in-process.
@@ -30,20 +31,20 @@ import httpx
 import numpy as np
 from numpy.typing import ArrayLike
 
-from client import api_calls
-from client.errors import (
+from spectator.client import api_calls
+from spectator.client.errors import (
     APIError,
     SpectatorError,
     TransportError,
     error_from_response,
     transport_error,
 )
-from client.keepalive_transport import KeepAliveTransport
-from client.pending_call import PendingCall, PendingVectorStep, VectorStepResult
-from client.retry_policy import RetryPolicy
-from client.session import Session
-from client.session_state import SessionState
-from client.wire import (
+from spectator.client.keepalive_transport import KeepAliveTransport
+from spectator.client.pending_call import PendingCall, PendingVectorStep, VectorStepResult
+from spectator.client.retry_policy import RetryPolicy
+from spectator.client.session import Session
+from spectator.client.session_state import SessionState
+from spectator.client.wire import (
     JSON_HEADERS,
     ModelInfo,
     ModelVersion,
@@ -83,7 +84,8 @@ class RewardClient:
         timeout: seconds (or an ``httpx.Timeout``) per request.
         retries: resends of a failed request (or a :class:`RetryPolicy`).
         transport: an httpx transport (``httpx.MockTransport`` in tests). Default: a
-            :class:`~client.keepalive_transport.KeepAliveTransport` (one write per request,
+            :class:`~spectator.client.keepalive_transport.KeepAliveTransport` (one write per
+            request,
             and requests whose answers are read later, which the wrappers need to overlap
             the network with the agent's work).
         http_client: a ready ``httpx.Client`` to use instead of making one (e.g.
@@ -133,7 +135,8 @@ class RewardClient:
 
     # -- plumbing ------------------------------------------------------------------------------
     def request(self, method: str, path: str, body: Any = None) -> Any:
-        """One API call with retries: the decoded JSON answer, or a :mod:`client.errors` error."""
+        """One API call with retries: the decoded JSON answer, or a :mod:`spectator.client.errors`
+        error."""
         return self.call(method, path, dumps(body) if body is not None else None)
 
     def call(self, method: str, path: str, content: bytes | None, *, first_attempt: int = 0) -> Any:
@@ -227,7 +230,7 @@ class RewardClient:
 
     # -- models ------------------------------------------------------------------------------
     def run(self, plan: api_calls.Plan[T]) -> T:
-        """Runs one of :mod:`client.api_calls`' plans with this client's requests."""
+        """Runs one of :mod:`spectator.client.api_calls`' plans with this client's requests."""
         return api_calls.run(plan, self.request)
 
     def ready(self) -> bool:

@@ -1,10 +1,11 @@
 """The timing convention every Spectator reward wrapper follows: :class:`RewardModelWrapper`.
 
-Holds :class:`RewardModelWrapper` (the base of :class:`client.RemoteReward` and
-``training.LocalReward``), :class:`SpectatorInfo` (``info["spectator"]``) and
+Holds :class:`RewardModelWrapper` (the base of :class:`spectator.client.RemoteReward` and
+``spectator.training.LocalReward``), :class:`SpectatorInfo` (``info["spectator"]``) and
 :func:`augmented_space`.
 
-Timing (DESIGN §2), the same as ``tasks.OracleReward`` with ``append_hidden=True``, so that
+Timing (DESIGN §2), the same as ``spectator.tasks.OracleReward`` with ``append_hidden=True``, so
+that
 agents trained on oracle and on learnt rewards are comparable:
 
 - ``reset()`` returns ``[s_0 ; h0]``, where h0 is the model's learnt initial state, and
@@ -43,7 +44,7 @@ import numpy as np
 from gymnasium import spaces
 from numpy.typing import NDArray
 
-from client.wire import F32, Observe, check_observe
+from spectator.client.wire import F32, Observe, check_observe
 
 __all__ = ["RewardModelWrapper", "SpectatorInfo", "augmented_space"]
 

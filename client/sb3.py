@@ -1,16 +1,17 @@
 """Stable-Baselines3 adapter: :class:`VecRemoteReward`, a ``VecEnvWrapper`` over HTTP.
 
-Import it as ``from client.sb3 import VecRemoteReward``: ``import client`` does not load
+Import it as ``from spectator.client.sb3 import VecRemoteReward``: ``import spectator.client`` does
+not load
 this module (nor Stable-Baselines3, nor the torch it needs).
 
 One ``POST /v1/steps`` per vector step scores every sub-environment's state. Timing as
-:mod:`client.reward_wrapper` states it (the reward of a step is the model's reward for the
+:mod:`spectator.client.reward_wrapper` states it (the reward of a step is the model's reward for the
 state the action was taken in; the observation is ``[s_{t+1} ; h_t]``). SB3's vector
 environments reset an ended sub-environment at once: the observation returned for it is
 the new episode's ``[s_0 ; h0]`` (a new session), and
 ``infos[i]["terminal_observation"]`` gets the last state's hidden state appended
 (``[s_T ; h_{T-1}]``), which is what off-policy algorithms store as the next observation.
-``infos[i]["spectator"]`` is a :class:`~client.reward_wrapper.SpectatorInfo` naming the
+``infos[i]["spectator"]`` is a :class:`~spectator.client.reward_wrapper.SpectatorInfo` naming the
 session that scored the step.
 
 The request for the next states is written to the socket at the end of
@@ -27,10 +28,10 @@ from numpy.typing import NDArray
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvObs, VecEnvStepReturn
 
-from client.reward_client import RewardClient, connect
-from client.reward_wrapper import SpectatorInfo, augmented_space
-from client.vector_stream import VectorStream
-from client.wire import Observe
+from spectator.client.reward_client import RewardClient, connect
+from spectator.client.reward_wrapper import SpectatorInfo, augmented_space
+from spectator.client.vector_stream import VectorStream
+from spectator.client.wire import Observe
 
 __all__ = ["VecRemoteReward"]
 
@@ -42,7 +43,7 @@ class VecRemoteReward(VecEnvWrapper):
         venv: the SB3 vector environment (e.g. ``DummyVecEnv``) of the model's task.
         model: the served model (``key-csc``, or ``key-csc@2``).
         url: the server; default ``$SPECTATOR_URL``, else ``http://127.0.0.1:8000``.
-        client: a :class:`~client.RewardClient` to use instead of making one (not closed).
+        client: a :class:`~spectator.client.RewardClient` to use instead of making one (not closed).
         version: pin a model version (default: the latest when the wrapper is made).
         token: bearer token, when no ``client`` is given.
         record: ask the server to record the episodes.
@@ -53,7 +54,7 @@ class VecRemoteReward(VecEnvWrapper):
 
         from stable_baselines3 import DQN
         from stable_baselines3.common.env_util import make_vec_env
-        from tasks import make_env
+        from spectator.tasks import make_env
         venv = VecRemoteReward(make_vec_env(lambda: make_env("key"), 8), "key-csc")
         DQN("MlpPolicy", venv).learn(10_000)
     """

@@ -1,8 +1,9 @@
 """One episode streamed through the server: :class:`Session` (made by
-:meth:`client.RewardClient.session`).
+:meth:`spectator.client.RewardClient.session`).
 
 ``step(obs)`` sends the observations with the session's next step index ``t`` and waits for
-the answer; ``send(obs)`` sends them and returns a :class:`~client.pending_call.PendingStep`
+the answer; ``send(obs)`` sends them and returns a
+:class:`~spectator.client.pending_call.PendingStep`
 to read the answer from later (one step in flight per session). A session the server has
 lost (404) or expired (410) is rebuilt by :meth:`Session.recover`: a new session on the same
 model version, the whole episode replayed from ``t = 0`` in one request (chunks of at most
@@ -17,15 +18,15 @@ from typing import TYPE_CHECKING, Any
 
 from numpy.typing import ArrayLike
 
-from client import api_calls
-from client.api_calls import REPLAY_CHUNK
-from client.errors import APIError
-from client.pending_call import PendingStep, PendingVectorStep
-from client.session_state import SessionState, SessionView
-from client.wire import F32, StepResult, as_observations
+from spectator.client import api_calls
+from spectator.client.api_calls import REPLAY_CHUNK
+from spectator.client.errors import APIError
+from spectator.client.pending_call import PendingStep, PendingVectorStep
+from spectator.client.session_state import SessionState, SessionView
+from spectator.client.wire import F32, StepResult, as_observations
 
 if TYPE_CHECKING:
-    from client.reward_client import RewardClient
+    from spectator.client.reward_client import RewardClient
 
 __all__ = ["REPLAY_CHUNK", "Session"]
 

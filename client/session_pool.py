@@ -3,7 +3,7 @@
 An episode boundary costs two requests, ``DELETE`` of the old session and ``POST`` of the
 new one. Made on the spot they would stall the first step of every episode by two round
 trips (sixteen for eight vector environments whose episodes end together). The pool sends
-them instead without waiting (:meth:`client.RewardClient.start`): spare sessions are asked
+them instead without waiting (:meth:`spectator.client.RewardClient.start`): spare sessions are asked
 for right after an episode's first step request, and finished sessions are closed as the
 next ones start; their answers are read later, when they have long arrived. A spare that sat
 idle past the server's TTL answers 410 at its first step and is replaced by the usual
@@ -16,11 +16,11 @@ import logging
 from collections import deque
 from typing import Any
 
-from client.errors import SESSION_LOST, SpectatorError
-from client.pending_call import PendingCall
-from client.reward_client import RewardClient
-from client.session import Session
-from client.session_state import SessionState
+from spectator.client.errors import SESSION_LOST, SpectatorError
+from spectator.client.pending_call import PendingCall
+from spectator.client.reward_client import RewardClient
+from spectator.client.session import Session
+from spectator.client.session_state import SessionState
 
 __all__ = ["SessionPool"]
 

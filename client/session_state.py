@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from client.wire import F32, StepResult, parse_step
+from spectator.client.wire import F32, StepResult, parse_step
 
 __all__ = ["REPLAY_TOLERANCE", "SessionState", "SessionView"]
 

@@ -1,8 +1,8 @@
-"""The ``VectorRemoteReward`` wrapper: :class:`client.RemoteReward` for a gymnasium
+"""The ``VectorRemoteReward`` wrapper: :class:`spectator.client.RemoteReward` for a gymnasium
 ``VectorEnv``, with one ``POST /v1/steps`` per vector step.
 
 Holds :class:`VectorRemoteReward`. Each sub-environment follows the timing of
-:mod:`client.reward_wrapper` (the reward of a step is the model's reward for the state the
+:mod:`spectator.client.reward_wrapper` (the reward of a step is the model's reward for the state the
 action was taken in; the observation is ``[s_{t+1} ; h_t]``), and every autoreset mode of
 gymnasium 1.x is handled:
 
@@ -27,10 +27,10 @@ from gymnasium.vector import AutoresetMode, VectorEnv, VectorWrapper
 from gymnasium.vector.utils import batch_space
 from numpy.typing import NDArray
 
-from client.reward_client import RewardClient, connect
-from client.reward_wrapper import augmented_space
-from client.vector_stream import VectorStream
-from client.wire import F32, Observe
+from spectator.client.reward_client import RewardClient, connect
+from spectator.client.reward_wrapper import augmented_space
+from spectator.client.vector_stream import VectorStream
+from spectator.client.wire import F32, Observe
 
 __all__ = ["VectorRemoteReward"]
 
@@ -52,7 +52,7 @@ class VectorRemoteReward(VectorWrapper):
     Example (it needs a running server, so it is not a doctest)::
 
         from gymnasium.vector import SyncVectorEnv
-        from tasks import make_env
+        from spectator.tasks import make_env
         envs = VectorRemoteReward(SyncVectorEnv([lambda: make_env("key")] * 8), "key-csc")
         obs, info = envs.reset(seed=0)                             # (8, 4)
         obs, rewards, terminated, truncated, info = envs.step(envs.action_space.sample())

@@ -1,9 +1,9 @@
 """B sessions stepped together, one ``POST /v1/steps`` per vector step: :class:`VectorStream`.
 
-The engine of the two vector wrappers (:class:`client.VectorRemoteReward` for gymnasium,
-``client.sb3.VecRemoteReward`` for Stable-Baselines3). Each environment of the vector has
+The engine of the two vector wrappers (:class:`spectator.client.VectorRemoteReward` for gymnasium,
+``spectator.client.sb3.VecRemoteReward`` for Stable-Baselines3). Each environment of the vector has
 its own session; :meth:`send` writes one request for the states of the environments given
-and returns at once (:mod:`client.pending_call`), and :meth:`collect` reads every answer
+and returns at once (:mod:`spectator.client.pending_call`), and :meth:`collect` reads every answer
 sent and returns the rewards and appended states (h, or h and c: ``observe``) of the
 environments that had one. An
 environment has at most one request in flight, so several requests can be outstanding (a
@@ -15,11 +15,11 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from client.pending_call import PendingVectorStep
-from client.reward_client import RewardClient
-from client.session import Session
-from client.session_pool import SessionPool
-from client.wire import F32, ModelVersion, Observe, observed_state
+from spectator.client.pending_call import PendingVectorStep
+from spectator.client.reward_client import RewardClient
+from spectator.client.session import Session
+from spectator.client.session_pool import SessionPool
+from spectator.client.wire import F32, ModelVersion, Observe, observed_state
 
 __all__ = ["VectorStream"]
 

@@ -11,25 +11,24 @@ Holds:
 - :class:`NumpyStepper`: the streaming step in plain numpy, for single sessions.
 """
 
-__version__ = "0.1.0"
-
-from models.architectures import ARCH_TITLES, MODEL_CLASSES, build_model
-from models.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
-from models.checkpoint_format import (
+from spectator import __version__
+from spectator.models.architectures import ARCH_TITLES, MODEL_CLASSES, build_model
+from spectator.models.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
+from spectator.models.checkpoint_format import (
     CheckpointError,
     CheckpointIntegrityError,
     UnsafeCheckpointError,
     read_checkpoint,
 )
-from models.config import ARCHITECTURES, Architecture, ModelConfig
-from models.csc_instance_space_lstm import CSCInstanceSpaceLSTM
-from models.embedding_space_lstm import EmbeddingSpaceLSTM
-from models.instance_space_lstm import InstanceSpaceLSTM
-from models.instance_space_nn import InstanceSpaceNN
-from models.mil_reward_model import MILOutput, MILRewardModel, Prediction, StepState
-from models.normaliser import NormaliserSpec, fit_minmax, fit_zscore
-from models.numpy_step import NumpyStepper
-from models.presets import PRESETS, Preset, get_preset
+from spectator.models.config import ARCHITECTURES, Architecture, ModelConfig
+from spectator.models.csc_instance_space_lstm import CSCInstanceSpaceLSTM
+from spectator.models.embedding_space_lstm import EmbeddingSpaceLSTM
+from spectator.models.instance_space_lstm import InstanceSpaceLSTM
+from spectator.models.instance_space_nn import InstanceSpaceNN
+from spectator.models.mil_reward_model import MILOutput, MILRewardModel, Prediction, StepState
+from spectator.models.normaliser import NormaliserSpec, fit_minmax, fit_zscore
+from spectator.models.numpy_step import NumpyStepper
+from spectator.models.presets import PRESETS, Preset, get_preset
 
 __all__ = [
     "ARCHITECTURES",
@@ -53,6 +52,7 @@ __all__ = [
     "Preset",
     "StepState",
     "UnsafeCheckpointError",
+    "__version__",
     "build_model",
     "fit_minmax",
     "fit_zscore",

@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-from models.config import Architecture, ModelConfig
-from models.csc_instance_space_lstm import CSCInstanceSpaceLSTM
-from models.embedding_space_lstm import EmbeddingSpaceLSTM
-from models.instance_space_lstm import InstanceSpaceLSTM
-from models.instance_space_nn import InstanceSpaceNN
-from models.mil_reward_model import MILRewardModel
+from spectator.models.config import Architecture, ModelConfig
+from spectator.models.csc_instance_space_lstm import CSCInstanceSpaceLSTM
+from spectator.models.embedding_space_lstm import EmbeddingSpaceLSTM
+from spectator.models.instance_space_lstm import InstanceSpaceLSTM
+from spectator.models.instance_space_nn import InstanceSpaceNN
+from spectator.models.mil_reward_model import MILRewardModel
 
 __all__ = ["ARCH_TITLES", "MODEL_CLASSES", "build_model"]
 

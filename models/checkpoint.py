@@ -2,7 +2,7 @@
 
 Holds :func:`save_checkpoint`, :func:`load_checkpoint` and :class:`Checkpoint`. Loading
 verifies the content hash and never unpickles (the file format is in
-:mod:`models.checkpoint_format`).
+:mod:`spectator.models.checkpoint_format`).
 """
 
 from __future__ import annotations
@@ -19,9 +19,9 @@ import torch
 from safetensors.torch import load as load_safetensors
 from safetensors.torch import save as save_safetensors
 
-from models import __version__
-from models.architectures import build_model
-from models.checkpoint_format import (
+from spectator import __version__
+from spectator.models.architectures import build_model
+from spectator.models.checkpoint_format import (
     FORMAT,
     FORMAT_VERSION,
     METADATA_KEY,
@@ -29,8 +29,8 @@ from models.checkpoint_format import (
     content_hash,
     read_checkpoint,
 )
-from models.config import ModelConfig
-from models.mil_reward_model import MILRewardModel
+from spectator.models.config import ModelConfig
+from spectator.models.mil_reward_model import MILRewardModel
 
 __all__ = ["Checkpoint", "load_checkpoint", "save_checkpoint"]
 

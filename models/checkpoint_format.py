@@ -106,7 +106,7 @@ def refuse_unsafe(path: Path, blob: bytes) -> None:
             "unpickling can run arbitrary code. Spectator checkpoints are .safetensors files "
             "with JSON metadata, written by `spectator train` or models.save_checkpoint; load "
             "the weights yourself in a trusted environment and save them with "
-            "models.save_checkpoint."
+            "spectator.models.save_checkpoint."
         )
 
 
@@ -131,7 +131,7 @@ def read_checkpoint(path: str | Path, *, verify: bool = True) -> RawCheckpoint:
     except (ValueError, KeyError, TypeError):
         raise CheckpointError(
             f"{path} is a safetensors file without Spectator metadata; save it with "
-            "models.save_checkpoint"
+            "spectator.models.save_checkpoint"
         ) from None
     if metadata.get("format") != FORMAT:
         raise CheckpointError(f"{path}: unknown checkpoint format {metadata.get('format')!r}")

@@ -10,8 +10,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field, replace
 from typing import Any, Literal, get_args
 
-from models.normaliser import NormaliserSpec
-from models.presets import OutputActivation, get_preset
+from spectator.models.normaliser import NormaliserSpec
+from spectator.models.presets import OutputActivation, get_preset
 
 __all__ = ["ARCHITECTURES", "Architecture", "ModelConfig"]
 

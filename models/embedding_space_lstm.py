@@ -8,8 +8,8 @@ from typing import ClassVar
 
 from torch import Tensor
 
-from models.config import Architecture
-from models.mil_reward_model import MILRewardModel
+from spectator.models.config import Architecture
+from spectator.models.mil_reward_model import MILRewardModel
 
 __all__ = ["EmbeddingSpaceLSTM"]
 

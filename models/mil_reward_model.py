@@ -26,8 +26,8 @@ import torch.nn.functional as F
 from numpy.typing import NDArray
 from torch import Tensor, nn
 
-from models.config import Architecture, ModelConfig
-from models.normaliser import InputNormaliser
+from spectator.models.config import Architecture, ModelConfig
+from spectator.models.normaliser import InputNormaliser
 
 __all__ = ["MILOutput", "MILRewardModel", "Prediction", "StepState"]
 
@@ -105,7 +105,7 @@ class MILRewardModel(nn.Module):
     """Base class: build with a :class:`ModelConfig`, or use ``build_model``.
 
     Example:
-        >>> from models import ModelConfig, build_model
+        >>> from spectator.models import ModelConfig, build_model
         >>> model = build_model(ModelConfig.from_preset("csc", "nav2d"))
         >>> out = model(torch.zeros(4, 100, 2), torch.full((4,), 100))
         >>> out.rewards.shape, out.hidden.shape

@@ -15,7 +15,7 @@ import torch
 from numpy.typing import NDArray
 from torch import nn
 
-from models.mil_reward_model import MILRewardModel
+from spectator.models.mil_reward_model import MILRewardModel
 
 __all__ = ["NumpyStepper"]
 

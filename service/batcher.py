@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from service.served_model import F32, ServedModel
+from spectator.service.served_model import F32, ServedModel
 
 __all__ = ["MicroBatcher"]
 

@@ -16,9 +16,9 @@ import time
 from collections import OrderedDict
 from collections.abc import Callable, Sequence
 
-from service.session_record import SessionRecord
-from service.session_store import SessionLimitError, SessionMissingError
-from service.settings import Settings
+from spectator.service.session_record import SessionRecord
+from spectator.service.session_store import SessionLimitError, SessionMissingError
+from spectator.service.settings import Settings
 
 __all__ = ["MemorySessionStore"]
 

@@ -14,9 +14,9 @@ from __future__ import annotations
 
 import time
 
-from service.problem import ProblemError
-from service.registry import ModelRegistry
-from service.served_model import ServedModel, parse_model_ref
+from spectator.service.problem import ProblemError
+from spectator.service.registry import ModelRegistry
+from spectator.service.served_model import ServedModel, parse_model_ref
 
 __all__ = ["ModelResolver"]
 

@@ -1,6 +1,6 @@
 """The Lua scripts of the Redis session store, one per state change (each runs atomically).
 
-Key layout and guarantees: :mod:`service.redis_store`. Every script takes the session
+Key layout and guarantees: :mod:`spectator.service.redis_store`. Every script takes the session
 hash (``<prefix>s:<id>``), the sorted set of live sessions (``<prefix>active``) and, where
 it matters, the recorded-observations key (``<prefix>o:<id>``) as KEYS, so a script only
 touches keys it declares.

@@ -25,10 +25,14 @@ from redis.exceptions import ConnectionError as RedisConnectionError
 from redis.exceptions import NoScriptError, RedisError
 from redis.exceptions import TimeoutError as RedisTimeoutError
 
-from service.redis_scripts import ADVANCE, ADVANCE_MANY, CREATE, DELETE, GET_MANY
-from service.session_record import SessionRecord, pack, unpack
-from service.session_store import SessionLimitError, SessionMissingError, StoreUnavailableError
-from service.settings import Settings
+from spectator.service.redis_scripts import ADVANCE, ADVANCE_MANY, CREATE, DELETE, GET_MANY
+from spectator.service.session_record import SessionRecord, pack, unpack
+from spectator.service.session_store import (
+    SessionLimitError,
+    SessionMissingError,
+    StoreUnavailableError,
+)
+from spectator.service.settings import Settings
 
 __all__ = ["RedisSessionStore"]
 

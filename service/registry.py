@@ -29,8 +29,8 @@ import threading
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from models import CheckpointError, load_checkpoint
-from service.served_model import NAME_PATTERN, ServedModel
+from spectator.models import CheckpointError, load_checkpoint
+from spectator.service.served_model import NAME_PATTERN, ServedModel
 
 __all__ = ["ModelRegistry", "ScanReport"]
 

@@ -1,7 +1,7 @@
 """One servable model version: :class:`ServedModel`, and model-name parsing.
 
 A :class:`ServedModel` holds a loaded checkpoint twice over: the torch module for whole
-trajectories (``/v1/rewards``, one padded forward) and a :class:`models.NumpyStepper` for
+trajectories (``/v1/rewards``, one padded forward) and a :class:`spectator.models.NumpyStepper` for
 streaming, because for the one-to-64 sessions a request steps, numpy's call costs a third
 of torch's (DESIGN §6; ``benchmarks/model_step.py``). Both compute the same maths, so a
 streamed episode equals its scored trajectory to float32 rounding (tested).
@@ -27,8 +27,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from models import Checkpoint, MILRewardModel, NumpyStepper, Prediction
-from service.problem import ProblemError
+from spectator.models import Checkpoint, MILRewardModel, NumpyStepper, Prediction
+from spectator.service.problem import ProblemError
 
 __all__ = ["F32", "NAME_PATTERN", "ServedModel", "parse_model_ref"]
 
@@ -224,7 +224,7 @@ class ServedModel:
         return rewards, hidden, h, c, prev
 
     def score(self, trajectories: Sequence[F32], padded_cells: int = 65_536) -> list[Prediction]:
-        """Whole trajectories (T_i, D) → one :class:`models.Prediction` each.
+        """Whole trajectories (T_i, D) → one :class:`spectator.models.Prediction` each.
 
         Trajectories are sorted by length and forwarded in padded batches of at most
         ``padded_cells`` (bags × longest length), so one long trajectory among many short

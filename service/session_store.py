@@ -1,7 +1,8 @@
 """Where sessions live: the :class:`SessionStore` protocol, its errors, and :func:`open_store`.
 
-Two stores implement it: :class:`service.memory_store.MemorySessionStore` (the default; one
-process) and :class:`service.redis_store.RedisSessionStore` (shared by workers and hosts,
+Two stores implement it: :class:`spectator.service.memory_store.MemorySessionStore` (the default;
+one
+process) and :class:`spectator.service.redis_store.RedisSessionStore` (shared by workers and hosts,
 survives restarts). Both give the same guarantees:
 
 - ``advance`` is a check-and-set on ``t``: it writes only if the stored ``t`` still equals
@@ -26,8 +27,8 @@ import time
 from collections.abc import Callable, Sequence
 from typing import Protocol
 
-from service.session_record import SessionRecord
-from service.settings import Settings
+from spectator.service.session_record import SessionRecord
+from spectator.service.settings import Settings
 
 __all__ = [
     "SessionLimitError",
@@ -117,9 +118,9 @@ class SessionStore(Protocol):
 def open_store(settings: Settings, clock: Callable[[], float] = time.time) -> SessionStore:
     """The store ``settings.session_store`` names (no connection is made yet)."""
     if settings.uses_redis:
-        from service.redis_store import RedisSessionStore
+        from spectator.service.redis_store import RedisSessionStore
 
         return RedisSessionStore.from_settings(settings, clock)
-    from service.memory_store import MemorySessionStore
+    from spectator.service.memory_store import MemorySessionStore
 
     return MemorySessionStore.from_settings(settings, clock)

@@ -12,7 +12,8 @@ Writes go through the store's check-and-set on ``t``; if another request (a retr
 at another worker) moved the session first, the request is re-evaluated from the new record
 and usually turns out to be that retry.
 
-All errors leave here as :class:`service.problem.ProblemError`, with a detail that tells the
+All errors leave here as :class:`spectator.service.problem.ProblemError`, with a detail that tells
+the
 client what to do (for an expired session: create a new one and replay the episode).
 """
 
@@ -27,12 +28,12 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from service.batcher import MicroBatcher
-from service.metrics import Metrics
-from service.model_resolver import ModelResolver
-from service.problem import ProblemError
-from service.served_model import F32
-from service.session_record import (
+from spectator.service.batcher import MicroBatcher
+from spectator.service.metrics import Metrics
+from spectator.service.model_resolver import ModelResolver
+from spectator.service.problem import ProblemError
+from spectator.service.served_model import F32
+from spectator.service.session_record import (
     SessionRecord,
     StepAnswer,
     digest,
@@ -40,14 +41,14 @@ from service.session_record import (
     pack_state,
     unpack_answer,
 )
-from service.session_store import (
+from spectator.service.session_store import (
     SessionLimitError,
     SessionMissingError,
     SessionStore,
     StoreUnavailableError,
 )
-from service.settings import Settings
-from service.vector_step import VectorStep
+from spectator.service.settings import Settings
+from spectator.service.vector_step import VectorStep
 
 __all__ = ["SESSION_ID_PATTERN", "SessionService", "StepAnswer"]
 

@@ -19,13 +19,13 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from service.problem import ProblemError
-from service.served_model import F32, ServedModel
-from service.session_record import SessionRecord, StepAnswer, digest
-from service.session_store import SessionMissingError, StoreUnavailableError
+from spectator.service.problem import ProblemError
+from spectator.service.served_model import F32, ServedModel
+from spectator.service.session_record import SessionRecord, StepAnswer, digest
+from spectator.service.session_store import SessionMissingError, StoreUnavailableError
 
 if TYPE_CHECKING:
-    from service.sessions import SessionService
+    from spectator.service.sessions import SessionService
 
 __all__ = ["VectorStep"]
 

@@ -15,21 +15,25 @@ Holds:
   appending its hidden state to the observation.
 - The registry: :data:`TASKS`, :data:`TASK_NAMES`, :class:`TaskSpec`, :func:`get_task`,
   :func:`make_oracle`, :func:`make_env`, :class:`UnknownTaskError`.
+- Gymnasium ids, registered on import: :data:`GYM_IDS` (``spectator/Timer-v0``,
+  ``spectator/Moving-v0``, ``spectator/Key-v0``, ``spectator/Charger-v0``,
+  ``spectator/LunarLander-v0``), so ``gymnasium.make("spectator/Key-v0")`` works.
 """
 
-from tasks.lunar_lander import LUNAR_OBS_NAMES, PAD_STEPS, LunarLanderOracle
-from tasks.lunar_lander_env import (
+from spectator.tasks.gym_ids import GYM_IDS, register_envs
+from spectator.tasks.lunar_lander import LUNAR_OBS_NAMES, PAD_STEPS, LunarLanderOracle
+from spectator.tasks.lunar_lander_env import (
     LUNAR_EPISODE_STEPS,
     LUNAR_LANDER_ID,
     OffScreenOnlyTermination,
     make_lunar_lander_env,
 )
-from tasks.nav_layout import CHARGE_ZONE_MAX_Y, KEY, SPAWN_BOXES, TREASURE, Rect
-from tasks.nav_oracles import ChargerOracle, KeyOracle, MovingOracle, TimerOracle
-from tasks.navigation import ACTION_NAMES, NavigationEnv, nav_transition, sample_spawn
-from tasks.oracle import HiddenStateOracle, OracleTrace
-from tasks.oracle_reward import OracleReward
-from tasks.registry import (
+from spectator.tasks.nav_layout import CHARGE_ZONE_MAX_Y, KEY, SPAWN_BOXES, TREASURE, Rect
+from spectator.tasks.nav_oracles import ChargerOracle, KeyOracle, MovingOracle, TimerOracle
+from spectator.tasks.navigation import ACTION_NAMES, NavigationEnv, nav_transition, sample_spawn
+from spectator.tasks.oracle import HiddenStateOracle, OracleTrace
+from spectator.tasks.oracle_reward import OracleReward
+from spectator.tasks.registry import (
     TASK_NAMES,
     TASKS,
     TaskSpec,
@@ -38,7 +42,7 @@ from tasks.registry import (
     make_env,
     make_oracle,
 )
-from tasks.toy import (
+from spectator.tasks.toy import (
     DialOracle,
     PushSwitchOracle,
     ToggleSwitchOracle,
@@ -51,6 +55,7 @@ from tasks.toy import (
 __all__ = [
     "ACTION_NAMES",
     "CHARGE_ZONE_MAX_Y",
+    "GYM_IDS",
     "KEY",
     "LUNAR_EPISODE_STEPS",
     "LUNAR_LANDER_ID",
@@ -87,3 +92,5 @@ __all__ = [
     "sample_spawn",
     "toggle_switch_bags",
 ]
+
+register_envs()

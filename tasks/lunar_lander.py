@@ -6,7 +6,7 @@ all four for B states at once, and the zone tests :func:`on_pad` / :func:`in_hov
 (and their ``_batch`` forms), with the constants :data:`PAD_STEPS`,
 :data:`PAD_HALF_WIDTH`, :data:`HOVER_X`, :data:`HOVER_Y`. The state is gymnasium's 8-vector
 ``[x, y, vx, vy, angle, angular_velocity, left_contact, right_contact]``
-(:data:`LUNAR_OBS_NAMES`); the environment is in :mod:`tasks.lunar_lander_env`.
+(:data:`LUNAR_OBS_NAMES`); the environment is in :mod:`spectator.tasks.lunar_lander_env`.
 
 E.1, with the pad counter ``h`` (``h_0 = 0``) updated first (footnote 6)::
 
@@ -25,7 +25,7 @@ from typing import ClassVar
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from tasks.oracle import HiddenStateOracle
+from spectator.tasks.oracle import HiddenStateOracle
 
 __all__ = [
     "HOVER_X",

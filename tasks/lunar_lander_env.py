@@ -69,8 +69,8 @@ def make_lunar_lander_env(
 ) -> gym.Env[_Obs, _Act]:
     """``LunarLanderContinuous-v3`` with a 500-step limit, ending only off screen, rewardless.
 
-    Wrap the result in :class:`~tasks.oracle_reward.OracleReward` with a
-    :class:`~tasks.lunar_lander.LunarLanderOracle` to get the paper's reward.
+    Wrap the result in :class:`~spectator.tasks.oracle_reward.OracleReward` with a
+    :class:`~spectator.tasks.lunar_lander.LunarLanderOracle` to get the paper's reward.
     """
     if max_episode_steps < 1:
         raise ValueError(f"max_episode_steps must be at least 1, got {max_episode_steps}")

@@ -1,7 +1,7 @@
 """The oracles of the four 2D navigation tasks (seed E.1): Timer, Moving, Key, Charger.
 
 Holds :class:`TimerOracle`, :class:`MovingOracle`, :class:`KeyOracle` and
-:class:`ChargerOracle`, each a :class:`~tasks.oracle.HiddenStateOracle` over the state
+:class:`ChargerOracle`, each a :class:`~spectator.tasks.oracle.HiddenStateOracle` over the state
 ``[x, y]``. Each docstring quotes its E.1 formula; ``step`` is the formula written out,
 ``step_batch`` the same in numpy.
 
@@ -17,7 +17,7 @@ from typing import ClassVar
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from tasks.nav_layout import (
+from spectator.tasks.nav_layout import (
     CHARGE_ZONE_MAX_Y,
     KEY,
     MOVING_BOUNCE_TOLERANCE,
@@ -27,8 +27,8 @@ from tasks.nav_layout import (
     MOVING_TREASURE_WIDTH,
     TREASURE,
 )
-from tasks.navigation import EPISODE_STEPS
-from tasks.oracle import HiddenStateOracle
+from spectator.tasks.navigation import EPISODE_STEPS
+from spectator.tasks.oracle import HiddenStateOracle
 
 __all__ = ["ChargerOracle", "KeyOracle", "MovingOracle", "TimerOracle"]
 

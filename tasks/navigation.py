@@ -12,7 +12,7 @@ included (E.1 adds it after choosing the motion, for all five actions). Episodes
 steps and then truncate. Positions are kept as float32 values, so the observation the
 agent sees is exactly the state the oracle scores.
 
-The environment pays no reward: wrap it in :class:`~tasks.oracle_reward.OracleReward`.
+The environment pays no reward: wrap it in :class:`~spectator.tasks.oracle_reward.OracleReward`.
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ import numpy as np
 from gymnasium import spaces
 from numpy.typing import NDArray
 
-from tasks.nav_layout import SPAWN_BOXES
+from spectator.tasks.nav_layout import SPAWN_BOXES
 
 __all__ = [
     "ACTION_NAMES",
@@ -79,7 +79,7 @@ class NavigationEnv(gym.Env[NDArray[np.float32], np.int64]):
     the episode never terminates and truncates after ``max_steps`` steps.
 
     Example:
-        >>> from tasks import NavigationEnv, OracleReward, TimerOracle
+        >>> from spectator.tasks import NavigationEnv, OracleReward, TimerOracle
         >>> env = OracleReward(NavigationEnv(), TimerOracle(), append_hidden=True)
         >>> obs, info = env.reset(seed=0)
         >>> obs.shape

@@ -14,7 +14,7 @@ import numpy as np
 from gymnasium import spaces
 from numpy.typing import NDArray
 
-from tasks.oracle import HiddenStateOracle
+from spectator.tasks.oracle import HiddenStateOracle
 
 __all__ = ["OracleReward"]
 
@@ -38,7 +38,7 @@ class OracleReward(
         append_hidden: append the oracle's hidden state to every observation.
 
     Example:
-        >>> from tasks import KeyOracle, NavigationEnv, OracleReward
+        >>> from spectator.tasks import KeyOracle, NavigationEnv, OracleReward
         >>> env = OracleReward(NavigationEnv(), KeyOracle(), append_hidden=True)
         >>> obs, _ = env.reset(seed=1)
         >>> obs, reward, terminated, truncated, info = env.step(0)

@@ -17,13 +17,13 @@ from typing import Any, Literal
 
 import gymnasium as gym
 
-from tasks.lunar_lander import LUNAR_OBS_NAMES, LunarLanderOracle
-from tasks.lunar_lander_env import LUNAR_EPISODE_STEPS, make_lunar_lander_env
-from tasks.nav_oracles import ChargerOracle, KeyOracle, MovingOracle, TimerOracle
-from tasks.navigation import EPISODE_STEPS, NavigationEnv
-from tasks.oracle import HiddenStateOracle
-from tasks.oracle_reward import OracleReward
-from tasks.toy import MAX_BAG, DialOracle, PushSwitchOracle, ToggleSwitchOracle
+from spectator.tasks.lunar_lander import LUNAR_OBS_NAMES, LunarLanderOracle
+from spectator.tasks.lunar_lander_env import LUNAR_EPISODE_STEPS, make_lunar_lander_env
+from spectator.tasks.nav_oracles import ChargerOracle, KeyOracle, MovingOracle, TimerOracle
+from spectator.tasks.navigation import EPISODE_STEPS, NavigationEnv
+from spectator.tasks.oracle import HiddenStateOracle
+from spectator.tasks.oracle_reward import OracleReward
+from spectator.tasks.toy import MAX_BAG, DialOracle, PushSwitchOracle, ToggleSwitchOracle
 
 __all__ = [
     "TASKS",
@@ -50,7 +50,8 @@ class TaskSpec:
 
     Attributes:
         name: the task name (the first half of a served model's name).
-        preset: the model size preset (``models.PRESETS``): ``toy``, ``nav2d`` or ``lunar``.
+        preset: the model size preset (``spectator.models.PRESETS``): ``toy``, ``nav2d`` or
+        ``lunar``.
         obs_names: one name per observation feature.
         normaliser: input normalisation fitted on the training split: ``zscore`` for the toy
             and 2D tasks (seed E.3), ``minmax`` to [−0.5, 0.5] for Lunar Lander (E.4).
@@ -149,7 +150,8 @@ def make_oracle(name: str, **options: Any) -> HiddenStateOracle:
 def make_env(
     name: str, *, oracle_reward: bool = True, append_hidden: bool = False
 ) -> gym.Env[Any, Any]:
-    """The task's environment, by default wrapped in :class:`~tasks.oracle_reward.OracleReward`.
+    """The task's environment, by default wrapped in
+    :class:`~spectator.tasks.oracle_reward.OracleReward`.
 
     Args:
         name: a task with an environment (not a toy task).

@@ -30,7 +30,7 @@ from typing import ClassVar, Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from tasks.oracle import HiddenStateOracle
+from spectator.tasks.oracle import HiddenStateOracle
 
 __all__ = [
     "DialOracle",

@@ -15,18 +15,18 @@ def _loaded_after(statement: str) -> set[str]:
 
 
 def test_import_client_leaves_torch_unloaded() -> None:
-    loaded = _loaded_after("import client")
-    assert "client" in loaded
+    loaded = _loaded_after("import spectator.client")
+    assert "spectator.client" in loaded
     assert "torch" not in loaded
 
 
 def test_import_tasks_leaves_torch_unloaded() -> None:
-    assert "torch" not in _loaded_after("import tasks")
+    assert "torch" not in _loaded_after("import spectator.tasks")
 
 
 def test_the_check_sees_torch_when_it_is_imported() -> None:
     # Guards the two tests above against passing vacuously.
-    assert "torch" in _loaded_after("import models")
+    assert "torch" in _loaded_after("import spectator.models")
 
 
 def test_cli_help_loads_no_heavy_package() -> None:

@@ -11,10 +11,10 @@ content digest are declared here a second time, and ``tests/training/test_retrai
 holds the two declarations equal, column by column and digest by digest. The table is the
 contract; docs/retraining.md describes it.
 
-A dataset exported from labels has the format of :mod:`training.datasets` with two
+A dataset exported from labels has the format of :mod:`spectator.training.datasets` with two
 conventions, recorded in its metadata (``"labels": true``, ``"rewards_known": false``):
 per-step rewards are unknown, so each bag's return is credited to its last step (which
-keeps ``returns == rewards.sum(1)``, as :func:`~training.datasets.load_dataset` checks:
+keeps ``returns == rewards.sum(1)``, as :func:`~spectator.training.datasets.load_dataset` checks:
 never use those rewards as ground truth), the oracle's hidden state is absent (H = 0), and
 the outcome class is ``-1`` (unknown).
 """
@@ -53,7 +53,7 @@ from sqlalchemy import (
 from sqlalchemy.engine import make_url
 from sqlalchemy.exc import SQLAlchemyError
 
-from training.datasets import Dataset, save_dataset
+from spectator.training.datasets import Dataset, save_dataset
 
 __all__ = [
     "DEFAULT_LABEL_STORE",
@@ -70,7 +70,8 @@ __all__ = [
     "task_of",
 ]
 
-#: The service's default (``service.settings.DEFAULT_LABEL_STORE``; a test holds them equal).
+#: The service's default (``spectator.service.settings.DEFAULT_LABEL_STORE``; a test holds them
+# equal).
 DEFAULT_LABEL_STORE = "sqlite:///data/labels.sqlite"
 
 # -- the contract with service/labels/label_table.py ----------------------------------------
@@ -255,7 +256,8 @@ def task_of(model: str) -> str:
 def labels_to_dataset(
     labels: LabelSet, *, obs_names: Sequence[str] = (), store: str | None = None
 ) -> Dataset:
-    """The labels as a :class:`~training.datasets.Dataset` (conventions: module docstring)."""
+    """The labels as a :class:`~spectator.training.datasets.Dataset` (conventions: module
+    docstring)."""
     n = len(labels)
     if n == 0:
         raise ValueError(f"no labels for {labels.model}: nothing to export")

@@ -1,11 +1,13 @@
-"""The ``LocalReward`` wrapper: :class:`client.RemoteReward`'s behaviour with the model
+"""The ``LocalReward`` wrapper: :class:`spectator.client.RemoteReward`'s behaviour with the model
 in-process.
 
-Holds :class:`LocalReward`. It is the same :class:`client.reward_wrapper.RewardModelWrapper`
+Holds :class:`LocalReward`. It is the same
+:class:`spectator.client.reward_wrapper.RewardModelWrapper`
 as the remote wrapper, with the torch model's streaming step in place of HTTP, so the two
 follow one timing convention by construction: ``reset`` returns ``[s_0 ; h0]``; the reward
 of ``step(a_t)`` is the model's reward for s_t, the state the action was taken in, and the
-observation is ``[s_{t+1} ; h_t]`` (DESIGN §2; the same step at which ``tasks.OracleReward``
+observation is ``[s_{t+1} ; h_t]`` (DESIGN §2; the same step at which
+``spectator.tasks.OracleReward``
 pays the oracle's reward). Over whole episodes it gives the rewards and observations a
 server gives for the same checkpoint, to float32 rounding (tested). It needs torch; for
 users without a server, and as the baseline the client's throughput is measured against.
@@ -19,9 +21,9 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from client.reward_wrapper import RewardModelWrapper
-from client.wire import F32, Observe, observed_state
-from models import Checkpoint, StepState, load_checkpoint
+from spectator.client.reward_wrapper import RewardModelWrapper
+from spectator.client.wire import F32, Observe, observed_state
+from spectator.models import Checkpoint, StepState, load_checkpoint
 
 __all__ = ["LocalReward"]
 
@@ -29,17 +31,17 @@ __all__ = ["LocalReward"]
 class LocalReward(RewardModelWrapper):
     """Replaces the reward with a checkpoint's and appends its hidden state h, in-process.
 
-    ``info["spectator"]`` is a :class:`client.SpectatorInfo` with ``session_id=None``.
+    ``info["spectator"]`` is a :class:`spectator.client.SpectatorInfo` with ``session_id=None``.
 
     Args:
         env: an environment of the model's task (observes what the model observes).
         checkpoint: a checkpoint path (``models/checkpoints/key-csc/v1.safetensors``) or a
-            loaded :class:`models.Checkpoint`.
+            loaded :class:`spectator.models.Checkpoint`.
         observe: append ``"h"`` (default), ``"hc"`` (h and the LSTM cell state c) or
             ``"htc"`` (h and tanh(c)).
 
     Example:
-        >>> from tasks import make_env                                  # doctest: +SKIP
+        >>> from spectator.tasks import make_env                                  # doctest: +SKIP
         >>> env = LocalReward(make_env("key"), "models/checkpoints/key-csc/v1.safetensors")
         >>> obs, info = env.reset(seed=0)                  # [x, y, h_1, h_2]
         >>> obs, reward, terminated, truncated, info = env.step(2)

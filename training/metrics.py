@@ -13,8 +13,8 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import torch
 
-from models import MILRewardModel
-from training.bags import Bags
+from spectator.models import MILRewardModel
+from spectator.training.bags import Bags
 
 __all__ = ["BagMetrics", "evaluate_bags", "predict_bags"]
 

@@ -18,10 +18,10 @@ from typing import Any
 import numpy as np
 import torch
 
-from models import MILRewardModel
-from training.bags import Bags, length_bucketed_batches
-from training.metrics import evaluate_bags
-from training.relu_init import calibrate_encoder
+from spectator.models import MILRewardModel
+from spectator.training.bags import Bags, length_bucketed_batches
+from spectator.training.metrics import evaluate_bags
+from spectator.training.relu_init import calibrate_encoder
 
 __all__ = ["EpochLog", "TrainConfig", "TrainResult", "train_model"]
 
@@ -39,9 +39,9 @@ class TrainConfig:
     min_lr_ratio: float = 1.0
     grad_clip: float | None = 1.0
     # Start every encoder ReLU unit active on this fraction of training steps
-    # (training.relu_init); None keeps torch's default initialisation.
+    # (spectator.training.relu_init); None keeps torch's default initialisation.
     encoder_active: float | None = None
-    # Independent starts per run (training.runs.train_run): each trains from its own
+    # Independent starts per run (spectator.training.runs.train_run): each trains from its own
     # initialisation and the one with the lowest validation return MSE is kept.
     restarts: int = 1
     seed: int = 0

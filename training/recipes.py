@@ -10,7 +10,7 @@ from __future__ import annotations
 from dataclasses import replace
 from typing import Any
 
-from training.mil_training import TrainConfig
+from spectator.training.mil_training import TrainConfig
 
 __all__ = [
     "BASELINE_EPOCHS",
@@ -46,7 +46,7 @@ _DIAL = replace(_TOY, encoder_active=1.0)
 # at batch 32 to 0.0002–0.034 in the same time (33 s a run); with 300 epochs as well, two
 # seeds stayed stalled (0.029, 0.031) and one that had succeeded (3) stalled instead
 # (0.135): which seeds stall changes, not that some do. So Push keeps the best of three
-# independent starts by validation return MSE (training.runs), at lr 1e-2.
+# independent starts by validation return MSE (spectator.training.runs), at lr 1e-2.
 _PUSH = replace(_TOY, lr=1e-2, restarts=3)
 
 RECIPES: dict[str, TrainConfig] = {

@@ -15,7 +15,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from models import MILRewardModel
+from spectator.models import MILRewardModel
 
 __all__ = ["calibrate_encoder"]
 

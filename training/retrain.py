@@ -10,7 +10,7 @@ One retrain of ``<task>-<arch>``:
    (the layout the service serves, ``<dir>/<task>-<arch>/v<version>.safetensors``);
 2. the base dataset (``data/<task>.npz`` by default) is split 80/10/10 with the current
    checkpoint's own split seed, so its test split is data that model never trained on; the
-   labels (``training.label_export.read_labels``) are split 80/10/10 with their own seed;
+   labels (``spectator.training.label_export.read_labels``) are split 80/10/10 with their own seed;
 3. a candidate is fine-tuned from the current weights (its normaliser kept) or, with
    ``from_scratch``, trained afresh (normaliser fitted on the new training split), on base
    train + label train, early-stopped on base val + label val (:func:`train_model`);
@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from models import (
+from spectator.models import (
     Checkpoint,
     CheckpointError,
     MILRewardModel,
@@ -49,15 +49,21 @@ from models import (
     read_checkpoint,
     save_checkpoint,
 )
-from models.config import ARCHITECTURES
-from tasks.registry import get_task
-from training.bags import Bags
-from training.datasets import split_indices
-from training.label_export import LabelReadError, LabelSet, read_labels, redact_url, task_of
-from training.metrics import evaluate_bags
-from training.mil_training import EpochLog, TrainConfig, TrainResult, train_model
-from training.recipes import recipe_for
-from training.runs import dataset_bags
+from spectator.models.config import ARCHITECTURES
+from spectator.tasks.registry import get_task
+from spectator.training.bags import Bags
+from spectator.training.datasets import split_indices
+from spectator.training.label_export import (
+    LabelReadError,
+    LabelSet,
+    read_labels,
+    redact_url,
+    task_of,
+)
+from spectator.training.metrics import evaluate_bags
+from spectator.training.mil_training import EpochLog, TrainConfig, TrainResult, train_model
+from spectator.training.recipes import recipe_for
+from spectator.training.runs import dataset_bags
 
 __all__ = [
     "Gate",

@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from models import (
+from spectator.models import (
     MILRewardModel,
     ModelConfig,
     build_model,
@@ -38,12 +38,12 @@ from models import (
     read_checkpoint,
     save_checkpoint,
 )
-from models.config import Architecture
-from tasks.registry import get_task
-from training.bags import Bags
-from training.datasets import code_revision, load_dataset, split_indices
-from training.metrics import evaluate_bags
-from training.mil_training import EpochLog, TrainConfig, TrainResult, train_model
+from spectator.models.config import Architecture
+from spectator.tasks.registry import get_task
+from spectator.training.bags import Bags
+from spectator.training.datasets import code_revision, load_dataset, split_indices
+from spectator.training.metrics import evaluate_bags
+from spectator.training.mil_training import EpochLog, TrainConfig, TrainResult, train_model
 
 __all__ = [
     "RECIPE_FIELDS",

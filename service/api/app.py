@@ -2,7 +2,7 @@
 
 ``create_app(settings)`` wires the registry, the session store, the service and the routers
 into a FastAPI app; with no argument it reads :class:`Settings` from the environment once
-(that is how ``uvicorn --factory service.api.app:create_app`` and each worker of
+(that is how ``uvicorn --factory spectator.service.api.app:create_app`` and each worker of
 ``spectator serve --workers N`` build it).
 
 The lifespan loads the checkpoints in a worker thread while the server already answers
@@ -27,17 +27,17 @@ from typing import Any
 import torch
 from fastapi import FastAPI
 
-from service import __version__
-from service.api.deps import ClientAuth
-from service.api.errors import install_error_handlers
-from service.api.middleware import BodyLimitMiddleware, MetricsMiddleware
-from service.api.openapi_doc import finish_openapi
-from service.api.routes import admin, health, labels, models, rewards, sessions, steps
-from service.api.state import AppState
-from service.labels.label_intake import LabelService
-from service.labels.label_store import LabelStore
-from service.session_store import StoreUnavailableError
-from service.settings import Settings
+from spectator import __version__
+from spectator.service.api.deps import ClientAuth
+from spectator.service.api.errors import install_error_handlers
+from spectator.service.api.middleware import BodyLimitMiddleware, MetricsMiddleware
+from spectator.service.api.openapi_doc import finish_openapi
+from spectator.service.api.routes import admin, health, labels, models, rewards, sessions, steps
+from spectator.service.api.state import AppState
+from spectator.service.labels.label_intake import LabelService
+from spectator.service.labels.label_store import LabelStore
+from spectator.service.session_store import StoreUnavailableError
+from spectator.service.settings import Settings
 
 __all__ = ["create_app"]
 

@@ -24,7 +24,7 @@ from typing import Any, TypeVar
 from pydantic import BaseModel, ValidationError
 from starlette.requests import Request
 
-from service.problem import ProblemError
+from spectator.service.problem import ProblemError
 
 __all__ = ["add_request_schemas", "body_doc", "problem_from_errors", "read_json"]
 

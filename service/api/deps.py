@@ -17,13 +17,13 @@ from typing import Annotated
 
 from fastapi import Depends, Request
 
-from service.api.state import AppState
-from service.metrics import Metrics
-from service.model_resolver import ModelResolver
-from service.problem import ProblemError
-from service.registry import ModelRegistry
-from service.sessions import SessionService
-from service.settings import Settings
+from spectator.service.api.state import AppState
+from spectator.service.metrics import Metrics
+from spectator.service.model_resolver import ModelResolver
+from spectator.service.problem import ProblemError
+from spectator.service.registry import ModelRegistry
+from spectator.service.sessions import SessionService
+from spectator.service.settings import Settings
 
 __all__ = [
     "AdminAuth",
@@ -41,7 +41,7 @@ __all__ = [
 
 def state_of(request: Request) -> AppState:
     """The app's state, for the per-step routes, which run no dependencies
-    (:class:`service.api.direct_route.DirectRoute`)."""
+    (:class:`spectator.service.api.direct_route.DirectRoute`)."""
     state: AppState = request.app.state.spectator
     return state
 

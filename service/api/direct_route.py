@@ -10,8 +10,8 @@ reads the route (routing, OpenAPI, ``/docs``, response models for documentation)
 request, calls ``endpoint(request=request, **path_params)`` directly.
 
 Its endpoints must therefore take only ``request: Request`` and ``str`` path parameters,
-read their own body (:func:`service.api.body.read_json`) and check their own token
-(:func:`service.api.deps.check_client_token`): route or router ``dependencies`` are not
+read their own body (:func:`spectator.service.api.body.read_json`) and check their own token
+(:func:`spectator.service.api.deps.check_client_token`): route or router ``dependencies`` are not
 run, so :func:`DirectRoute` refuses them.
 """
 

@@ -2,9 +2,9 @@
 
 :func:`install_error_handlers` registers handlers for
 
-- :class:`service.problem.ProblemError` (raised by the service's own checks);
+- :class:`spectator.service.problem.ProblemError` (raised by the service's own checks);
 - FastAPI's ``RequestValidationError`` (path and query parameters; bodies are read by
-  :func:`service.api.body.read_json`, which raises problems itself), re-rendered as 422
+  :func:`spectator.service.api.body.read_json`, which raises problems itself), re-rendered as 422
   ``invalid-request`` with the pydantic errors (location and message) in ``errors``;
 - Starlette's ``HTTPException`` (unknown route 404, wrong method 405, …); a 405's
   ``Allow`` lists the methods of every route on the path (Starlette's names only the first
@@ -23,10 +23,10 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.responses import Response
 from starlette.routing import Match
 
-from service.api.body import problem_from_errors
-from service.api.responses import problem_response
-from service.metrics import Metrics
-from service.problem import PROBLEMS, ProblemError
+from spectator.service.api.body import problem_from_errors
+from spectator.service.api.responses import problem_response
+from spectator.service.metrics import Metrics
+from spectator.service.problem import PROBLEMS, ProblemError
 
 __all__ = ["install_error_handlers"]
 

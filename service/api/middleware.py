@@ -22,8 +22,8 @@ from collections.abc import Callable
 import orjson
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from service.metrics import Metrics
-from service.problem import PROBLEM_MEDIA_TYPE, problem_body
+from spectator.service.metrics import Metrics
+from spectator.service.problem import PROBLEM_MEDIA_TYPE, problem_body
 
 __all__ = ["BodyLimitMiddleware", "MetricsMiddleware"]
 

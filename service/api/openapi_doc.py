@@ -8,7 +8,8 @@ generated from the document (or a fuzzer checking answers against it) would trip
 - some errors can come from any route of a kind, not only those it lists: a body that is
   not JSON (400), too large (413) or of another media type (415), a schema mismatch (422),
   a missing token when tokens are configured (401), a store or models not ready (503);
-- the request bodies the per-step routes read themselves (:func:`service.api.body.body_doc`);
+- the request bodies the per-step routes read themselves
+(:func:`spectator.service.api.body.body_doc`);
 - links: the ``session_id`` a ``POST /v1/sessions`` answers is what the session routes take,
   and the ``episode_id`` of a stored label is what ``GET /v1/labels/{episode_id}`` takes
   (a client generator, or a fuzzer's stateful phase, follows them).
@@ -21,8 +22,8 @@ from __future__ import annotations
 
 from typing import Any
 
-from service.api.body import add_request_schemas
-from service.problem import PROBLEM_MEDIA_TYPE
+from spectator.service.api.body import add_request_schemas
+from spectator.service.problem import PROBLEM_MEDIA_TYPE
 
 __all__ = ["finish_openapi"]
 

@@ -14,7 +14,7 @@ from typing import Any
 import orjson
 from starlette.responses import Response
 
-from service.problem import PROBLEM_MEDIA_TYPE, ProblemError
+from spectator.service.problem import PROBLEM_MEDIA_TYPE, ProblemError
 
 __all__ = ["json_response", "problem_response", "rfc3339"]
 

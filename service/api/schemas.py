@@ -2,7 +2,8 @@
 
 Requests are validated by FastAPI against these models; observations arrive as JSON numbers
 and are checked again against the model (length, finiteness in float32) by
-:meth:`service.served_model.ServedModel.observations`, which knows what the model observes.
+:meth:`spectator.service.served_model.ServedModel.observations`, which knows what the model
+observes.
 Responses are built as plain dicts and serialised with orjson (the hot path skips response
 validation); the response models here document them in ``/docs``.
 """

@@ -1,5 +1,5 @@
 """What one app instance holds: :class:`AppState`, built by ``create_app`` and kept on
-``app.state.spectator``; dependencies in :mod:`service.api.deps` hand its parts to routes.
+``app.state.spectator``; dependencies in :mod:`spectator.service.api.deps` hand its parts to routes.
 """
 
 from __future__ import annotations
@@ -8,13 +8,13 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from service.batcher import MicroBatcher
-from service.metrics import Metrics
-from service.model_resolver import ModelResolver
-from service.registry import ModelRegistry
-from service.session_store import SessionStore, open_store
-from service.sessions import SessionService
-from service.settings import Settings
+from spectator.service.batcher import MicroBatcher
+from spectator.service.metrics import Metrics
+from spectator.service.model_resolver import ModelResolver
+from spectator.service.registry import ModelRegistry
+from spectator.service.session_store import SessionStore, open_store
+from spectator.service.sessions import SessionService
+from spectator.service.settings import Settings
 
 __all__ = ["AppState"]
 

@@ -2,20 +2,20 @@
 
 Holds:
 
-- :mod:`service.labels.label_table`: the ``spectator_labels`` table, its float32 encoding
+- :mod:`spectator.service.labels.label_table`: the ``spectator_labels`` table, its float32 encoding
   and content digest, engines for SQLite (WAL, ``synchronous=FULL``) and PostgreSQL.
-- :class:`~service.labels.label_store.LabelStore`: idempotent inserts by ``episode_id``,
+- :class:`~spectator.service.labels.label_store.LabelStore`: idempotent inserts by ``episode_id``,
   lookups and per-model, per-source counts.
-- :class:`~service.labels.label_intake.LabelService`: the checks a label passes before it
+- :class:`~spectator.service.labels.label_intake.LabelService`: the checks a label passes before it
   is stored (model, observation length and finiteness, trajectory length, return), and the
   labelling of recorded sessions.
-- :mod:`service.labels.label_schemas`: the request and response bodies.
+- :mod:`spectator.service.labels.label_schemas`: the request and response bodies.
 
 Training reads the same table by URL without importing this package
 (``training/label_export.py``); docs/retraining.md describes the whole loop.
 """
 
-from service.labels.label_store import (
+from spectator.service.labels.label_store import (
     LabelConflictError,
     LabelStore,
     LabelStoreError,

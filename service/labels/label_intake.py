@@ -23,21 +23,21 @@ from typing import Any
 
 from prometheus_client import Counter
 
-from service.labels.label_schemas import LabelRequest, SessionLabelRequest
-from service.labels.label_store import (
+from spectator.service.labels.label_schemas import LabelRequest, SessionLabelRequest
+from spectator.service.labels.label_store import (
     LabelConflictError,
     LabelStore,
     LabelStoreUnavailableError,
     NewLabel,
     StoredLabel,
 )
-from service.labels.label_table import content_digest, encode_observations
-from service.metrics import Metrics
-from service.model_resolver import ModelResolver
-from service.problem import ProblemError
-from service.served_model import F32, ServedModel
-from service.sessions import SessionService
-from service.settings import Settings
+from spectator.service.labels.label_table import content_digest, encode_observations
+from spectator.service.metrics import Metrics
+from spectator.service.model_resolver import ModelResolver
+from spectator.service.problem import ProblemError
+from spectator.service.served_model import F32, ServedModel
+from spectator.service.sessions import SessionService
+from spectator.service.settings import Settings
 
 __all__ = ["LabelService"]
 

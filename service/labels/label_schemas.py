@@ -2,7 +2,7 @@
 
 ``return`` is a Python keyword, so the field is ``return_`` with the JSON name ``return``.
 Observations are checked against the model (length, finiteness in float32) by
-:class:`service.labels.label_intake.LabelService`, which knows what the model observes.
+:class:`spectator.service.labels.label_intake.LabelService`, which knows what the model observes.
 """
 
 from __future__ import annotations

@@ -30,7 +30,7 @@ from typing import Any
 from sqlalchemy import func, insert, select
 from sqlalchemy.exc import IntegrityError, SQLAlchemyError
 
-from service.labels.label_table import (
+from spectator.service.labels.label_table import (
     LABEL_METADATA,
     LABELS,
     make_engine,
@@ -131,7 +131,8 @@ def _stored(row: Any) -> StoredLabel:
 
 
 class LabelStore:
-    """Labels in the database at ``url`` (see :func:`service.labels.label_table.make_engine`)."""
+    """Labels in the database at ``url`` (see
+    :func:`spectator.service.labels.label_table.make_engine`)."""
 
     def __init__(self, url: str, clock: Callable[[], float] = time.time) -> None:
         self.url = url

@@ -14,8 +14,8 @@ import httpx
 import numpy as np
 import torch
 
-from client import RetryPolicy
-from models import ModelConfig, NormaliserSpec, build_model, save_checkpoint
+from spectator.client import RetryPolicy
+from spectator.models import ModelConfig, NormaliserSpec, build_model, save_checkpoint
 
 #: Retries without waiting, so tests that lose answers on purpose stay fast.
 FAST_RETRIES = RetryPolicy(retries=3, backoff_s=0.0, jitter=False)

@@ -14,8 +14,8 @@ import httpx
 import pytest
 from client_helpers import FAST_RETRIES, AppFactory, FakeClock, Forwarder, write_checkpoints
 
-from client import RewardClient
-from service import Settings, create_app
+from spectator.client import RewardClient
+from spectator.service import Settings, create_app
 
 with warnings.catch_warnings():
     # Starlette asks for httpx2; the project standardises on httpx (DESIGN §1).

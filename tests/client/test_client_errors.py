@@ -6,9 +6,9 @@ import httpx
 import pytest
 from client_helpers import problem
 
-import client
-from client import errors
-from service.problem import PROBLEMS
+from spectator import client
+from spectator.client import errors
+from spectator.service.problem import PROBLEMS
 
 
 def _raised(response: httpx.Response) -> errors.APIError:

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from client_helpers import FAST_RETRIES, Forwarder, Seen, problem
 
-from client import (
+from spectator.client import (
     RateLimited,
     RequestTimeout,
     RetryPolicy,
@@ -20,7 +20,7 @@ from client import (
     TransportError,
     ValidationError,
 )
-from models import load_checkpoint
+from spectator.models import load_checkpoint
 
 
 def _flaky(failures: list[httpx.Response | Exception], final: httpx.Response):

@@ -8,7 +8,7 @@ import pkgutil
 
 import pytest
 
-import client
+from spectator import client
 
 MODULES = sorted(m.name for m in pkgutil.iter_modules(client.__path__, prefix="client."))
 

@@ -12,7 +12,7 @@ from collections.abc import Iterator
 import httpx
 import pytest
 
-from client import KeepAliveTransport, RequestTimeout, RewardClient, TransportError
+from spectator.client import KeepAliveTransport, RequestTimeout, RewardClient, TransportError
 
 
 class RawServer:

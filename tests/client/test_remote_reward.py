@@ -14,11 +14,11 @@ import pytest
 from client_helpers import LiveServer, StepGate, run_episodes
 from gymnasium.utils.env_checker import check_env
 
-from client import RemoteReward, RewardClient, SessionNotFound, SpectatorInfo
-from models import load_checkpoint
-from service import Settings, create_app
-from tasks.registry import make_env, make_oracle
-from training import LocalReward
+from spectator.client import RemoteReward, RewardClient, SessionNotFound, SpectatorInfo
+from spectator.models import load_checkpoint
+from spectator.service import Settings, create_app
+from spectator.tasks.registry import make_env, make_oracle
+from spectator.training import LocalReward
 
 T = 100  # NavigationEnv's episode length
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from client_helpers import Forwarder
 
-from client import (
+from spectator.client import (
     DEFAULT_URL,
     LabelConflict,
     ModelNotFound,
@@ -17,7 +17,7 @@ from client import (
     SessionConflict,
     ValidationError,
 )
-from models import load_checkpoint
+from spectator.models import load_checkpoint
 
 
 def _expected(key_csc: Path, obs: np.ndarray):
@@ -196,7 +196,7 @@ def test_labels_against_the_real_app(
 
 def test_observe_hc_needs_a_server_that_sends_the_cell_state() -> None:
     """A server older than the API's cell field: h still works, hc says what to do."""
-    from client.wire import observed_state, parse_model_version, parse_step
+    from spectator.client.wire import observed_state, parse_model_version, parse_step
 
     old = {
         "name": "key-csc",

@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 from client_helpers import FAST_RETRIES, AppFactory, FakeClock, Forwarder
 
-from client import AsyncRewardClient, RewardClient, SessionExpired, SessionNotFound
-from models import load_checkpoint
-from service import Settings, create_app
+from spectator.client import AsyncRewardClient, RewardClient, SessionExpired, SessionNotFound
+from spectator.models import load_checkpoint
+from spectator.service import Settings, create_app
 
 
 def _expected(key_csc: Path, obs: np.ndarray) -> np.ndarray:

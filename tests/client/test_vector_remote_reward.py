@@ -15,10 +15,10 @@ from client_helpers import Forwarder
 from gymnasium.vector import AutoresetMode, SyncVectorEnv
 from stable_baselines3.common.vec_env import DummyVecEnv
 
-from client import RewardClient, VectorRemoteReward
-from client.sb3 import VecRemoteReward
-from tasks import KeyOracle, NavigationEnv, OracleReward
-from training import LocalReward
+from spectator.client import RewardClient, VectorRemoteReward
+from spectator.client.sb3 import VecRemoteReward
+from spectator.tasks import KeyOracle, NavigationEnv, OracleReward
+from spectator.training import LocalReward
 
 LENGTHS = (5, 7, 9)  # episode lengths of the sub-environments: resets fall on different steps
 STEPS = 22

@@ -18,7 +18,7 @@ import redis
 import torch
 from e2e_helpers import Server, StartServer
 
-from models import ModelConfig, NormaliserSpec, build_model, save_checkpoint
+from spectator.models import ModelConfig, NormaliserSpec, build_model, save_checkpoint
 
 
 @pytest.fixture(scope="session")

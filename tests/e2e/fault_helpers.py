@@ -20,7 +20,7 @@ import pytest
 import redis
 from e2e_helpers import free_port
 
-from client import RetryPolicy, RewardClient
+from spectator.client import RetryPolicy, RewardClient
 
 __all__ = ["Episode", "PrivateRedis", "figure", "rss_mib", "wait_for"]
 

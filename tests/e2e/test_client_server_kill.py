@@ -13,10 +13,10 @@ import pytest
 from e2e_helpers import StartServer
 from stable_baselines3.common.vec_env import DummyVecEnv
 
-from client import RemoteReward, RetryPolicy, RewardClient
-from client.sb3 import VecRemoteReward
-from tasks.registry import make_env
-from training import LocalReward
+from spectator.client import RemoteReward, RetryPolicy, RewardClient
+from spectator.client.sb3 import VecRemoteReward
+from spectator.tasks.registry import make_env
+from spectator.training import LocalReward
 
 pytestmark = pytest.mark.slow
 

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from e2e_helpers import ROOT, StartServer
 
-from models import load_checkpoint
+from spectator.models import load_checkpoint
 
 pytestmark = pytest.mark.slow
 

@@ -28,7 +28,7 @@ import pytest
 from e2e_helpers import StartServer
 from fault_helpers import Episode, PrivateRedis, figure, rss_mib, wait_for
 
-from models import load_checkpoint
+from spectator.models import load_checkpoint
 
 pytestmark = pytest.mark.slow
 

@@ -24,7 +24,7 @@ import psycopg
 import pytest
 from e2e_helpers import Server, StartServer
 
-from training.label_export import read_labels
+from spectator.training.label_export import read_labels
 
 pytestmark = pytest.mark.slow
 

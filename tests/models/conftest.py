@@ -8,7 +8,14 @@ import numpy as np
 import pytest
 import torch
 
-from models import ARCHITECTURES, PRESETS, MILRewardModel, ModelConfig, NormaliserSpec, build_model
+from spectator.models import (
+    ARCHITECTURES,
+    PRESETS,
+    MILRewardModel,
+    ModelConfig,
+    NormaliserSpec,
+    build_model,
+)
 
 CASES = list(itertools.product(ARCHITECTURES, sorted(PRESETS)))
 CASE_IDS = [f"{a}-{p}" for a, p in CASES]

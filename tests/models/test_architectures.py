@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from models import (
+from spectator.models import (
     ARCHITECTURES,
     CSCInstanceSpaceLSTM,
     EmbeddingSpaceLSTM,

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import torch
 
-from models import (
+from spectator.models import (
     CheckpointError,
     CheckpointIntegrityError,
     MILRewardModel,
@@ -137,7 +137,7 @@ def test_save_is_atomic_and_checks_the_suffix(model: MILRewardModel, tmp_path: P
 
 def test_a_header_length_that_starts_like_pickle_magic_still_loads(tmp_path: Path) -> None:
     # A header of 0x0580 bytes makes the file begin 0x80 0x05: pickle protocol 5's magic.
-    from models import ModelConfig, build_model
+    from spectator.models import ModelConfig, build_model
 
     model = build_model(ModelConfig.from_preset("csc", "toy"))
     path = tmp_path / "m.safetensors"

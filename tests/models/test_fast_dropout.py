@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from models.mil_reward_model import FastDropout
+from spectator.models.mil_reward_model import FastDropout
 
 
 def test_drop_rate_and_scaling() -> None:

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from models import MILRewardModel, NumpyStepper, build_model, fit_minmax, fit_zscore
-from models.config import ModelConfig
+from spectator.models import MILRewardModel, NumpyStepper, build_model, fit_minmax, fit_zscore
+from spectator.models.config import ModelConfig
 
 
 def test_predict_matches_forward_for_ragged_trajectories(

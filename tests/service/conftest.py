@@ -20,8 +20,8 @@ import pytest
 import redis
 from service_helpers import ARCHS, FakeClock, make_model
 
-from models import save_checkpoint
-from service import Settings, create_app
+from spectator.models import save_checkpoint
+from spectator.service import Settings, create_app
 
 with warnings.catch_warnings():
     # Starlette asks for httpx2; the project standardises on httpx (DESIGN §1).

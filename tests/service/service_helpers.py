@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from models import MILRewardModel, ModelConfig, NormaliserSpec, build_model
+from spectator.models import MILRewardModel, ModelConfig, NormaliserSpec, build_model
 
 __all__ = ["ARCHS", "AppFactory", "FakeClock", "make_model"]
 

@@ -19,13 +19,17 @@ import psycopg
 import pytest
 from service_helpers import AppFactory
 
-from service.labels.label_store import (
+from spectator.service.labels.label_store import (
     LabelConflictError,
     LabelStore,
     LabelStoreUnavailableError,
     NewLabel,
 )
-from service.labels.label_table import content_digest, decode_observations, encode_observations
+from spectator.service.labels.label_table import (
+    content_digest,
+    decode_observations,
+    encode_observations,
+)
 
 TOKEN = "a-label-token-0123456789"
 

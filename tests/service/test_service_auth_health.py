@@ -7,7 +7,7 @@ import logging
 import pytest
 from service_helpers import AppFactory
 
-from service import Settings
+from spectator.service import Settings
 
 TOKEN = "s3cret-token-0123456789"
 OTHER = "another-token-abcdefghij"
@@ -105,7 +105,7 @@ def test_health_readiness_and_metrics(client) -> None:
 def test_readyz_is_503_until_models_are_loaded(
     make_client: AppFactory, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    from service.registry import ModelRegistry
+    from spectator.service.registry import ModelRegistry
 
     client = make_client()
     registry: ModelRegistry = client.app.state.spectator.registry  # type: ignore[attr-defined]

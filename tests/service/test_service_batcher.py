@@ -9,9 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from models import load_checkpoint
-from service.batcher import MicroBatcher
-from service.served_model import ServedModel
+from spectator.models import load_checkpoint
+from spectator.service.batcher import MicroBatcher
+from spectator.service.served_model import ServedModel
 
 
 @pytest.fixture

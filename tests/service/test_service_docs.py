@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from service.problem import PROBLEMS
-from service.settings import Settings
+from spectator.service.problem import PROBLEMS
+from spectator.service.settings import Settings
 
 DOC = Path(__file__).resolve().parents[2] / "docs" / "service.md"
 

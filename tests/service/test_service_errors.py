@@ -6,7 +6,7 @@ import pytest
 from fastapi.testclient import TestClient
 from service_helpers import AppFactory, FakeClock
 
-from service.problem import PROBLEMS
+from spectator.service.problem import PROBLEMS
 
 JSON = {"content-type": "application/json"}
 

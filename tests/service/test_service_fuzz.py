@@ -27,7 +27,7 @@ from hypothesis import HealthCheck, settings
 from schemathesis import GenerationMode
 from schemathesis.checks import positive_data_acceptance
 
-from service import Settings, create_app
+from spectator.service import Settings, create_app
 
 EXAMPLES = int(os.environ.get("SPECTATOR_FUZZ_EXAMPLES", "40"))
 MODELS = ("key-csc", "toggle-emb", "toggle-isnn", "key-csc@1")

@@ -13,7 +13,7 @@ import pytest
 import redis
 from service_helpers import AppFactory
 
-from models import load_checkpoint
+from spectator.models import load_checkpoint
 
 
 @pytest.fixture

@@ -12,8 +12,8 @@ import pytest
 from fastapi.testclient import TestClient
 from service_helpers import AppFactory, make_model
 
-from models import load_checkpoint, save_checkpoint
-from service.registry import ModelRegistry
+from spectator.models import load_checkpoint, save_checkpoint
+from spectator.service.registry import ModelRegistry
 
 
 @pytest.fixture
@@ -55,7 +55,7 @@ def test_bad_files_are_skipped_and_reported_the_rest_served(
     bad.write_bytes(bytes(blob))
     (tmp_path / "junk.safetensors").write_bytes(b"not a checkpoint at all")
     save_checkpoint(make_model("csc"), tmp_path / "Bad-Name.safetensors", task="Bad Name")
-    with caplog.at_level(logging.WARNING, logger="service.registry"):
+    with caplog.at_level(logging.WARNING, logger="spectator.service.registry"):
         report = ModelRegistry(tmp_path).scan()
     assert report.added == ["key-csc@1"]
     assert set(report.errors) == {
@@ -70,7 +70,7 @@ def test_bad_files_are_skipped_and_reported_the_rest_served(
 def test_an_empty_or_missing_directory_starts_and_says_so(
     make_client: AppFactory, tmp_path: Path, caplog: pytest.LogCaptureFixture
 ) -> None:
-    with caplog.at_level(logging.WARNING, logger="service.api.app"):
+    with caplog.at_level(logging.WARNING, logger="spectator.service.api.app"):
         client = make_client(models_dir=tmp_path)
         ready = client.get("/readyz").json()
         assert (

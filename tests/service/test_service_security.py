@@ -16,7 +16,7 @@ import pytest
 from fastapi.testclient import TestClient
 from service_helpers import AppFactory, make_model
 
-from models import save_checkpoint
+from spectator.models import save_checkpoint
 
 TOKEN = "s3cret-token-0123456789"
 OPEN = {"/healthz", "/readyz", "/metrics"}  # for load balancers and scrapers

@@ -10,7 +10,7 @@ import pytest
 from fastapi.testclient import TestClient
 from service_helpers import ARCHS
 
-from models import NumpyStepper, load_checkpoint
+from spectator.models import NumpyStepper, load_checkpoint
 
 
 def _model(checkpoint_dir: Path, name: str):

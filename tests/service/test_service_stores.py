@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 from service_helpers import FakeClock
 
-from service.memory_store import MemorySessionStore
-from service.redis_store import RedisSessionStore
-from service.session_record import SessionRecord, pack, pack_answer, pack_state, unpack
-from service.session_store import SessionLimitError, SessionMissingError, SessionStore
-from service.settings import Settings
+from spectator.service.memory_store import MemorySessionStore
+from spectator.service.redis_store import RedisSessionStore
+from spectator.service.session_record import SessionRecord, pack, pack_answer, pack_state, unpack
+from spectator.service.session_store import SessionLimitError, SessionMissingError, SessionStore
+from spectator.service.settings import Settings
 
 TTL = 100.0
 

@@ -12,7 +12,7 @@ import pytest
 from fastapi.testclient import TestClient
 from service_helpers import AppFactory
 
-from models import load_checkpoint
+from spectator.models import load_checkpoint
 
 
 def _sessions(client: TestClient, n: int, model: str = "key-csc") -> list[str]:

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 from gymnasium.envs.box2d import lunar_lander as gym_lunar
 
-from tasks import LunarLanderOracle, make_lunar_lander_env
-from tasks.lunar_lander import r_hover, r_no_contact, r_pad, r_shaping
+from spectator.tasks import LunarLanderOracle, make_lunar_lander_env
+from spectator.tasks.lunar_lander import r_hover, r_no_contact, r_pad, r_shaping
 
 
 def s(x: float = 0.0, y: float = 0.0, vx: float = 0.0, vy: float = 0.0, angle: float = 0.0,

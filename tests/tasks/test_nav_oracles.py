@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tasks import ChargerOracle, KeyOracle, MovingOracle, TimerOracle
+from spectator.tasks import ChargerOracle, KeyOracle, MovingOracle, TimerOracle
 
 IN_TREASURE = (0.5, 0.8)
 OUTSIDE = (0.15, 0.5)  # a spawn position, in no box

@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from tasks import SPAWN_BOXES, NavigationEnv, nav_transition, sample_spawn
+from spectator.tasks import SPAWN_BOXES, NavigationEnv, nav_transition, sample_spawn
 
 
 @pytest.mark.parametrize(

@@ -7,7 +7,7 @@ from collections.abc import Callable
 import numpy as np
 import pytest
 
-from tasks import (
+from spectator.tasks import (
     ChargerOracle,
     DialOracle,
     HiddenStateOracle,

@@ -8,7 +8,14 @@ from typing import Any
 import numpy as np
 import pytest
 
-from tasks import KeyOracle, NavigationEnv, OracleReward, TimerOracle, make_env, make_oracle
+from spectator.tasks import (
+    KeyOracle,
+    NavigationEnv,
+    OracleReward,
+    TimerOracle,
+    make_env,
+    make_oracle,
+)
 
 ENV_TASKS = ["timer", "moving", "key", "charger", "lunar_lander"]
 

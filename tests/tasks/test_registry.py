@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from tasks import TASK_NAMES, UnknownTaskError, get_task, make_env, make_oracle
-from tasks.lunar_lander import LUNAR_OBS_NAMES
+from spectator.tasks import TASK_NAMES, UnknownTaskError, get_task, make_env, make_oracle
+from spectator.tasks.lunar_lander import LUNAR_OBS_NAMES
 
 
 def test_the_task_names_are_the_contract() -> None:

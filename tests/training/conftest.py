@@ -12,7 +12,7 @@ import pytest
 def nav_checkpoint(tmp_path: Path) -> Callable[[str], Path]:
     """``nav_checkpoint(task)`` → an untrained CSC checkpoint of a 2D task (observes x, y),
     saved as ``<tmp>/<task>-csc/v1.safetensors``."""
-    from models import ModelConfig, build_model, save_checkpoint
+    from spectator.models import ModelConfig, build_model, save_checkpoint
 
     def make(task: str) -> Path:
         path = tmp_path / f"{task}-csc" / "v1.safetensors"

@@ -10,7 +10,7 @@ import pytest
 from typer.testing import CliRunner
 
 from spectator.cli import app
-from training.datasets import load_dataset
+from spectator.training.datasets import load_dataset
 
 runner = CliRunner()
 

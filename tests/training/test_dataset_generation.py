@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tasks import LunarLanderOracle, make_lunar_lander_env, make_oracle
-from tasks.nav_layout import SPAWN_BOXES
-from training.datasets import (
+from spectator.tasks import LunarLanderOracle, make_lunar_lander_env, make_oracle
+from spectator.tasks.nav_layout import SPAWN_BOXES
+from spectator.training.datasets import (
     REALISABLE_CLASSES,
     Dataset,
     LanderPlan,
@@ -20,7 +20,7 @@ from training.datasets import (
     random_walks,
     sample_plan,
 )
-from training.datasets.nav_generation import GenerationError
+from spectator.training.datasets.nav_generation import GenerationError
 
 # Small sizes: with caps of ceil(p · n), Timer and Charger keep at most one bag per cell.
 SIZES = {"timer": 150, "moving": 200, "key": 200, "charger": 150}

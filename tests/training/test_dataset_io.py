@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from training.datasets import (
+from spectator.training.datasets import (
     Dataset,
     DatasetError,
     generate_dataset,

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tasks import make_oracle
-from training.datasets import accept_under_caps, get_outcome_space
+from spectator.tasks import make_oracle
+from spectator.training.datasets import accept_under_caps, get_outcome_space
 
 IN_TREASURE, OUTSIDE, AT_KEY, CHARGING = (0.5, 0.8), (0.15, 0.5), (0.5, 0.2), (0.15, 0.2)
 

@@ -8,10 +8,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from models import ModelConfig, build_model, fit_zscore, load_checkpoint, save_checkpoint
-from training.bags import Bags, length_bucketed_batches
-from training.metrics import evaluate_bags, predict_bags
-from training.mil_training import TrainConfig, train_model
+from spectator.models import ModelConfig, build_model, fit_zscore, load_checkpoint, save_checkpoint
+from spectator.training.bags import Bags, length_bucketed_batches
+from spectator.training.metrics import evaluate_bags, predict_bags
+from spectator.training.mil_training import TrainConfig, train_model
 
 
 def _push_switch_bags(rng: np.random.Generator, n: int) -> Bags:

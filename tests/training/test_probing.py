@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from models import ModelConfig, build_model, save_checkpoint
 from spectator.cli import app
-from tasks.registry import get_task
-from training.probe_paths import PROBES, walk
-from training.probing import GRID, hidden_probes, reward_maps
+from spectator.models import ModelConfig, build_model, save_checkpoint
+from spectator.tasks.registry import get_task
+from spectator.training.probe_paths import PROBES, walk
+from spectator.training.probing import GRID, hidden_probes, reward_maps
 
 runner = CliRunner()
 
@@ -37,7 +37,7 @@ def test_walk_moves_like_the_simulator() -> None:
 
 @pytest.mark.parametrize("task", sorted(PROBES))
 def test_probes_and_maps_have_the_right_shapes(task: str, tmp_path: Path) -> None:
-    from models import load_checkpoint
+    from spectator.models import load_checkpoint
 
     model = load_checkpoint(_checkpoint(tmp_path, task)).model
     for grid, _ in reward_maps(model, task).values():

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from training.recipes import (
+from spectator.training.recipes import (
     BASELINE_EPOCHS,
     BASELINE_MAX_EPOCHS,
     BASELINE_OVERRIDES,
@@ -62,7 +62,7 @@ def test_unknown_task_names_the_known_ones() -> None:
 
 
 def test_the_recipe_table_shows_the_shared_baseline_recipe_and_lists_overrides() -> None:
-    from training.results_table import recipes_markdown
+    from experiments.results_table import recipes_markdown
 
     table = recipes_markdown()
     assert "| Moving | 0.003 | 32 | 300 / 150 | 40 | 0.02 × lr | torch default | 2 / 1 |" in table

@@ -5,9 +5,9 @@ from __future__ import annotations
 import pytest
 import torch
 
-from models import ModelConfig, build_model
-from models.normaliser import fit_zscore
-from training.relu_init import calibrate_encoder
+from spectator.models import ModelConfig, build_model
+from spectator.models.normaliser import fit_zscore
+from spectator.training.relu_init import calibrate_encoder
 
 
 @pytest.mark.parametrize("preset", ["toy", "nav2d"])

@@ -10,11 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from models import ModelConfig, build_model, read_checkpoint, save_checkpoint
-from tasks.nav_layout import TREASURE
-from tasks.nav_oracles import KeyOracle
-from training.bags import Bags
-from training.changed_key import (
+from experiments.changed_key import (
     EXTENDED_WIDTH,
     MOVED_TREASURE,
     NEW_ROOM,
@@ -23,7 +19,11 @@ from training.changed_key import (
     agent_rollouts,
     noisy_returns,
 )
-from training.retrain import (
+from spectator.models import ModelConfig, build_model, read_checkpoint, save_checkpoint
+from spectator.tasks.nav_layout import TREASURE
+from spectator.tasks.nav_oracles import KeyOracle
+from spectator.training.bags import Bags
+from spectator.training.retrain import (
     Gate,
     RetrainError,
     _publish,

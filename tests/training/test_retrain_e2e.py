@@ -15,12 +15,12 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
-from models import ModelConfig, build_model, fit_zscore, read_checkpoint, save_checkpoint
-from service import Settings, create_app
 from spectator.cli import app as cli
-from training.datasets import generate_dataset, save_dataset, split_indices
-from training.mil_training import TrainConfig, train_model
-from training.runs import dataset_bags
+from spectator.models import ModelConfig, build_model, fit_zscore, read_checkpoint, save_checkpoint
+from spectator.service import Settings, create_app
+from spectator.training.datasets import generate_dataset, save_dataset, split_indices
+from spectator.training.mil_training import TrainConfig, train_model
+from spectator.training.runs import dataset_bags
 
 with warnings.catch_warnings():
     warnings.filterwarnings("ignore", message=".*install `httpx2`", category=UserWarning)

@@ -16,13 +16,13 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
-from models import ModelConfig, build_model, save_checkpoint
-from service import Settings, create_app
-from service.labels import label_table as service_table
-from service.settings import DEFAULT_LABEL_STORE
 from spectator.cli import app as cli
-from training import label_export
-from training.datasets import load_dataset
+from spectator.models import ModelConfig, build_model, save_checkpoint
+from spectator.service import Settings, create_app
+from spectator.service.labels import label_table as service_table
+from spectator.service.settings import DEFAULT_LABEL_STORE
+from spectator.training import label_export
+from spectator.training.datasets import load_dataset
 
 with warnings.catch_warnings():
     warnings.filterwarnings("ignore", message=".*install `httpx2`", category=UserWarning)

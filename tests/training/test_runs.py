@@ -10,9 +10,9 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
-from models import load_checkpoint, save_checkpoint
 from spectator.cli import app
-from training.datasets import generate_dataset, load_dataset, save_dataset, split_indices
+from spectator.models import load_checkpoint, save_checkpoint
+from spectator.training.datasets import generate_dataset, load_dataset, save_dataset, split_indices
 
 runner = CliRunner()
 
@@ -59,27 +59,44 @@ def test_train_writes_runs_and_skips_finished_ones(dataset_path: Path, tmp_path:
     assert again.count("skipped") == 2
 
 
-def test_evaluate_writes_tables_and_ships_the_best_validation_repeat(
+def test_evaluate_prints_figures_and_ships_the_best_validation_repeat(
     dataset_path: Path, tmp_path: Path
 ) -> None:
     out = tmp_path / "runs"
     _train(dataset_path, out, "--repeats", "2")
-    results, ship = tmp_path / "results.md", tmp_path / "checkpoints"
+    ship = tmp_path / "checkpoints"
+    result = runner.invoke(app, ["evaluate", "--runs", str(out), "--ship", str(ship)])
+    assert result.exit_code == 0, result.output
+    runs = [json.loads(p.read_text()) for p in out.glob("push_switch/csc/r*/metrics.json")]
+    from spectator.training.shipping import selection
+
+    metric, _ = selection(runs)
+    best = min(runs, key=lambda r: r[metric])
+    row = next(line for line in result.output.splitlines() if line.startswith("push_switch-csc"))
+    assert f"r{best['repeat']:02d} ({metric}" in row and " 2 " in row
+    shipped = ship / "push_switch-csc" / "v1.safetensors"
+    record = json.loads(shipped.with_suffix(".json").read_text())
+    assert record["repeat"] == best["repeat"]
+    assert load_checkpoint(shipped).name == "push_switch-csc"
+    assert f"shipped push_switch-csc v1 (repeat {best['repeat']}" in result.output
+
+
+def test_the_results_pages_are_written_from_the_runs(dataset_path: Path, tmp_path: Path) -> None:
+    from experiments.results_table import main as results_main
+
+    out = tmp_path / "runs"
+    _train(dataset_path, out, "--repeats", "2")
+    results = tmp_path / "results.md"
     readme = tmp_path / "README.md"
     readme.write_text("# X\n<!-- BEGIN results -->\nstale\n<!-- END results -->\nkept\n")
-    args = ["--runs", str(out), "--out", str(results), "--ship", str(ship), "--readme", str(readme)]
-    result = runner.invoke(app, ["evaluate", *args])
-    assert result.exit_code == 0, result.output
+    args = ["--runs", str(out), "--out", str(results), "--readme", str(readme)]
+    assert results_main(args) == 0
     summary = readme.read_text()
     assert "stale" not in summary and summary.endswith("kept\n")
     assert "(0.012 ± 0.004) n=2" in summary and "--readme" in summary
     text = results.read_text()
     assert "Push" in text and "n=2" in text and "(0.140 ± 0.065)" in text
-    shipped = ship / "push_switch-csc" / "v1.safetensors"
-    record = json.loads(shipped.with_suffix(".json").read_text())
-    runs = [json.loads(p.read_text()) for p in out.glob("push_switch/csc/r*/metrics.json")]
-    assert record["repeat"] == min(runs, key=lambda r: r["val_return_mse"])["repeat"]
-    assert load_checkpoint(shipped).name == "push_switch-csc"
+    assert results_main(["--runs", str(tmp_path / "none"), "--out", str(results)]) == 2
 
 
 def test_train_explains_a_missing_dataset(tmp_path: Path) -> None:
@@ -98,7 +115,7 @@ def test_train_rejects_unknown_names() -> None:
 
 
 def test_label_noise_permutes_the_chosen_fraction(rng: np.random.Generator) -> None:
-    from training.runs import permute_labels
+    from spectator.training.runs import permute_labels
 
     returns = np.arange(1000, dtype=np.float32)
     noisy = permute_labels(returns, 0.3, rng)
@@ -121,7 +138,7 @@ def test_label_noise_runs_go_to_their_own_folder(dataset_path: Path, tmp_path: P
 def test_shipping_again_keeps_the_version_until_the_best_run_changes(
     dataset_path: Path, tmp_path: Path
 ) -> None:
-    from training.results_table import collect_runs, ship_best
+    from spectator.training.shipping import collect_runs, ship_best
 
     out, ship = tmp_path / "runs", tmp_path / "checkpoints"
     _train(dataset_path, out)
@@ -243,8 +260,8 @@ def test_a_run_trained_under_another_recipe_is_kept_and_says_why(
 def test_pending_lists_the_runs_a_sweep_still_has_to_train(
     dataset_path: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    import training.train_cli as train_cli
-    from training.recipes import recipe_for
+    import spectator.cli.train_runner as train_cli
+    from spectator.training.recipes import recipe_for
 
     out = tmp_path / "runs"
     _train(dataset_path, out, "--restarts", "1")  # r00: one start, 4 epochs
@@ -264,7 +281,7 @@ def test_pending_lists_the_runs_a_sweep_still_has_to_train(
 
 
 def test_the_return_fit_picks_the_repeat_where_one_has_no_per_step_figure() -> None:
-    from training.results_table import selection
+    from spectator.training.shipping import selection
 
     runs = [{"val_return_mse": 1.0, "val_reward_mse": 0.1}, {"val_return_mse": 2.0}]
     assert selection(runs) == ("val_return_mse", "lowest validation return MSE")

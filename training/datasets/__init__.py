@@ -13,7 +13,7 @@ Holds:
 - :class:`GenerationError`.
 """
 
-from training.datasets.dataset import (
+from spectator.training.datasets.dataset import (
     Dataset,
     DatasetError,
     GeneratedBags,
@@ -22,17 +22,25 @@ from training.datasets.dataset import (
     sidecar_path,
     split_indices,
 )
-from training.datasets.generate import code_revision, default_path, generate_dataset
-from training.datasets.lunar_controller import LanderPlan, Leg, ScriptedPilot, sample_plan
-from training.datasets.lunar_generation import REALISABLE_CLASSES, fly_episode, generate_lunar_bags
-from training.datasets.nav_generation import GenerationError, generate_nav_bags, random_walks
-from training.datasets.outcomes import (
+from spectator.training.datasets.generate import code_revision, default_path, generate_dataset
+from spectator.training.datasets.lunar_controller import LanderPlan, Leg, ScriptedPilot, sample_plan
+from spectator.training.datasets.lunar_generation import (
+    REALISABLE_CLASSES,
+    fly_episode,
+    generate_lunar_bags,
+)
+from spectator.training.datasets.nav_generation import (
+    GenerationError,
+    generate_nav_bags,
+    random_walks,
+)
+from spectator.training.datasets.outcomes import (
     OUTCOME_SPACES,
     OutcomeSpace,
     accept_under_caps,
     get_outcome_space,
 )
-from training.datasets.summary import class_histogram, format_summary, return_statistics
+from spectator.training.datasets.summary import class_histogram, format_summary, return_statistics
 
 __all__ = [
     "OUTCOME_SPACES",

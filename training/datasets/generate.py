@@ -20,10 +20,10 @@ from typing import Any
 
 import numpy as np
 
-from tasks.lunar_lander_env import LUNAR_LANDER_ID
-from tasks.navigation import NOISE_STD, STEP_SIZE
-from tasks.registry import get_task, make_oracle
-from tasks.toy import (
+from spectator.tasks.lunar_lander_env import LUNAR_LANDER_ID
+from spectator.tasks.navigation import NOISE_STD, STEP_SIZE
+from spectator.tasks.registry import get_task, make_oracle
+from spectator.tasks.toy import (
     CHANGE_PROB,
     MAX_BAG,
     MIN_BAG,
@@ -32,11 +32,11 @@ from tasks.toy import (
     push_switch_bags,
     toggle_switch_bags,
 )
-from training.datasets.dataset import FORMAT_VERSION, Dataset, GeneratedBags
-from training.datasets.lunar_generation import generate_lunar_bags
-from training.datasets.nav_generation import DEFAULT_BATCH, generate_nav_bags
-from training.datasets.outcomes import OUTCOME_SPACES
-from training.datasets.summary import class_histogram, return_statistics
+from spectator.training.datasets.dataset import FORMAT_VERSION, Dataset, GeneratedBags
+from spectator.training.datasets.lunar_generation import generate_lunar_bags
+from spectator.training.datasets.nav_generation import DEFAULT_BATCH, generate_nav_bags
+from spectator.training.datasets.outcomes import OUTCOME_SPACES
+from spectator.training.datasets.summary import class_histogram, return_statistics
 
 __all__ = ["code_revision", "default_path", "generate_dataset"]
 
@@ -112,7 +112,7 @@ def generate_dataset(
     """Generates the dataset of ``task`` (deterministic for a given seed).
 
     Args:
-        task: a task name (see ``tasks.TASK_NAMES``).
+        task: a task name (see ``spectator.tasks.TASK_NAMES``).
         n_bags: bags to generate; the paper's size when omitted (5000, Lunar Lander 9762).
         seed: seeds the single random generator everything is drawn from.
         text_variant: toy tasks only: follow the D.1 text instead of the original data.
@@ -146,7 +146,7 @@ def generate_dataset(
             "kind": "scripted_pilots",
             "env_id": LUNAR_LANDER_ID,
             "episode_steps": spec.max_steps,
-            "pilot": "training.datasets.lunar_controller.sample_plan",
+            "pilot": "spectator.training.datasets.lunar_controller.sample_plan",
         }
     space = OUTCOME_SPACES.get(task)
     if space is not None:

@@ -23,8 +23,8 @@ from typing import Literal
 import numpy as np
 from numpy.typing import NDArray
 
-from tasks.lunar_lander import HOVER_X, HOVER_Y, PAD_HALF_WIDTH, PAD_STEPS
-from tasks.lunar_lander_env import LUNAR_EPISODE_STEPS
+from spectator.tasks.lunar_lander import HOVER_X, HOVER_Y, PAD_HALF_WIDTH, PAD_STEPS
+from spectator.tasks.lunar_lander_env import LUNAR_EPISODE_STEPS
 
 __all__ = [
     "HOVER_SAG",

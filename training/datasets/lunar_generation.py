@@ -1,6 +1,6 @@
 """Class-balanced Lunar Lander datasets flown by scripted pilots (seed E.2, cap 0.2).
 
-Holds :func:`fly_episode` (one episode of a :class:`~training.datasets.lunar_controller.
+Holds :func:`fly_episode` (one episode of a :class:`~spectator.training.datasets.lunar_controller.
 LanderPlan` through the paper's environment), :func:`generate_lunar_bags` and
 :data:`REALISABLE_CLASSES`.
 
@@ -21,13 +21,13 @@ import gymnasium as gym
 import numpy as np
 from numpy.typing import NDArray
 
-from tasks.lunar_lander import LunarLanderOracle
-from tasks.lunar_lander_env import LUNAR_EPISODE_STEPS, make_lunar_lander_env
-from tasks.oracle import OracleTrace
-from training.datasets.dataset import GeneratedBags
-from training.datasets.lunar_controller import LanderPlan, ScriptedPilot, sample_plan
-from training.datasets.nav_generation import GenerationError
-from training.datasets.outcomes import accept_under_caps, get_outcome_space
+from spectator.tasks.lunar_lander import LunarLanderOracle
+from spectator.tasks.lunar_lander_env import LUNAR_EPISODE_STEPS, make_lunar_lander_env
+from spectator.tasks.oracle import OracleTrace
+from spectator.training.datasets.dataset import GeneratedBags
+from spectator.training.datasets.lunar_controller import LanderPlan, ScriptedPilot, sample_plan
+from spectator.training.datasets.nav_generation import GenerationError
+from spectator.training.datasets.outcomes import accept_under_caps, get_outcome_space
 
 __all__ = ["REALISABLE_CLASSES", "fly_episode", "generate_lunar_bags"]
 

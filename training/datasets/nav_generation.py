@@ -2,10 +2,10 @@
 
 Holds :func:`random_walks` (uniform random actions through the navigation dynamics, many
 trajectories at once) and :func:`generate_nav_bags` (generate-and-select under the outcome
-caps of :mod:`training.datasets.outcomes`) and :class:`GenerationError`.
+caps of :mod:`spectator.training.datasets.outcomes`) and :class:`GenerationError`.
 
 Generation is vectorised across a batch of trajectories: the dynamics are
-:func:`tasks.navigation.nav_transition` (the environment's own step) and the rewards come
+:func:`spectator.tasks.navigation.nav_transition` (the environment's own step) and the rewards come
 from the oracle's ``step_batch``. The batch is filtered in order with exactly the
 sequential keep-while-under-cap rule, so the result depends only on the seed and the
 batch size.
@@ -18,10 +18,16 @@ from collections.abc import Callable
 import numpy as np
 from numpy.typing import NDArray
 
-from tasks.navigation import ACTION_NAMES, EPISODE_STEPS, NOISE_STD, nav_transition, sample_spawn
-from tasks.registry import get_task, make_oracle
-from training.datasets.dataset import GeneratedBags
-from training.datasets.outcomes import accept_under_caps, get_outcome_space
+from spectator.tasks.navigation import (
+    ACTION_NAMES,
+    EPISODE_STEPS,
+    NOISE_STD,
+    nav_transition,
+    sample_spawn,
+)
+from spectator.tasks.registry import get_task, make_oracle
+from spectator.training.datasets.dataset import GeneratedBags
+from spectator.training.datasets.outcomes import accept_under_caps, get_outcome_space
 
 __all__ = ["DEFAULT_BATCH", "GenerationError", "generate_nav_bags", "random_walks"]
 

@@ -34,9 +34,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from tasks.lunar_lander import PAD_STEPS, in_hover_zone_batch, on_pad_batch
-from tasks.nav_layout import TREASURE
-from tasks.oracle import OracleTrace
+from spectator.tasks.lunar_lander import PAD_STEPS, in_hover_zone_batch, on_pad_batch
+from spectator.tasks.nav_layout import TREASURE
+from spectator.tasks.oracle import OracleTrace
 
 __all__ = ["OUTCOME_SPACES", "OutcomeSpace", "accept_under_caps", "get_outcome_space"]
 

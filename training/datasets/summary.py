@@ -11,8 +11,8 @@ from typing import Any
 
 import numpy as np
 
-from training.datasets.dataset import Dataset
-from training.datasets.outcomes import OUTCOME_SPACES
+from spectator.training.datasets.dataset import Dataset
+from spectator.training.datasets.outcomes import OUTCOME_SPACES
 
 __all__ = ["class_histogram", "format_summary", "return_statistics"]
 

@@ -1,5 +1,5 @@
 """The API's routers, one module per resource: health, models, sessions, steps, rewards, admin."""
 
-from service.api.routes import admin, health, models, rewards, sessions, steps
+from spectator.service.api.routes import admin, health, models, rewards, sessions, steps
 
 __all__ = ["admin", "health", "models", "rewards", "sessions", "steps"]

@@ -10,9 +10,9 @@ from dataclasses import asdict
 from fastapi import APIRouter
 from starlette.responses import Response
 
-from service.api.deps import AdminAuth, MetricsDep, RegistryDep
-from service.api.responses import json_response
-from service.api.schemas import Problem, ReloadReport
+from spectator.service.api.deps import AdminAuth, MetricsDep, RegistryDep
+from spectator.service.api.responses import json_response
+from spectator.service.api.schemas import Problem, ReloadReport
 
 __all__ = ["router"]
 

@@ -9,12 +9,12 @@ import os
 from fastapi import APIRouter
 from starlette.responses import Response
 
-from service.api.deps import StateDep
-from service.api.responses import json_response, problem_response
-from service.api.schemas import Problem
-from service.metrics import CONTENT_TYPE_LATEST
-from service.problem import ProblemError
-from service.session_store import StoreUnavailableError
+from spectator.service.api.deps import StateDep
+from spectator.service.api.responses import json_response, problem_response
+from spectator.service.api.schemas import Problem
+from spectator.service.metrics import CONTENT_TYPE_LATEST
+from spectator.service.problem import ProblemError
+from spectator.service.session_store import StoreUnavailableError
 
 __all__ = ["router"]
 

@@ -15,18 +15,18 @@ from typing import Annotated, Any
 from fastapi import APIRouter, Depends, Path, Query, Request
 from starlette.responses import Response
 
-from service.api.body import body_doc, read_json
-from service.api.deps import AdminAuth, ClientAuth
-from service.api.responses import json_response, rfc3339
-from service.api.schemas import Problem
-from service.labels.label_intake import LabelService
-from service.labels.label_schemas import (
+from spectator.service.api.body import body_doc, read_json
+from spectator.service.api.deps import AdminAuth, ClientAuth
+from spectator.service.api.responses import json_response, rfc3339
+from spectator.service.api.schemas import Problem
+from spectator.service.labels.label_intake import LabelService
+from spectator.service.labels.label_schemas import (
     LabelInfo,
     LabelRequest,
     LabelStats,
     SessionLabelRequest,
 )
-from service.labels.label_store import StoredLabel
+from spectator.service.labels.label_store import StoredLabel
 
 __all__ = ["router"]
 

@@ -7,11 +7,11 @@ from typing import Any
 from fastapi import APIRouter
 from starlette.responses import Response
 
-from service.api.deps import RegistryDep, SettingsDep
-from service.api.responses import json_response
-from service.api.schemas import ModelDetail, ModelList, Problem
-from service.problem import ProblemError
-from service.served_model import ServedModel, parse_model_ref
+from spectator.service.api.deps import RegistryDep, SettingsDep
+from spectator.service.api.responses import json_response
+from spectator.service.api.schemas import ModelDetail, ModelList, Problem
+from spectator.service.problem import ProblemError
+from spectator.service.served_model import ServedModel, parse_model_ref
 
 __all__ = ["router"]
 

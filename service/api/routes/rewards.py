@@ -14,12 +14,12 @@ import numpy as np
 from fastapi import APIRouter, Request
 from starlette.responses import Response
 
-from service.api.body import body_doc, read_json
-from service.api.deps import ResolverDep, SettingsDep
-from service.api.responses import json_response
-from service.api.schemas import Problem, RewardsRequest, RewardsResponse
-from service.problem import ProblemError
-from service.served_model import F32
+from spectator.service.api.body import body_doc, read_json
+from spectator.service.api.deps import ResolverDep, SettingsDep
+from spectator.service.api.responses import json_response
+from spectator.service.api.schemas import Problem, RewardsRequest, RewardsResponse
+from spectator.service.problem import ProblemError
+from spectator.service.served_model import F32
 
 __all__ = ["router"]
 

@@ -1,5 +1,5 @@
 """Sessions: ``POST /v1/sessions``, ``GET`` and ``DELETE /v1/sessions/{id}``; stepping is in
-:mod:`service.api.routes.steps`."""
+:mod:`spectator.service.api.routes.steps`."""
 
 from __future__ import annotations
 
@@ -9,17 +9,17 @@ import numpy as np
 from fastapi import APIRouter, Request
 from starlette.responses import Response
 
-from service.api.body import body_doc, read_json
-from service.api.deps import SessionsDep
-from service.api.responses import json_response, rfc3339
-from service.api.schemas import (
+from spectator.service.api.body import body_doc, read_json
+from spectator.service.api.deps import SessionsDep
+from spectator.service.api.responses import json_response, rfc3339
+from spectator.service.api.schemas import (
     CreateSession,
     Problem,
     SessionCreated,
     SessionInfo,
     SessionSummary,
 )
-from service.session_record import SessionRecord
+from spectator.service.session_record import SessionRecord
 
 __all__ = ["router"]
 

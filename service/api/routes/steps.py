@@ -2,7 +2,7 @@
 consecutive steps, retry-safe by ``t``) and ``POST /v1/steps`` (one step for each
 environment of a vector, errors per item).
 
-They are the hot path, so they are :class:`service.api.direct_route.DirectRoute`s: each
+They are the hot path, so they are :class:`spectator.service.api.direct_route.DirectRoute`s: each
 reads its own body and checks its own token, and FastAPI's per-request parameter solving
 is skipped (measured reason in that module).
 """
@@ -14,18 +14,18 @@ from typing import Any
 from fastapi import APIRouter, Request
 from starlette.responses import Response
 
-from service.api.body import body_doc, read_json
-from service.api.deps import check_client_token, state_of
-from service.api.direct_route import DirectRoute
-from service.api.responses import json_response
-from service.api.schemas import (
+from spectator.service.api.body import body_doc, read_json
+from spectator.service.api.deps import check_client_token, state_of
+from spectator.service.api.direct_route import DirectRoute
+from spectator.service.api.responses import json_response
+from spectator.service.api.schemas import (
     Problem,
     StepRequest,
     StepResponse,
     VectorStepRequest,
     VectorStepResponse,
 )
-from service.problem import ProblemError
+from spectator.service.problem import ProblemError
 
 __all__ = ["router"]
 

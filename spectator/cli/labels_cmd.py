@@ -1,0 +1,105 @@
+"""``spectator labels``: count the stored return labels and export them as a dataset.
+
+Reads the label store directly by URL (``--labels``, else ``SPECTATOR_LABEL_STORE``, else
+the server's default ``sqlite:///data/labels.sqlite``), not through the server.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated, NoReturn
+
+import typer
+
+__all__ = ["app"]
+
+app = typer.Typer(
+    help="Inspect and export the return labels submitted to the service (POST /v1/labels).",
+    no_args_is_help=True,
+)
+
+LABELS_HELP = (
+    "Label store URL: sqlite:///path.sqlite or postgresql://user@host/db (default: "
+    "$SPECTATOR_LABEL_STORE, else sqlite:///data/labels.sqlite)."
+)
+
+
+def _fail(message: str, code: int = 2) -> NoReturn:
+    typer.secho(f"error: {message}", fg=typer.colors.RED, err=True)
+    raise typer.Exit(code)
+
+
+@app.command("stats")
+def stats(
+    labels: Annotated[str | None, typer.Option(help=LABELS_HELP)] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
+) -> None:
+    """Labels and steps per model and source."""
+    from spectator.training.label_export import (
+        LabelReadError,
+        label_stats,
+        label_store_url,
+        redact_url,
+    )
+
+    url = label_store_url(labels)
+    try:
+        rows = label_stats(url)
+    except LabelReadError as exc:
+        _fail(str(exc))
+    if as_json:
+        typer.echo(json.dumps(rows, indent=2))
+        return
+    typer.echo(f"labels in {redact_url(url)}")
+    if not rows:
+        typer.echo("  none yet")
+        return
+    width = max(len(r["model"]) for r in rows)
+    swidth = max(6, *(len(r["source"]) for r in rows))
+    typer.echo(f"  {'model':<{width}}  {'source':<{swidth}}  {'labels':>7}  {'steps':>9}")
+    for r in rows:
+        typer.echo(
+            f"  {r['model']:<{width}}  {r['source']:<{swidth}}  {r['labels']:>7}  {r['steps']:>9}"
+        )
+    typer.echo(f"  total {sum(r['labels'] for r in rows)} labels")
+
+
+@app.command("export")
+def export(
+    model: Annotated[str, typer.Option(help="Model name <task>-<arch>, e.g. key-csc.")],
+    out: Annotated[Path, typer.Option(help="Dataset file to write (.npz, plus a .json).")],
+    labels: Annotated[str | None, typer.Option(help=LABELS_HELP)] = None,
+    source: Annotated[
+        list[str] | None, typer.Option(help="Only labels from this source (repeatable).")
+    ] = None,
+) -> None:
+    """Write a model's labels in the dataset format of `spectator data`.
+
+    Per-step rewards are unknown: each bag's return is credited to its last step, the
+    metadata says "rewards_known": false, outcome classes are -1 (docs/retraining.md).
+    """
+    if out.suffix != ".npz":
+        _fail(f"--out must name a .npz file, got {out}")
+    from spectator.tasks.registry import UnknownTaskError, get_task
+    from spectator.training.label_export import (
+        LabelReadError,
+        export_labels,
+        label_store_url,
+        task_of,
+    )
+
+    try:
+        obs_names = get_task(task_of(model)).obs_names
+    except (UnknownTaskError, ValueError) as exc:
+        _fail(str(exc))
+    try:
+        path, found = export_labels(
+            label_store_url(labels), model, out, sources=source or (), obs_names=obs_names
+        )
+    except LabelReadError as exc:
+        _fail(str(exc))
+    except ValueError as exc:
+        _fail(str(exc), 1)
+    sources = ", ".join(f"{k} {v}" for k, v in found.source_counts().items())
+    typer.echo(f"exported {len(found)} labels of {model} ({sources}) to {path}")

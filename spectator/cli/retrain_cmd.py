@@ -1,0 +1,185 @@
+"""``spectator retrain``: fine-tune a served model on its base data plus the stored labels,
+and publish the result as a new version only if it is not worse on the base test split.
+
+Exit status: 0 when a version was published (or a dry run passed), 3 when the gate refused
+the candidate, 2 when retraining could not start.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import os
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+from spectator.cli.labels_cmd import LABELS_HELP
+
+__all__ = ["retrain"]
+
+REFUSED = 3
+
+
+def _default_models_dir() -> Path:
+    env = os.environ.get("SPECTATOR_MODELS_DIR")
+    if env:
+        return Path(env)
+    spec = importlib.util.find_spec("models")  # the shipped checkpoints, without torch
+    if spec is None or spec.origin is None:
+        return Path("models/checkpoints")
+    return Path(spec.origin).resolve().parent / "checkpoints"
+
+
+def _fail(message: str, code: int = 2) -> typer.Exit:
+    typer.secho(f"error: {message}", fg=typer.colors.RED, err=True)
+    return typer.Exit(code)
+
+
+def _reload(url: str, token: str | None) -> None:
+    import httpx
+
+    headers = {"Authorization": f"Bearer {token}"} if token else {}
+    try:
+        answer = httpx.post(f"{url.rstrip('/')}/v1/admin/reload", headers=headers, timeout=30)
+    except httpx.HTTPError as exc:
+        typer.secho(f"warning: reload of {url} failed: {exc}", fg="yellow", err=True)
+        return
+    if answer.status_code != 200:
+        typer.secho(
+            f"warning: {url} answered {answer.status_code} to the reload: {answer.text[:300]}",
+            fg="yellow",
+            err=True,
+        )
+        return
+    typer.echo(f"{url} reloaded: added {', '.join(answer.json().get('added', [])) or 'nothing'}")
+
+
+def retrain(
+    model: Annotated[str, typer.Option(help="Model name <task>-<arch>, e.g. key-csc.")],
+    labels: Annotated[str | None, typer.Option(help=LABELS_HELP)] = None,
+    base_dataset: Annotated[
+        Path | None, typer.Option(help="Base dataset .npz (default data/<task>.npz).")
+    ] = None,
+    models: Annotated[
+        Path | None,
+        typer.Option(
+            help="Served checkpoints: the current version is read and the new one written "
+            "here (default $SPECTATOR_MODELS_DIR, else the shipped models/checkpoints)."
+        ),
+    ] = None,
+    from_scratch: Annotated[
+        bool, typer.Option(help="Train a fresh model instead of fine-tuning the current one.")
+    ] = False,
+    source: Annotated[
+        list[str] | None, typer.Option(help="Only labels from this source (repeatable).")
+    ] = None,
+    tolerance: Annotated[
+        float,
+        typer.Option(
+            min=0.0, help="Relative slack of the gate: publish if base test MSE ≤ current × (1+T)."
+        ),
+    ] = 0.0,
+    lr: Annotated[float | None, typer.Option(help="Learning rate.")] = None,
+    batch_size: Annotated[int | None, typer.Option(help="Batch size.")] = None,
+    max_epochs: Annotated[int | None, typer.Option(help="Epoch limit.")] = None,
+    patience: Annotated[int | None, typer.Option(help="Early-stopping patience.")] = None,
+    seed: Annotated[int | None, typer.Option(help="Training seed.")] = None,
+    split_seed: Annotated[
+        int | None, typer.Option(help="Base split seed (default: the current checkpoint's).")
+    ] = None,
+    label_split_seed: Annotated[int, typer.Option(help="Seed of the labels' split.")] = 0,
+    label_repeat: Annotated[
+        int, typer.Option(min=1, help="Times each training label is seen per epoch.")
+    ] = 1,
+    max_base_bags: Annotated[
+        int | None, typer.Option(min=1, help="Use at most this many base training bags.")
+    ] = None,
+    threads: Annotated[int, typer.Option(min=1, help="torch threads.")] = 1,
+    dry_run: Annotated[bool, typer.Option(help="Evaluate and report; never publish.")] = False,
+    report: Annotated[
+        Path | None, typer.Option(help="Write the report (gate, metrics, data) as JSON here.")
+    ] = None,
+    reload: Annotated[
+        str | None,
+        typer.Option(
+            help="After publishing, POST <URL>/v1/admin/reload so a running server serves the "
+            "new version now (it also finds it at its next poll)."
+        ),
+    ] = None,
+    token: Annotated[
+        str | None,
+        typer.Option(envvar="SPECTATOR_TOKEN", help="Bearer token for --reload."),
+    ] = None,
+    quiet: Annotated[bool, typer.Option(help="No progress bar.")] = False,
+) -> None:
+    """Retrain a model on its base data plus the stored labels; publish only if not worse.
+
+    Fine-tunes the highest version of MODEL under --models (or trains afresh) on the base
+    dataset's training split plus 80% of the labels, early-stops on both validation
+    splits, and scores current and candidate on the base test split (the gate) and on the
+    held-out labels. A candidate that passes is written as the next version; the gate and
+    its numbers are printed and stored in the checkpoint's metadata.
+    """
+    from dataclasses import replace
+
+    from tqdm import tqdm
+
+    from spectator.training.label_export import label_store_url
+    from spectator.training.mil_training import EpochLog, TrainResult
+    from spectator.training.recipes import recipe_for
+    from spectator.training.retrain import RetrainError, RetrainSpec, fine_tune_config
+    from spectator.training.retrain import retrain as run_retrain
+
+    overrides: dict[str, Any] = {
+        "lr": lr,
+        "batch_size": batch_size,
+        "max_epochs": max_epochs,
+        "patience": patience,
+        "seed": seed,
+        "threads": threads,
+    }
+    task = model.rpartition("-")[0]
+    try:
+        base = recipe_for(task) if from_scratch else fine_tune_config(task)
+    except KeyError as exc:
+        raise _fail(str(exc.args[0])) from None
+    config = replace(base, **{k: v for k, v in overrides.items() if v is not None})
+    spec = RetrainSpec(
+        model=model,
+        labels=label_store_url(labels),
+        models_dir=models or _default_models_dir(),
+        base_dataset=base_dataset,
+        from_scratch=from_scratch,
+        train=config,
+        sources=tuple(source or ()),
+        split_seed=split_seed,
+        label_split_seed=label_split_seed,
+        label_repeat=label_repeat,
+        max_base_bags=max_base_bags,
+        tolerance=tolerance,
+        dry_run=dry_run,
+    )
+    bar = None if quiet else tqdm(total=config.max_epochs, desc=f"retrain {model}", unit="epoch")
+
+    def on_epoch(log: EpochLog, result: TrainResult) -> None:
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix(val_return_mse=f"{log.val_return_mse:.4g}", best=result.best_epoch)
+
+    echo = typer.echo if bar is None else tqdm.write
+    try:
+        done = run_retrain(spec, on_epoch=on_epoch, echo=echo)
+    except (RetrainError, ValueError) as exc:
+        raise _fail(str(exc)) from None
+    finally:
+        if bar is not None:
+            bar.close()
+    if report is not None:
+        report.parent.mkdir(parents=True, exist_ok=True)
+        report.write_text(json.dumps(done.as_dict(), indent=2, sort_keys=True) + "\n")
+    if done.published and reload:
+        _reload(reload, token)
+    if not done.gate.passed:
+        raise typer.Exit(REFUSED)

@@ -1,0 +1,113 @@
+"""``spectator serve``: run the reward service under uvicorn.
+
+Options given on the command line override the ``SPECTATOR_*`` environment; everything else
+(limits, tokens, TTL, micro-batching) is set through the environment, as docs/service.md
+lists. The service (and torch) is imported only when the command runs, so
+``spectator --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import copy
+import os
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+__all__ = ["serve"]
+
+
+def _log_config(level: str) -> dict[str, Any]:
+    """uvicorn's logging config plus our packages' loggers (workers apply it on start)."""
+    from uvicorn.config import LOGGING_CONFIG
+
+    config = copy.deepcopy(LOGGING_CONFIG)
+    for name in ("spectator.service", "spectator.models"):
+        config["loggers"][name] = {
+            "handlers": ["default"],
+            "level": level.upper(),
+            "propagate": False,
+        }
+    return config
+
+
+def serve(
+    models: Annotated[
+        Path | None,
+        typer.Option(
+            "--models",
+            help="Directory of *.safetensors checkpoints (default: the shipped ones).",
+            file_okay=False,
+        ),
+    ] = None,
+    host: Annotated[str | None, typer.Option(help="Bind address (default: 127.0.0.1).")] = None,
+    port: Annotated[int | None, typer.Option(help="Port (default: 8000).")] = None,
+    workers: Annotated[
+        int | None,
+        typer.Option(help="Worker processes (default: 1); more than one needs the Redis store."),
+    ] = None,
+    store: Annotated[
+        str | None,
+        typer.Option(
+            help="Session store: 'memory' (the default) or a Redis URL (redis://host:6379/0)."
+        ),
+    ] = None,
+    log_level: Annotated[
+        str | None, typer.Option(help="critical, error, warning, info, debug.")
+    ] = None,
+    access_log: Annotated[
+        bool | None,
+        typer.Option(
+            "--access-log/--no-access-log", help="uvicorn's per-request log (default: off)."
+        ),
+    ] = None,
+) -> None:
+    """Serve reward models over HTTP (API docs at /docs once it runs)."""
+    overrides = {
+        "MODELS_DIR": str(models.resolve()) if models is not None else None,
+        "HOST": host,
+        "PORT": None if port is None else str(port),
+        "WORKERS": None if workers is None else str(workers),
+        "SESSION_STORE": store,
+        "LOG_LEVEL": log_level,
+        "ACCESS_LOG": None if access_log is None else str(access_log).lower(),
+    }
+    for key, value in overrides.items():
+        if value is not None:
+            # Through the environment, so every worker process builds the same Settings.
+            os.environ[f"SPECTATOR_{key}"] = value
+
+    import uvicorn
+    from pydantic import ValidationError
+
+    from spectator.service.settings import Settings
+
+    try:
+        settings = Settings()
+    except ValidationError as exc:
+        for error in exc.errors():
+            field = ".".join(str(p) for p in error["loc"])
+            typer.secho(f"error: SPECTATOR_{field.upper()}: {error['msg']}", fg="red", err=True)
+        raise typer.Exit(2) from None
+    if settings.workers > 1 and not settings.uses_redis:
+        typer.secho(
+            "error: --workers > 1 needs a shared session store: with the in-memory store each "
+            "worker would know only its own sessions. Pass --store redis://127.0.0.1:6379/0 "
+            "(or set SPECTATOR_SESSION_STORE).",
+            fg="red",
+            err=True,
+        )
+        raise typer.Exit(2)
+    uvicorn.run(
+        "spectator.service.api.app:create_app",
+        factory=True,
+        host=settings.host,
+        port=settings.port,
+        workers=settings.workers,
+        log_level=settings.log_level,
+        log_config=_log_config(settings.log_level),
+        access_log=settings.access_log,
+        server_header=False,
+        timeout_graceful_shutdown=5,
+    )

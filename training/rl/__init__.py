@@ -1,1 +1,0 @@
-"""RL experiments on learnt and oracle rewards (seed F), with stable-baselines3."""
