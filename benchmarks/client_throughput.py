@@ -7,14 +7,13 @@ Remote: a real ``spectator serve`` (one uvicorn worker, memory store) on 127.0.0
 a Key CSC model (the shipped ``models/checkpoints/key-csc`` if there is one, else a freshly
 built untrained one: the maths per step is the same), reached through
 :class:`spectator.client.RemoteReward` for one environment and
-:class:`spectator.client.sb3.VecRemoteReward`
-(one ``POST /v1/steps`` per vector step) for eight. Local: ``spectator.training.LocalReward`` in
-each
-environment of a ``DummyVecEnv``. Both learn with the same DQN (issue 6, seed F: layers
-256-128-64, buffer 5e4, batch 128, lr 1e-3, γ 0.99, Polyak 5e-3; SB3's ``train_freq=4``),
-one torch thread. Configurations run in interleaved rounds (local, remote, local, …) so
-that drift in the machine's other load falls on both alike; the table gives medians.
-Targets (issue 6): remote ≥ 0.6× local with one env, ≥ 0.85× with eight.
+:class:`spectator.client.sb3.VecRemoteReward` (one ``POST /v1/steps`` per vector step) for
+eight. Local: ``spectator.training.LocalReward`` in each environment of a ``DummyVecEnv``. Both
+learn with the same DQN (the settings of Early et al. 2022, appendix F: layers 256-128-64,
+buffer 5e4, batch 128, lr 1e-3, γ 0.99, Polyak 5e-3; SB3's ``train_freq=4``), one torch
+thread. Configurations run in interleaved rounds (local, remote, local, …) so that drift in
+the machine's other load falls on both alike; the table gives medians. Targets: remote ≥ 0.6×
+local with one env, ≥ 0.85× with eight.
 """
 
 from __future__ import annotations
@@ -241,18 +240,16 @@ def run(steps_1: int, steps_8: int, rounds: int) -> str:
 {machine_line(load_before)} Load average after the run: {after}; the
 server, the agent and the machine's other work compete for the same 2 cores.
 
-SB3 DQN (seed F settings: 256-128-64, buffer 5e4, batch 128, lr 1e-3, γ 0.99, Polyak 5e-3,
-`train_freq=4`, one torch thread) learning on the Key task, after 1,000 warm-up steps;
-medians of {rounds} interleaved rounds. Local: `spectator.training.LocalReward` (torch, in-process)
-in
-each environment of a `DummyVecEnv`. HTTP: a real `spectator serve` (one uvicorn worker,
-memory store) on 127.0.0.1 with the {what}. Each state's request is written to its socket as
-soon as the state is known and its answer read only after the environment has stepped (no
-thread: see `client/pending_call.py`), so the server works while the agent computes.
-With eight environments the local baseline steps the model once per environment (eight
-torch calls per vector step, as `LocalReward` in a `DummyVecEnv` does), while the server
-steps all eight in one call in its own process, on the other core: that is why HTTP can
-come out ahead there.
+SB3 DQN (the settings of Early et al. 2022, appendix F: 256-128-64, buffer 5e4, batch 128, lr 1e-3,
+γ 0.99, Polyak 5e-3, `train_freq=4`, one torch thread) learning on the Key task, after 1,000 warm-up
+steps; medians of {rounds} interleaved rounds. Local: `spectator.training.LocalReward` (torch,
+in-process) in each environment of a `DummyVecEnv`. HTTP: a real `spectator serve` (one uvicorn
+worker, memory store) on 127.0.0.1 with the {what}. Each state's request is written to its socket as
+soon as the state is known and its answer read only after the environment has stepped (no thread:
+see `client/pending_call.py`), so the server works while the agent computes. With eight environments
+the local baseline steps the model once per environment (eight torch calls per vector step, as
+`LocalReward` in a `DummyVecEnv` does), while the server steps all eight in one call in its own
+process, on the other core: that is why HTTP can come out ahead there.
 
 {table}"""
 

@@ -1,11 +1,10 @@
-"""Time to generate each dataset at the paper's size (issue 3: a 5000-bag 2D dataset in
-under 2 minutes, the Lunar Lander dataset in under 30 minutes, on this machine).
+"""Time to generate each dataset at the paper's size (targets: a 5000-bag 2D dataset in under
+2 minutes, the Lunar Lander dataset in under 30 minutes, on this machine).
 
-Run: ``python -m benchmarks.dataset_generation [--lunar]``. The 2D and toy datasets are
-generated afresh (in memory, seed 0); Lunar Lander (≈5 minutes of Box2D) only with
-``--lunar``, otherwise its row is read from the ``wall_time_s`` that ``spectator data
-generate`` recorded in ``data/lunar_lander.json`` (marked as such). Writes its section of
-docs/benchmarks.md.
+Run: ``python -m benchmarks.dataset_generation [--lunar]``. The 2D and toy datasets are generated
+afresh (in memory, seed 0); Lunar Lander (≈5 minutes of Box2D) only with ``--lunar``, otherwise its
+row is read from the ``wall_time_s`` that ``spectator data generate`` recorded in
+``data/lunar_lander.json`` (marked as such). Writes its section of docs/benchmarks.md.
 """
 
 from __future__ import annotations

@@ -1,9 +1,8 @@
 """Streaming ``step`` and full-bag ``forward`` against a bare ``nn.LSTMCell`` + ``nn.Linear``.
 
-Run: ``python -m benchmarks.model_step`` (add ``--preset lunar`` for the bigger model).
-Writes its section of docs/benchmarks.md. One torch thread, inference mode, eval mode,
-as the service runs. Targets (issue 2): ``step`` at B=1 within 1.5× of the bare baseline,
-under 1 µs per session-step at B=1024.
+Run: ``python -m benchmarks.model_step`` (add ``--preset lunar`` for the bigger model). Writes its
+section of docs/benchmarks.md. One torch thread, inference mode, eval mode, as the service runs.
+Targets: ``step`` at B=1 within 1.5× of the bare baseline, under 1 µs per session-step at B=1024.
 """
 
 from __future__ import annotations

@@ -1,10 +1,10 @@
-"""The reward service under load, against a bare FastAPI endpoint (issue 5's five targets)
-and with micro-batching on and off.
+"""The reward service under load, against a bare FastAPI endpoint (each section's report states
+its target) and with micro-batching on and off.
 
-Run: ``python -m benchmarks.service`` (about two and a half minutes; ``--quick`` for
-a smoke run that prints and writes nothing). Needs Redis for section 5
-(``SPECTATOR_REDIS_URL``, default redis://127.0.0.1:6379/0; skipped if none answers).
-Writes the ``service`` section of docs/benchmarks.md.
+Run: ``python -m benchmarks.service`` (about two and a half minutes; ``--quick`` for a smoke run
+that prints and writes nothing). Needs Redis for section 5 (``SPECTATOR_REDIS_URL``, default
+redis://127.0.0.1:6379/0; skipped if none answers). Writes the ``service`` section of
+docs/benchmarks.md.
 
 Every server is a real uvicorn process (one worker, uvloop + httptools) on 127.0.0.1, pinned
 to CPU 0 while the client processes run on CPU 1, so on a 2-core machine client and

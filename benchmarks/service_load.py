@@ -1,6 +1,6 @@
 """Load generation for the service benchmarks: a minimal HTTP/1.1 client, in several processes.
 
-One shared ``httpx.AsyncClient`` tops out near 400 req/s (DESIGN §6), far below what one
+One shared ``httpx.AsyncClient`` tops out near 400 req/s (we measured it), far below what one
 uvicorn worker serves, so it would measure the client. Here each connection is a raw
 asyncio stream that writes a pre-formatted request and reads the response by its
 Content-Length: a few tens of microseconds of client work per request. Load comes from

@@ -1,6 +1,5 @@
-"""The markdown of the service benchmark's section of docs/benchmarks.md, and the
-micro-batching decision (:func:`report`); the measurements are in
-:mod:`benchmarks.service`."""
+"""The markdown of the service benchmark's section of docs/benchmarks.md, and the micro-batching
+decision (:func:`report`); the measurements are in :mod:`benchmarks.service`."""
 
 from __future__ import annotations
 
@@ -82,7 +81,7 @@ def report(
     load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
     # Both effects are compared round by round (paired), which cancels the drift of the
     # machine's other load that pooled figures pick up; a median gain under 5% is within
-    # run-to-run noise here. Beyond the issue's rule (a gain, low-load p50 up ≤ 10%), a
+    # run-to-run noise here. Beyond the acceptance rule (a gain, low-load p50 up ≤ 10%), a
     # tail that grows by half under load is not counted as a gain either.
     gain = float(np.median(gains)) - 1
     slower = float(np.median(ratios)) - 1

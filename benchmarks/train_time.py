@@ -2,13 +2,12 @@
 
 Run: ``python -m benchmarks.train_time [--runs runs] [--fresh TASK ...]`` after
 ``experiments/scripts/train_all.sh``. Writes its section of docs/benchmarks.md. Each run records the
-seconds ``train_model`` took (epochs until early stopping or the epoch limit, validation
-included). The sweep's runs shared the machine with whatever else ran then (sometimes a
-third job: their load average is not recorded), so ``--fresh TASK`` also trains one CSC
-model of TASK now, with the task's recipe and seed 0, into a temporary directory, and
-times it with the load average beside it: run it with at most one other job on the
-machine, one torch thread each, the way this machine is meant to be used.
-Targets (issue 4): ≤ 2 minutes on a 2D task, ≤ 20 minutes on Lunar Lander.
+seconds ``train_model`` took (epochs until early stopping or the epoch limit, validation included).
+The sweep's runs shared the machine with whatever else ran then (sometimes a third job: their load
+average is not recorded), so ``--fresh TASK`` also trains one CSC model of TASK now, with the task's
+recipe and seed 0, into a temporary directory, and times it with the load average beside it: run it
+with at most one other job on the machine, one torch thread each, the way this machine is meant to
+be used. Targets: ≤ 2 minutes on a 2D task, ≤ 20 minutes on Lunar Lander.
 """
 
 from __future__ import annotations

@@ -6,8 +6,9 @@ to x ∈ [0.1, 0.3]; the old one pays nothing), :func:`agent_rollouts` (goal-dir
 with exploration noise) and :func:`noisy_returns` (a rater's labels).
 
 Both oracles subclass :class:`spectator.tasks.nav_oracles.KeyOracle` here, in training: the task
-itself (``tasks/``) stays the paper's. The dynamics are the navigation task's (E.1: move
-0.1, Gaussian noise 0.02 per axis, 100 steps), in an arena ``[0, width] × [0, 1]``.
+itself (``tasks/``) stays the paper's. The dynamics are the navigation task's (Early et al. 2022,
+appendix E.1: move 0.1, Gaussian noise 0.02 per axis, 100 steps), in an arena
+``[0, width] × [0, 1]``.
 
 Why two changes (docs/retraining.md): the base dataset covers the whole unit square, so
 moving the treasure inside it *contradicts* base labels (half the Key bags reach the old
@@ -102,7 +103,7 @@ def agent_rollouts(
     one of ``goals`` or a random point, with the key first in half the plans. It takes the
     greedy action towards its waypoint (the larger axis first) with probability
     ``1 - explore``, else a random one, waits a few steps at each waypoint, and wanders once
-    its plan is done. Dynamics: E.1 in ``[0, width] × [0, 1]``.
+    its plan is done. Dynamics: appendix E.1's, in ``[0, width] × [0, 1]``.
     """
     targets = [_centre(KEY), *(_centre(g) for g in goals)]
     plans = np.zeros((n, 3, 2))

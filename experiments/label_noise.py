@@ -1,12 +1,10 @@
-"""The label-noise experiment (paper §4.4): reward MSE against the fraction of permuted labels.
+"""Label noise (Early et al. 2022, §4.4): reward MSE against the fraction of permuted labels.
 
 Holds :func:`noise_table` and :func:`write_noise_report`; run as
 ``python -m experiments.label_noise [--runs runs]`` after ``experiments/scripts/label_noise.sh``.
-Noise 0
-is the main sweep's runs (``runs/<task>/<arch>/rNN``, start 0 of those that train several,
-as every noisy run trains one); noise F>0 lives in
-``runs/<task>/<arch>/noiseF/rNN``. Writes ``docs/label_noise.md`` and
-``docs/label_noise.png`` (mean ± SEM over repeats).
+Noise 0 is the main sweep's runs (``runs/<task>/<arch>/rNN``, start 0 of those that train several,
+as every noisy run trains one); noise F>0 lives in ``runs/<task>/<arch>/noiseF/rNN``. Writes
+``docs/label_noise.md`` and ``docs/label_noise.png`` (mean ± SEM over repeats).
 """
 
 from __future__ import annotations
@@ -104,9 +102,9 @@ def write_noise_report(runs: Path, docs: Path, command: str) -> Path:
     lines = [
         "# Label noise\n",
         f"Produced by `{command}`. CSC Instance Space LSTM; a fraction of the training and "
-        "validation labels is permuted among bags (paper §4.4); the test split is scored "
-        "against the oracle. Noise 0 is the main sweep's first repeats (their start 0 where "
-        "the recipe trains several starts: every noisy run trains one). Test reward MSE, "
+        "validation labels is permuted among bags (Early et al. 2022, §4.4); the test split is "
+        "scored against the oracle. Noise 0 is the main sweep's first repeats (their start 0 "
+        "where the recipe trains several starts: every noisy run trains one). Test reward MSE, "
         "mean ± SEM over repeats (n).\n",
         "| task | " + " | ".join(f"noise {n:g}" for n in NOISE_LEVELS) + " |",
         "|---|" + "---|" * len(NOISE_LEVELS),

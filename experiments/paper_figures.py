@@ -1,9 +1,9 @@
 """The paper's test-set MSE figures (mean, SEM over 10 repeats), for comparison tables.
 
 Holds :data:`PAPER_MSE`: task → architecture → {"return", "reward"} → (mean, SEM). Source: the
-original repository's result files and seed Table A6, as collected in the project's
-shared/paper-results.md; this module was generated from that file. Lunar Lander figures are
-label-scaled (÷100), its reward MSE in units of 1e-5.
+result files of the paper's original repository and Table A6 of Early et al. 2022
+(appendix D.3); this module was generated from a collection of those figures. Lunar Lander
+figures are label-scaled (÷100), its reward MSE in units of 1e-5.
 """
 
 from __future__ import annotations

@@ -137,7 +137,7 @@ def results_markdown(found: dict[tuple[str, str], list[dict[str, Any]]], command
         "mean plus one SEM (other architectures); ✗: missed. Return MSE is the mean over "
         "bags; reward MSE is pooled over every step of every test bag. Lunar Lander figures "
         "are on labels ÷100, its reward MSE in units of 1e-5, as in the paper.\n\n"
-        "## Toy datasets (seed Table A6)\n\n### Return MSE\n\n"
+        "## Toy datasets (Early et al. 2022, Table A6)\n\n### Return MSE\n\n"
         + _table(found, TOY_TASKS, "return")
         + "\n### Reward MSE\n\n"
         + _table(found, TOY_TASKS, "reward")

@@ -1,9 +1,9 @@
-"""CSC Instance Space LSTM (seed tables A5, A11, A16): r_t = head([e_t ; h_t]).
+"""CSC Instance Space LSTM: r_t = head([e_t ; h_t]).
 
-The concatenated skip connection gives the head the encoder embedding e_t (not the raw
-observation) beside the hidden state, so the LSTM only has to carry what the current
-state does not show. The toy table A5 lists the head input as b × 2; the concatenation
-makes it 4 (E + H), as DESIGN §2 specifies; we follow the concatenation.
+The concatenated skip connection (Early et al. 2022, appendix tables A5, A11, A16) gives the head
+the encoder embedding e_t (not the raw observation) beside the hidden state, so the LSTM only has to
+carry what the current state does not show. The toy table A5 lists the head input as b × 2; the
+concatenation makes it 4 (E + H), and we follow the concatenation.
 """
 
 from __future__ import annotations

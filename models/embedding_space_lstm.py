@@ -1,6 +1,6 @@
-"""Embedding Space LSTM (seed tables A3, A9, A14): the head reads h_t and predicts the return
-so far, C_t; the reward of step t is C_t − C_{t−1} with C_{−1} = 0, and the bag return is
-C_T."""
+"""Embedding Space LSTM (Early et al. 2022, appendix tables A3, A9, A14): the head reads h_t
+and predicts the return so far, C_t; the reward of step t is C_t − C_{t−1} with C_{−1} = 0,
+and the bag return is C_T."""
 
 from __future__ import annotations
 

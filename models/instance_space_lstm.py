@@ -1,4 +1,5 @@
-"""Instance Space LSTM (seed tables A4, A10, A15): r_t = head(h_t); the return is Σ r_t."""
+"""Instance Space LSTM (Early et al. 2022, appendix tables A4, A10, A15): r_t = head(h_t);
+the return is Σ r_t."""
 
 from __future__ import annotations
 

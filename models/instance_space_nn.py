@@ -1,5 +1,5 @@
-"""Instance Space NN (seed tables A2, A8, A13): r_t = head(e_t), no memory: the Markovian
-baseline."""
+"""Instance Space NN (Early et al. 2022, appendix tables A2, A8, A13): r_t = head(e_t), no
+memory: the Markovian baseline."""
 
 from __future__ import annotations
 

@@ -5,10 +5,9 @@ Holds :class:`MILRewardModel` (the base class), :class:`MILOutput`, :class:`Step
 per-step rewards; everything else (normalisation, learnt initial state, padding, the label
 scale, the output activation, streaming and numpy prediction) lives here once.
 
-Timing (DESIGN §2): ``h_t`` is the LSTM state after consuming ``s_t``; the reward for
-``s_t`` is computed from it. ``step`` and ``forward`` run the same operations in the same
-order, the output activation included, so streaming equals the full-bag forward to float32
-rounding.
+Timing: ``h_t`` is the LSTM state after consuming ``s_t``; the reward for ``s_t`` is computed
+from it. ``step`` and ``forward`` run the same operations in the same order, the output
+activation included, so streaming equals the full-bag forward to float32 rounding.
 
 Shapes: B bags (episodes), T steps, D observation features, E encoder width, H hidden size.
 """
@@ -114,8 +113,7 @@ class MILRewardModel(nn.Module):
 
     arch: ClassVar[Architecture]
     uses_lstm: ClassVar[bool] = True
-    # The Embedding Space LSTM's head predicts the return so far, C_t; rewards are its
-    # differences.
+    # The Embedding Space LSTM's head predicts the return so far, C_t; rewards are its differences.
     cumulative: ClassVar[bool] = False
 
     label_scale: Tensor
@@ -141,7 +139,7 @@ class MILRewardModel(nn.Module):
                 # the predict-the-mean plateau for 60 epochs; with it they learnt to count.
                 b_ih[h : 2 * h].fill_(1.0)
                 b_hh[h : 2 * h].zero_()
-            # Learnt initial state, zero-initialised (DESIGN §2).
+            # Learnt initial state, zero-initialised.
             self.h0 = nn.Parameter(torch.zeros(h))
             self.c0 = nn.Parameter(torch.zeros(h))
         self.head = _mlp(

@@ -5,8 +5,8 @@ Holds :class:`NormaliserSpec` (the statistics, JSON-serialisable), the fitting f
 :class:`InputNormaliser`, the torch module that applies a spec inside the model.
 
 Both kinds are stored as ``x_n = (x - shift) / scale``: z-score uses the mean and standard
-deviation; min-max to [−0.5, 0.5] (seed E.4, Lunar Lander) uses the range's midpoint and
-width.
+deviation; min-max to [−0.5, 0.5] (Lunar Lander, Early et al. 2022, appendix E.4) uses the
+range's midpoint and width.
 """
 
 from __future__ import annotations
@@ -91,7 +91,7 @@ def fit_zscore(observations: NDArray[Any] | Sequence[NDArray[Any]]) -> Normalise
 
 
 def fit_minmax(observations: NDArray[Any] | Sequence[NDArray[Any]]) -> NormaliserSpec:
-    """Linear map of each feature's training range onto [−0.5, 0.5] (seed E.4)."""
+    """Linear map of each feature's training range onto [−0.5, 0.5] (appendix E.4)."""
     flat = _flatten(observations)
     lo, hi = flat.min(0), flat.max(0)
     return NormaliserSpec("minmax", tuple(float(m) for m in (lo + hi) / 2), _safe_scale(hi - lo))

@@ -1,9 +1,9 @@
 """The streaming step in plain numpy, for callers that step one or a few sessions at a time.
 
 Holds :class:`NumpyStepper`. For a single session torch's per-operator dispatch costs more
-than the arithmetic (DESIGN §6: 72 µs against 26 µs for the same maths in numpy), so a
-server stepping one session per request can use this path; ``benchmarks/model_step.py``
-measures both. Results equal :meth:`MILRewardModel.step` to float32 rounding.
+than the arithmetic (we measured 72 µs against 26 µs for the same maths in numpy), so a server
+stepping one session per request can use this path; ``benchmarks/model_step.py`` measures both
+(docs/benchmarks.md). Results equal :meth:`MILRewardModel.step` to float32 rounding.
 """
 
 from __future__ import annotations

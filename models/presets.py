@@ -1,4 +1,4 @@
-"""Layer sizes of the paper's architectures (seed tables A2–A5, A8–A11, A13–A16).
+"""Layer sizes of the architectures of Early et al. 2022 (appendix tables A2–A5, A8–A11, A13–A16).
 
 Holds :class:`Preset` and :data:`PRESETS` (``toy``, ``nav2d``, ``lunar``). A preset fixes the
 encoder and head widths, the LSTM hidden size, dropout and the output activation; the
@@ -46,7 +46,7 @@ PRESETS: dict[str, Preset] = {
     "toy": Preset(name="toy", obs_dim=2, encoder=(2,), head=()),
     # Tables A8–A11: FE 2→64→32→32, HN →32→16→1, dropout 0.1 on every hidden layer.
     "nav2d": Preset(name="nav2d", obs_dim=2, encoder=(64, 32, 32), head=(32, 16), dropout=0.1),
-    # Tables A13–A16: FE 8→128→64→64, HN →64→32→1 with LeakyReLU(1e-6) on the output (E.5).
+    # Tables A13–A16: FE 8→128→64→64, HN →64→32→1, LeakyReLU(1e-6) on the output (appendix E.5).
     "lunar": Preset(
         name="lunar",
         obs_dim=8,

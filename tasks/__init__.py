@@ -3,13 +3,13 @@
 Holds:
 - :class:`HiddenStateOracle`, :class:`OracleTrace`: the oracle interface, a pure state
   machine ``(hidden, state) -> (hidden', reward)`` with a scalar and a batch form.
-- Toy bags (seed D.1): :class:`ToggleSwitchOracle`, :class:`PushSwitchOracle`,
-  :class:`DialOracle`, :func:`toggle_switch_bags`, :func:`push_switch_bags`,
-  :func:`dial_bags`.
-- 2D navigation (E.1): :class:`NavigationEnv`, :func:`nav_transition`, :class:`Rect` and
-  the layout, :class:`TimerOracle`, :class:`MovingOracle`, :class:`KeyOracle`,
+- Toy bags (Early et al. 2022, appendix D.1): :class:`ToggleSwitchOracle`,
+  :class:`PushSwitchOracle`, :class:`DialOracle`, :func:`toggle_switch_bags`,
+  :func:`push_switch_bags`, :func:`dial_bags`.
+- 2D navigation (appendix E.1): :class:`NavigationEnv`, :func:`nav_transition`, :class:`Rect`
+  and the layout, :class:`TimerOracle`, :class:`MovingOracle`, :class:`KeyOracle`,
   :class:`ChargerOracle`.
-- Lunar Lander (E.1): :class:`LunarLanderOracle`, :func:`make_lunar_lander_env`,
+- Lunar Lander (appendix E.1): :class:`LunarLanderOracle`, :func:`make_lunar_lander_env`,
   :class:`OffScreenOnlyTermination`.
 - :class:`OracleReward`: a gymnasium wrapper paying the oracle's reward, optionally
   appending its hidden state to the observation.

@@ -1,4 +1,4 @@
-"""The Lunar Lander oracle (seed E.1): land on the pad for 50 steps, then take off and hover.
+"""The Lunar Lander oracle: land on the pad for 50 steps, then take off and hover.
 
 Holds :class:`LunarLanderOracle`, its reward terms :func:`r_pad`, :func:`r_no_contact`,
 :func:`r_hover` and :func:`r_shaping` (scalar) with :func:`reward_terms_batch` computing
@@ -8,7 +8,8 @@ all four for B states at once, and the zone tests :func:`on_pad` / :func:`in_hov
 ``[x, y, vx, vy, angle, angular_velocity, left_contact, right_contact]``
 (:data:`LUNAR_OBS_NAMES`); the environment is in :mod:`spectator.tasks.lunar_lander_env`.
 
-E.1, with the pad counter ``h`` (``h_0 = 0``) updated first (footnote 6)::
+The oracle of Early et al. 2022 (appendix E.1), with the pad counter ``h`` (``h_0 = 0``)
+updated first (footnote 6)::
 
     h_{t+1} = min(h_t + 1, 50) if R_pad(s_t) = 1 else h_t
     R = R_pad(s_t) + R_shaping(s_t, 0)                       if h_{t+1} < 50

@@ -4,15 +4,15 @@ Holds :data:`LUNAR_LANDER_ID`, :data:`LUNAR_EPISODE_STEPS`, the wrapper
 :class:`OffScreenOnlyTermination` and the factory :func:`make_lunar_lander_env`.
 
 Gymnasium 1.4's ``LunarLander.step`` ends an episode (``terminated=True``) in three cases:
-``game_over`` (set by its contact listener when the lander's *body* touches the ground,
-i.e. a crash), ``abs(x) >= 1`` (off screen), and ``not lander.awake`` (Box2D put the
-resting lander to sleep, i.e. it landed and stopped). The paper's task (seed E.1) keeps
-only the off-screen ending and runs to a 500-step limit, so that a landed lander can wait
-on the pad and take off again. :class:`OffScreenOnlyTermination` therefore discards the
-inner ``terminated`` flag and recomputes it as ``|x| > 1`` from the observation. Stepping
-on after ``game_over`` or sleep is safe: gymnasium keeps no "done" state (the flag only
-changes the reward), and the engines' impulses wake a sleeping body. The wrapper also
-drops gymnasium's reward (the environment is rewardless; the oracle supplies rewards).
+``game_over`` (set by its contact listener when the lander's *body* touches the ground, i.e. a
+crash), ``abs(x) >= 1`` (off screen), and ``not lander.awake`` (Box2D put the resting lander to
+sleep, i.e. it landed and stopped). The paper's task (Early et al. 2022, appendix E.1) keeps only
+the off-screen ending and runs to a 500-step limit, so that a landed lander can wait on the pad and
+take off again. :class:`OffScreenOnlyTermination` therefore discards the inner ``terminated`` flag
+and recomputes it as ``|x| > 1`` from the observation. Stepping on after ``game_over`` or sleep is
+safe: gymnasium keeps no "done" state (the flag only changes the reward), and the engines' impulses
+wake a sleeping body. The wrapper also drops gymnasium's reward (the environment is rewardless; the
+oracle supplies rewards).
 """
 
 from __future__ import annotations

@@ -1,13 +1,13 @@
-"""Geometry of the 2D navigation tasks (seed E.1, DESIGN §3): boxes and zones in [0, 1]².
+"""2D navigation geometry (Early et al. 2022, appendix E.1): boxes and zones in [0, 1]².
 
-Holds :class:`Rect` (an axis-aligned box with inclusive bounds) and the layout shared by
-the Timer, Moving, Key and Charger tasks: :data:`SPAWN_BOXES`, :data:`TREASURE`,
-:data:`KEY`, :data:`CHARGE_ZONE_MAX_Y`, and the Moving treasure's constants
-(:data:`MOVING_TREASURE_START`, :data:`MOVING_TREASURE_SPEED`, :data:`MOVING_TREASURE_WIDTH`,
-:data:`MOVING_TREASURE_MAX_LEFT`, :data:`MOVING_BOUNCE_TOLERANCE`).
+Holds :class:`Rect` (an axis-aligned box with inclusive bounds) and the layout shared by the
+Timer, Moving, Key and Charger tasks: :data:`SPAWN_BOXES`, :data:`TREASURE`, :data:`KEY`,
+:data:`CHARGE_ZONE_MAX_Y`, and the Moving treasure's constants (:data:`MOVING_TREASURE_START`,
+:data:`MOVING_TREASURE_SPEED`, :data:`MOVING_TREASURE_WIDTH`, :data:`MOVING_TREASURE_MAX_LEFT`,
+:data:`MOVING_BOUNCE_TOLERANCE`).
 
-Box tests are inclusive (``x0 <= x <= x1``), as E.1 writes them, and always compare in
-float64 so that a float32 observation and its float64 copy fall on the same side.
+Box tests are inclusive (``x0 <= x <= x1``), as appendix E.1 writes them, and always compare
+in float64 so that a float32 observation and its float64 copy fall on the same side.
 """
 
 from __future__ import annotations
@@ -63,19 +63,21 @@ class Rect:
         return np.stack([rng.uniform(self.x0, self.x1, n), rng.uniform(self.y0, self.y1, n)], -1)
 
 
-# The agent starts in one of two boxes, each with probability ½ (DESIGN §3).
+# The agent starts in one of two boxes, each with probability ½.
 SPAWN_BOXES: tuple[Rect, Rect] = (Rect(0.1, 0.4, 0.2, 0.6), Rect(0.8, 0.4, 0.9, 0.6))
 
-# E.1: in_treasure([x, y]) = 1 if 0.4 <= x <= 0.6 and 0.7 <= y <= 0.9 (Timer, Key, Charger).
+# Timer, Key and Charger (appendix E.1): in_treasure([x, y]) = 1 if 0.4 <= x <= 0.6 and
+# 0.7 <= y <= 0.9.
 TREASURE = Rect(0.4, 0.7, 0.6, 0.9)
 
-# E.1 Key: the key is picked up when 0.4 <= x <= 0.6 and 0.1 <= y <= 0.3.
+# Key (appendix E.1): the key is picked up when 0.4 <= x <= 0.6 and 0.1 <= y <= 0.3.
 KEY = Rect(0.4, 0.1, 0.6, 0.3)
 
-# E.1 Charger: the charge grows while y <= 0.3, at any x.
+# Charger (appendix E.1): the charge grows while y <= 0.3, at any x.
 CHARGE_ZONE_MAX_Y = 0.3
 
-# E.1 Moving: h_0 = [0.4, -0.02]; the treasure is 0.2 wide and its left edge stays in [0, 0.8].
+# Moving (appendix E.1): h_0 = [0.4, -0.02]; the treasure is 0.2 wide and its left edge stays
+# in [0, 0.8].
 MOVING_TREASURE_START = 0.4
 MOVING_TREASURE_SPEED = 0.02
 MOVING_TREASURE_WIDTH = 0.2

@@ -1,11 +1,11 @@
-"""The oracles of the four 2D navigation tasks (seed E.1): Timer, Moving, Key, Charger.
+"""The oracles of the 2D tasks Timer, Moving, Key and Charger (Early et al. 2022, appendix E.1).
 
-Holds :class:`TimerOracle`, :class:`MovingOracle`, :class:`KeyOracle` and
-:class:`ChargerOracle`, each a :class:`~spectator.tasks.oracle.HiddenStateOracle` over the state
-``[x, y]``. Each docstring quotes its E.1 formula; ``step`` is the formula written out,
-``step_batch`` the same in numpy.
+Holds :class:`TimerOracle`, :class:`MovingOracle`, :class:`KeyOracle` and :class:`ChargerOracle`,
+each a :class:`~spectator.tasks.oracle.HiddenStateOracle` over the state ``[x, y]``. Each
+docstring quotes its appendix E.1 formula; ``step`` is the formula written out, ``step_batch``
+the same in numpy.
 
-Timing (footnote 6): the hidden state is updated from ``s_t`` first and the reward is
+Timing (the paper's footnote 6): the hidden state is updated from ``s_t`` first and the reward is
 ``R(s_t, h_{t+1})``. So Timer's hidden state is the 1-based step count: the step at index
 t = 49 sees ``h = 50`` and still pays −1 in the treasure; t = 50 pays +1.
 """

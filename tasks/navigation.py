@@ -5,12 +5,12 @@ Holds :class:`NavigationEnv` (a ``gymnasium.Env``), the pure transition
 :data:`ACTION_VECTORS` (0 no-op, 1 left, 2 right, 3 down, 4 up) and the constants
 :data:`STEP_SIZE`, :data:`NOISE_STD`, :data:`EPISODE_STEPS`.
 
-Dynamics (seed E.1): an action moves the agent 0.1 in its direction; the motion vector is
-then corrupted by zero-mean Gaussian noise (std 0.02 per axis) and the position clipped
-into [0, 1]². The noise is added to every action's motion vector, the no-op's zero vector
-included (E.1 adds it after choosing the motion, for all five actions). Episodes last 100
-steps and then truncate. Positions are kept as float32 values, so the observation the
-agent sees is exactly the state the oracle scores.
+Dynamics (Early et al. 2022, appendix E.1): an action moves the agent 0.1 in its direction;
+the motion vector is then corrupted by zero-mean Gaussian noise (std 0.02 per axis) and the
+position clipped into [0, 1]². The noise is added to every action's motion vector, the no-op's
+zero vector included (appendix E.1 adds it after choosing the motion, for all five actions).
+Episodes last 100 steps and then truncate. Positions are kept as float32 values, so the
+observation the agent sees is exactly the state the oracle scores.
 
 The environment pays no reward: wrap it in :class:`~spectator.tasks.oracle_reward.OracleReward`.
 """

@@ -4,9 +4,9 @@ Holds :class:`HiddenStateOracle` (abstract: ``initial_hidden``, ``step``, ``step
 with ``run`` and ``run_batch`` built on them) and :class:`OracleTrace` (hidden states and
 rewards along a trajectory or a padded batch of them).
 
-Timing (seed E.1, footnote 6): at step t the oracle first updates its hidden state,
-``h_{t+1} = δ(h_t, s_t)``, then pays ``R(s_t, h_{t+1})``; only then does the environment
-move to ``s_{t+1}``. ``step`` returns exactly ``(h_{t+1}, R(s_t, h_{t+1}))``.
+Timing (Early et al. 2022, appendix E.1, footnote 6): at step t the oracle first updates its
+hidden state, ``h_{t+1} = δ(h_t, s_t)``, then pays ``R(s_t, h_{t+1})``; only then does the
+environment move to ``s_{t+1}``. ``step`` returns exactly ``(h_{t+1}, R(s_t, h_{t+1}))``.
 
 Every oracle has two forms of the same maths: ``step`` (one state, Python floats: the
 reference a reader checks against the paper) and ``step_batch`` (B states at once, numpy:

@@ -1,8 +1,8 @@
-"""The ``OracleReward`` wrapper: a task's oracle as the environment's reward (seed F).
+"""The ``OracleReward`` wrapper: a task's oracle as the environment's reward.
 
-Holds :class:`OracleReward`, which gives the paper's two oracle RL baselines:
-``append_hidden=True`` is "oracle" (the agent sees ``[s ; h]`` and the reward is Markovian
-in it), ``append_hidden=False`` is "oracle without hidden state".
+Holds :class:`OracleReward`, which gives the two oracle RL baselines of Early et al. 2022
+(appendix F): ``append_hidden=True`` is "oracle" (the agent sees ``[s ; h]`` and the reward is
+Markovian in it), ``append_hidden=False`` is "oracle without hidden state".
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ class OracleReward(
 
     On ``step(a_t)`` the oracle first consumes the current observation ``s_t``
     (``h_{t+1} = δ(h_t, s_t)``), the reward ``R(s_t, h_{t+1})`` is returned for this step,
-    and the environment then moves to ``s_{t+1}`` (seed E.1, footnote 6). With
+    and the environment then moves to ``s_{t+1}`` (appendix E.1, footnote 6). With
     ``append_hidden=True`` the observation returned is ``[s_{t+1} ; h_{t+1}]`` (``[s_0 ; h_0]``
     after ``reset``), with the hidden dimensions bounded by the oracle's ``hidden_low`` and
     ``hidden_high``. ``info["oracle_hidden"]`` always carries ``h_{t+1}`` and

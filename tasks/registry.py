@@ -54,9 +54,10 @@ class TaskSpec:
         ``lunar``.
         obs_names: one name per observation feature.
         normaliser: input normalisation fitted on the training split: ``zscore`` for the toy
-            and 2D tasks (seed E.3), ``minmax`` to [−0.5, 0.5] for Lunar Lander (E.4).
+            and 2D tasks (Early et al. 2022, appendix E.3), ``minmax`` to [−0.5, 0.5] for Lunar
+            Lander (appendix E.4).
         label_scale: labels are divided by this in training and predictions multiplied by it
-            when served (100 for Lunar Lander, E.4; 1 elsewhere).
+            when served (100 for Lunar Lander, appendix E.4; 1 elsewhere).
         max_steps: the longest bag (trajectory) of the task.
         default_bags: the dataset size the paper used.
         has_env: whether the task has an environment (the toy tasks are bags only).

@@ -1,14 +1,14 @@
-"""The toy bag datasets (seed D.1): toggle switch, push switch and dial.
+"""The toy bag datasets (Early et al. 2022, appendix D.1): toggle switch, push switch and dial.
 
 Holds the oracles :class:`ToggleSwitchOracle`, :class:`PushSwitchOracle` and
 :class:`DialOracle`, the bag generators :func:`toggle_switch_bags`,
 :func:`push_switch_bags` and :func:`dial_bags`, and :class:`ToyBags` (what they return).
 
-Every instance is 2-d: ``[switch, v]`` (toggle), ``[push, v]`` (push), ``[move, v]``
-(dial). Bags hold 10–20 instances (uniform, inclusive) and the bag label is the sum of
-the instance rewards. Where the text of D.1 and the data behind the paper's Table A6
-disagree, the defaults follow the data (the original generator) and the text's version is
-an option (DESIGN §3):
+Every instance is 2-d: ``[switch, v]`` (toggle), ``[push, v]`` (push), ``[move, v]`` (dial).
+Bags hold 10–20 instances (uniform, inclusive) and the bag label is the sum of the instance
+rewards. Where the text of appendix D.1 and the data behind the paper's Table A6 (appendix D.3)
+disagree, the defaults follow the data (the original generator) and the text's version is an
+option (``spectator data generate --text-variant``):
 
 - toggle: the observed switch flips with probability 0.2 per instance; the original ran
   one switch through all bags in turn (it starts on and is never reset), so a bag starts

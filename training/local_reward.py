@@ -1,16 +1,13 @@
-"""The ``LocalReward`` wrapper: :class:`spectator.client.RemoteReward`'s behaviour with the model
-in-process.
+"""The ``LocalReward`` wrapper: :class:`spectator.client.RemoteReward`, with the model in-process.
 
 Holds :class:`LocalReward`. It is the same
-:class:`spectator.client.reward_wrapper.RewardModelWrapper`
-as the remote wrapper, with the torch model's streaming step in place of HTTP, so the two
-follow one timing convention by construction: ``reset`` returns ``[s_0 ; h0]``; the reward
-of ``step(a_t)`` is the model's reward for s_t, the state the action was taken in, and the
-observation is ``[s_{t+1} ; h_t]`` (DESIGN §2; the same step at which
-``spectator.tasks.OracleReward``
-pays the oracle's reward). Over whole episodes it gives the rewards and observations a
-server gives for the same checkpoint, to float32 rounding (tested). It needs torch; for
-users without a server, and as the baseline the client's throughput is measured against.
+:class:`spectator.client.reward_wrapper.RewardModelWrapper` as the remote wrapper, with the torch
+model's streaming step in place of HTTP, so the two follow one timing convention by construction:
+``reset`` returns ``[s_0 ; h0]``; the reward of ``step(a_t)`` is the model's reward for s_t, the
+state the action was taken in, and the observation is ``[s_{t+1} ; h_t]`` (the same step at which
+``spectator.tasks.OracleReward`` pays the oracle's reward). Over whole episodes it gives the rewards
+and observations a server gives for the same checkpoint, to float32 rounding (tested). It needs
+torch; for users without a server, and as the baseline the client's throughput is measured against.
 """
 
 from __future__ import annotations

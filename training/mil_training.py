@@ -1,9 +1,9 @@
 """Batched MIL training: padded bags, bag-return MSE, Adam, early stopping.
 
-Holds :class:`TrainConfig`, :class:`TrainResult` and :func:`train_model`. The only
-supervision is each bag's return (no per-step reward ever reaches the model). The loss is
-the MSE of predicted against labelled returns in label-scaled units (Lunar Lander ÷100,
-seed E.4). Early stopping watches the validation return MSE and restores the best epoch.
+Holds :class:`TrainConfig`, :class:`TrainResult` and :func:`train_model`. The only supervision
+is each bag's return (no per-step reward ever reaches the model). The loss is the MSE of
+predicted against labelled returns in label-scaled units (Lunar Lander ÷100, Early et al. 2022,
+appendix E.4). Early stopping watches the validation return MSE and restores the best epoch.
 """
 
 from __future__ import annotations

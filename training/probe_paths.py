@@ -1,4 +1,4 @@
-"""Scripted probe trajectories (seed G, figures A2–A5) and the reward-map contexts.
+"""Scripted probe paths (Early et al. 2022, appendix G, figures A2–A5) and the reward-map contexts.
 
 Holds :func:`walk` (a noise-free path through waypoints, with waits), :data:`PROBES`
 (task → named trajectories: optimal, too early / too late, failure cases) and

@@ -1,4 +1,4 @@
-"""``spectator probe``: what a trained reward model has learnt, as pictures (seed G).
+"""``spectator probe``: what a reward model has learnt, as pictures (Early et al. 2022, appendix G).
 
 Holds :func:`reward_maps` and :func:`hidden_probes` (the arrays) and :func:`write_probes`
 (the PNGs). For each context prefix (:data:`spectator.training.probe_paths.CONTEXTS`) the model is

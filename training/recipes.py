@@ -1,8 +1,8 @@
 """Training hyperparameters per task: :data:`RECIPES` and :func:`recipe_for`.
 
-The paper trained one bag per step (batch size 1) for 150–250 epochs (seed tables A1, A7,
-A12). We train padded batches; DESIGN §6 measured batch 64 / lr 1e-3 close to the paper on
-Timer and Key. A recipe may be overridden per run from the command line.
+The paper trained one bag per step (batch size 1) for 150–250 epochs (Early et al. 2022, appendix
+tables A1, A7, A12). We train padded batches; in our measurements batch 64 / lr 1e-3 came close to
+the paper on Timer and Key. A recipe may be overridden per run from the command line.
 """
 
 from __future__ import annotations
@@ -78,7 +78,7 @@ RECIPES: dict[str, TrainConfig] = {
     "moving": replace(_NAV, max_epochs=300, restarts=2),
     "key": replace(_NAV, max_epochs=100),
     "charger": _NAV,
-    # ≈12 s an epoch over ~7,800 bags of up to 500 steps (DESIGN §6): 100 epochs ≈ 20 min.
+    # ≈12 s an epoch over ~7,800 bags of up to 500 steps (measured): 100 epochs ≈ 20 min.
     "lunar_lander": TrainConfig(
         lr=1e-3, batch_size=32, max_epochs=100, patience=25, min_lr_ratio=0.05
     ),

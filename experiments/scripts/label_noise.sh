@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The label-noise sweep (paper §4.4): CSC, 3 repeats per noise level, resumable.
+# The label-noise sweep (Early et al. 2022, §4.4): CSC, 3 repeats per noise level, resumable.
 #   scripts/label_noise.sh [JOBS] [TASK ...]     (default: 2 jobs, timer key)
 # Noise 0 is the main sweep (scripts/train_all.sh). Then: python -m experiments.label_noise
 set -euo pipefail

@@ -13,7 +13,8 @@
 #                state c) or htc (h and tanh(c)); with hc or htc runs go to
 #                OUT/<task>/<reward>-<observe>-<via>/
 #   URL=http://127.0.0.1:8000   use a server that is already running
-#   PORT=8791  MODELS=models/checkpoints   EPISODES= (default: the task's, seed F)
+#   PORT=8791  MODELS=models/checkpoints
+#   EPISODES=    (default: the task's, from Early et al. 2022, appendix F: 400 on 2D tasks)
 #   OUT=runs/rl
 # Logs: OUT/logs/<task>-<source>-sNN.log. Afterwards: python -m experiments.rl.curves
 set -euo pipefail

@@ -49,8 +49,9 @@ def _check_writable(path: Path) -> None:
 _GENERATE_HELP = (
     "Generate one task's dataset.\n\n"
     "2D tasks keep uniform-random-action trajectories while their outcome class is under its "
-    "cap (seed E.2); Lunar Lander flies scripted pilots aimed at its nine outcome classes "
-    "(cap 0.2 each); toy sets draw bags of 10 to 20 instances (seed D.1).\n\n"
+    "cap (Early et al. 2022, appendix E.2); Lunar Lander flies scripted pilots aimed at its "
+    "nine outcome classes (cap 0.2 each); toy sets draw bags of 10 to 20 instances "
+    "(appendix D.1).\n\n"
     "Writes a compressed .npz (observations, per-step oracle rewards and hidden states, "
     "returns, lengths, outcome classes) and a .json sidecar (generator config, seed, code "
     "revision, class histogram, return statistics). The 2D tasks take about half a minute "
@@ -87,8 +88,9 @@ def generate(
         typer.Option(
             "--text-variant",
             help=(
-                "Toy tasks only: follow the seed's D.1 text where it differs from the original "
-                "data (push switch pays while off, dial pays d·v, toggle bags start off)."
+                "Toy tasks only: follow the text of Early et al. 2022, appendix D.1, where it "
+                "differs from the original data (push switch pays while off, dial pays d·v, "
+                "toggle bags start off)."
             ),
         ),
     ] = False,

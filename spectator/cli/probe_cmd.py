@@ -15,7 +15,7 @@ def probe(
     checkpoint: Annotated[Path, typer.Option(help="A .safetensors checkpoint of that task.")],
     out: Annotated[Path, typer.Option(help="Folder for the PNGs.")] = Path("docs/probes"),
 ) -> None:
-    """Draw what a model learnt (seed G, figures A2–A5).
+    """Draw what a model learnt (Early et al. 2022, appendix G, figures A2–A5).
 
     Writes OUT/<task>-<arch>-rewards.png (predicted reward over the plane after scripted
     context prefixes: before/after the timer flips, with/without the key, charged or not)

@@ -50,8 +50,8 @@ def train(
         typer.Option(
             min=0.0,
             max=1.0,
-            help="Fraction of training/validation labels permuted among bags (paper §4.4); "
-            "runs go to OUT/<task>/<arch>/noise<F>/rNN.",
+            help="Fraction of training/validation labels permuted among bags "
+            "(Early et al. 2022, §4.4); runs go to OUT/<task>/<arch>/noise<F>/rNN.",
         ),
     ] = 0.0,
     threads: Annotated[int, typer.Option(min=1, help="torch threads (1 per job is best).")] = 1,

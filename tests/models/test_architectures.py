@@ -17,8 +17,8 @@ from spectator.models import (
     build_model,
 )
 
-# The paper's architectures, counted from tables A8–A11 and A13–A16 (learnt h0/c0 and both
-# LSTM bias vectors included).
+# The paper's architectures, counted from Early et al. 2022, appendix tables A8–A11 and A13–A16
+# (learnt h0/c0 and both LSTM bias vectors included).
 PAPER_PARAMETERS = {
     ("isnn", "nav2d"): 4_929,
     ("emb", "nav2d"): 4_261,

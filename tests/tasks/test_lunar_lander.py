@@ -1,4 +1,5 @@
-"""The Lunar Lander oracle on hand-built states (seed E.1) and the off-screen-only episodes."""
+"""The Lunar Lander oracle on hand-built states (Early et al. 2022, appendix E.1)
+and the off-screen-only episodes."""
 
 from __future__ import annotations
 

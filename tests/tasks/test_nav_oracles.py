@@ -1,4 +1,5 @@
-"""The four 2D oracles on hand-built trajectories, worked out from seed E.1 and footnote 6."""
+"""The four 2D oracles on hand-built trajectories, worked out from Early et al. 2022, appendix E.1
+and footnote 6."""
 
 from __future__ import annotations
 

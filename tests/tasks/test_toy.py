@@ -1,4 +1,5 @@
-"""The toy datasets (seed D.1): oracles by hand, generators, and the original data's statistics."""
+"""The toy datasets (Early et al. 2022, appendix D.1): oracles by hand, generators, and the
+original data's statistics."""
 
 from __future__ import annotations
 
@@ -24,7 +25,7 @@ def test_push_flips_the_switch_before_paying_and_pays_while_on() -> None:
     on = PushSwitchOracle().run(bag)
     np.testing.assert_array_equal(on.hidden[:, 0], [0, 1, 1, 1, 0, 0])
     np.testing.assert_array_equal(on.rewards, [0, 0.5, 0.25, 0.5, 0, 0])
-    off = PushSwitchOracle("off").run(bag)  # the D.1 text: "v if ts = 0"
+    off = PushSwitchOracle("off").run(bag)  # the appendix D.1 text: "v if ts = 0"
     np.testing.assert_array_equal(off.rewards, [0.5, 0, 0, 0, 0.5, 0.5])
 
 
@@ -84,10 +85,10 @@ def test_toggle_switch_carries_over_from_one_bag_to_the_next(rng: np.random.Gene
     assert fresh.observations[:, 0, 0].mean() == pytest.approx(0.2, abs=0.03)  # starts off
 
 
-# The original data's bag returns, mean (std) over 5000 bags (DESIGN §3). The tolerances
-# allow the sampling error of one 5000-bag draw (about 0.03–0.07 on the mean); the dial's
-# quoted std, 4.79, sits below its population value (4.95 = sqrt(E_n[Σ_{k≤n} k² / 60 + n / 12])
-# for n ~ U{10..20}), so its tolerance is wider. The text's variants miss these numbers.
+# The original data's bag returns, mean (std) over 5000 bags. The tolerances allow the sampling
+# error of one 5000-bag draw (about 0.03–0.07 on the mean); the dial's quoted std, 4.79, sits below
+# its population value (4.95 = sqrt(E_n[Σ_{k≤n} k² / 60 + n / 12]) for n ~ U{10..20}), so its
+# tolerance is wider. The text's variants miss these numbers.
 ORIGINAL = {
     "toggle_switch": (3.69, 2.12, 0.15, 0.1),
     "push_switch": (3.35, 2.07, 0.15, 0.1),

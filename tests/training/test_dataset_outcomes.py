@@ -1,4 +1,5 @@
-"""Outcome classes (seed E.2) on hand-built trajectories, caps, and generate-and-select."""
+"""Outcome classes (Early et al. 2022, appendix E.2) on hand-built trajectories,
+caps, and generate-and-select."""
 
 from __future__ import annotations
 

@@ -5,7 +5,7 @@ Holds:
   :func:`split_indices` (seeded 80/10/10), :class:`DatasetError`.
 - :func:`generate_dataset` (any task, by name), :func:`default_path`, :func:`code_revision`.
 - :class:`OutcomeSpace`, :data:`OUTCOME_SPACES`, :func:`get_outcome_space`,
-  :func:`accept_under_caps`: the outcome classes and caps of seed E.2.
+  :func:`accept_under_caps`: the outcome classes and caps of Early et al. 2022, appendix E.2.
 - :func:`random_walks`, :func:`generate_nav_bags`: 2D random-action rollouts.
 - :func:`generate_lunar_bags`, :func:`fly_episode`, :func:`sample_plan`,
   :class:`ScriptedPilot`: Lunar Lander flown by scripted pilots.

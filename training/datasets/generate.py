@@ -40,8 +40,8 @@ from spectator.training.datasets.summary import class_histogram, return_statisti
 
 __all__ = ["code_revision", "default_path", "generate_dataset"]
 
-# The D.1 text's versions of the toy sets where they differ from the original data:
-# (generator options, oracle options).
+# The toy sets as the text of Early et al. 2022, appendix D.1 describes them, where that differs
+# from the original data: (generator options, oracle options).
 _TEXT_VARIANT: dict[str, tuple[dict[str, Any], dict[str, Any]]] = {
     "toggle_switch": ({"carry_over": False}, {}),
     "push_switch": ({}, {"pays_when": "off"}),
@@ -85,7 +85,11 @@ def _toy_bags(
     trace = oracle.run_batch(bags.observations, bags.lengths)
     config = {
         "kind": "toy_bags",
-        "variant": "text (seed D.1)" if text_variant else "data (original generator)",
+        "variant": (
+            "text (Early et al. 2022, appendix D.1)"
+            if text_variant
+            else "data (original generator)"
+        ),
         "options": {**bag_options, **oracle_options},
         "bag_length": [MIN_BAG, MAX_BAG],
         "change_prob": CHANGE_PROB,
@@ -115,7 +119,7 @@ def generate_dataset(
         task: a task name (see ``spectator.tasks.TASK_NAMES``).
         n_bags: bags to generate; the paper's size when omitted (5000, Lunar Lander 9762).
         seed: seeds the single random generator everything is drawn from.
-        text_variant: toy tasks only: follow the D.1 text instead of the original data.
+        text_variant: toy tasks only: follow the appendix D.1 text instead of the original data.
         on_progress: called with ``(bags kept, trajectories simulated so far)`` as it goes.
     """
     spec = get_task(task)

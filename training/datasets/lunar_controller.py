@@ -3,7 +3,7 @@
 Holds :class:`Leg` and :class:`LanderPlan` (an episode's flight as a list of legs, each
 flown until its condition holds), :class:`ScriptedPilot` (flies a plan, one action per
 step), :func:`track_point` (the flight law) and :func:`sample_plan` (a random plan aimed
-at one of the nine realisable outcome classes of seed E.2).
+at one of the nine realisable outcome classes of Early et al. 2022, appendix E.2).
 
 The flight law is gymnasium's ``heuristic`` lander generalised to a target point: tilt
 towards the target's x (at most 0.4 rad) and throttle towards its y. The main engine only

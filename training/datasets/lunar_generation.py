@@ -1,15 +1,15 @@
-"""Class-balanced Lunar Lander datasets flown by scripted pilots (seed E.2, cap 0.2).
+"""Class-balanced Lunar Lander datasets flown by scripted pilots (cap 0.2).
 
-Holds :func:`fly_episode` (one episode of a :class:`~spectator.training.datasets.lunar_controller.
-LanderPlan` through the paper's environment), :func:`generate_lunar_bags` and
-:data:`REALISABLE_CLASSES`.
+Holds :func:`fly_episode` (one episode of a
+:class:`~spectator.training.datasets.lunar_controller.LanderPlan` through the paper's
+environment), :func:`generate_lunar_bags` and :data:`REALISABLE_CLASSES`.
 
-The paper recycled 12,000 trajectories logged while training oracle-rewarded SAC agents
-and kept 9,762 of them under the cap. Training those agents takes hours of GPU, so here
-each episode's pilot is a scripted plan aimed at the realisable outcome class with the
-fewest bags so far, the episode is classified, and it is kept if its actual class is
-under its cap (``ceil(0.2 · N)``). Everything (environment seeds, plans, action
-noise) is drawn from one generator, so a seed fixes the dataset.
+The paper (Early et al. 2022, appendix E.2) recycled 12,000 trajectories logged while training
+oracle-rewarded SAC agents and kept 9,762 of them under the cap. Training those agents takes hours
+of GPU, so here each episode's pilot is a scripted plan aimed at the realisable outcome class with
+the fewest bags so far, the episode is classified, and it is kept if its actual class is under its
+cap (``ceil(0.2 · N)``). Everything (environment seeds, plans, action noise) is drawn from one
+generator, so a seed fixes the dataset.
 """
 
 from __future__ import annotations

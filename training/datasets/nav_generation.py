@@ -1,4 +1,4 @@
-"""Class-balanced random-action datasets for the 2D navigation tasks (seed E.2).
+"""Class-balanced random-action datasets for the 2D tasks (Early et al. 2022, appendix E.2).
 
 Holds :func:`random_walks` (uniform random actions through the navigation dynamics, many
 trajectories at once) and :func:`generate_nav_bags` (generate-and-select under the outcome
@@ -6,9 +6,8 @@ caps of :mod:`spectator.training.datasets.outcomes`) and :class:`GenerationError
 
 Generation is vectorised across a batch of trajectories: the dynamics are
 :func:`spectator.tasks.navigation.nav_transition` (the environment's own step) and the rewards come
-from the oracle's ``step_batch``. The batch is filtered in order with exactly the
-sequential keep-while-under-cap rule, so the result depends only on the seed and the
-batch size.
+from the oracle's ``step_batch``. The batch is filtered in order with exactly the sequential
+keep-while-under-cap rule, so the result depends only on the seed and the batch size.
 """
 
 from __future__ import annotations

@@ -1,28 +1,28 @@
-"""Trajectory outcome classes and their caps, for class-balanced datasets (seed E.2).
+"""Outcome classes and their caps, for class-balanced datasets (Early et al. 2022, appendix E.2).
 
 Holds :class:`OutcomeSpace` (the axes of a task's classes, their per-class cap fractions
 ``p_k`` and the classifier ``C_k``), :data:`OUTCOME_SPACES` (one per task),
 :func:`get_outcome_space` and :func:`accept_under_caps`, the generate-and-select rule.
 
-A trajectory is kept only while fewer than ``ceil(p_k · N)`` of the kept ones share its
-class (E.2 with N = 5000 gives Timer 10 per cell, Moving 250 per count, Key
-1250 / 1250 / 2500, Charger 10 per cell; Lunar Lander 0.2 · N per class).
+A trajectory is kept only while fewer than ``ceil(p_k · N)`` of the kept ones share its class
+(appendix E.2 with N = 5000 gives Timer 10 per cell, Moving 250 per count,
+Key 1250 / 1250 / 2500, Charger 10 per cell; Lunar Lander 0.2 · N per class).
 
-Definitions where E.2 leaves room (all written from the seed's text):
+Definitions where appendix E.2 leaves room (all written from the appendix's text):
 
 - Timer: ``num_neg`` / ``num_pos`` count the steps paid −1 / +1 (0..50 each).
 - Moving: ``num_treasure`` counts the steps paid 1 (0..100).
 - Key: ``treasure`` if any step is paid (the treasure reached with the key), else
   ``key_no_treasure`` if the key was picked up, else ``no_key``.
 - Charger: ``num_treasure`` counts steps in the treasure (0..100); ``charge_bin`` bins the
-  mean charge over those steps as ``min(floor(20 m), 19)``, shown 1-based as in E.2
+  mean charge over those steps as ``min(floor(20 m), 19)``, shown 1-based as in appendix E.2
   (0.0 → 1, 0.48 → 10, 0.96 → 20); a trajectory that never enters the treasure is bin 1.
 - Lunar Lander: ``pad_bin`` is 0, 1–49 or 50+ steps on the pad (uncapped count);
   ``take_off`` is whether, after first reaching the pad, the lander is ever airborne
   (both legs off the ground) above y = 0.2 (the original code's test, so that a bounce is
   not a take-off); ``hover_bin`` is 0, 1–19 or 20+ steps in the hover zone counted from the
   step the pad count reaches 50, or, when it never does, from the first step on the pad
-  (footnote 7). 9 of the 18 cells are realisable.
+  (the paper's footnote 7). 9 of the 18 cells are realisable.
 """
 
 from __future__ import annotations
@@ -100,7 +100,7 @@ def accept_under_caps(
 ) -> NDArray[np.int64]:
     """Indices of ``classes`` kept by generate-and-select, in order; updates ``counts``.
 
-    Exactly the sequential rule of E.2 (keep a trajectory while its class is under its cap,
+    Exactly the sequential rule of appendix E.2 (keep a trajectory while its class is under its cap,
     stop after ``room`` kept) applied to the batch in order, but vectorised.
     """
     order = np.argsort(classes, kind="stable")
