@@ -1,30 +1,24 @@
 """Labels out of the label store: reading them by URL, counting them, exporting a dataset.
 
-Holds :func:`label_store_url`, :func:`read_labels` (→ :class:`LabelSet`),
-:func:`label_stats`, :func:`labels_to_dataset`, :func:`export_labels`, :data:`LABELS`
-(the table), :func:`content_digest` and :class:`LabelReadError`.
+Holds :func:`label_store_url`, :func:`read_labels` (→ :class:`LabelSet`), :func:`label_stats`,
+:func:`labels_to_dataset`, :func:`export_labels`, :func:`task_of` and :class:`LabelReadError`.
 
-The service writes labels (``service/labels/label_table.py``); training reads them with
-SQLAlchemy directly, by URL, because DESIGN §1 lets neither package import the other and
-``models`` (the one package both import) holds no database code. So the table and the
-content digest are declared here a second time, and ``tests/training/test_retrain_labels.py``
-holds the two declarations equal, column by column and digest by digest. The table is the
-contract; docs/retraining.md describes it.
+The service writes labels; training reads them with SQLAlchemy directly, by URL, since neither
+package imports the other. Both use the one declaration of the database in
+:mod:`spectator.labelstore` (the table, the float32 encoding, the content digest, the engines);
+docs/guide/retraining.md describes the table.
 
 A dataset exported from labels has the format of :mod:`spectator.training.datasets` with two
 conventions, recorded in its metadata (``"labels": true``, ``"rewards_known": false``):
-per-step rewards are unknown, so each bag's return is credited to its last step (which
-keeps ``returns == rewards.sum(1)``, as :func:`~spectator.training.datasets.load_dataset` checks:
-never use those rewards as ground truth), the oracle's hidden state is absent (H = 0), and
-the outcome class is ``-1`` (unknown).
+per-step rewards are unknown, so each bag's return is credited to its last step (which keeps
+``returns == rewards.sum(1)``, as :func:`~spectator.training.datasets.load_dataset` checks:
+never use those rewards as ground truth), the oracle's hidden state is absent (H = 0), and the
+outcome class is ``-1`` (unknown).
 """
 
 from __future__ import annotations
 
-import hashlib
 import os
-import re
-import struct
 from collections.abc import Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime
@@ -33,79 +27,31 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from sqlalchemy import (
-    BigInteger,
-    Column,
-    Double,
-    Engine,
-    Index,
-    Integer,
-    LargeBinary,
-    MetaData,
-    String,
-    Table,
-    UniqueConstraint,
-    create_engine,
-    func,
-    inspect,
-    select,
-)
-from sqlalchemy.engine import make_url
+from sqlalchemy import Engine, Row, func, inspect, select
 from sqlalchemy.exc import SQLAlchemyError
 
+from spectator.labelstore import (
+    DEFAULT_URL,
+    LABEL_TABLE,
+    LABELS,
+    LabelDatabaseMissingError,
+    content_digest,
+    decode_observations,
+    make_reader_engine,
+    redact_url,
+)
 from spectator.training.datasets import Dataset, save_dataset
 
 __all__ = [
-    "DEFAULT_LABEL_STORE",
-    "LABELS",
     "LabelReadError",
     "LabelSet",
-    "content_digest",
     "export_labels",
     "label_stats",
     "label_store_url",
     "labels_to_dataset",
     "read_labels",
-    "redact_url",
     "task_of",
 ]
-
-#: The service's default (``spectator.service.settings.DEFAULT_LABEL_STORE``; a test holds them
-# equal).
-DEFAULT_LABEL_STORE = "sqlite:///data/labels.sqlite"
-
-# -- the contract with service/labels/label_table.py ----------------------------------------
-LABEL_TABLE = "spectator_labels"
-_METADATA = MetaData()
-LABELS = Table(
-    LABEL_TABLE,
-    _METADATA,
-    Column("id", BigInteger().with_variant(Integer, "sqlite"), primary_key=True),
-    Column("episode_id", String(128), nullable=False),
-    Column("model", String(80), nullable=False),
-    Column("model_version", Integer, nullable=False),
-    Column("source", String(64), nullable=False),
-    Column("return_value", Double, nullable=False),
-    Column("steps", Integer, nullable=False),
-    Column("obs_dim", Integer, nullable=False),
-    Column("observations", LargeBinary, nullable=False),
-    Column("digest", String(64), nullable=False),
-    Column("session_id", String(64), nullable=True),
-    Column("created_at", Double, nullable=False),
-    UniqueConstraint("episode_id", name="uq_spectator_labels_episode_id"),
-    Index("ix_spectator_labels_model_source", "model", "source"),
-)
-_DIGEST_HEADER = struct.Struct("<IId")
-
-
-def content_digest(model: str, source: str, ret: float, observations: NDArray[np.float32]) -> str:
-    """sha256 (hex) of a label's content, exactly as the service computes it."""
-    x = np.ascontiguousarray(observations, dtype="<f4")  # T,D
-    h = hashlib.sha256(b"spectator-label-v1\0")
-    h.update(model.encode() + b"\0" + source.encode() + b"\0")
-    h.update(_DIGEST_HEADER.pack(x.shape[0], x.shape[1], float(ret)))
-    h.update(x.tobytes())
-    return h.hexdigest()
 
 
 # -- reading ---------------------------------------------------------------------------------
@@ -114,23 +60,18 @@ class LabelReadError(RuntimeError):
 
 
 def label_store_url(url: str | None = None) -> str:
-    """``url``, else ``SPECTATOR_LABEL_STORE``, else :data:`DEFAULT_LABEL_STORE`."""
-    return url or os.environ.get("SPECTATOR_LABEL_STORE") or DEFAULT_LABEL_STORE
+    """``url``, else ``SPECTATOR_LABEL_STORE``, else the server's default (``DEFAULT_URL``)."""
+    return url or os.environ.get("SPECTATOR_LABEL_STORE") or DEFAULT_URL
 
 
 def _engine(url: str) -> Engine:
-    for prefix in ("postgresql://", "postgres://"):
-        if url.startswith(prefix):
-            url = "postgresql+psycopg://" + url[len(prefix) :]
-    parsed = make_url(url)
-    if parsed.get_backend_name() == "sqlite":
-        if not parsed.database or not Path(parsed.database).is_file():
-            raise LabelReadError(
-                f"no label store at {url}: the server creates it with the first label "
-                "(SPECTATOR_LABEL_STORE), or pass --labels URL"
-            )
-        return create_engine(parsed, connect_args={"timeout": 15.0})
-    return create_engine(parsed, pool_pre_ping=True, connect_args={"connect_timeout": 5})
+    try:
+        return make_reader_engine(url)
+    except LabelDatabaseMissingError:
+        raise LabelReadError(
+            f"no label store at {url}: the server creates it with the first label "
+            "(SPECTATOR_LABEL_STORE), or pass --labels URL"
+        ) from None
 
 
 def _has_table(engine: Engine) -> bool:
@@ -195,24 +136,27 @@ def read_labels(
         raise LabelReadError(f"cannot read labels from {redact_url(url)}: {exc}") from None
     finally:
         engine.dispose()
-    observations = []
-    for row in rows:
-        blob = bytes(row.observations)
-        if len(blob) != 4 * row.steps * row.obs_dim:
-            raise LabelReadError(f"label {row.episode_id}: {len(blob)} bytes of observations")
-        x = np.frombuffer(blob, "<f4").astype(np.float32).reshape(row.steps, row.obs_dim)
-        if verify and content_digest(row.model, row.source, row.return_value, x) != row.digest:
-            raise LabelReadError(f"label {row.episode_id} fails its content digest")
-        observations.append(x)
     return LabelSet(
         model=model,
-        observations=observations,
+        observations=[_observations(row, verify) for row in rows],
         returns=np.array([r.return_value for r in rows], np.float64),
         episode_ids=[r.episode_id for r in rows],
         sources=[r.source for r in rows],
         versions=np.array([r.model_version for r in rows], np.int64),
         created_at=np.array([r.created_at for r in rows], np.float64),
     )
+
+
+def _observations(row: Row[Any], verify: bool) -> NDArray[np.float32]:
+    """A row's trajectory (T, D), checked against its content digest when ``verify``."""
+    blob = bytes(row.observations)
+    try:
+        x = decode_observations(blob, row.steps, row.obs_dim)
+    except ValueError:
+        raise LabelReadError(f"label {row.episode_id}: {len(blob)} bytes of observations") from None
+    if verify and content_digest(row.model, row.source, row.return_value, x) != row.digest:
+        raise LabelReadError(f"label {row.episode_id} fails its content digest")
+    return x
 
 
 def label_stats(url: str) -> list[dict[str, Any]]:
@@ -239,11 +183,6 @@ def label_stats(url: str) -> list[dict[str, Any]]:
     ]
 
 
-def redact_url(url: str) -> str:
-    """The URL without its password."""
-    return re.sub(r"//([^:@/]*):[^@/]*@", r"//\1:***@", url)
-
-
 # -- exporting -------------------------------------------------------------------------------
 def task_of(model: str) -> str:
     """``key-csc`` → ``key``; ``lunar_lander-emb`` → ``lunar_lander``."""
@@ -256,8 +195,7 @@ def task_of(model: str) -> str:
 def labels_to_dataset(
     labels: LabelSet, *, obs_names: Sequence[str] = (), store: str | None = None
 ) -> Dataset:
-    """The labels as a :class:`~spectator.training.datasets.Dataset` (conventions: module
-    docstring)."""
+    """The labels as a :class:`~spectator.training.datasets.Dataset` (see the module docstring)."""
     n = len(labels)
     if n == 0:
         raise ValueError(f"no labels for {labels.model}: nothing to export")

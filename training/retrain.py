@@ -1,16 +1,16 @@
 """Retraining from stored labels, published only through a no-regression gate.
 
-Holds :class:`RetrainSpec`, :func:`retrain` (→ :class:`RetrainReport` with its
-:class:`Gate`), :func:`fine_tune_config`, :func:`latest_checkpoint`, :func:`labels_to_bags`,
-:func:`concat_bags` and :class:`RetrainError`.
+Holds :class:`RetrainSpec`, :func:`retrain` (→ :class:`RetrainReport` with its :class:`Gate`),
+:func:`retrain_config`, :func:`fine_tune_config`, :func:`latest_checkpoint`,
+:func:`labels_to_bags`, :func:`concat_bags` and :class:`RetrainError`.
 
 One retrain of ``<task>-<arch>``:
 
 1. the current checkpoint is the highest version of that name under the models directory
    (the layout the service serves, ``<dir>/<task>-<arch>/v<version>.safetensors``);
 2. the base dataset (``data/<task>.npz`` by default) is split 80/10/10 with the current
-   checkpoint's own split seed, so its test split is data that model never trained on; the
-   labels (``spectator.training.label_export.read_labels``) are split 80/10/10 with their own seed;
+   checkpoint's own split seed, so its test split is data that model never trained on; the labels
+   (:func:`spectator.training.label_export.read_labels`) are split 80/10/10 with their own seed;
 3. a candidate is fine-tuned from the current weights (its normaliser kept) or, with
    ``from_scratch``, trained afresh (normaliser fitted on the new training split), on base
    train + label train, early-stopped on base val + label val (:func:`train_model`);
@@ -22,11 +22,16 @@ One retrain of ``<task>-<arch>``:
    never over an existing file; the gate and its numbers go into its metadata
    (``metadata["gate"]``, ``metadata["retrain"]``). The service finds it at its next poll
    (or ``POST /v1/admin/reload``): new sessions get it, running ones finish on theirs.
+
+Everything that stops a retrain raises :class:`RetrainError` (or ``ValueError`` for a name
+that is not ``<task>-<arch>``) with a message that says what to do; a refusal by the gate is
+not an error, it is the report's ``gate.passed``.
 """
 
 from __future__ import annotations
 
 import copy
+import json
 import logging
 import os
 from collections.abc import Callable, Sequence
@@ -37,6 +42,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from spectator.labelstore import redact_url
 from spectator.models import (
     Checkpoint,
     CheckpointError,
@@ -53,13 +59,7 @@ from spectator.models.config import ARCHITECTURES
 from spectator.tasks.registry import get_task
 from spectator.training.bags import Bags
 from spectator.training.datasets import split_indices
-from spectator.training.label_export import (
-    LabelReadError,
-    LabelSet,
-    read_labels,
-    redact_url,
-    task_of,
-)
+from spectator.training.label_export import LabelReadError, LabelSet, read_labels, task_of
 from spectator.training.metrics import evaluate_bags
 from spectator.training.mil_training import EpochLog, TrainConfig, TrainResult, train_model
 from spectator.training.recipes import recipe_for
@@ -75,6 +75,7 @@ __all__ = [
     "labels_to_bags",
     "latest_checkpoint",
     "retrain",
+    "retrain_config",
 ]
 
 log = logging.getLogger(__name__)
@@ -96,8 +97,8 @@ class RetrainSpec:
         models_dir: where the current versions are and the new one goes.
         base_dataset: the base data (default ``data/<task>.npz``).
         from_scratch: train a fresh model instead of fine-tuning the current one.
-        train: optimisation settings (default :func:`fine_tune_config`, or the task's recipe
-            with ``from_scratch``).
+        train: optimisation settings (default :func:`retrain_config`: :func:`fine_tune_config`,
+            or the task's recipe with ``from_scratch``).
         sources: only labels from these sources (all when empty).
         split_seed: the base split's seed (default: the current checkpoint's, else 0).
         label_split_seed: the seed of the labels' 80/10/10 split.
@@ -174,6 +175,20 @@ class RetrainReport:
         out["path"] = None if self.path is None else str(self.path)
         return out
 
+    def write(self, path: Path) -> None:
+        """Writes :meth:`as_dict` as JSON to ``path`` (its folder created if missing)."""
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(self.as_dict(), indent=2, sort_keys=True) + "\n")
+
+    def score_lines(self) -> list[str]:
+        """One line per scored model (the current version, the candidate), then the gate."""
+        lines = []
+        for who, scores in self.metrics.items():
+            name = f"v{self.current_version}" if who == "current" else who
+            shown = ", ".join(f"{k} {v:.6g}" for k, v in scores.items() if v is not None)
+            lines.append(f"{name:>9}: {shown}")
+        return [*lines, self.gate.describe()]
+
 
 def fine_tune_config(task: str, **overrides: Any) -> TrainConfig:
     """The task's recipe made gentler for fine-tuning: a third of the learning rate, held
@@ -181,6 +196,21 @@ def fine_tune_config(task: str, **overrides: Any) -> TrainConfig:
     base = recipe_for(task)
     tuned = replace(base, lr=base.lr / 3, max_epochs=30, patience=10, min_lr_ratio=1.0)
     return replace(tuned, **{k: v for k, v in overrides.items() if v is not None})
+
+
+def retrain_config(model: str, *, from_scratch: bool = False, **overrides: Any) -> TrainConfig:
+    """The optimisation settings of a retrain of ``model``: the task's recipe with
+    ``from_scratch``, else :func:`fine_tune_config`; any non-``None`` ``overrides`` applied.
+
+    Raises:
+        RetrainError: the task has no training recipe.
+    """
+    task = model.rpartition("-")[0]
+    try:
+        base = recipe_for(task) if from_scratch else fine_tune_config(task)
+    except KeyError as exc:
+        raise RetrainError(str(exc.args[0])) from None
+    return replace(base, **{k: v for k, v in overrides.items() if v is not None})
 
 
 def _name_of(meta: dict[str, Any]) -> str:
@@ -299,24 +329,69 @@ def _publish(model: MILRewardModel, models_dir: Path, name: str, version: int, *
     return final
 
 
-def retrain(
-    spec: RetrainSpec,
-    *,
-    on_epoch: Callable[[EpochLog, TrainResult], None] | None = None,
-    echo: Callable[[str], None] = print,
-) -> RetrainReport:
-    """Runs one retrain (module docstring) and returns what it did; publishes if it passes."""
-    task, arch = task_of(spec.model), spec.model.rpartition("-")[2]
+@dataclass(frozen=True)
+class _Inputs:
+    """What one retrain starts from: the model, its current version, the base data, the labels."""
+
+    task: str
+    arch: str
+    current: Checkpoint | None
+    versions: list[int]
+    base_path: Path
+    base: Bags
+    base_meta: dict[str, Any]
+    labels: LabelSet
+
+    @property
+    def current_version(self) -> int | None:
+        return None if self.current is None else self.current.version
+
+
+@dataclass(frozen=True)
+class _Splits:
+    """The base and label splits of one retrain, and the training and validation bags."""
+
+    seed: int  # the base split's
+    base_train: Bags
+    base_val: Bags
+    base_test: Bags
+    label_train: Bags
+    label_val: Bags
+    label_test: Bags
+    train: Bags  # base train + label train × label_repeat
+    val: Bags  # base val + label val
+
+    def sizes(self) -> dict[str, int]:
+        return {
+            "base_train": len(self.base_train),
+            "base_val": len(self.base_val),
+            "base_test": len(self.base_test),
+            "label_train": len(self.label_train),
+            "label_val": len(self.label_val),
+            "label_test": len(self.label_test),
+        }
+
+
+def _task_and_arch(model: str) -> tuple[str, str]:
+    task, arch = task_of(model), model.rpartition("-")[2]
     if arch not in ARCHITECTURES:
-        raise RetrainError(f"{spec.model!r}: the architecture must be one of {ARCHITECTURES}")
-    task_spec = get_task(task)
+        raise RetrainError(f"{model!r}: the architecture must be one of {ARCHITECTURES}")
+    return task, arch
+
+
+def _find_current(spec: RetrainSpec) -> tuple[Checkpoint | None, list[int]]:
+    """The current checkpoint and every version; none is an error unless ``from_scratch``."""
     current, versions = latest_checkpoint(spec.models_dir, spec.model)
     if current is None and not spec.from_scratch:
         raise RetrainError(
             f"no checkpoint of {spec.model} under {spec.models_dir}: point --models at the "
             "served checkpoints, or pass --from-scratch to train a first version"
         )
-    current_version = None if current is None else current.version
+    return current, versions
+
+
+def _load_base(spec: RetrainSpec, task: str) -> tuple[Path, Bags, dict[str, Any]]:
+    """The base dataset's path, bags and metadata; it must exist and hold ``task``."""
     base_path = spec.base_dataset or Path("data") / f"{task}.npz"
     if not base_path.exists():
         raise RetrainError(
@@ -326,6 +401,11 @@ def retrain(
     base, base_meta = dataset_bags(base_path)
     if base_meta.get("task") != task:
         raise RetrainError(f"{base_path} holds task {base_meta.get('task')!r}, not {task!r}")
+    return base_path, base, base_meta
+
+
+def _load_labels(spec: RetrainSpec, obs_dim: int) -> LabelSet:
+    """The model's stored labels: at least 3 (train, validation, test), of ``obs_dim``."""
     try:
         labels = read_labels(spec.labels, spec.model, sources=spec.sources)
     except LabelReadError as exc:
@@ -335,131 +415,204 @@ def retrain(
             f"{len(labels)} labels for {spec.model} in the store (need at least 3 to hold out "
             "validation and test labels): submit labels with POST /v1/labels first"
         )
-    if labels.obs_dim != task_spec.obs_dim:
+    if labels.obs_dim != obs_dim:
         raise RetrainError(
-            f"the labels observe {labels.obs_dim} features; {spec.model} observes "
-            f"{task_spec.obs_dim}"
+            f"the labels observe {labels.obs_dim} features; {spec.model} observes {obs_dim}"
         )
+    return labels
 
-    split_seed = spec.split_seed
-    if split_seed is None:
-        trained = {} if current is None else current.metadata.get("training", {})
-        split_seed = int(trained.get("split_seed", 0) or 0)
-    b_train, b_val, b_test = split_indices(len(base), seed=split_seed)
-    rng = np.random.default_rng([split_seed, 7])
-    base_train = _subsample(base.subset(b_train), spec.max_base_bags, rng)
+
+def _gather_inputs(spec: RetrainSpec) -> _Inputs:
+    task, arch = _task_and_arch(spec.model)
+    task_spec = get_task(task)
+    current, versions = _find_current(spec)
+    base_path, base, base_meta = _load_base(spec, task)
+    labels = _load_labels(spec, task_spec.obs_dim)
+    return _Inputs(task, arch, current, versions, base_path, base, base_meta, labels)
+
+
+def _base_split_seed(spec: RetrainSpec, current: Checkpoint | None) -> int:
+    """``spec.split_seed``, else the current checkpoint's, else 0."""
+    if spec.split_seed is not None:
+        return spec.split_seed
+    trained = {} if current is None else current.metadata.get("training", {})
+    return int(trained.get("split_seed", 0) or 0)
+
+
+def _split(spec: RetrainSpec, inputs: _Inputs) -> _Splits:
+    """80/10/10 of the base data (``max_base_bags`` applied) and of the labels."""
+    seed = _base_split_seed(spec, inputs.current)
+    b_train, b_val, b_test = split_indices(len(inputs.base), seed=seed)
+    rng = np.random.default_rng([seed, 7])
+    base_train = _subsample(inputs.base.subset(b_train), spec.max_base_bags, rng)
     val_limit = None if spec.max_base_bags is None else max(1, spec.max_base_bags // 8)
-    base_val = _subsample(base.subset(b_val), val_limit, rng)
-    base_test = base.subset(b_test)
-    label_bags = labels_to_bags(labels)
+    base_val = _subsample(inputs.base.subset(b_val), val_limit, rng)
+    label_bags = labels_to_bags(inputs.labels)
     l_train, l_val, l_test = split_indices(len(label_bags), seed=spec.label_split_seed)
     label_train, label_val = label_bags.subset(l_train), label_bags.subset(l_val)
-    label_test = label_bags.subset(l_test)
-    train = concat_bags([base_train, *([label_train] * max(1, spec.label_repeat))])
-    val = concat_bags([base_val, label_val])
+    return _Splits(
+        seed=seed,
+        base_train=base_train,
+        base_val=base_val,
+        base_test=inputs.base.subset(b_test),
+        label_train=label_train,
+        label_val=label_val,
+        label_test=label_bags.subset(l_test),
+        train=concat_bags([base_train, *([label_train] * max(1, spec.label_repeat))]),
+        val=concat_bags([base_val, label_val]),
+    )
 
-    if spec.train is not None:
-        config = spec.train
-    elif spec.from_scratch:
-        config = recipe_for(task)
-    else:
-        config = fine_tune_config(task)
-    metrics: dict[str, dict[str, float | None]] = {}
-    if current is not None:
-        metrics["current"] = _scores(current.model, base_test, label_test)
-    if spec.from_scratch or current is None:
-        candidate = _fresh_model(task, arch, train, config.seed)
-    else:
-        candidate = copy.deepcopy(current.model)
+
+def _candidate(
+    spec: RetrainSpec, inputs: _Inputs, train: Bags, config: TrainConfig
+) -> tuple[MILRewardModel, str]:
+    """The model to train, and what is done with it (fine-tuning v3, training afresh)."""
+    current = inputs.current
     if spec.from_scratch or current is None:
         what = "training afresh" + ("" if current is None else f" (current: v{current.version})")
-    else:
-        what = f"fine-tuning v{current.version}"
-    echo(
-        f"{spec.model}: {what} on {len(base_train)} base + "
-        f"{len(label_train)} label bags (× {max(1, spec.label_repeat)}), validating on "
-        f"{len(val)}, testing on {len(base_test)} base + {len(label_test)} label bags"
-    )
-    result = train_model(candidate, train, val, config, on_epoch=on_epoch)
-    metrics["candidate"] = _scores(candidate, base_test, label_test)
+        return _fresh_model(inputs.task, inputs.arch, train, config.seed), what
+    return copy.deepcopy(current.model), f"fine-tuning v{current.version}"
 
+
+def _plan(spec: RetrainSpec, what: str, splits: _Splits) -> str:
+    return (
+        f"{spec.model}: {what} on {len(splits.base_train)} base + "
+        f"{len(splits.label_train)} label bags (× {max(1, spec.label_repeat)}), validating on "
+        f"{len(splits.val)}, testing on {len(splits.base_test)} base + "
+        f"{len(splits.label_test)} label bags"
+    )
+
+
+def _judge(
+    metrics: dict[str, dict[str, float | None]],
+    current_version: int | None,
+    bags: int,
+    tolerance: float,
+) -> Gate:
+    """The gate: the candidate's :data:`GATE_METRIC` against the current one's × (1 + tolerance)."""
     score = metrics["candidate"][GATE_METRIC]
     assert score is not None
-    before = None if current is None else metrics["current"][GATE_METRIC]
-    threshold = None if before is None else before * (1.0 + spec.tolerance)
-    gate = Gate(
+    before = None if current_version is None else metrics["current"][GATE_METRIC]
+    threshold = None if before is None else before * (1.0 + tolerance)
+    return Gate(
         metric=GATE_METRIC,
-        bags=len(base_test),
+        bags=bags,
         current_version=current_version,
         current=before,
         candidate=score,
-        tolerance=spec.tolerance,
+        tolerance=tolerance,
         threshold=threshold,
         passed=threshold is None or score <= threshold,
     )
-    data = {
-        "base_dataset": str(base_path),
-        "split_seed": split_seed,
+
+
+def _data_record(spec: RetrainSpec, inputs: _Inputs, splits: _Splits) -> dict[str, Any]:
+    """Which data the retrain used (the report's ``data``, ``metadata["retrain"]``)."""
+    return {
+        "base_dataset": str(inputs.base_path),
+        "split_seed": splits.seed,
         "label_split_seed": spec.label_split_seed,
         "label_store": redact_url(spec.labels),
-        "labels": len(labels),
-        "label_sources": labels.source_counts(),
-        "bags": {
-            "base_train": len(base_train),
-            "base_val": len(base_val),
-            "base_test": len(base_test),
-            "label_train": len(label_train),
-            "label_val": len(label_val),
-            "label_test": len(label_test),
-        },
+        "labels": len(inputs.labels),
+        "label_sources": inputs.labels.source_counts(),
+        "bags": splits.sizes(),
     }
-    training = {
+
+
+def _training_record(
+    spec: RetrainSpec, inputs: _Inputs, config: TrainConfig, result: TrainResult
+) -> dict[str, Any]:
+    """How the candidate was trained (the report's ``training``)."""
+    return {
         **config.as_dict(),
-        "from_scratch": spec.from_scratch or current is None,
+        "from_scratch": spec.from_scratch or inputs.current is None,
         "label_repeat": spec.label_repeat,
         "best_epoch": result.best_epoch,
         "epochs_run": result.epochs_run,
         "train_seconds": round(result.seconds, 2),
     }
-    report = RetrainReport(
-        spec.model, gate, False, None, None, current_version, metrics, data, training
-    )
-    for who, scores in metrics.items():
-        shown = ", ".join(f"{k} {v:.6g}" for k, v in scores.items() if v is not None)
-        echo(f"{'v' + str(current_version) if who == 'current' else who:>9}: {shown}")
-    echo(gate.describe())
-    if spec.dry_run:
-        echo("dry run: nothing published")
-        return report
-    if not gate.passed:
-        echo(f"not published: {spec.model} stays at v{current_version}")
-        return report
 
-    version = max(versions, default=0) + 1
-    candidate_metrics = metrics["candidate"]
-    report.path = _publish(
+
+def _publish_candidate(
+    candidate: MILRewardModel,
+    spec: RetrainSpec,
+    inputs: _Inputs,
+    config: TrainConfig,
+    report: RetrainReport,
+) -> tuple[int, Path]:
+    """Writes the candidate as the next version, with the report's numbers in its metadata."""
+    version = max(inputs.versions, default=0) + 1
+    scores = report.metrics["candidate"]
+    path = _publish(
         candidate,
         spec.models_dir,
         spec.model,
         version,
-        task=task,
+        task=inputs.task,
         training={
-            **training,
-            "dataset": str(base_path),
-            "dataset_config": base_meta.get("generator"),
-            "split_seed": split_seed,
+            **report.training,
+            "dataset": str(inputs.base_path),
+            "dataset_config": inputs.base_meta.get("generator"),
+            "split_seed": report.data["split_seed"],
         },
         seed=config.seed,
         metrics={
-            "test_return_mse": candidate_metrics["base_test_return_mse"],
-            "test_reward_mse": candidate_metrics["base_test_reward_mse"],
-            **candidate_metrics,
+            "test_return_mse": scores["base_test_return_mse"],
+            "test_reward_mse": scores["base_test_reward_mse"],
+            **scores,
         },
         extra={
-            "gate": gate.as_dict(),
-            "retrain": {"parent_version": current_version, **data},
+            "gate": report.gate.as_dict(),
+            "retrain": {"parent_version": inputs.current_version, **report.data},
         },
     )
-    report.published, report.version = True, version
-    echo(f"published {spec.model} v{version} → {report.path}")
+    return version, path
+
+
+def retrain(
+    spec: RetrainSpec,
+    *,
+    on_epoch: Callable[[EpochLog, TrainResult], None] | None = None,
+    echo: Callable[[str], None] = print,
+) -> RetrainReport:
+    """Runs one retrain (module docstring) and returns what it did; publishes if it passes.
+
+    Raises:
+        RetrainError: it cannot start (no checkpoint, base dataset or labels) or publish.
+        ValueError: ``spec.model`` is not ``<task>-<arch>``.
+    """
+    inputs = _gather_inputs(spec)
+    splits = _split(spec, inputs)
+    config = spec.train
+    if config is None:
+        config = retrain_config(spec.model, from_scratch=spec.from_scratch)
+    metrics: dict[str, dict[str, float | None]] = {}
+    if inputs.current is not None:
+        metrics["current"] = _scores(inputs.current.model, splits.base_test, splits.label_test)
+    candidate, what = _candidate(spec, inputs, splits.train, config)
+    echo(_plan(spec, what, splits))
+    result = train_model(candidate, splits.train, splits.val, config, on_epoch=on_epoch)
+    metrics["candidate"] = _scores(candidate, splits.base_test, splits.label_test)
+    gate = _judge(metrics, inputs.current_version, len(splits.base_test), spec.tolerance)
+    report = RetrainReport(
+        spec.model,
+        gate,
+        False,
+        None,
+        None,
+        inputs.current_version,
+        metrics,
+        _data_record(spec, inputs, splits),
+        _training_record(spec, inputs, config, result),
+    )
+    for line in report.score_lines():
+        echo(line)
+    if spec.dry_run:
+        echo("dry run: nothing published")
+    elif not gate.passed:
+        echo(f"not published: {spec.model} stays at v{inputs.current_version}")
+    else:
+        report.version, report.path = _publish_candidate(candidate, spec, inputs, config, report)
+        report.published = True
+        echo(f"published {spec.model} v{report.version} → {report.path}")
     return report

@@ -1,12 +1,12 @@
 """One training run end to end, and where its files go.
 
-Holds :class:`RunSpec`, :func:`run_dir` and :func:`train_run`. A run is (task, architecture,
-repeat): repeat ``k`` uses split seed ``k`` (80/10/10) and torch/numpy seed ``seed + k``,
-so a rerun reproduces it. A recipe with ``restarts`` > 1 trains that many independent starts
-per run (start j with seed ``seed + k + j ·`` :data:`RESTART_SEED_STRIDE`, on the same split)
-and keeps the one with the lowest validation return MSE. Its directory holds
-``model.safetensors`` (metrics in the metadata), ``metrics.json`` (written last,
-atomically, after every start) and ``history.json`` (loss per epoch of the kept start).
+Holds :class:`RunSpec`, :func:`run_dir`, :func:`run_status` and :func:`train_run`. A run is
+(task, architecture, repeat): repeat ``k`` uses split seed ``k`` (80/10/10) and torch/numpy seed
+``seed + k``, so a rerun reproduces it. A recipe with ``restarts`` > 1 trains that many
+independent starts per run (start j with seed ``seed + k + j ·`` :data:`RESTART_SEED_STRIDE`, on
+the same split) and keeps the one with the lowest validation return MSE. Its directory holds
+``model.safetensors`` (metrics in the metadata), ``metrics.json`` (written last, atomically,
+after every start) and ``history.json`` (loss per epoch of the kept start).
 
 A run is finished when its ``metrics.json`` records as many starts as the recipe asks
 (:func:`run_status`), so reruns skip it. A run with fewer (interrupted between starts, or
@@ -39,7 +39,7 @@ from spectator.models import (
     save_checkpoint,
 )
 from spectator.models.config import Architecture
-from spectator.tasks.registry import get_task
+from spectator.tasks.registry import TaskSpec, get_task
 from spectator.training.bags import Bags
 from spectator.training.datasets import code_revision, load_dataset, split_indices
 from spectator.training.metrics import evaluate_bags
@@ -189,14 +189,49 @@ def train_run(
     starts than its recipe asks is extended with the missing ones.
     """
     folder = run_dir(spec.out, spec.task, spec.arch, spec.repeat, spec.label_noise)
-    done = folder / "metrics.json"
     status = run_status(spec)
     if status.finished:
-        metrics: dict[str, Any] = json.loads(done.read_text())
+        metrics: dict[str, Any] = json.loads((folder / "metrics.json").read_text())
         return metrics
     if bags is None:
         bags, data_meta = dataset_bags(spec.data)
-    task = get_task(spec.task)
+    run = _prepare_run(spec, folder, bags, data_meta or {})
+    kept, starts = _read_run(folder, spec.train) if status.starts_done else (None, [])
+    metrics = {}
+    for k in range(len(starts), status.starts_wanted):
+        kept = _train_start(
+            run.model_config,
+            run.train,
+            run.val,
+            run.test,
+            spec.train,
+            spec.train.seed + spec.repeat,
+            k,
+            kept,
+            starts,
+            on_epoch,
+        )
+        metrics = _save_run(run, kept, starts)
+    return metrics
+
+
+@dataclass(frozen=True)
+class _Run:
+    """What stays fixed while a run's starts train: its folder, splits and model config."""
+
+    spec: RunSpec
+    folder: Path
+    data_meta: dict[str, Any]
+    label_scale: float
+    model_config: ModelConfig
+    train: Bags
+    val: Bags
+    test: Bags
+    code_revision: str  # the commit, with "+dirty" for uncommitted changes
+
+
+def _split_run(spec: RunSpec, bags: Bags) -> tuple[Bags, Bags, Bags]:
+    """The run's 80/10/10 split (seed ``repeat``), its label noise applied."""
     train_idx, val_idx, test_idx = split_indices(len(bags), seed=spec.repeat)
     train, val, test = bags.subset(train_idx), bags.subset(val_idx), bags.subset(test_idx)
     if spec.label_noise > 0:
@@ -205,82 +240,93 @@ def train_run(
         noise_rng = np.random.default_rng([spec.repeat, 1_000_003])
         train = replace(train, returns=permute_labels(train.returns, spec.label_noise, noise_rng))
         val = replace(val, returns=permute_labels(val.returns, spec.label_noise, noise_rng))
+    return train, val, test
+
+
+def _model_config(arch: Architecture, task: TaskSpec, train: Bags) -> ModelConfig:
+    """The task's preset for ``arch``, its normaliser fitted on the training split."""
     fit = fit_minmax if task.normaliser == "minmax" else fit_zscore
-    config = ModelConfig.from_preset(
-        spec.arch,
+    return ModelConfig.from_preset(
+        arch,
         task.preset,
         obs_dim=len(task.obs_names),
         obs_names=tuple(task.obs_names),
         normaliser=fit(train.valid_steps()),
         label_scale=task.label_scale,
     )
-    revision, dirty = code_revision()
 
-    def save(kept: _Start, starts: list[dict[str, Any]]) -> dict[str, Any]:
-        model, train_config, result = kept
-        val_m, test_m = evaluate_bags(model, val), evaluate_bags(model, test)
-        metrics = {
-            "task": spec.task,
-            "arch": spec.arch,
-            "repeat": spec.repeat,
-            "seed": train_config.seed,
+
+def _prepare_run(spec: RunSpec, folder: Path, bags: Bags, data_meta: dict[str, Any]) -> _Run:
+    task = get_task(spec.task)
+    train, val, test = _split_run(spec, bags)
+    config = _model_config(spec.arch, task, train)
+    revision, dirty = code_revision()
+    return _Run(
+        spec=spec,
+        folder=folder,
+        data_meta=data_meta,
+        label_scale=task.label_scale,
+        model_config=config,
+        train=train,
+        val=val,
+        test=test,
+        code_revision=revision + ("+dirty" if dirty else ""),
+    )
+
+
+def _run_metrics(run: _Run, kept: _Start, starts: list[dict[str, Any]]) -> dict[str, Any]:
+    """``metrics.json`` of a run whose kept start is ``kept`` (of ``starts``)."""
+    spec, (model, train_config, result) = run.spec, kept
+    val_m, test_m = evaluate_bags(model, run.val), evaluate_bags(model, run.test)
+    metrics = {
+        "task": spec.task,
+        "arch": spec.arch,
+        "repeat": spec.repeat,
+        "seed": train_config.seed,
+        "split_seed": spec.repeat,
+        "label_noise": spec.label_noise,
+        "val_return_mse": val_m.return_mse,
+        "val_reward_mse": val_m.reward_mse,
+        "test_return_mse": test_m.return_mse,
+        "test_reward_mse": test_m.reward_mse,
+        "best_epoch": result.best_epoch,
+        "epochs_run": result.epochs_run,
+        "train_seconds": round(sum(start["seconds"] for start in starts), 2),
+        "units": f"label-scaled (returns and rewards ÷ {run.label_scale:g})",
+        "bags": {"train": len(run.train), "val": len(run.val), "test": len(run.test)},
+        "code_revision": run.code_revision,
+    }
+    if len(starts) > 1:
+        metrics["starts"] = starts  # the kept one is the start whose seed is metrics' "seed"
+    return metrics
+
+
+def _save_run(run: _Run, kept: _Start, starts: list[dict[str, Any]]) -> dict[str, Any]:
+    """Writes the kept start's checkpoint, ``history.json`` and, last, ``metrics.json``."""
+    spec, (model, train_config, result) = run.spec, kept
+    metrics = _run_metrics(run, kept, starts)
+    save_checkpoint(
+        model,
+        run.folder / "model.safetensors",
+        task=spec.task,
+        training={
+            **train_config.as_dict(),
+            "restarts": len(starts),
+            "dataset": str(spec.data),
+            "dataset_config": run.data_meta.get("config"),
             "split_seed": spec.repeat,
             "label_noise": spec.label_noise,
-            "val_return_mse": val_m.return_mse,
-            "val_reward_mse": val_m.reward_mse,
-            "test_return_mse": test_m.return_mse,
-            "test_reward_mse": test_m.reward_mse,
-            "best_epoch": result.best_epoch,
-            "epochs_run": result.epochs_run,
-            "train_seconds": round(sum(start["seconds"] for start in starts), 2),
-            "units": f"label-scaled (returns and rewards ÷ {task.label_scale:g})",
-            "bags": {"train": len(train), "val": len(val), "test": len(test)},
-            "code_revision": revision + ("+dirty" if dirty else ""),
-        }
-        if len(starts) > 1:
-            metrics["starts"] = starts  # the kept one is the start whose seed is metrics' "seed"
-        save_checkpoint(
-            model,
-            folder / "model.safetensors",
-            task=spec.task,
-            training={
-                **train_config.as_dict(),
-                "restarts": len(starts),
-                "dataset": str(spec.data),
-                "dataset_config": (data_meta or {}).get("config"),
-                "split_seed": spec.repeat,
-                "label_noise": spec.label_noise,
-                "code_revision": metrics["code_revision"],
-            },
-            seed=train_config.seed,
-            metrics={k: v for k, v in metrics.items() if k.endswith("_mse")},
-        )
-        write_json(
-            folder / "history.json",
-            [
-                {"epoch": h.epoch, "train_loss": h.train_loss, "val_return_mse": h.val_return_mse}
-                for h in result.history
-            ],
-        )
-        write_json(done, metrics)
-        return metrics
-
-    kept, starts = _read_run(folder, spec.train) if status.starts_done else (None, [])
-    metrics = {}
-    for k in range(len(starts), status.starts_wanted):
-        kept = _train_start(
-            config,
-            train,
-            val,
-            test,
-            spec.train,
-            spec.train.seed + spec.repeat,
-            k,
-            kept,
-            starts,
-            on_epoch,
-        )
-        metrics = save(kept, starts)
+            "code_revision": run.code_revision,
+        },
+        seed=train_config.seed,
+        metrics={k: v for k, v in metrics.items() if k.endswith("_mse")},
+    )
+    history = [
+        {"epoch": h.epoch, "train_loss": h.train_loss, "val_return_mse": h.val_return_mse}
+        for h in result.history
+    ]
+    write_json(run.folder / "history.json", history)
+    write_json(run.folder / "metrics.json", metrics)
     return metrics
 
 

@@ -23,6 +23,7 @@ from typing import Any
 
 from prometheus_client import Counter
 
+from spectator.labelstore import content_digest, encode_observations
 from spectator.service.labels.label_schemas import LabelRequest, SessionLabelRequest
 from spectator.service.labels.label_store import (
     LabelConflictError,
@@ -31,7 +32,6 @@ from spectator.service.labels.label_store import (
     NewLabel,
     StoredLabel,
 )
-from spectator.service.labels.label_table import content_digest, encode_observations
 from spectator.service.metrics import Metrics
 from spectator.service.model_resolver import ModelResolver
 from spectator.service.problem import ProblemError

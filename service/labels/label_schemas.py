@@ -1,4 +1,4 @@
-"""Request and response bodies of the label endpoints (pydantic), as DESIGN §4 names them.
+"""Request and response bodies of the label endpoints (pydantic; docs/guide/service.md).
 
 ``return`` is a Python keyword, so the field is ``return_`` with the JSON name ``return``.
 Observations are checked against the model (length, finiteness in float32) by

@@ -30,13 +30,7 @@ from typing import Any
 from sqlalchemy import func, insert, select
 from sqlalchemy.exc import IntegrityError, SQLAlchemyError
 
-from spectator.service.labels.label_table import (
-    LABEL_METADATA,
-    LABELS,
-    make_engine,
-    redact_url,
-    sqlite_path,
-)
+from spectator.labelstore import LABELS, METADATA, make_engine, redact_url, sqlite_path
 
 __all__ = [
     "LabelConflictError",
@@ -131,8 +125,7 @@ def _stored(row: Any) -> StoredLabel:
 
 
 class LabelStore:
-    """Labels in the database at ``url`` (see
-    :func:`spectator.service.labels.label_table.make_engine`)."""
+    """Labels in the database at ``url`` (see :func:`spectator.labelstore.engine.make_engine`)."""
 
     def __init__(self, url: str, clock: Callable[[], float] = time.time) -> None:
         self.url = url
@@ -154,7 +147,7 @@ class LabelStore:
         return LabelStoreUnavailableError(reason)
 
     def ensure_schema(self) -> None:
-        """Creates the table if it is missing (once per process)."""
+        """Creates the label database's tables if they are missing (once per process)."""
         if self._schema_ready:
             return
         with self._schema_lock:
@@ -164,10 +157,10 @@ class LabelStore:
                 path = sqlite_path(self.url)
                 if path is not None:
                     path.parent.mkdir(parents=True, exist_ok=True)
-                LABEL_METADATA.create_all(self.engine, checkfirst=True)
+                METADATA.create_all(self.engine, checkfirst=True)
             except IntegrityError:
                 # Two processes creating the table at once (PostgreSQL): the other one won.
-                LABEL_METADATA.create_all(self.engine, checkfirst=True)
+                METADATA.create_all(self.engine, checkfirst=True)
             except (SQLAlchemyError, OSError) as exc:
                 raise self._unavailable(exc) from None
             self._schema_ready = True

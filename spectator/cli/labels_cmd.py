@@ -36,12 +36,8 @@ def stats(
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
 ) -> None:
     """Labels and steps per model and source."""
-    from spectator.training.label_export import (
-        LabelReadError,
-        label_stats,
-        label_store_url,
-        redact_url,
-    )
+    from spectator.labelstore import redact_url
+    from spectator.training.label_export import LabelReadError, label_stats, label_store_url
 
     url = label_store_url(labels)
     try:
@@ -77,7 +73,7 @@ def export(
     """Write a model's labels in the dataset format of `spectator data`.
 
     Per-step rewards are unknown: each bag's return is credited to its last step, the
-    metadata says "rewards_known": false, outcome classes are -1 (docs/retraining.md).
+    metadata says "rewards_known": false, outcome classes are -1 (docs/guide/retraining.md).
     """
     if out.suffix != ".npz":
         _fail(f"--out must name a .npz file, got {out}")

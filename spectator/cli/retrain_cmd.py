@@ -2,20 +2,22 @@
 and publish the result as a new version only if it is not worse on the base test split.
 
 Exit status: 0 when a version was published (or a dry run passed), 3 when the gate refused
-the candidate, 2 when retraining could not start.
+the candidate, 2 when retraining could not start (or publish): the library raises, this prints.
 """
 
 from __future__ import annotations
 
 import importlib.util
-import json
 import os
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 
 from spectator.cli.labels_cmd import LABELS_HELP
+
+if TYPE_CHECKING:
+    from spectator.training.retrain import RetrainReport, RetrainSpec
 
 __all__ = ["retrain"]
 
@@ -26,7 +28,8 @@ def _default_models_dir() -> Path:
     env = os.environ.get("SPECTATOR_MODELS_DIR")
     if env:
         return Path(env)
-    spec = importlib.util.find_spec("models")  # the shipped checkpoints, without torch
+    # The shipped checkpoints, found without importing spectator.models (and torch).
+    spec = importlib.util.find_spec("spectator.models")
     if spec is None or spec.origin is None:
         return Path("models/checkpoints")
     return Path(spec.origin).resolve().parent / "checkpoints"
@@ -54,6 +57,33 @@ def _reload(url: str, token: str | None) -> None:
         )
         return
     typer.echo(f"{url} reloaded: added {', '.join(answer.json().get('added', [])) or 'nothing'}")
+
+
+def _run_with_progress(spec: RetrainSpec, quiet: bool) -> RetrainReport:
+    """Runs the retrain with a progress bar of its epochs (none when ``quiet``); a retrain that
+    cannot start or publish exits with status 2 and its message."""
+    from tqdm import tqdm
+
+    from spectator.training.mil_training import EpochLog, TrainResult
+    from spectator.training.retrain import RetrainError
+    from spectator.training.retrain import retrain as run_retrain
+
+    assert spec.train is not None
+    desc = f"retrain {spec.model}"
+    bar = None if quiet else tqdm(total=spec.train.max_epochs, desc=desc, unit="epoch")
+
+    def on_epoch(log: EpochLog, result: TrainResult) -> None:
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix(val_return_mse=f"{log.val_return_mse:.4g}", best=result.best_epoch)
+
+    try:
+        return run_retrain(spec, on_epoch=on_epoch, echo=typer.echo if bar is None else tqdm.write)
+    except (RetrainError, ValueError) as exc:
+        raise _fail(str(exc)) from None
+    finally:
+        if bar is not None:
+            bar.close()
 
 
 def retrain(
@@ -122,30 +152,22 @@ def retrain(
     held-out labels. A candidate that passes is written as the next version; the gate and
     its numbers are printed and stored in the checkpoint's metadata.
     """
-    from dataclasses import replace
-
-    from tqdm import tqdm
-
     from spectator.training.label_export import label_store_url
-    from spectator.training.mil_training import EpochLog, TrainResult
-    from spectator.training.recipes import recipe_for
-    from spectator.training.retrain import RetrainError, RetrainSpec, fine_tune_config
-    from spectator.training.retrain import retrain as run_retrain
+    from spectator.training.retrain import RetrainError, RetrainSpec, retrain_config
 
-    overrides: dict[str, Any] = {
-        "lr": lr,
-        "batch_size": batch_size,
-        "max_epochs": max_epochs,
-        "patience": patience,
-        "seed": seed,
-        "threads": threads,
-    }
-    task = model.rpartition("-")[0]
     try:
-        base = recipe_for(task) if from_scratch else fine_tune_config(task)
-    except KeyError as exc:
-        raise _fail(str(exc.args[0])) from None
-    config = replace(base, **{k: v for k, v in overrides.items() if v is not None})
+        config = retrain_config(
+            model,
+            from_scratch=from_scratch,
+            lr=lr,
+            batch_size=batch_size,
+            max_epochs=max_epochs,
+            patience=patience,
+            seed=seed,
+            threads=threads,
+        )
+    except RetrainError as exc:
+        raise _fail(str(exc)) from None
     spec = RetrainSpec(
         model=model,
         labels=label_store_url(labels),
@@ -161,24 +183,9 @@ def retrain(
         tolerance=tolerance,
         dry_run=dry_run,
     )
-    bar = None if quiet else tqdm(total=config.max_epochs, desc=f"retrain {model}", unit="epoch")
-
-    def on_epoch(log: EpochLog, result: TrainResult) -> None:
-        if bar is not None:
-            bar.update(1)
-            bar.set_postfix(val_return_mse=f"{log.val_return_mse:.4g}", best=result.best_epoch)
-
-    echo = typer.echo if bar is None else tqdm.write
-    try:
-        done = run_retrain(spec, on_epoch=on_epoch, echo=echo)
-    except (RetrainError, ValueError) as exc:
-        raise _fail(str(exc)) from None
-    finally:
-        if bar is not None:
-            bar.close()
+    done = _run_with_progress(spec, quiet)
     if report is not None:
-        report.parent.mkdir(parents=True, exist_ok=True)
-        report.write_text(json.dumps(done.as_dict(), indent=2, sort_keys=True) + "\n")
+        done.write(report)
     if done.published and reload:
         _reload(reload, token)
     if not done.gate.passed:

@@ -19,16 +19,12 @@ import psycopg
 import pytest
 from service_helpers import AppFactory
 
+from spectator.labelstore import content_digest, decode_observations, encode_observations
 from spectator.service.labels.label_store import (
     LabelConflictError,
     LabelStore,
     LabelStoreUnavailableError,
     NewLabel,
-)
-from spectator.service.labels.label_table import (
-    content_digest,
-    decode_observations,
-    encode_observations,
 )
 
 TOKEN = "a-label-token-0123456789"

@@ -4,6 +4,7 @@ the demonstration's changed oracles change only what they say."""
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -23,13 +24,16 @@ from spectator.models import ModelConfig, build_model, read_checkpoint, save_che
 from spectator.tasks.nav_layout import TREASURE
 from spectator.tasks.nav_oracles import KeyOracle
 from spectator.training.bags import Bags
+from spectator.training.recipes import recipe_for
 from spectator.training.retrain import (
     Gate,
     RetrainError,
+    RetrainReport,
     _publish,
     concat_bags,
     fine_tune_config,
     latest_checkpoint,
+    retrain_config,
 )
 
 
@@ -90,6 +94,31 @@ def test_the_gate_is_not_worse_with_optional_slack() -> None:
     assert "0.21 > current v1 0.2: REFUSED" in strict.describe()
     config = fine_tune_config("key", max_epochs=3)
     assert config.max_epochs == 3 and config.lr == pytest.approx(1e-3)
+
+
+def test_a_retrain_config_is_the_recipe_or_the_gentler_one_with_overrides() -> None:
+    assert retrain_config("key-csc", lr=None, seed=4) == fine_tune_config("key", seed=4)
+    afresh = retrain_config("key-csc", from_scratch=True, max_epochs=2)
+    assert afresh == recipe_for("key", max_epochs=2)
+    with pytest.raises(RetrainError, match="no training recipe for task 'nonsense'"):
+        retrain_config("nonsense-csc")
+
+
+def test_a_report_prints_its_scores_and_writes_its_json(tmp_path: Path) -> None:
+    gate = Gate("base_test_return_mse", 500, 1, 0.2, 0.21, 0.0, 0.2, False)
+    metrics: dict[str, dict[str, float | None]] = {
+        "current": {"base_test_return_mse": 0.2, "base_test_reward_mse": None},
+        "candidate": {"base_test_return_mse": 0.21, "base_test_reward_mse": 0.01},
+    }
+    report = RetrainReport("key-csc", gate, False, None, None, 1, metrics, {"labels": 3})
+    assert report.score_lines() == [
+        "       v1: base_test_return_mse 0.2",
+        "candidate: base_test_return_mse 0.21, base_test_reward_mse 0.01",
+        gate.describe(),
+    ]
+    report.write(tmp_path / "reports" / "r.json")
+    written = json.loads((tmp_path / "reports" / "r.json").read_text())
+    assert written == report.as_dict() and written["gate"]["passed"] is False
 
 
 def test_the_changed_oracles_change_only_what_they_say(rng: np.random.Generator) -> None:

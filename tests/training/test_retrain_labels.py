@@ -1,6 +1,6 @@
-"""Training reads what the service writes: the label table and digest declared twice agree,
-and labels submitted through the API come back out of `spectator labels export` as a
-dataset that ``load_dataset`` reads (SQLite and the real PostgreSQL)."""
+"""Training reads what the service writes: labels submitted through the API come back out of
+`spectator labels export` as a dataset that ``load_dataset`` reads (SQLite and the real
+PostgreSQL). Both sides use one declaration of the database: spectator.labelstore."""
 
 from __future__ import annotations
 
@@ -19,8 +19,6 @@ from typer.testing import CliRunner
 from spectator.cli import app as cli
 from spectator.models import ModelConfig, build_model, save_checkpoint
 from spectator.service import Settings, create_app
-from spectator.service.labels import label_table as service_table
-from spectator.service.settings import DEFAULT_LABEL_STORE
 from spectator.training import label_export
 from spectator.training.datasets import load_dataset
 
@@ -52,33 +50,6 @@ def models_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     config = ModelConfig.from_preset("csc", "nav2d", obs_names=("x", "y"))
     save_checkpoint(build_model(config).eval(), root / "key-csc" / "v1.safetensors", task="key")
     return root
-
-
-def _columns(table: object) -> list[tuple[str, str, bool, bool]]:
-    return [
-        (c.name, repr(c.type), c.nullable, c.primary_key)
-        for c in table.columns  # type: ignore[attr-defined]
-    ]
-
-
-def test_training_declares_the_services_label_table() -> None:
-    ours, theirs = label_export.LABELS, service_table.LABELS
-    assert ours.name == theirs.name == "spectator_labels"
-    assert _columns(ours) == _columns(theirs)
-    assert {repr(c) for c in ours.constraints if c.name} == {
-        repr(c) for c in theirs.constraints if c.name
-    }
-    assert [repr(i) for i in ours.indexes] == [repr(i) for i in theirs.indexes]
-    assert label_export.DEFAULT_LABEL_STORE == DEFAULT_LABEL_STORE
-
-
-def test_training_computes_the_services_digest(rng: np.random.Generator) -> None:
-    for steps, dim in [(1, 2), (17, 2), (5, 8)]:
-        x = rng.normal(size=(steps, dim)).astype(np.float32)
-        ret = float(rng.normal() * 10)
-        assert label_export.content_digest("key-csc", "rater", ret, x) == (
-            service_table.content_digest("key-csc", "rater", ret, x)
-        )
 
 
 def test_labels_submitted_over_http_export_to_a_loadable_dataset(
