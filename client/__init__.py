@@ -12,9 +12,9 @@ Holds:
 - :class:`RemoteReward`: a gymnasium ``Wrapper`` that replaces the reward with a served
   model's and appends its hidden state to the observation (timing:
   :mod:`spectator.client.reward_wrapper`); :class:`VectorRemoteReward` for gymnasium vector envs.
-- ``spectator.client.sb3.VecRemoteReward``: the Stable-Baselines3 ``VecEnvWrapper`` (import it from
-  ``spectator.client.sb3``; it is not loaded here, so ``import spectator.client`` needs no SB3 and
-  no torch).
+- ``spectator.client.sb3.VecRemoteReward``: the Stable-Baselines3 ``VecEnvWrapper`` (import it
+  from ``spectator.client.sb3``; it is not loaded here, so ``import spectator.client`` needs
+  no SB3 and no torch).
 - The exceptions (tree in :mod:`spectator.client.errors`), :class:`RetryPolicy`, the result types,
   and :class:`KeepAliveTransport` (the lean HTTP/1.1 transport used for ``http://``).
 

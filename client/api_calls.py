@@ -1,14 +1,13 @@
 """What each API call sends and how its answer is read, once for both clients (sans-IO).
 
 Every call of :class:`spectator.client.RewardClient` and
-:class:`spectator.client.AsyncRewardClient` is written
-here as a *plan*: a generator that yields the requests it needs, ``(method, path, body)``,
-is sent each decoded JSON answer (or has the client's :mod:`spectator.client.errors` exception
-thrown
-in at its ``yield``) and returns the call's result. The synchronous client runs a plan with
-blocking requests (:func:`run`), the asyncio one with awaited requests (:func:`arun`), so
-request bodies, answer parsing and the recovery of a lost session (a new session on the
-same version, then the episode replayed in chunks) exist once and the two cannot drift.
+:class:`spectator.client.AsyncRewardClient` is written here as a *plan*: a generator that
+yields the requests it needs, ``(method, path, body)``, is sent each decoded JSON answer (or
+has the client's :mod:`spectator.client.errors` exception thrown in at its ``yield``) and
+returns the call's result. The synchronous client runs a plan with blocking requests
+(:func:`run`), the asyncio one with awaited requests (:func:`arun`), so request bodies, answer
+parsing and the recovery of a lost session (a new session on the same version, then the
+episode replayed in chunks) exist once and the two cannot drift.
 
 Example:
     >>> answers = {"/v1/models": {"models": [], "directory": "/m"}}

@@ -32,9 +32,9 @@ from spectator.client.errors import (
     transport_error,
 )
 from spectator.client.retry_policy import RetryPolicy
-from spectator.client.reward_client import DEFAULT_TIMEOUT
 from spectator.client.session_state import SessionState, SessionView
 from spectator.client.wire import (
+    DEFAULT_TIMEOUT,
     F32,
     JSON_HEADERS,
     ModelInfo,
@@ -90,8 +90,8 @@ class AsyncRewardClient:
             self._owns_http = True
 
     async def request(self, method: str, path: str, body: Any = None) -> Any:
-        """One API call with retries: the decoded JSON answer, or a :mod:`spectator.client.errors`
-        error."""
+        """One API call with retries: the decoded JSON answer, or a
+        :mod:`spectator.client.errors` error."""
         content = dumps(body) if body is not None else None
         headers = JSON_HEADERS if body is not None else None
         attempt = 0

@@ -1,7 +1,7 @@
 """What the client raises: the service's problem+json errors mapped onto one small tree.
 
 The service answers every error with an RFC 9457 problem (``application/problem+json``,
-docs/service.md): a stable ``type`` (``urn:spectator:problem:<slug>``), ``status``,
+docs/guide/service.md): a stable ``type`` (``urn:spectator:problem:<slug>``), ``status``,
 ``title``, a ``detail`` that says what to do, and extension members (``expected_t``,
 ``errors``, ``limit``…). :func:`error_from_response` turns such a response into the most
 specific class below; every class keeps the whole problem object in ``.problem``.

@@ -1,14 +1,14 @@
 """A lean HTTP/1.1 transport for httpx: :class:`KeepAliveTransport` (stdlib ``http.client``).
 
-:class:`spectator.client.RewardClient` uses it for ``http://`` servers. A reward request is a few
-hundred bytes, and on this kind of machine its cost is mostly system calls: httpx's default
-transport (httpcore) writes the headers and the body in two ``send`` calls, which wakes the
-server twice, and parses with h11. This transport writes each request in one ``send`` on a
-kept-alive ``TCP_NODELAY`` connection, which took the client's CPU per step from about
-550 µs to about 400 µs, and the round trip with it (DESIGN §6 machine; the throughput
-benchmark in docs/benchmarks.md uses it). Everything above the socket stays httpx: the
-client's headers, timeouts, ``MockTransport`` in tests, proxies mounted from the
-environment.
+:class:`spectator.client.RewardClient` uses it for ``http://`` servers. A reward request is a
+few hundred bytes, and on this kind of machine its cost is mostly system calls: httpx's
+default transport (httpcore) writes the headers and the body in two ``send`` calls, which
+wakes the server twice, and parses with h11. This transport writes each request in one
+``send`` on a kept-alive ``TCP_NODELAY`` connection, which took the client's CPU per step
+from about 550 µs to about 400 µs, and the round trip with it (on the two-core machine of
+docs/benchmarks.md, whose client throughput benchmark uses it). Everything above the socket
+stays httpx: the client's headers, timeouts, ``MockTransport`` in tests, proxies mounted
+from the environment.
 
 Errors are raised as httpx's own (``ConnectError``, ``ConnectTimeout``, ``ReadTimeout``,
 ``WriteError``, ``RemoteProtocolError``…), so :class:`~spectator.client.retry_policy.RetryPolicy`

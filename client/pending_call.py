@@ -21,22 +21,63 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Sequence
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Protocol, TypeVar
 
 import httpx
 
 from spectator.client import api_calls
-from spectator.client.errors import SESSION_LOST, SpectatorError
+from spectator.client.errors import SESSION_LOST, APIError, SpectatorError, TransportError
+from spectator.client.retry_policy import RetryPolicy
+from spectator.client.session_state import SessionState
 from spectator.client.wire import F32, StepResult, VectorStepResult
 
 if TYPE_CHECKING:
     from spectator.client.keepalive_transport import Exchange
-    from spectator.client.reward_client import RewardClient
-    from spectator.client.session import Session
 
-__all__ = ["PendingCall", "PendingStep", "PendingVectorStep", "VectorStepResult"]
+__all__ = [
+    "Caller",
+    "PendingCall",
+    "PendingStep",
+    "PendingVectorStep",
+    "SteppedSession",
+    "VectorStepResult",
+]
 
 log = logging.getLogger(__name__)
+
+T = TypeVar("T")
+
+
+class Caller(Protocol):
+    """What the pending calls and the sessions need of their client: its retry policy, the
+    blocking and the split call, its error mapping, and the runner of
+    :mod:`spectator.client.api_calls`' plans. :class:`~spectator.client.RewardClient` is one."""
+
+    retry: RetryPolicy
+
+    def call(
+        self, method: str, path: str, content: bytes | None, *, first_attempt: int = 0
+    ) -> Any: ...
+
+    def start(self, method: str, path: str, body: Any = None) -> PendingCall: ...
+
+    def transport_error(
+        self, method: str, path: str, exc: httpx.TransportError
+    ) -> TransportError: ...
+
+    def api_error(self, response: httpx.Response) -> APIError: ...
+
+    def run(self, plan: api_calls.Plan[T]) -> T: ...
+
+
+class SteppedSession(Protocol):
+    """What a pending step needs of its session: the bookkeeping, the step in flight, and
+    the replay into a new session. :class:`~spectator.client.Session` is one."""
+
+    state: SessionState
+    in_flight: PendingStep | PendingVectorStep | None
+
+    def recover(self, x: F32, cause: APIError) -> StepResult: ...
 
 
 class PendingCall:
@@ -44,7 +85,7 @@ class PendingCall:
 
     def __init__(
         self,
-        client: RewardClient,
+        client: Caller,
         method: str,
         path: str,
         content: bytes | None,
@@ -119,7 +160,7 @@ class PendingCall:
 class PendingStep:
     """A session's steps call in flight (from :meth:`spectator.client.Session.send`)."""
 
-    def __init__(self, session: Session, x: F32, call: PendingCall) -> None:
+    def __init__(self, session: SteppedSession, x: F32, call: PendingCall) -> None:
         self.session = session
         self.x = x  # n,D
         self.call = call
@@ -158,7 +199,7 @@ class PendingStep:
 class PendingVectorStep:
     """One ``POST /v1/steps`` in flight (from :meth:`spectator.client.RewardClient.send_vector`)."""
 
-    def __init__(self, sessions: Sequence[Session], x: F32, call: PendingCall) -> None:
+    def __init__(self, sessions: Sequence[SteppedSession], x: F32, call: PendingCall) -> None:
         self.sessions = list(sessions)
         self.x = x  # B,D
         self.call = call

@@ -8,9 +8,8 @@ observation is ``[s_{t+1} ; h_t]``), identical to ``spectator.tasks.OracleReward
 Latency hiding: the request for s_t is written to the socket as soon as s_t is known (at
 ``reset``, and in ``step`` right after the environment returns it); ``step`` steps the
 environment first and only then reads the answer, so the server's work and the round trip
-overlap the agent's own work (action selection, gradient steps) and the simulation. No
-thread is involved (:mod:`spectator.client.pending_call` says why). Sessions for the next episode
-are
+overlap the agent's own work (action selection, gradient steps) and the simulation. No thread
+is involved (:mod:`spectator.client.pending_call` says why). Sessions for the next episode are
 asked for, and finished ones closed, the same way (:mod:`spectator.client.session_pool`).
 
 Recovery: when the server has lost the session (404, e.g. an in-memory server restarted)

@@ -2,10 +2,11 @@
 
 Resending is safe for every call the client makes on a session: a step request carries its
 step index ``t``, and the server answers a repeat of the last request with the same answer
-without advancing (DESIGN §4), so a retry after a lost answer never advances the hidden
-state twice. Labels carry an ``episode_id`` (the client makes one up when none is given),
-which makes them idempotent too. Only ``POST /v1/sessions`` is not: a retry after a lost
-answer may leave an unused session behind, which the server expires after its TTL.
+without advancing (docs/guide/service.md, ``POST /v1/sessions/{id}/steps``), so a retry after a
+lost answer never advances the hidden state twice. Labels carry an ``episode_id`` (the
+client makes one up when none is given), which makes them idempotent too. Only
+``POST /v1/sessions`` is not: a retry after a lost answer may leave an unused session
+behind, which the server expires after its TTL.
 
 What is retried: :class:`~spectator.client.errors.TransportError` (refused, reset, timed out),
 :class:`~spectator.client.errors.ServiceUnavailable` (503) and 502/504 from a proxy, and

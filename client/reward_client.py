@@ -45,6 +45,7 @@ from spectator.client.retry_policy import RetryPolicy
 from spectator.client.session import Session
 from spectator.client.session_state import SessionState
 from spectator.client.wire import (
+    DEFAULT_TIMEOUT,
     JSON_HEADERS,
     ModelInfo,
     ModelVersion,
@@ -60,9 +61,6 @@ __all__ = ["DEFAULT_TIMEOUT", "RewardClient", "connect"]
 log = logging.getLogger(__name__)
 
 T = TypeVar("T")
-
-#: 5 s to connect, 30 s for everything else (a large ``/v1/rewards`` call takes seconds).
-DEFAULT_TIMEOUT = httpx.Timeout(30.0, connect=5.0)
 
 
 def _routes_to(http: httpx.Client, transport: httpx.BaseTransport) -> bool:
@@ -85,9 +83,8 @@ class RewardClient:
         retries: resends of a failed request (or a :class:`RetryPolicy`).
         transport: an httpx transport (``httpx.MockTransport`` in tests). Default: a
             :class:`~spectator.client.keepalive_transport.KeepAliveTransport` (one write per
-            request,
-            and requests whose answers are read later, which the wrappers need to overlap
-            the network with the agent's work).
+            request, and requests whose answers are read later, which the wrappers need to
+            overlap the network with the agent's work).
         http_client: a ready ``httpx.Client`` to use instead of making one (e.g.
             Starlette's ``TestClient``); its base URL is used and it is not closed here.
 
@@ -135,8 +132,8 @@ class RewardClient:
 
     # -- plumbing ------------------------------------------------------------------------------
     def request(self, method: str, path: str, body: Any = None) -> Any:
-        """One API call with retries: the decoded JSON answer, or a :mod:`spectator.client.errors`
-        error."""
+        """One API call with retries: the decoded JSON answer, or a
+        :mod:`spectator.client.errors` error."""
         return self.call(method, path, dumps(body) if body is not None else None)
 
     def call(self, method: str, path: str, content: bytes | None, *, first_attempt: int = 0) -> Any:

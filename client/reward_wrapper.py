@@ -4,9 +4,9 @@ Holds :class:`RewardModelWrapper` (the base of :class:`spectator.client.RemoteRe
 ``spectator.training.LocalReward``), :class:`SpectatorInfo` (``info["spectator"]``) and
 :func:`augmented_space`.
 
-Timing (DESIGN §2), the same as ``spectator.tasks.OracleReward`` with ``append_hidden=True``, so
-that
-agents trained on oracle and on learnt rewards are comparable:
+Timing (docs/guide/client.md, "Timing: which state a reward belongs to"), the same as
+``spectator.tasks.OracleReward`` with ``append_hidden=True``, so that agents trained on
+oracle and on learnt rewards are comparable:
 
 - ``reset()`` returns ``[s_0 ; h0]``, where h0 is the model's learnt initial state, and
   sends s_0 to the model at step index 0.
@@ -29,7 +29,7 @@ What is appended (``observe``): ``"h"``, the LSTM's hidden state h_t, as the pap
 ``"hc"``, h_t and the cell state c_t, the model's whole recurrent state. The learnt reward of
 the next step is then a function of the observation, as a Markovian reward must be; with h
 alone it need not be, where the model keeps what it remembers in c and its output gate hides
-it from h (measured on Charger: docs/rl.md). ``"htc"`` appends h_t and tanh(c_t): the same
+it from h (measured on Charger: docs/paper/rl.md). ``"htc"`` appends h_t and tanh(c_t): the same
 information as ``"hc"``, bounded like h (c grows while a model counts, and the agent's
 Q-network then sees inputs beyond any it was trained on).
 """

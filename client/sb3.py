@@ -1,18 +1,16 @@
 """Stable-Baselines3 adapter: :class:`VecRemoteReward`, a ``VecEnvWrapper`` over HTTP.
 
-Import it as ``from spectator.client.sb3 import VecRemoteReward``: ``import spectator.client`` does
-not load
-this module (nor Stable-Baselines3, nor the torch it needs).
+Import it as ``from spectator.client.sb3 import VecRemoteReward``: ``import spectator.client``
+does not load this module (nor Stable-Baselines3, nor the torch it needs).
 
 One ``POST /v1/steps`` per vector step scores every sub-environment's state. Timing as
-:mod:`spectator.client.reward_wrapper` states it (the reward of a step is the model's reward for the
-state the action was taken in; the observation is ``[s_{t+1} ; h_t]``). SB3's vector
-environments reset an ended sub-environment at once: the observation returned for it is
-the new episode's ``[s_0 ; h0]`` (a new session), and
-``infos[i]["terminal_observation"]`` gets the last state's hidden state appended
-(``[s_T ; h_{T-1}]``), which is what off-policy algorithms store as the next observation.
-``infos[i]["spectator"]`` is a :class:`~spectator.client.reward_wrapper.SpectatorInfo` naming the
-session that scored the step.
+:mod:`spectator.client.reward_wrapper` states it (the reward of a step is the model's reward
+for the state the action was taken in; the observation is ``[s_{t+1} ; h_t]``). SB3's vector
+environments reset an ended sub-environment at once: the observation returned for it is the
+new episode's ``[s_0 ; h0]`` (a new session), and ``infos[i]["terminal_observation"]`` gets
+the last state's hidden state appended (``[s_T ; h_{T-1}]``), which is what off-policy
+algorithms store as the next observation. ``infos[i]["spectator"]`` is a
+:class:`~spectator.client.reward_wrapper.SpectatorInfo` naming the session that scored the step.
 
 The request for the next states is written to the socket at the end of
 ``step_wait``; the next ``step_wait`` steps the environments first and only then waits for

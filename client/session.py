@@ -3,30 +3,28 @@
 
 ``step(obs)`` sends the observations with the session's next step index ``t`` and waits for
 the answer; ``send(obs)`` sends them and returns a
-:class:`~spectator.client.pending_call.PendingStep`
-to read the answer from later (one step in flight per session). A session the server has
-lost (404) or expired (410) is rebuilt by :meth:`Session.recover`: a new session on the same
-model version, the whole episode replayed from ``t = 0`` in one request (chunks of at most
-:data:`REPLAY_CHUNK`), then the step that failed.
+:class:`~spectator.client.pending_call.PendingStep` to read the answer from later (one step
+in flight per session). A session the server has lost (404) or expired (410) is rebuilt by
+:meth:`Session.recover`: a new session on the same model version, the whole episode
+replayed from ``t = 0`` in one request (chunks of at most :data:`REPLAY_CHUNK`), then the
+step that failed. The session talks to its client through
+:class:`~spectator.client.pending_call.Caller` (a :class:`~spectator.client.RewardClient`).
 """
 
 from __future__ import annotations
 
 import logging
 from types import TracebackType
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from numpy.typing import ArrayLike
 
 from spectator.client import api_calls
 from spectator.client.api_calls import REPLAY_CHUNK
 from spectator.client.errors import APIError
-from spectator.client.pending_call import PendingStep, PendingVectorStep
+from spectator.client.pending_call import Caller, PendingStep, PendingVectorStep
 from spectator.client.session_state import SessionState, SessionView
 from spectator.client.wire import F32, StepResult, as_observations
-
-if TYPE_CHECKING:
-    from spectator.client.reward_client import RewardClient
 
 __all__ = ["REPLAY_CHUNK", "Session"]
 
@@ -37,6 +35,7 @@ class Session(SessionView):
     """One episode on one pinned model version.
 
     Attributes:
+        client: the client that sends its calls (a :class:`~spectator.client.RewardClient`).
         state: the bookkeeping (id, version, ``t``, the episode so far).
         in_flight: the step sent and not read yet, if any.
 
@@ -49,7 +48,7 @@ class Session(SessionView):
         pending.result().reward                 # waits for the answer
     """
 
-    def __init__(self, client: RewardClient, state: SessionState) -> None:
+    def __init__(self, client: Caller, state: SessionState) -> None:
         self.client = client
         self.state = state
         self.in_flight: PendingStep | PendingVectorStep | None = None

@@ -1,5 +1,5 @@
-"""One session's bookkeeping, without I/O: :class:`SessionState`, shared by the sync and async
-sessions.
+"""One session's bookkeeping, without I/O: :class:`SessionState`, shared by the sync and
+async sessions.
 
 A session remembers its id, pinned model version, next step index ``t`` and, unless told
 not to, the episode so far (observations and the rewards the server gave for them). The

@@ -2,8 +2,8 @@
 
 Holds the results the clients return (:class:`ModelInfo`, :class:`ModelVersion`,
 :class:`StepResult`, :class:`ScoredTrajectories`), the functions that build request bodies
-and read responses, and :func:`resolve_url` / :func:`resolve_token` (``SPECTATOR_URL``,
-``SPECTATOR_TOKEN``). No I/O happens here.
+and read responses, :func:`resolve_url` / :func:`resolve_token` (``SPECTATOR_URL``,
+``SPECTATOR_TOKEN``) and the default timeout. No I/O happens here.
 
 Observations travel as JSON numbers. A float32 observation is sent as the exact decimal of
 its float32 value and the server answers float32 rewards as their shortest round-trip
@@ -23,10 +23,12 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal, cast
 
+import httpx
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 __all__ = [
+    "DEFAULT_TIMEOUT",
     "DEFAULT_URL",
     "F32",
     "JSON_HEADERS",
@@ -54,13 +56,15 @@ __all__ = [
 
 F32 = NDArray[np.float32]
 DEFAULT_URL = "http://127.0.0.1:8000"
+#: 5 s to connect, 30 s for everything else (a large ``/v1/rewards`` call takes seconds).
+DEFAULT_TIMEOUT = httpx.Timeout(30.0, connect=5.0)
 #: What a wrapper appends to the observation: ``"h"``, the LSTM's h (the paper's choice);
 #: ``"hc"``, h and the cell state c: the model's whole recurrent state, given which its next
 #: reward depends on the next state alone (except the Embedding Space LSTM's, which also
 #: subtracts its previous cumulative output); or ``"htc"``, h and tanh(c): the same
 #: information (tanh is one-to-one), bounded in (-1, 1) like h, where c itself grows without
 #: bound while a model counts (the agent's Q-network then meets inputs far outside what it
-#: was trained on: docs/rl.md).
+#: was trained on: docs/paper/rl.md).
 Observe = Literal["h", "hc", "htc"]
 OBSERVE_CHOICES: tuple[str, ...] = ("h", "hc", "htc")
 JSON_HEADERS = {"content-type": "application/json"}

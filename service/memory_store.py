@@ -5,9 +5,9 @@ last touched; every touch sets ``expires_at = now + ttl`` with one ttl, so that 
 the expiry order and a sweep pops expired sessions off the front in O(expired). Expired ids
 are remembered (``expired_memory_s``, at most ``max_sessions`` of them) to answer 410.
 
-Every method completes without awaiting, so on one event loop each is atomic; ``advance``
-still checks ``t``, because a request may await (the micro-batcher) between its read and
-its write.
+Every method completes without awaiting, so on one event loop each is atomic;
+``advance`` still checks ``t``, because a request may await (the micro-batcher) between
+its read and its write.
 """
 
 from __future__ import annotations

@@ -8,7 +8,7 @@ Every error the service returns is ``application/problem+json``::
 ``type`` is a stable identifier clients can branch on (the client maps it onto its
 exception tree); ``detail`` says what to do. Extra members (``expected_t``, ``errors``…)
 carry what a program needs to recover. The catalogue :data:`PROBLEMS` lists every type with
-its status and title; docs/service.md renders the same table.
+its status and title; docs/guide/service.md renders the same table.
 
 Exceptions:
 

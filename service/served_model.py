@@ -1,10 +1,11 @@
 """One servable model version: :class:`ServedModel`, and model-name parsing.
 
 A :class:`ServedModel` holds a loaded checkpoint twice over: the torch module for whole
-trajectories (``/v1/rewards``, one padded forward) and a :class:`spectator.models.NumpyStepper` for
-streaming, because for the one-to-64 sessions a request steps, numpy's call costs a third
-of torch's (DESIGN §6; ``benchmarks/model_step.py``). Both compute the same maths, so a
-streamed episode equals its scored trajectory to float32 rounding (tested).
+trajectories (``/v1/rewards``, one padded forward) and a
+:class:`spectator.models.NumpyStepper` for streaming, because for the one-to-64 sessions a
+request steps, numpy's call is cheaper than torch's (docs/benchmarks.md, "Model step";
+``benchmarks/model_step.py``). Both compute the same maths, so a streamed episode equals its
+scored trajectory to float32 rounding (tested).
 
 It also turns JSON observations into a float32 array (n, D), with errors that say which
 observation is wrong and what the model observes, and refuses the answers of an observation

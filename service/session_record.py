@@ -4,8 +4,8 @@ A record is the streaming state (h, c, prev: 2H + 1 float32, 20 bytes for H = 2)
 step index ``t``, the running return, timestamps, and enough about the last request to
 answer its retry with the very same bytes: the start index, a digest of its observations,
 and its answer (rewards and hidden, packed float32). A retry is recognised by index *and*
-observations, so a different observation at an index already taken is a conflict, not a
-replay.
+observations, so a different observation at an index already taken is a conflict, not
+a replay.
 
 :func:`pack` / :func:`unpack` give the compact binary form the Redis store keeps (about
 110 bytes for a one-step session on a 2-d hidden state); the in-memory store keeps the

@@ -1,9 +1,9 @@
-"""Where sessions live: the :class:`SessionStore` protocol, its errors, and :func:`open_store`.
+"""Where sessions live: the :class:`SessionStore` protocol and its errors.
 
-Two stores implement it: :class:`spectator.service.memory_store.MemorySessionStore` (the default;
-one
-process) and :class:`spectator.service.redis_store.RedisSessionStore` (shared by workers and hosts,
-survives restarts). Both give the same guarantees:
+Two stores implement it: :class:`spectator.service.memory_store.MemorySessionStore` (the
+default; one process) and :class:`spectator.service.redis_store.RedisSessionStore` (shared by
+workers and hosts, survives restarts); :func:`spectator.service.store_factory.open_store` opens
+the one the settings name. Both give the same guarantees:
 
 - ``advance`` is a check-and-set on ``t``: it writes only if the stored ``t`` still equals
   ``expected_t``, so two requests racing on one session (a client retry arriving at another
@@ -17,18 +17,16 @@ Exceptions:
 
     SessionStoreError
      ├── SessionMissingError          no such session (``expired`` says whether it timed out)
-     ├── SessionLimitError     max_sessions open (``retry_after`` seconds)
+     ├── SessionLimitError            max_sessions open (``retry_after`` seconds)
      └── StoreUnavailableError        the backing server does not answer
 """
 
 from __future__ import annotations
 
-import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from typing import Protocol
 
 from spectator.service.session_record import SessionRecord
-from spectator.service.settings import Settings
 
 __all__ = [
     "SessionLimitError",
@@ -36,7 +34,6 @@ __all__ = [
     "SessionStore",
     "SessionStoreError",
     "StoreUnavailableError",
-    "open_store",
 ]
 
 
@@ -113,14 +110,3 @@ class SessionStore(Protocol):
 
     async def close(self) -> None:
         """Releases connections."""
-
-
-def open_store(settings: Settings, clock: Callable[[], float] = time.time) -> SessionStore:
-    """The store ``settings.session_store`` names (no connection is made yet)."""
-    if settings.uses_redis:
-        from spectator.service.redis_store import RedisSessionStore
-
-        return RedisSessionStore.from_settings(settings, clock)
-    from spectator.service.memory_store import MemorySessionStore
-
-    return MemorySessionStore.from_settings(settings, clock)

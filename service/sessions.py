@@ -1,6 +1,7 @@
-"""The session rules of DESIGN §4: :class:`SessionService` (create, step, vector step, close).
+"""The session rules: :class:`SessionService` (create, step, vector step, close).
 
-Step indices make retries safe. A session's ``t`` is its next step index:
+Step indices make retries safe (docs/guide/service.md, ``POST /v1/sessions/{id}/steps``). A
+session's ``t`` is its next step index:
 
 - a request at ``t`` advances the session by its n observations and answers rewards and
   hidden states for each (``t`` becomes ``t + n``);
@@ -12,9 +13,9 @@ Writes go through the store's check-and-set on ``t``; if another request (a retr
 at another worker) moved the session first, the request is re-evaluated from the new record
 and usually turns out to be that retry.
 
-All errors leave here as :class:`spectator.service.problem.ProblemError`, with a detail that tells
-the
-client what to do (for an expired session: create a new one and replay the episode).
+All errors leave here as :class:`spectator.service.problem.ProblemError`, with a detail
+that tells the client what to do (for an expired session: create a new one and replay
+the episode).
 """
 
 from __future__ import annotations
@@ -119,8 +120,8 @@ class SessionService:
             raise self.unavailable(exc) from None
 
     def recordable(self, record: bool, t: int, x: F32) -> bytes | None:
-        """What a session at step ``t`` keeps of the observations x (n, D): all of them for a
-        recorded session, up to ``max_label_steps`` steps in all (a label's limit); else
+        """What a session at step ``t`` keeps of the observations x (n, D): all of them for
+        a recorded session, up to ``max_label_steps`` steps in all (a label's limit); else
         nothing."""
         room = self.settings.max_label_steps - t
         if not record or room <= 0:
@@ -301,4 +302,4 @@ class SessionService:
         self, items: Sequence[tuple[str, int, Sequence[float]]]
     ) -> list[StepAnswer | ProblemError]:
         """One step for each of many sessions; errors are per item."""
-        return await VectorStep(self, items).run()
+        return await VectorStep(self, items, self.settings.max_items_per_request).run()

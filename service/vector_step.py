@@ -9,27 +9,66 @@ others are answered.
 
 Items the fast path cannot take (the same session twice in one request, or a session that
 another request moved between the read and the write) are then stepped one by one through
-:meth:`SessionService.step`, in request order, so they see each other's effects.
+the service's one-session step, in request order, so they see each other's effects.
+
+A vector step sees the session service only through :class:`SessionSteps`: the members of
+:class:`~spectator.service.sessions.SessionService` (which makes one per request) it uses.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 import numpy as np
 
+from spectator.service.metrics import Metrics
+from spectator.service.model_resolver import ModelResolver
 from spectator.service.problem import ProblemError
 from spectator.service.served_model import F32, ServedModel
 from spectator.service.session_record import SessionRecord, StepAnswer, digest
-from spectator.service.session_store import SessionMissingError, StoreUnavailableError
+from spectator.service.session_store import (
+    SessionMissingError,
+    SessionStore,
+    StoreUnavailableError,
+)
 
-if TYPE_CHECKING:
-    from spectator.service.sessions import SessionService
-
-__all__ = ["VectorStep"]
+__all__ = ["SessionSteps", "VectorStep"]
 
 _Item = tuple[str, int, Sequence[float]]
+
+
+class SessionSteps(Protocol):
+    """What a vector step needs of the session service: the store, models and metrics, the
+    step-index rules (id check, retry or conflict, the advanced record, what is recorded),
+    the service's errors, and the one-session step for the items the fast path leaves."""
+
+    @property
+    def store(self) -> SessionStore: ...
+
+    @property
+    def models(self) -> ModelResolver: ...
+
+    @property
+    def metrics(self) -> Metrics: ...
+
+    def check_id(self, session_id: str) -> None: ...
+
+    def missing(self, exc: SessionMissingError) -> ProblemError: ...
+
+    def unavailable(self, exc: StoreUnavailableError) -> ProblemError: ...
+
+    def replay_or_check(self, rec: SessionRecord, t: int, dig: bytes) -> StepAnswer | None: ...
+
+    def advanced(
+        self, rec: SessionRecord, n: int, dig: bytes, reward_sum: float, state: bytes, answer: bytes
+    ) -> SessionRecord: ...
+
+    def recordable(self, record: bool, t: int, x: F32) -> bytes | None: ...
+
+    async def step(
+        self, session_id: str, t: int, rows: Sequence[Sequence[float]]
+    ) -> StepAnswer: ...
 
 
 class _Group:
@@ -48,16 +87,18 @@ class _Group:
 
 
 class VectorStep:
-    """One ``POST /v1/steps`` request; ``await run()`` gives an answer or problem per item."""
+    """One ``POST /v1/steps`` request of at most ``max_items`` items; ``await run()`` gives an
+    answer or problem per item."""
 
-    def __init__(self, sessions: SessionService, items: Sequence[_Item]) -> None:
+    def __init__(self, sessions: SessionSteps, items: Sequence[_Item], max_items: int) -> None:
         self.sessions = sessions
         self.items = items
+        self.max_items = max_items
         self.results: list[StepAnswer | ProblemError | None] = [None] * len(items)
         self.later: list[int] = []
 
     async def run(self) -> list[StepAnswer | ProblemError]:
-        limit = self.sessions.settings.max_items_per_request
+        limit = self.max_items
         if len(self.items) > limit:
             raise ProblemError(
                 "too-many-items",

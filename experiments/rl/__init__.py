@@ -1,2 +1,2 @@
 """The RL experiments of Early et al. 2022 (appendix F) on learnt and oracle rewards, with
-stable-baselines3."""
+the agents of stable-baselines3."""

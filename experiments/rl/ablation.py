@@ -2,7 +2,8 @@
 
 A learnt source gives the agent two things: the model's reward and the model's state
 appended to the observation. An *ablation* swaps one of them for the oracle's, in-process
-(``spectator.training.LocalReward`` on the task's oracle-rewarded environment):
+(``spectator.training.LocalReward`` on the task's oracle-rewarded environment, wrapped in
+:class:`~experiments.rl.swapped_source.SwappedSource`):
 
 - ``oracle-state``: the model's reward; the agent observes ``[s ; oracle hidden state]``
   (what the oracle agent sees) instead of the model's state.
@@ -15,7 +16,7 @@ the failure is in the half the first one kept. Runs go to
 (``experiments.rl.experiment``); finished seeds are skipped.
 
 Run: ``python -m experiments.rl.ablation --task charger --swap oracle-reward --observe htc
---seeds 10 --jobs 2``; then ``python -m experiments.rl.ablation --report --doc docs/rl.md``
+--seeds 10 --jobs 2``; then ``python -m experiments.rl.ablation --report --doc docs/paper/rl.md``
 writes the per-seed table (with the oracle agent and the learnt sources from ``runs/rl``)
 into the page's ``ablation`` section.
 """
@@ -27,19 +28,30 @@ import multiprocessing
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Literal, SupportsFloat, get_args
 
-import gymnasium as gym
-import numpy as np
-from gymnasium import spaces
-from numpy.typing import NDArray
-
-from spectator.tasks.oracle import HiddenStateOracle
+from experiments.doc_sections import write_section
+from experiments.rl.curves import (
+    COLLAPSED_SHARE,
+    FELL_BACK_HEADER,
+    SOURCE_LABELS,
+    _label,
+    _source_rank,
+    collect_runs,
+    fell_back,
+    final_stats,
+)
+from experiments.rl.experiment import (
+    LEARNT_REWARDS,
+    FinishedRunConflictError,
+    RLRunSpec,
+    RunFinishedError,
+    final_return,
+    run_experiment,
+)
+from experiments.rl.swapped_source import SWAPS, Swap, SwappedSource
+from spectator.client.wire import OBSERVE_CHOICES
 
 __all__ = ["SWAPS", "Swap", "SwappedSource", "ablation_table"]
-
-Swap = Literal["oracle-state", "oracle-reward"]
-SWAPS: tuple[str, ...] = get_args(Swap)
 
 SWAP_LABELS = {
     "oracle-state": "model's reward, oracle's state",
@@ -47,63 +59,8 @@ SWAP_LABELS = {
 }
 
 
-class SwappedSource(gym.Wrapper[Any, Any, Any, Any]):
-    """A learnt source with its reward or its appended state replaced by the oracle's.
-
-    Wraps a ``LocalReward`` (or ``RemoteReward``) whose environment is an
-    ``OracleReward(..., append_hidden=False)``: that environment's reward (the oracle's,
-    ``info["spectator"].env_reward``) and hidden state (``info["oracle_hidden"]``) follow the
-    learnt source's timing (DESIGN §2), so swapping keeps every step aligned.
-
-    Args:
-        env: the learnt source.
-        swap: ``"oracle-state"`` or ``"oracle-reward"``.
-        oracle: the task's oracle (for the bounds of its hidden state).
-        obs_dim: the environment state's size (the observation's first entries).
-    """
-
-    def __init__(
-        self, env: gym.Env[Any, Any], swap: Swap, oracle: HiddenStateOracle, obs_dim: int
-    ) -> None:
-        super().__init__(env)
-        if swap not in SWAPS:
-            raise ValueError(f"unknown swap {swap!r}: choose one of {', '.join(SWAPS)}")
-        self.swap = swap
-        self.obs_dim = obs_dim
-        if swap == "oracle-state":
-            space = env.observation_space
-            assert isinstance(space, spaces.Box)
-            low = np.concatenate([space.low[:obs_dim], np.asarray(oracle.hidden_low)])
-            high = np.concatenate([space.high[:obs_dim], np.asarray(oracle.hidden_high)])
-            self.observation_space = spaces.Box(
-                low.astype(np.float32), high.astype(np.float32), dtype=np.float32
-            )
-
-    def _observe(self, obs: NDArray[Any], info: dict[str, Any]) -> NDArray[np.float32]:
-        if self.swap != "oracle-state":
-            return np.asarray(obs, dtype=np.float32)
-        hidden = np.asarray(info["oracle_hidden"], dtype=np.float32)
-        return np.concatenate([np.asarray(obs, dtype=np.float32)[: self.obs_dim], hidden])
-
-    def reset(
-        self, *, seed: int | None = None, options: dict[str, Any] | None = None
-    ) -> tuple[NDArray[np.float32], dict[str, Any]]:
-        obs, info = self.env.reset(seed=seed, options=options)
-        return self._observe(obs, info), info
-
-    def step(
-        self, action: Any
-    ) -> tuple[NDArray[np.float32], SupportsFloat, bool, bool, dict[str, Any]]:
-        obs, reward, terminated, truncated, info = self.env.step(action)
-        if self.swap == "oracle-reward":
-            reward = info["spectator"].env_reward
-        return self._observe(obs, info), reward, terminated, truncated, info
-
-
-def _run_one(spec: Any) -> tuple[bool, str]:
+def _run_one(spec: RLRunSpec) -> tuple[bool, str]:
     """Runs one ablation seed: ``(refused, the line to print)``."""
-    from experiments.rl.experiment import FinishedRunConflictError, RunFinishedError, run_experiment
-
     try:
         summary = run_experiment(spec)
     except RunFinishedError:
@@ -121,18 +78,6 @@ def ablation_table(
     the oracle agent from ``baseline`` where ``runs`` has none, as ``curves --baseline-runs``),
     how many seeds ended below the collapse line of ``experiments.rl.curves`` and how many fell
     back after learning (:func:`~experiments.rl.curves.fell_back`)."""
-    from experiments.rl.curves import (
-        COLLAPSED_SHARE,
-        FELL_BACK_HEADER,
-        SOURCE_LABELS,
-        _label,
-        _source_rank,
-        collect_runs,
-        fell_back,
-        final_stats,
-    )
-    from experiments.rl.experiment import final_return
-
     swapped = collect_runs(ablations)
     base = collect_runs(runs)
     if baseline is not None:
@@ -176,9 +121,6 @@ def ablation_table(
 
 
 def main(argv: Sequence[str] | None = None) -> None:
-    from experiments.rl.experiment import LEARNT_REWARDS
-    from spectator.client.wire import OBSERVE_CHOICES
-
     parser = argparse.ArgumentParser(
         prog="python -m experiments.rl.ablation", description=__doc__.splitlines()[0]
     )
@@ -189,7 +131,9 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--checkpoint", type=Path, help="default: the shipped model")
     parser.add_argument("--seeds", type=int, default=10, help="seeds 0..N-1 (default 10)")
     parser.add_argument("--first-seed", type=int, default=0)
-    parser.add_argument("--episodes", type=int, help="default: seed F's (400 on 2D tasks)")
+    parser.add_argument(
+        "--episodes", type=int, help="default: Early et al. 2022, appendix F (400 on 2D tasks)"
+    )
     parser.add_argument("--jobs", type=int, default=2, help="runs at once, one core each")
     parser.add_argument("--out", type=Path, default=Path("runs/rl-ablation"))
     parser.add_argument("--runs", type=Path, default=Path("runs/rl"), help="for --report")
@@ -207,15 +151,11 @@ def main(argv: Sequence[str] | None = None) -> None:
         if args.doc is None:
             print(table)
             return
-        from experiments.doc_sections import write_section
-
         write_section(args.doc, "ablation", f"{table}\n\nFrom `{command}`.")
         print(f"wrote the ablation section of {args.doc}")
         return
     if args.swap is None:
         parser.error("--swap is required (or --report)")
-    from experiments.rl.experiment import RLRunSpec
-
     specs = [
         RLRunSpec(
             task=args.task,

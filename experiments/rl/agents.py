@@ -1,14 +1,15 @@
-"""The RL agents of the paper's experiments (seed F), built on stable-baselines3.
+"""The RL agents of the paper's experiments (Early et al. 2022, appendix F), built on the
+agents of stable-baselines3.
 
 Holds :class:`DoubleDQN` (SB3's DQN with the double Q-learning target, which SB3 lacks),
 :class:`SplitLRSAC` (SAC with separate actor and critic learning rates), the settings
-:class:`DQNSettings` and :class:`SACSettings` (defaults = seed appendix F), and the
-factories :func:`make_dqn` and :func:`make_sac`.
+:class:`DQNSettings` and :class:`SACSettings` (defaults: Early et al. 2022, appendix F), and
+the factories :func:`make_dqn` and :func:`make_sac`.
 
-Seed F: value networks with ReLU, updated every step on batches of 128, γ = 0.99, Adam
-with lr 1e-3, Polyak averaging of the target with τ = 5e-3 per step. 2D tasks: DQN,
-400 episodes, buffer 5e4, layers 256-128-64, ε linear from 1 to 0.05 over the first 200
-episodes, double Q. Lunar Lander: SAC 256-256, α = 0.2, buffer 1e5, policy lr 1e-4.
+Early et al. 2022, appendix F: value networks with ReLU, updated every step on batches of
+128, γ = 0.99, Adam with lr 1e-3, Polyak averaging of the target with τ = 5e-3 per step. 2D
+tasks: DQN, 400 episodes, buffer 5e4, layers 256-128-64, ε linear from 1 to 0.05 over the
+first 200 episodes, double Q. Lunar Lander: SAC 256-256, α = 0.2, buffer 1e5, policy lr 1e-4.
 """
 
 from __future__ import annotations
@@ -37,12 +38,12 @@ __all__ = [
 class DoubleDQN(DQN):
     """DQN whose TD target evaluates the *online* network's greedy action with the target net.
 
-    SB3's ``DQN`` bootstraps from ``max_a Q_target(s', a)``; double Q-learning (van Hasselt
-    et al. 2016, seed F) uses ``Q_target(s', argmax_a Q_online(s', a))``, which removes the
-    max operator's over-estimation. Everything else (Huber loss, clipping the gradient's
-    global norm to ``max_grad_norm``, n-step discounts, Polyak target updates in
-    ``_on_step``) is SB3's. (The paper's code clamps each gradient element to ±1 instead;
-    on Timer, seed 0, that reached −0.1 where norm clipping reached 13.2.)
+    SB3's ``DQN`` bootstraps from ``max_a Q_target(s', a)``; double Q-learning (van Hasselt et al.
+    2016; Early et al. 2022, appendix F) uses ``Q_target(s', argmax_a Q_online(s', a))``, which
+    removes the max operator's over-estimation. Everything else (Huber loss, clipping the gradient's
+    global norm to ``max_grad_norm``, n-step discounts, Polyak target updates in ``_on_step``) is
+    SB3's. (The paper's code clamps each gradient element to ±1 instead; on Timer, seed 0, that
+    reached −0.1 where norm clipping reached 13.2.)
 
     Example:
         >>> from spectator.tasks.registry import make_env
@@ -86,7 +87,8 @@ class DoubleDQN(DQN):
 
 
 class SplitLRSAC(SAC):
-    """SAC with the actor on its own learning rate (seed F: policy 1e-4, critic 1e-3).
+    """SAC with the actor on its own learning rate (Early et al. 2022, appendix F: the
+    policy's 1e-4, the critic's 1e-3).
 
     SB3's SAC sets every optimiser to one ``learning_rate`` at each update; here the
     critic (and an entropy optimiser, if any) follow ``learning_rate`` and the actor
@@ -107,7 +109,8 @@ class SplitLRSAC(SAC):
 
 @dataclass(frozen=True)
 class DQNSettings:
-    """DQN hyper-parameters; the defaults are seed F's for the 2D tasks.
+    """DQN hyper-parameters; the defaults are the 2D tasks' settings of Early et al. 2022,
+    appendix F.
 
     ``exploration_fraction`` is the share of *all* training steps over which ε decays:
     0.5 of 400 fixed-length episodes is the first 200. ``timeout_is_terminal``: the
@@ -144,7 +147,8 @@ class DQNSettings:
 
 @dataclass(frozen=True)
 class SACSettings:
-    """SAC hyper-parameters; the defaults are seed F's for Lunar Lander.
+    """SAC hyper-parameters; the defaults are Lunar Lander's settings of Early et al. 2022,
+    appendix F.
 
     ``train_freq`` > 1 (with as many gradient steps per update as ``gradient_steps``) is
     a speed knob for this CPU, not the paper's setting (which trains every step).
@@ -169,7 +173,8 @@ class SACSettings:
 
 
 def make_dqn(env: gym.Env[Any, Any], seed: int, settings: DQNSettings | None = None) -> DoubleDQN:
-    """A :class:`DoubleDQN` on ``env`` with ``settings`` (seed F by default), seeded."""
+    """A :class:`DoubleDQN` on ``env``, seeded, with ``settings`` (by default those of Early
+    et al. 2022, appendix F)."""
     s = settings or DQNSettings()
     return DoubleDQN(
         "MlpPolicy",
@@ -195,7 +200,8 @@ def make_dqn(env: gym.Env[Any, Any], seed: int, settings: DQNSettings | None = N
 
 
 def make_sac(env: gym.Env[Any, Any], seed: int, settings: SACSettings | None = None) -> SplitLRSAC:
-    """A :class:`SplitLRSAC` on ``env`` with ``settings`` (seed F by default), seeded."""
+    """A :class:`SplitLRSAC` on ``env``, seeded, with ``settings`` (by default those of Early
+    et al. 2022, appendix F)."""
     s = settings or SACSettings()
     return SplitLRSAC(
         "MlpPolicy",

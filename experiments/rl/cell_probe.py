@@ -2,7 +2,7 @@
 
 Run: ``python -m experiments.rl.cell_probe --task charger --at 0.5 0.1 --steps 100
 --checkpoint models/checkpoints/charger-csc/v2.safetensors [--checkpoint ...]
-[--doc docs/rl.md]``. The path stays at one position for ``--steps`` steps (for Charger,
+[--doc docs/paper/rl.md]``. The path stays at one position for ``--steps`` steps (for Charger,
 inside the charging zone, where the charge the treasure will pay grows by 0.02 a step). For
 each checkpoint it tabulates, every ``--every`` steps, the oracle's hidden state and the
 model's h and c after the step. An agent given ``observe="h"`` sees only h: where h stops

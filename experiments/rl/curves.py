@@ -4,7 +4,7 @@ Holds :data:`PAPER_FINAL`, :func:`collect_runs`, :func:`final_stats`, :func:`plo
 :func:`final_table`, :func:`ratio_table`, :func:`seed_table`, :func:`fell_back`,
 :func:`throughput_table`, :func:`verdicts`,
 :func:`with_baseline`, :func:`results_section`, :func:`models_table` and :func:`main`
-(``python -m experiments.rl.curves``, which with ``--doc docs/rl.md`` rewrites that page's
+(``python -m experiments.rl.curves``, which with ``--doc docs/paper/rl.md`` rewrites that page's
 generated results section).
 
 A run's final oracle return is the mean over its last 50 episodes; a table cell is the mean
@@ -125,8 +125,7 @@ Runs = dict[tuple[str, str], list[NDArray[np.float64]]]
 
 
 def _reward_of(source: str) -> str:
-    """``csc-http``, ``csc-hc-http`` and ``csc-htc-http`` → ``csc``; an oracle source is
-    itself."""
+    """``csc-http``, ``csc-hc-http`` and ``csc-htc-http`` → ``csc``; an oracle source is itself."""
     if not source.endswith(("-http", "-local")):
         return source
     return source.split("-", 1)[0]
@@ -449,7 +448,7 @@ def _metadata(checkpoint: Path) -> dict[str, Any]:
 
 
 def results_section(runs: Runs, out: Path) -> str:
-    """The generated results of ``docs/rl.md``: tables, verdicts and env-steps/s."""
+    """The generated results of ``docs/paper/rl.md``: tables, verdicts and env-steps/s."""
     seeds = sorted({len(r) for r in runs.values()})
     per_seed = seed_table(runs)
     return "\n\n".join(
@@ -483,13 +482,15 @@ def main(argv: Sequence[str] | None = None) -> None:
         f"last {FINAL_EPISODES} episodes; mean ± SEM over seeds) of finished RL runs.",
     )
     parser.add_argument("--runs", type=Path, default=Path("runs/rl"), help="runs/rl by default")
-    parser.add_argument("--out", type=Path, default=Path("docs"), help="where rl-<task>.png go")
+    parser.add_argument(
+        "--out", type=Path, default=Path("docs/paper"), help="where rl-<task>.png go"
+    )
     parser.add_argument("--json", type=Path, default=None, help="also write the table as JSON")
     parser.add_argument(
         "--doc",
         type=Path,
         default=None,
-        help="also replace the rl-results section of this markdown file (docs/rl.md)",
+        help="also replace the rl-results section of this markdown file (docs/paper/rl.md)",
     )
     parser.add_argument(
         "--readme",
@@ -523,7 +524,9 @@ def main(argv: Sequence[str] | None = None) -> None:
         write_section(args.doc, args.section, section)
         print(f"wrote the {args.section} section of {args.doc}")
     if args.readme is not None:
-        command = "python -m experiments.rl.curves --runs runs/rl --out docs --doc docs/rl.md"
+        command = (
+            "python -m experiments.rl.curves --runs runs/rl --out docs/paper --doc docs/paper/rl.md"
+        )
         summary = f"{final_table(runs)}\n\nFrom `{command} --readme README.md`."
         write_section(args.readme, "rl-summary", summary)
         print(f"wrote the rl-summary section of {args.readme}")

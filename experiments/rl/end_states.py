@@ -1,16 +1,16 @@
 """Where a 2D-task agent's episodes ended: what an agent that stopped earning did instead.
 
 Holds :func:`end_state_row`, :func:`end_state_table` and :func:`main`
-(``python -m experiments.rl.end_states RUN_DIR ... [--last 100] [--doc docs/rl.md]``).
+(``python -m experiments.rl.end_states RUN_DIR ... [--last 100] [--doc docs/paper/rl.md]``).
 
 Reads the ``end_state`` (``[x, y]``) and ``end_hidden`` (the oracle's hidden state: Charger's
 banked charge) columns of each run's ``episodes.csv`` (runs written before those columns
 existed have none, and are refused with a message). Over a run's last ``--last`` episodes it
 counts those that earned less than ``--earned`` oracle return and says where they ended: in
 the treasure (the fixed one of Timer, Key and Charger; Moving's moves, so its runs count
-there only by chance), at a wall (within 0.02 of an edge of the unit square), in Charger's charging
-zone (``y <= 0.3``) or elsewhere; and the mean charge banked, for the failed and the other
-episodes.
+there only by chance), at a wall (within 0.02 of an edge of the unit square), in Charger's
+charging zone (``y <= 0.3``) or elsewhere; and the mean charge banked, for the failed and the
+other episodes.
 """
 
 from __future__ import annotations

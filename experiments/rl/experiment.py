@@ -4,22 +4,22 @@ Holds :data:`REWARD_SOURCES`, :class:`RLRunSpec`, :func:`run_dir`, :func:`is_fin
 :func:`make_reward_env`, :func:`standardised_env`, :func:`final_return`,
 :func:`run_experiment`, :class:`RunFinishedError` and :class:`FinishedRunConflictError`.
 
-Reward sources (seed F): ``oracle`` (the oracle's reward, its hidden state appended to the
-observation), ``oracle-no-hidden`` (the oracle's reward, the raw state only), and the four
-learnt models ``csc``, ``ins``, ``emb``, ``isnn`` (the model's reward, its hidden state h
-appended) run in-process (``via="local"``: ``spectator.training.LocalReward``) or served over HTTP
-(``via="http"``: ``spectator.client.RemoteReward``). The 2D tasks train
-:class:`~experiments.rl.agents.
-DoubleDQN`, Lunar Lander :class:`~experiments.rl.agents.SplitLRSAC`.
+Reward sources (Early et al. 2022, appendix F): ``oracle`` (the oracle's reward, its hidden
+state appended to the observation), ``oracle-no-hidden`` (the oracle's reward, the raw state
+only), and the four learnt models ``csc``, ``ins``, ``emb``, ``isnn`` (the model's reward,
+its hidden state h appended) run in-process (``via="local"``:
+``spectator.training.LocalReward``) or served over HTTP (``via="http"``:
+``spectator.client.RemoteReward``). The 2D tasks train
+:class:`~experiments.rl.agents.DoubleDQN`, Lunar Lander
+:class:`~experiments.rl.agents.SplitLRSAC`.
 
 A run's directory ``<out>/<task>/<source>/s<seed>`` (``<source>`` is the reward, with
 ``-local`` or ``-http`` for learnt ones) holds ``episodes.csv`` (one row per episode,
 written as episodes finish) and ``summary.json`` (written last, atomically: a run is
 finished exactly when it exists, so a sweep that is rerun skips it; a finished run that
-recorded other settings than the rerun asks for is refused instead of being taken for
-one). Seeds fix the agent's
-initialisation, exploration and the environment's noise: a run is reproducible on one
-thread.
+recorded other settings than the rerun asks for is refused instead of being taken for one).
+Seeds fix the agent's initialisation, exploration and the environment's noise: a run is
+reproducible on one thread.
 """
 
 from __future__ import annotations
@@ -36,9 +36,9 @@ from typing import Any, Literal
 import gymnasium as gym
 import numpy as np
 
-from experiments.rl.ablation import SWAPS, Swap, SwappedSource
 from experiments.rl.agents import DQNSettings, SACSettings, make_dqn, make_sac
 from experiments.rl.oracle_monitor import EpisodeRecord, OracleReturnMonitor
+from experiments.rl.swapped_source import SWAPS, Swap, SwappedSource
 from spectator.client.wire import Observe, check_observe
 from spectator.tasks.registry import get_task, make_env, make_oracle
 from spectator.training.runs import write_json
@@ -68,7 +68,7 @@ log = logging.getLogger(__name__)
 Via = Literal["local", "http"]
 LEARNT_REWARDS: tuple[str, ...] = ("csc", "ins", "emb", "isnn")
 REWARD_SOURCES: tuple[str, ...] = ("oracle", "oracle-no-hidden", *LEARNT_REWARDS)
-#: Seed F: 400 episodes on the 2D tasks, 800 on Lunar Lander.
+#: Early et al. 2022, appendix F: 400 episodes on the 2D tasks, 800 on Lunar Lander.
 DEFAULT_EPISODES: dict[str, int] = {"nav2d": 400, "lunar": 800}
 #: The paper's RL figure: each run's mean oracle return over its last 50 episodes.
 FINAL_EPISODES = 50
@@ -121,13 +121,12 @@ class RLRunSpec:
         reward: one of :data:`REWARD_SOURCES`.
         seed: seeds the agent, its exploration and the environment.
         out: the root of run directories (``runs/rl``).
-        episodes: training episodes (seed F's by default).
+        episodes: training episodes (by default, those of Early et al. 2022, appendix F).
         via: where a learnt reward runs: ``local`` (in-process) or ``http`` (the service).
         url: the service's base URL for ``via="http"`` (``None``: the client's default).
         model: the served model name for ``via="http"`` (default ``<task>-<reward>``).
-        observe: what a learnt reward appends: ``"h"`` (as the paper), ``"hc"`` (h and
-            the LSTM cell state c) or ``"htc"`` (h and tanh(c)); ignored by the oracle
-            sources.
+        observe: what a learnt reward appends: ``"h"`` (as the paper), ``"hc"`` (h and the
+            LSTM cell state c) or ``"htc"`` (h and tanh(c)); ignored by the oracle sources.
         checkpoint: the checkpoint for ``via="local"`` (default: the shipped one).
         swap: an ablation (``experiments.rl.ablation``): ``"oracle-state"`` or
             ``"oracle-reward"`` replaces that half of the learnt source by the oracle's

@@ -7,7 +7,7 @@ task's oracle alongside on the true states, so every run is judged by what the o
 wanted (the paper's RL figures plot oracle return).
 
 Every Spectator reward wrapper keeps the environment's state first and appends the hidden
-state after it (``[s ; h]``, DESIGN §2), so the true state is ``obs[:obs_dim]``.
+state after it (``[s ; h]``, docs/guide/client.md), so the true state is ``obs[:obs_dim]``.
 """
 
 from __future__ import annotations
@@ -54,9 +54,9 @@ class EpisodeRecord:
 class OracleReturnMonitor(gym.Wrapper[Any, Any, Any, Any]):
     """Records each episode's oracle return and the return of the reward the agent sees.
 
-    With the oracle's timing (seed E.1): at ``step(a_t)`` the oracle consumes ``s_t``, the
-    state the agent acted on, before the environment moves; the last state of an episode
-    is not scored. Finished episodes accumulate in :attr:`episodes`; ``on_episode`` (if
+    With the oracle's timing (Early et al. 2022, appendix E.1): at ``step(a_t)`` the oracle consumes
+    ``s_t``, the state the agent acted on, before the environment moves; the last state of an
+    episode is not scored. Finished episodes accumulate in :attr:`episodes`; ``on_episode`` (if
     given) is called with each.
 
     Args:

@@ -1,5 +1,5 @@
-"""``python -m experiments.rl``: train RL agents on a task's oracle or learnt reward, judged by the
-oracle."""
+"""``python -m experiments.rl``: train RL agents on a task's oracle or learnt reward, judged
+by the oracle."""
 
 from __future__ import annotations
 
@@ -75,7 +75,8 @@ def rl(
     ),
     quiet: Annotated[bool, typer.Option(help="Only the summary lines.")] = False,
 ) -> None:
-    """Train DQN (2D tasks) or SAC (Lunar Lander) with seed F's settings, one run per seed.
+    """Train DQN (2D tasks) or SAC (Lunar Lander) with the settings of Early et al. 2022,
+    appendix F, one run per seed.
 
     Every episode's ORACLE return is logged to OUT/<task>/<source>/sNN/episodes.csv whatever
     reward the agent learns from; summary.json is written last, and finished runs are

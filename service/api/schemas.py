@@ -1,11 +1,10 @@
-"""Request and response bodies of the HTTP API (pydantic), as DESIGN §4 names them.
+"""Request and response bodies of the HTTP API (pydantic), as docs/guide/service.md names them.
 
 Requests are validated by FastAPI against these models; observations arrive as JSON numbers
 and are checked again against the model (length, finiteness in float32) by
 :meth:`spectator.service.served_model.ServedModel.observations`, which knows what the model
-observes.
-Responses are built as plain dicts and serialised with orjson (the hot path skips response
-validation); the response models here document them in ``/docs``.
+observes. Responses are built as plain dicts and serialised with orjson (the hot path skips
+response validation); the response models here document them in ``/docs``.
 """
 
 from __future__ import annotations

@@ -12,9 +12,10 @@ from spectator.service.batcher import MicroBatcher
 from spectator.service.metrics import Metrics
 from spectator.service.model_resolver import ModelResolver
 from spectator.service.registry import ModelRegistry
-from spectator.service.session_store import SessionStore, open_store
+from spectator.service.session_store import SessionStore
 from spectator.service.sessions import SessionService
 from spectator.service.settings import Settings
+from spectator.service.store_factory import open_store
 
 __all__ = ["AppState"]
 

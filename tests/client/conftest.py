@@ -18,7 +18,7 @@ from spectator.client import RewardClient
 from spectator.service import Settings, create_app
 
 with warnings.catch_warnings():
-    # Starlette asks for httpx2; the project standardises on httpx (DESIGN §1).
+    # Starlette asks for httpx2; the project standardises on httpx.
     warnings.filterwarnings("ignore", message=".*install `httpx2`", category=UserWarning)
     from fastapi.testclient import TestClient
 

@@ -2,7 +2,7 @@
 ``redis-server`` that a test may stop and start, and a process's resident memory.
 
 Every figure a fault test measures is printed as one ``reliability:`` line (run pytest with
-``-s`` to see them); docs/reliability.md quotes them with the command.
+``-s`` to see them); docs/guide/reliability.md quotes them with the command.
 """
 
 from __future__ import annotations

@@ -1,5 +1,5 @@
-"""experiments.rl.ablation: each swap replaces exactly one half of a learnt source, step for
-step."""
+"""experiments.rl.ablation: each swap replaces exactly one half of a learnt source, step
+for step."""
 
 from __future__ import annotations
 

@@ -1,4 +1,5 @@
-"""The RL agents: the double-Q target on a fixed batch, and seed F's settings."""
+"""The RL agents: the double-Q target on a fixed batch, and the settings of Early et al. 2022,
+appendix F."""
 
 from __future__ import annotations
 
@@ -18,7 +19,7 @@ from spectator.tasks.registry import make_env
 
 @pytest.fixture(autouse=True)
 def _one_torch_thread() -> Iterator[None]:
-    # As a run does (seed F runs use one thread each); two threads on a busy two-core
+    # As a run does (run_experiment trains on one torch thread); two threads on a busy two-core
     # machine made a handful of SAC updates take seconds.
     threads = torch.get_num_threads()
     torch.set_num_threads(1)

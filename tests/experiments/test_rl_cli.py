@@ -1,5 +1,5 @@
-"""``python -m experiments.rl``: its help, its error messages, and a tiny run that is then
-skipped."""
+"""``python -m experiments.rl``: its help, its error messages, and a tiny run that is
+then skipped."""
 
 from __future__ import annotations
 
@@ -18,7 +18,7 @@ runner = CliRunner()
 
 @pytest.fixture(autouse=True)
 def _one_torch_thread() -> Iterator[None]:
-    # As a run does (seed F runs use one thread each); two threads on a busy two-core
+    # As a run does (run_experiment trains on one torch thread); two threads on a busy two-core
     # machine made a handful of SAC updates take seconds.
     threads = torch.get_num_threads()
     torch.set_num_threads(1)

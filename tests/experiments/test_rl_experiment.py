@@ -47,7 +47,7 @@ from spectator.tasks.registry import make_env, make_oracle
 
 @pytest.fixture(autouse=True)
 def _one_torch_thread() -> Iterator[None]:
-    # As a run does (seed F runs use one thread each); two threads on a busy two-core
+    # As a run does (run_experiment trains on one torch thread); two threads on a busy two-core
     # machine made a handful of SAC updates take seconds.
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
@@ -83,7 +83,8 @@ def test_the_logged_oracle_return_is_the_oracles_sum_over_the_episode(
 ) -> None:
     env, states, rewards = _random_episode(task, append_hidden)
     (episode,) = env.episodes
-    # The oracle scores s_0 … s_{T−1}: the state each action was taken in (seed E.1).
+    # The oracle scores s_0 … s_{T−1}: the state each action was taken in
+    # (Early et al. 2022, appendix E.1).
     expected = make_oracle(task).run(states[:-1]).returns
     assert episode.length == 100 == len(rewards)
     assert episode.oracle_return == pytest.approx(float(expected), abs=1e-9)

@@ -24,7 +24,7 @@ from spectator.models import save_checkpoint
 from spectator.service import Settings, create_app
 
 with warnings.catch_warnings():
-    # Starlette asks for httpx2; the project standardises on httpx (DESIGN §1).
+    # Starlette asks for httpx2; the project standardises on httpx.
     warnings.filterwarnings("ignore", message=".*install `httpx2`", category=UserWarning)
     from fastapi.testclient import TestClient
 

@@ -1,4 +1,4 @@
-"""docs/service.md stays true to the code: every problem type and every setting is there."""
+"""docs/guide/service.md stays true to the code: every problem type and every setting is there."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ from pathlib import Path
 from spectator.service.problem import PROBLEMS
 from spectator.service.settings import Settings
 
-DOC = Path(__file__).resolve().parents[2] / "docs" / "service.md"
+DOC = Path(__file__).resolve().parents[2] / "docs" / "guide" / "service.md"
 
 
 def test_every_problem_type_is_documented_with_its_status() -> None:
