@@ -15,7 +15,7 @@ the time is up, open episodes are closed as a client would, and sampling goes on
 TTL plus a sweep, so the end shows whether memory comes back once sessions close and
 expire.
 
-Writes the ``soak`` section of docs/reliability.md and docs/reliability-soak.png.
+Writes the ``soak`` section of docs/guide/reliability.md and docs/guide/reliability-soak.png.
 """
 
 from __future__ import annotations
@@ -40,8 +40,8 @@ from benchmarks.service_load import read_response
 __all__ = ["SoakConfig", "SoakResult", "run"]
 
 ROOT = Path(__file__).resolve().parents[1]
-RELIABILITY_MD = ROOT / "docs" / "reliability.md"
-FIGURE = ROOT / "docs" / "reliability-soak.png"
+RELIABILITY_MD = ROOT / "docs" / "guide" / "reliability.md"
+FIGURE = ROOT / "docs" / "guide" / "reliability-soak.png"
 _SAMPLE_S = 5.0
 
 
@@ -216,7 +216,7 @@ def _ms(values: list[float], q: float) -> str:
 
 
 def summary(res: SoakResult) -> dict[str, float]:
-    """The figures docs/reliability.md quotes."""
+    """The figures docs/guide/reliability.md quotes."""
     s = np.array(res.samples, dtype=float)
     loaded = s[(s[:, 0] >= 60) & (s[:, 0] <= res.load_end_s)]
     slope = float(np.polyfit(loaded[:, 0] / 60, loaded[:, 1], 1)[0]) if len(loaded) > 2 else 0.0

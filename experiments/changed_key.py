@@ -10,7 +10,7 @@ itself (``tasks/``) stays the paper's. The dynamics are the navigation task's (E
 appendix E.1: move 0.1, Gaussian noise 0.02 per axis, 100 steps), in an arena
 ``[0, width] × [0, 1]``.
 
-Why two changes (docs/retraining.md): the base dataset covers the whole unit square, so
+Why two changes (docs/guide/retraining.md): the base dataset covers the whole unit square, so
 moving the treasure inside it *contradicts* base labels (half the Key bags reach the old
 treasure with the key), and a model that learns the moved treasure must get worse on the
 base test split: the gate refuses it, by design. A new room outside the old map changes

@@ -1,6 +1,6 @@
 """Generated sections of hand-written markdown pages: :func:`write_section`.
 
-A page (README.md, docs/rl.md) keeps its prose; a command owns the text between
+A page (README.md, docs/paper/rl.md) keeps its prose; a command owns the text between
 ``<!-- BEGIN name -->`` and ``<!-- END name -->`` and rewrites only that, so every number
 in the section comes from the command named beside it.
 """

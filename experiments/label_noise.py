@@ -4,7 +4,7 @@ Holds :func:`noise_table` and :func:`write_noise_report`; run as
 ``python -m experiments.label_noise [--runs runs]`` after ``experiments/scripts/label_noise.sh``.
 Noise 0 is the main sweep's runs (``runs/<task>/<arch>/rNN``, start 0 of those that train several,
 as every noisy run trains one); noise F>0 lives in ``runs/<task>/<arch>/noiseF/rNN``. Writes
-``docs/label_noise.md`` and ``docs/label_noise.png`` (mean ± SEM over repeats).
+``docs/paper/label_noise.md`` and ``docs/paper/label_noise.png`` (mean ± SEM over repeats).
 """
 
 from __future__ import annotations
@@ -144,9 +144,9 @@ def write_noise_report(runs: Path, docs: Path, command: str) -> Path:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=Path, default=Path("runs"))
-    parser.add_argument("--docs", type=Path, default=Path("docs"))
+    parser.add_argument("--docs", type=Path, default=Path("docs/paper"))
     args = parser.parse_args()
-    command = f"python -m experiments.label_noise --runs {args.runs}"
+    command = f"python -m experiments.label_noise --runs {args.runs} --docs {args.docs}"
     print(f"wrote {write_noise_report(args.runs, args.docs, command)}")
 
 

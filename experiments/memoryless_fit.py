@@ -10,7 +10,7 @@ so the fit is an upper bound on the floor of a memoryless model on this data, bu
 and Dial, whose rewards are linear in the instance's value, degree 3 scores within 0.01 of
 degree 1.
 
-Run as ``python -m experiments.memoryless_fit [--runs runs] [--doc docs/memoryless_fit.md]``.
+Run as ``python -m experiments.memoryless_fit [--runs runs] [--doc docs/paper/memoryless_fit.md]``.
 """
 
 from __future__ import annotations

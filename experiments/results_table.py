@@ -1,6 +1,6 @@
-"""The paper-comparison results pages: docs/results.md and README.md's results section.
+"""The paper-comparison results pages: docs/paper/results.md and README.md's results section.
 
-``python -m experiments.results_table --runs runs --out docs/results.md --readme README.md``
+``python -m experiments.results_table --runs runs --out docs/paper/results.md --readme README.md``
 reads the finished runs (:func:`spectator.training.shipping.collect_runs`) and writes their
 test-split figures as mean ± SEM over repeats beside the paper's
 (:mod:`experiments.paper_figures`), with the training recipes; :func:`readme_summary` is the
@@ -144,7 +144,8 @@ def results_markdown(found: dict[tuple[str, str], list[dict[str, Any]]], command
         + "\nThe Instance Space NN has no memory, so on Push and Dial no training takes its "
         "return MSE below that of the best additive predictor `Σ_t f(s_t)`: "
         "[memoryless_fit.md](memoryless_fit.md) fits one by least squares on each repeat's "
-        "split (`python -m experiments.memoryless_fit --runs runs --doc docs/memoryless_fit.md`)."
+        "split (`python -m experiments.memoryless_fit --runs runs "
+        "--doc docs/paper/memoryless_fit.md`)."
         "\n\n## RL tasks\n\n### Return MSE\n\n"
         + _table(found, RL_TASKS, "return")
         + "\n### Reward MSE (Lunar Lander in units of 1e-5)\n\n"
@@ -157,11 +158,10 @@ def results_markdown(found: dict[tuple[str, str], list[dict[str, Any]]], command
         "per run, the one with the lowest validation return MSE kept, each start's figures in "
         "the run's `metrics.json`; start 0 is the one-start run, so a run trained before its "
         "recipe asked for more starts was extended with the missing ones, not retrained). "
-        "Each run's checkpoint records its full "
-        "configuration; runs trained since the second session also record the code revision "
-        "(`metrics.json`), and use a numpy-drawn dropout mask "
-        "(`spectator.models.FastDropout`, same rate) where earlier runs used torch's.\n\n"
-        + recipes_markdown()
+        "Each run's checkpoint records its full configuration; newer runs also record the "
+        "code revision (`metrics.json`), and use a numpy-drawn dropout mask "
+        "(`spectator.models.mil_reward_model.FastDropout`, same rate) where older runs used "
+        "torch's.\n\n" + recipes_markdown()
     )
 
 
@@ -169,22 +169,24 @@ def readme_summary(found: dict[tuple[str, str], list[dict[str, Any]]], command: 
     """The reward-MSE tables of :func:`results_markdown`, for README.md's results section."""
     return (
         "Reward MSE on the test splits, mean ± SEM over our repeats (bold), the paper's "
-        "figure in brackets; ✓/✗ against the paper (docs/results.md says how). Toy datasets:"
+        "figure in brackets; ✓/✗ against the paper (docs/paper/results.md says how). Toy datasets:"
         "\n\n"
         + _table(found, TOY_TASKS, "reward")
         + "\nRL tasks (Lunar Lander in units of 1e-5):\n\n"
         + _table(found, RL_TASKS, "reward")
-        + f"\nFrom `{command}`; return MSE and details in docs/results.md.\n"
+        + f"\nFrom `{command}`; return MSE and details in docs/paper/results.md.\n"
     )
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="python -m experiments.results_table",
-        description="Write docs/results.md (and README.md's results section) from finished runs.",
+        description="Write docs/paper/results.md (and README's results section) from the runs.",
     )
     parser.add_argument("--runs", type=Path, default=Path("runs"), help="runs of spectator train")
-    parser.add_argument("--out", type=Path, default=Path("docs/results.md"), help="page to write")
+    parser.add_argument(
+        "--out", type=Path, default=Path("docs/paper/results.md"), help="page to write"
+    )
     parser.add_argument(
         "--readme", type=Path, help="also rewrite this file's `results` section (README.md)"
     )

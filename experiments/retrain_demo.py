@@ -1,4 +1,4 @@
-"""The retraining demonstration of docs/retraining.md, end to end over HTTP.
+"""The retraining demonstration of docs/guide/retraining.md, end to end over HTTP.
 
 Run ``python -m experiments.retrain_demo`` (or ``experiments/scripts/retrain_demo.sh``). It
 
@@ -182,7 +182,7 @@ def _parse() -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--out", type=Path, default=Path("data/retrain-demo"))
     p.add_argument(
-        "--checkpoint", type=Path, default=Path("models/checkpoints/key-csc/v1.safetensors")
+        "--checkpoint", type=Path, default=Path("runs/rl/served-models/key-csc/v1.safetensors")
     )
     p.add_argument("--base-dataset", type=Path, default=Path("data/key.npz"))
     p.add_argument("--labels", type=int, default=1000, help="new-room labels to submit")
@@ -233,7 +233,8 @@ def main() -> None:
 
             common = ["--labels", labels_url, "--models", str(out / "models")]
             common += ["--base-dataset", str(args.base_dataset), *args.extra.split()]
-            # Fine-tuning first, as a dry run: it cannot reach the new room (docs/retraining.md).
+            # Fine-tuning first, as a dry run: it cannot reach the new room
+            # (docs/guide/retraining.md).
             code, command = _retrain(
                 [*common, "--source", "new-room", "--dry-run", "--report", str(out / "fine.json")],
                 out / "retrain.log",

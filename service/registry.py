@@ -8,8 +8,8 @@ The layout the shipped checkpoints use, and the one to use by hand, is::
 
 Hidden files and folders (``.name``) are skipped, symlinked folders are not followed, and a
 file that fails to load (bad hash, pickle, unknown format) is logged and skipped: one bad
-file never stops the others from being served. (The layout is the one training's results
-publishing writes, ``training/results_table.py``.)
+file never stops the others from being served. (The layout is the one that shipping
+writes, :mod:`spectator.training.shipping`.)
 
 A (name, version) is immutable once loaded: a second file claiming it with other content is
 refused (bump the version instead), because pinned sessions rely on the weights they began

@@ -19,13 +19,17 @@ from typing import Annotated, Literal
 from pydantic import Field, SecretStr, field_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
+from spectator.labelstore.engine import DEFAULT_URL
+
 __all__ = ["DEFAULT_LABEL_STORE", "DEFAULT_MODELS_DIR", "Settings"]
 
 
 def _shipped_checkpoints() -> Path:
     # find_spec locates the package without importing it (and torch with it), which keeps
     # `spectator serve`'s supervisor process light.
-    spec = importlib.util.find_spec("models")
+    # By its full name: a bare "models" would find a folder of that name in the working
+    # directory (a user's own, or nothing outside the repository).
+    spec = importlib.util.find_spec("spectator.models")
     if spec is None or spec.origin is None:
         return Path("models/checkpoints")
     return Path(spec.origin).resolve().parent / "checkpoints"
@@ -34,7 +38,7 @@ def _shipped_checkpoints() -> Path:
 DEFAULT_MODELS_DIR = _shipped_checkpoints()
 #: Relative to the server's working directory, beside the datasets (``data/<task>.npz``);
 #: ``spectator labels`` and ``spectator retrain`` default to the same file.
-DEFAULT_LABEL_STORE = "sqlite:///data/labels.sqlite"
+DEFAULT_LABEL_STORE = DEFAULT_URL
 _LABEL_URL = ("sqlite://", "postgresql://", "postgresql+psycopg://", "postgres://")
 _PREFIX = re.compile(r"[A-Za-z0-9_:.\-{}]{1,64}")
 

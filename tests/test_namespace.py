@@ -29,14 +29,18 @@ def test_a_user_folder_with_its_own_models_client_and_tasks_imports_ours(tmp_pat
         "print(RemoteReward.__module__, make_env.__module__)\n"
         "print(models.WHO, client.WHO, tasks.WHO)\n"
         "print(spectator.client.__file__)\n"
+        "from spectator.service.settings import DEFAULT_MODELS_DIR\n"
+        "print(DEFAULT_MODELS_DIR)\n"
     )
     result = subprocess.run(
         [sys.executable, str(script)], cwd=tmp_path, capture_output=True, text=True, check=True
     )
-    ours, theirs, where = result.stdout.splitlines()
+    ours, theirs, where, served = result.stdout.splitlines()
     assert ours == "spectator.client.remote_reward spectator.tasks.registry"
     assert theirs == "the user's models the user's client the user's tasks"
     assert Path(where).resolve() == (ROOT / "client" / "__init__.py").resolve()
+    # The server's default models are the shipped ones, not the user's models/ folder.
+    assert Path(served).resolve() == (ROOT / "models" / "checkpoints").resolve()
 
 
 def test_the_package_list_names_every_package_folder() -> None:

@@ -127,11 +127,16 @@ def _recipe_difference(trained: dict[str, Any], recipe: TrainConfig) -> str | No
 
 
 def run_status(spec: RunSpec) -> RunStatus:
-    """Where ``spec``'s run stands: starts done, starts its recipe asks, recipe mismatch."""
+    """Where ``spec``'s run stands: starts done, starts its recipe asks, recipe mismatch.
+
+    A run is finished when its ``metrics.json`` and its weights are there: the repository
+    keeps the metrics of its runs but not their weights, so a fresh clone's sweep trains
+    them again (and rewrites the metrics) instead of skipping runs it cannot ship.
+    """
     folder = run_dir(spec.out, spec.task, spec.arch, spec.repeat, spec.label_noise)
     wanted = max(spec.train.restarts, 1)
     done = folder / "metrics.json"
-    if not done.exists():
+    if not done.exists() or not (folder / "model.safetensors").exists():
         return RunStatus(0, wanted)
     starts = _recorded_starts(json.loads(done.read_text()))
     if len(starts) >= wanted:

@@ -14,7 +14,11 @@ from typing import Any
 
 from spectator.models import CheckpointError, load_checkpoint, read_checkpoint, save_checkpoint
 
-__all__ = ["collect_runs", "selection", "ship_best"]
+__all__ = ["MissingRunWeightsError", "collect_runs", "selection", "ship_best"]
+
+
+class MissingRunWeightsError(FileNotFoundError):
+    """The repeat to ship has metrics but no weights, and is not the one shipped already."""
 
 
 def collect_runs(runs: Path) -> dict[tuple[str, str], list[dict[str, Any]]]:
@@ -69,7 +73,7 @@ def ship_best(
         metric, selected_by = selection(runs)
         best = min(runs, key=lambda r: r[metric])
         run_file = Path(best["_dir"]) / "model.safetensors"
-        stored = read_checkpoint(run_file)
+        stored = read_checkpoint(run_file) if run_file.exists() else None
         folder = dest / f"{task}-{arch}"
         current = _shipped_versions(folder)
         record = {k: v for k, v in best.items() if not k.startswith("_")}
@@ -81,7 +85,8 @@ def ship_best(
         if current:
             latest = read_checkpoint(current[max(current)])
             if latest.metadata.get("shipped_from") == best["_dir"] and (
-                latest.metadata.get("weights_hash") == stored.metadata["content_hash"]
+                stored is None  # the run's weights are gone: what was shipped is what it made
+                or latest.metadata.get("weights_hash") == stored.metadata["content_hash"]
                 or latest.tensors == stored.tensors
             ):
                 # Already shipped. A run whose bookkeeping changed but not its weights (a
@@ -91,6 +96,12 @@ def ship_best(
                 sidecar = current[max(current)].with_suffix(".json")
                 sidecar.write_text(json.dumps(record, indent=2, sort_keys=True) + "\n")
                 continue
+        if stored is None:
+            raise MissingRunWeightsError(
+                f"the best {task}-{arch} repeat, {best['_dir']}, has no model.safetensors "
+                "(the repository keeps runs' metrics, not their weights): train it again "
+                "(experiments/scripts/train_all.sh, or spectator train), then ship"
+            )
         version = max(current, default=0) + 1
         source = load_checkpoint(run_file)  # built only for a model that is shipped
         meta = source.metadata

@@ -8,7 +8,8 @@ Holds :data:`PAPER_FINAL`, :func:`collect_runs`, :func:`final_stats`, :func:`plo
 generated results section).
 
 A run's final oracle return is the mean over its last 50 episodes; a table cell is the mean
-± SEM of that over seeds (the paper's measure, ``shared/paper-results.md``). A curve is the
+± SEM of that over seeds (the paper's measure, derived from the learning curves in the
+original repository of Early et al. 2022). A curve is the
 median over seeds of each run's oracle return smoothed by a 10-episode running mean, with
 the inter-quartile band.
 """
@@ -45,7 +46,8 @@ __all__ = [
 ]
 
 #: The paper's final oracle returns (mean ± SEM over 10 runs; SAC on lunar_lander, 800
-#: episodes), from ``shared/paper-results.md``. Keys: reward source, then task.
+#: episodes), derived from the learning curves in the original repository of Early et al.
+#: 2022. Keys: reward source, then task.
 PAPER_FINAL: dict[str, dict[str, tuple[float, float]]] = {
     "oracle": {
         "timer": (33.8, 1.5),

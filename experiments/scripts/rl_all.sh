@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The RL sweep behind docs/rl.md, resumable: finished runs (summary.json present) are skipped.
+# The RL sweep behind docs/paper/rl.md, resumable: finished runs (summary.json present) are skipped.
 #
 #   scripts/rl_all.sh [JOBS]        (default: 2 jobs at once, one torch thread each)
 #
@@ -8,7 +8,8 @@
 #   VIA=http     learnt rewards over HTTP (a server is started on PORT unless URL is set)
 #                or local (in-process); without shipped checkpoints (models/checkpoints/
 #                <task>-<arch>/) a learnt reward falls back to --via local on
-#                runs/<task>/<arch>/r00/model.safetensors, as docs/rl.md says.
+#                runs/<task>/<arch>/r00/model.safetensors (train it first:
+#                docs/paper/reproduce.md).
 #   OBSERVE=h    what a learnt reward appends: h (as the paper), hc (h and the LSTM cell
 #                state c) or htc (h and tanh(c)); with hc or htc runs go to
 #                OUT/<task>/<reward>-<observe>-<via>/

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The full training sweep behind docs/results.md and models/checkpoints/, resumable.
+# The full training sweep behind docs/paper/results.md and models/checkpoints/, resumable.
 #
 #   scripts/train_all.sh [JOBS] [TASK ...]     (default: 2 jobs, every task)
 #

@@ -41,7 +41,12 @@ def evaluate(
     reward MSE is pooled over steps (only where the data has per-step rewards). The paper
     comparison pages are written by `python -m experiments.results_table`.
     """
-    from spectator.training.shipping import collect_runs, selection, ship_best
+    from spectator.training.shipping import (
+        MissingRunWeightsError,
+        collect_runs,
+        selection,
+        ship_best,
+    )
 
     found = collect_runs(runs)
     if not found:
@@ -64,7 +69,12 @@ def evaluate(
     for row in rows:
         typer.echo("  ".join(cell.ljust(width) for cell, width in zip(row, widths, strict=True)))
     if ship is not None:
-        for name, path, record in ship_best(found, ship):
+        try:
+            shipped = ship_best(found, ship)
+        except MissingRunWeightsError as exc:
+            typer.secho(f"error: {exc}", fg=typer.colors.RED, err=True)
+            raise typer.Exit(2) from None
+        for name, path, record in shipped:
             figures = f"val return MSE {record['val_return_mse']:.4g}"
             if record.get("val_reward_mse") is not None:
                 figures += f", reward MSE {record['val_reward_mse']:.4g}"

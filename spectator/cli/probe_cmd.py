@@ -13,7 +13,7 @@ __all__ = ["probe"]
 def probe(
     task: Annotated[str, typer.Option(help="timer, moving, key, charger or lunar_lander.")],
     checkpoint: Annotated[Path, typer.Option(help="A .safetensors checkpoint of that task.")],
-    out: Annotated[Path, typer.Option(help="Folder for the PNGs.")] = Path("docs/probes"),
+    out: Annotated[Path, typer.Option(help="Folder for the PNGs.")] = Path("docs/paper/probes"),
 ) -> None:
     """Draw what a model learnt (Early et al. 2022, appendix G, figures A2–A5).
 

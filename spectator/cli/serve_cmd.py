@@ -1,7 +1,7 @@
 """``spectator serve``: run the reward service under uvicorn.
 
 Options given on the command line override the ``SPECTATOR_*`` environment; everything else
-(limits, tokens, TTL, micro-batching) is set through the environment, as docs/service.md
+(limits, tokens, TTL, micro-batching) is set through the environment, as docs/guide/service.md
 lists. The service (and torch) is imported only when the command runs, so
 ``spectator --help`` stays fast.
 """

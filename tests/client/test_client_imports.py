@@ -6,6 +6,8 @@ from __future__ import annotations
 import subprocess
 import sys
 
+import pytest
+
 
 def _loaded_after(statement: str) -> set[str]:
     code = f"import sys; {statement}; print(' '.join(sorted(sys.modules)))"
@@ -29,5 +31,6 @@ def test_import_client_loads_no_torch_sb3_or_server_code() -> None:
     )
 
 
+@pytest.mark.slow
 def test_the_sb3_adapter_is_where_sb3_comes_in() -> None:
     assert "stable_baselines3" in _loaded_after("import spectator.client.sb3")

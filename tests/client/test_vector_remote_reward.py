@@ -177,6 +177,7 @@ def test_sb3_vec_env_episodes_equal_single_local_runs(
     assert "spectator_sessions_active 0.0" in app.get("/metrics").text
 
 
+@pytest.mark.slow
 def test_sb3_learns_from_the_adapter(reward_client: RewardClient) -> None:
     from stable_baselines3 import DQN
 

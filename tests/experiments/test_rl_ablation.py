@@ -106,6 +106,7 @@ def test_ablation_runs_go_to_their_own_source_and_into_the_table(
     assert "| charger | oracle + hidden state | 40.0, 40.0, 40.0, 40.0, 40.0 |" in beside
 
 
+@pytest.mark.slow
 def test_a_finished_ablation_run_with_other_settings_is_refused(
     tmp_path: Path, charger_checkpoint: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

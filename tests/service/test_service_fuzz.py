@@ -29,6 +29,8 @@ from schemathesis.checks import positive_data_acceptance
 
 from spectator.service import Settings, create_app
 
+pytestmark = pytest.mark.slow
+
 EXAMPLES = int(os.environ.get("SPECTATOR_FUZZ_EXAMPLES", "40"))
 MODELS = ("key-csc", "toggle-emb", "toggle-isnn", "key-csc@1")
 OBS_DIM = 2  # every checkpoint of conftest.py observes two numbers

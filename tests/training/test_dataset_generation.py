@@ -110,6 +110,7 @@ def lunar() -> Dataset:
     return generate_dataset("lunar_lander", 27, seed=3)
 
 
+@pytest.mark.slow
 def test_lunar_generation_is_seeded_and_capped(lunar: Dataset) -> None:
     again = generate_lunar_bags(27, np.random.default_rng(3))
     np.testing.assert_array_equal(lunar.observations, again.observations)

@@ -6,6 +6,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import pytest
 import torch
 
 from spectator.models import ModelConfig, build_model, fit_zscore, load_checkpoint, save_checkpoint
@@ -36,6 +37,7 @@ def test_length_buckets_cover_every_bag_once(rng: np.random.Generator) -> None:
     assert spread < 0.5 * np.ptp(lengths)  # batches group similar lengths
 
 
+@pytest.mark.slow
 def test_training_reduces_the_loss_and_restores_the_best_epoch(
     rng: np.random.Generator, tmp_path: Path
 ) -> None:

@@ -51,6 +51,7 @@ def test_probes_and_maps_have_the_right_shapes(task: str, tmp_path: Path) -> Non
         assert hidden_probes(model, task)["optimal left"]["oracle"].sum() > 50
 
 
+@pytest.mark.slow
 def test_probe_command_writes_pngs(tmp_path: Path) -> None:
     path = _checkpoint(tmp_path, "key")
     result = runner.invoke(

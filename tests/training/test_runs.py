@@ -36,6 +36,7 @@ def _train(dataset_path: Path, out: Path, *extra: str) -> str:
     return result.output
 
 
+@pytest.mark.slow
 def test_train_writes_runs_and_skips_finished_ones(dataset_path: Path, tmp_path: Path) -> None:
     out = tmp_path / "runs"
     output = _train(dataset_path, out, "--repeats", "2")
@@ -289,3 +290,30 @@ def test_the_return_fit_picks_the_repeat_where_one_has_no_per_step_figure() -> N
     assert selection(runs) == ("val_reward_mse", "lowest validation reward MSE")
     runs[1]["val_reward_mse"] = None  # as metrics.json writes a missing figure
     assert selection(runs)[0] == "val_return_mse"
+
+
+def test_runs_without_their_weights_ship_as_shipped_and_train_again(
+    dataset_path: Path, tmp_path: Path
+) -> None:
+    """The repository keeps runs' metrics but not their weights (a fresh clone)."""
+    from spectator.training.shipping import MissingRunWeightsError, collect_runs, ship_best
+
+    out, ship = tmp_path / "runs", tmp_path / "checkpoints"
+    _train(dataset_path, out, "--repeats", "2")
+    [(_, _, record)] = ship_best(collect_runs(out), ship)
+    for weights in out.glob("push_switch/csc/r*/model.safetensors"):
+        weights.unlink()
+    # The shipped repeat is still the best: nothing to ship, no error.
+    assert ship_best(collect_runs(out), ship) == []
+    # Another repeat becomes the best but its weights are gone: a clear error, nothing lost.
+    found = collect_runs(out)
+    other = next(r for r in found[("push_switch", "csc")] if r["repeat"] != record["repeat"])
+    for run_record in found[("push_switch", "csc")]:
+        run_record["val_reward_mse"] = run_record["val_return_mse"] = float(run_record is not other)
+    with pytest.raises(MissingRunWeightsError, match="train it again"):
+        ship_best(found, ship)
+    assert (ship / "push_switch-csc" / f"v{record['version']}.safetensors").exists()
+    # The sweep trains such runs again instead of skipping them as finished.
+    again = _train(dataset_path, out, "--repeats", "2")
+    assert "skipped" not in again
+    assert len(list(out.glob("push_switch/csc/r*/model.safetensors"))) == 2
