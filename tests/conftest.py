@@ -1,8 +1,12 @@
-"""Shared fixtures: a seeded numpy generator, torch seeded per test, the PostgreSQL URL."""
+"""Shared fixtures: a seeded numpy generator, torch seeded per test, the PostgreSQL URL, a
+fresh label database of each kind, an untrained 2D-task checkpoint."""
 
 from __future__ import annotations
 
 import os
+import uuid
+from collections.abc import Callable, Iterator
+from pathlib import Path
 
 import numpy as np
 import psycopg
@@ -33,3 +37,37 @@ def postgres_url() -> str:
             pytest.fail(message + " (SPECTATOR_REQUIRE_SERVICES=1 makes this a failure)")
         pytest.skip(message)
     return url
+
+
+@pytest.fixture(params=["sqlite", pytest.param("postgresql", marks=pytest.mark.services)])
+def label_url(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[str]:
+    """A fresh, empty label database of each kind: a SQLite file, or a PostgreSQL schema of
+    its own (dropped afterwards)."""
+    if request.param == "sqlite":
+        yield f"sqlite:///{tmp_path / 'labels.sqlite'}"
+        return
+    base = request.getfixturevalue("postgres_url")
+    schema = f"spectator_test_{uuid.uuid4().hex[:12]}"
+    with psycopg.connect(base, autocommit=True) as conn:
+        conn.execute(f'CREATE SCHEMA "{schema}"')
+    try:
+        yield f"{base}{'&' if '?' in base else '?'}options=-csearch_path%3D{schema}"
+    finally:
+        with psycopg.connect(base, autocommit=True) as conn:
+            conn.execute(f'DROP SCHEMA "{schema}" CASCADE')
+
+
+@pytest.fixture
+def nav_checkpoint(tmp_path: Path) -> Callable[[str], Path]:
+    """``nav_checkpoint(task)`` → an untrained CSC checkpoint of a 2D task (observes x, y),
+    saved as ``<tmp>/<task>-csc/v1.safetensors``."""
+    from spectator.models import ModelConfig, build_model, save_checkpoint
+
+    def make(task: str) -> Path:
+        path = tmp_path / f"{task}-csc" / "v1.safetensors"
+        path.parent.mkdir()
+        model = build_model(ModelConfig.from_preset("csc", "nav2d", obs_names=("x", "y")))
+        save_checkpoint(model, path, task=task, seed=0)
+        return path
+
+    return make

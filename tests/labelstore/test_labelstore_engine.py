@@ -3,12 +3,9 @@ creates a database, URLs are normalised and redacted; against SQLite and the rea
 
 from __future__ import annotations
 
-import uuid
-from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
-import psycopg
 import pytest
 from sqlalchemy import func, insert, select
 
@@ -26,23 +23,6 @@ from spectator.labelstore import (
     sqlite_path,
 )
 from spectator.service.settings import DEFAULT_LABEL_STORE
-
-
-@pytest.fixture(params=["sqlite", pytest.param("postgresql", marks=pytest.mark.services)])
-def label_url(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[str]:
-    """A fresh, empty label database of each kind."""
-    if request.param == "sqlite":
-        yield f"sqlite:///{tmp_path / 'labels.sqlite'}"
-        return
-    base = request.getfixturevalue("postgres_url")
-    schema = f"spectator_test_{uuid.uuid4().hex[:12]}"
-    with psycopg.connect(base, autocommit=True) as conn:
-        conn.execute(f'CREATE SCHEMA "{schema}"')
-    try:
-        yield f"{base}{'&' if '?' in base else '?'}options=-csearch_path%3D{schema}"
-    finally:
-        with psycopg.connect(base, autocommit=True) as conn:
-            conn.execute(f'DROP SCHEMA "{schema}" CASCADE')
 
 
 def test_urls_are_normalised_redacted_and_located() -> None:

@@ -10,12 +10,10 @@ from __future__ import annotations
 
 import sqlite3
 import threading
-import uuid
 from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
-import psycopg
 import pytest
 from service_helpers import AppFactory
 
@@ -31,24 +29,6 @@ TOKEN = "a-label-token-0123456789"
 
 
 # -- stores ------------------------------------------------------------------------------------
-def _postgres_schema(base: str) -> Iterator[str]:
-    schema = f"spectator_test_{uuid.uuid4().hex[:12]}"
-    with psycopg.connect(base, autocommit=True) as conn:
-        conn.execute(f'CREATE SCHEMA "{schema}"')
-    try:
-        yield f"{base}{'&' if '?' in base else '?'}options=-csearch_path%3D{schema}"
-    finally:
-        with psycopg.connect(base, autocommit=True) as conn:
-            conn.execute(f'DROP SCHEMA "{schema}" CASCADE')
-
-
-@pytest.fixture(params=["sqlite", pytest.param("postgresql", marks=pytest.mark.services)])
-def label_url(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[str]:
-    """A fresh, empty label store of each kind."""
-    if request.param == "sqlite":
-        yield f"sqlite:///{tmp_path / 'labels.sqlite'}"
-    else:
-        yield from _postgres_schema(request.getfixturevalue("postgres_url"))
 
 
 @pytest.fixture

@@ -5,13 +5,10 @@ PostgreSQL). Both sides use one declaration of the database: spectator.labelstor
 from __future__ import annotations
 
 import time
-import uuid
 import warnings
-from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
-import psycopg
 import pytest
 import torch
 from typer.testing import CliRunner
@@ -25,22 +22,6 @@ from spectator.training.datasets import load_dataset
 with warnings.catch_warnings():
     warnings.filterwarnings("ignore", message=".*install `httpx2`", category=UserWarning)
     from fastapi.testclient import TestClient
-
-
-@pytest.fixture(params=["sqlite", pytest.param("postgresql", marks=pytest.mark.services)])
-def label_url(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[str]:
-    if request.param == "sqlite":
-        yield f"sqlite:///{tmp_path / 'labels.sqlite'}"
-        return
-    base = request.getfixturevalue("postgres_url")
-    schema = f"spectator_test_{uuid.uuid4().hex[:12]}"
-    with psycopg.connect(base, autocommit=True) as conn:
-        conn.execute(f'CREATE SCHEMA "{schema}"')
-    try:
-        yield f"{base}{'&' if '?' in base else '?'}options=-csearch_path%3D{schema}"
-    finally:
-        with psycopg.connect(base, autocommit=True) as conn:
-            conn.execute(f'DROP SCHEMA "{schema}" CASCADE')
 
 
 @pytest.fixture(scope="module")
