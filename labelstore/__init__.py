@@ -3,10 +3,12 @@
 ``spectator.service`` and ``spectator.training`` never import each other, so what both must
 agree on about the database lives here, declared once:
 
-- :mod:`spectator.labelstore.tables`: the tables (SQLAlchemy Core), all in one ``METADATA``;
-  today ``LABELS``, the ``spectator_labels`` table.
-- :mod:`spectator.labelstore.encoding`: a trajectory's bytes (float32, little-endian, row-major)
-  and a label's content digest.
+- :mod:`spectator.labelstore.tables`: the tables (SQLAlchemy Core), all in one ``METADATA``:
+  ``LABELS`` (labels for a served model), ``TASKS`` (user tasks), ``EPISODES`` (stored
+  trajectories) and ``RETURNS`` (their return labels).
+- :mod:`spectator.labelstore.encoding`: a trajectory's bytes (float32, little-endian,
+  row-major), a label's and an episode's content digests.
+- :mod:`spectator.labelstore.task_labels`: a task's labelled trajectories in either form.
 - :mod:`spectator.labelstore.engine`: engines from a URL (SQLite or PostgreSQL) for the writer
   and for readers, the default URL, and URL helpers.
 
@@ -14,7 +16,12 @@ It imports SQLAlchemy and numpy only. docs/guide/retraining.md describes the tab
 around it (labels in through the service, ``spectator retrain`` reading them back).
 """
 
-from spectator.labelstore.encoding import content_digest, decode_observations, encode_observations
+from spectator.labelstore.encoding import (
+    content_digest,
+    decode_observations,
+    encode_observations,
+    episode_digest,
+)
 from spectator.labelstore.engine import (
     DEFAULT_URL,
     LabelDatabaseMissingError,
@@ -24,20 +31,34 @@ from spectator.labelstore.engine import (
     redact_url,
     sqlite_path,
 )
-from spectator.labelstore.tables import LABEL_TABLE, LABELS, METADATA
+from spectator.labelstore.tables import EPISODES, LABEL_TABLE, LABELS, METADATA, RETURNS, TASKS
+from spectator.labelstore.task_labels import (
+    CorruptLabelError,
+    TaskLabel,
+    model_task,
+    read_task_labels,
+)
 
 __all__ = [
     "DEFAULT_URL",
+    "EPISODES",
     "LABELS",
     "LABEL_TABLE",
     "METADATA",
+    "RETURNS",
+    "TASKS",
+    "CorruptLabelError",
     "LabelDatabaseMissingError",
+    "TaskLabel",
     "content_digest",
     "decode_observations",
     "encode_observations",
+    "episode_digest",
     "make_engine",
     "make_reader_engine",
+    "model_task",
     "normalise_url",
+    "read_task_labels",
     "redact_url",
     "sqlite_path",
 ]

@@ -4,7 +4,8 @@ Observations are stored as T·D float32, little-endian, row-major (4·T·D bytes
 :func:`encode_observations` and :func:`decode_observations`. :func:`content_digest` is the
 sha256 of what makes two submissions the same label (model, source, T, D, return,
 observations); the service stores it with each row, so a retry is recognised by it and a
-reader can verify every row it reads.
+reader can verify every row it reads. :func:`episode_digest` is the same for a stored
+episode (task, T, D, observations).
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ import struct
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["content_digest", "decode_observations", "encode_observations"]
+__all__ = ["content_digest", "decode_observations", "encode_observations", "episode_digest"]
 
 _DIGEST_PREFIX = b"spectator-label-v1\0"
 _DIGEST_HEADER = struct.Struct("<IId")  # T, D, return
@@ -27,6 +28,15 @@ def content_digest(model: str, source: str, ret: float, observations: NDArray[np
     h = hashlib.sha256(_DIGEST_PREFIX)
     h.update(model.encode() + b"\0" + source.encode() + b"\0")
     h.update(_DIGEST_HEADER.pack(x.shape[0], x.shape[1], float(ret)))
+    h.update(x.tobytes())
+    return h.hexdigest()
+
+
+def episode_digest(task: str, observations: NDArray[np.float32]) -> str:
+    """sha256 (hex) of a stored episode: its task and its observations (T, D)."""
+    x = np.ascontiguousarray(observations, dtype="<f4")  # T,D
+    h = hashlib.sha256(b"spectator-episode-v1\0" + task.encode() + b"\0")
+    h.update(struct.pack("<II", x.shape[0], x.shape[1]))
     h.update(x.tobytes())
     return h.hexdigest()
 

@@ -1,7 +1,11 @@
 """The label database's tables (SQLAlchemy Core), all in one :data:`METADATA`.
 
-Holds :data:`LABELS` (the ``spectator_labels`` table). ``METADATA.create_all`` creates every
-table the database holds; the service calls it on first use.
+Holds :data:`LABELS` (``spectator_labels``, return labels submitted for a served model),
+:data:`TASKS` (``spectator_tasks``, user tasks defined as data), :data:`EPISODES`
+(``spectator_episodes``, stored trajectories of a task, labelled or not) and :data:`RETURNS`
+(``spectator_returns``, return labels of stored episodes). ``METADATA.create_all`` creates
+every table the database holds; the service calls it on first use (tables added later are
+created then in an older database; existing tables are never altered).
 
 One row of :data:`LABELS` is one labelled trajectory::
 
@@ -33,10 +37,11 @@ from sqlalchemy import (
     MetaData,
     String,
     Table,
+    Text,
     UniqueConstraint,
 )
 
-__all__ = ["LABELS", "LABEL_TABLE", "METADATA"]
+__all__ = ["EPISODES", "LABELS", "LABEL_TABLE", "METADATA", "RETURNS", "TASKS"]
 
 #: Every table of the label database.
 METADATA = MetaData()
@@ -61,4 +66,71 @@ LABELS = Table(
     Column("created_at", Double, nullable=False),
     UniqueConstraint("episode_id", name="uq_spectator_labels_episode_id"),
     Index("ix_spectator_labels_model_source", "model", "source"),
+)
+
+#: One row per user task (built-in tasks are not stored: they are the library's)::
+#:
+#:     name         ^[a-z][a-z0-9_]{0,63}$, the first half of its models' names
+#:     obs_dim      D, the length of one observation
+#:     obs_names    JSON list of D names, or NULL
+#:     description  free text, or NULL
+#:     digest       sha256 of the spec (name, D, names, description): one spec per name
+#:     created_at   unix seconds
+TASKS = Table(
+    "spectator_tasks",
+    METADATA,
+    Column("name", String(64), primary_key=True),
+    Column("obs_dim", Integer, nullable=False),
+    Column("obs_names", Text, nullable=True),
+    Column("description", Text, nullable=True),
+    Column("digest", String(64), nullable=False),
+    Column("created_at", Double, nullable=False),
+)
+
+#: One row per stored trajectory of a task (built-in or user), labelled later or never::
+#:
+#:     id             integer primary key (insertion order)
+#:     episode_id     unique: the idempotency key, and what labels refer to
+#:     task           the task's name
+#:     source         where it came from (a policy, a recorded session, an import)
+#:     steps, obs_dim T and D
+#:     observations   T·D float32 as in LABELS (encoding.py)
+#:     digest         sha256 of (task, T, D, observations): episode_digest
+#:     session_id     the recorded session it came from, if any
+#:     created_at     unix seconds
+EPISODES = Table(
+    "spectator_episodes",
+    METADATA,
+    Column("id", BigInteger().with_variant(Integer, "sqlite"), primary_key=True),
+    Column("episode_id", String(128), nullable=False),
+    Column("task", String(64), nullable=False),
+    Column("source", String(64), nullable=False),
+    Column("steps", Integer, nullable=False),
+    Column("obs_dim", Integer, nullable=False),
+    Column("observations", LargeBinary, nullable=False),
+    Column("digest", String(64), nullable=False),
+    Column("session_id", String(64), nullable=True),
+    Column("created_at", Double, nullable=False),
+    UniqueConstraint("episode_id", name="uq_spectator_episodes_episode_id"),
+    Index("ix_spectator_episodes_task", "task"),
+)
+
+#: One return label per stored episode (a second, different one is a conflict)::
+#:
+#:     episode_id     the labelled episode (EPISODES.episode_id), unique
+#:     task           the episode's task (denormalised, for counting and reading by task)
+#:     return_value   the label (float64), in task units
+#:     source         who labelled it
+#:     created_at     unix seconds
+RETURNS = Table(
+    "spectator_returns",
+    METADATA,
+    Column("id", BigInteger().with_variant(Integer, "sqlite"), primary_key=True),
+    Column("episode_id", String(128), nullable=False),
+    Column("task", String(64), nullable=False),
+    Column("return_value", Double, nullable=False),
+    Column("source", String(64), nullable=False),
+    Column("created_at", Double, nullable=False),
+    UniqueConstraint("episode_id", name="uq_spectator_returns_episode_id"),
+    Index("ix_spectator_returns_task", "task"),
 )

@@ -52,7 +52,13 @@ def test_the_label_table_keeps_its_ddl_on_both_databases() -> None:
         assert str(CreateTable(LABELS).compile(dialect=dialect)).strip() == ddl
         (index,) = LABELS.indexes
         assert str(CreateIndex(index).compile(dialect=dialect)) == INDEX_DDL
-    assert list(METADATA.tables) == ["spectator_labels"]
+    # Later tables sit beside it; the labels table itself never changes.
+    assert list(METADATA.tables) == [
+        "spectator_labels",
+        "spectator_tasks",
+        "spectator_episodes",
+        "spectator_returns",
+    ]
 
 
 def test_a_database_written_before_the_shared_package_opens_and_verifies(tmp_path: Path) -> None:
