@@ -9,6 +9,10 @@ Holds:
   session by replaying the episode into a new one. ``Session.send`` returns a
   :class:`PendingStep` (and ``RewardClient.send_vector`` a :class:`PendingVectorStep`):
   the request leaves at once, ``result()`` reads the answer later.
+- Tasks, stored episodes and labels by task: ``create_task``, ``tasks``, ``task``,
+  ``add_episodes``, ``label_task``, ``label_episode``, ``label_batch`` on both clients, and
+  :class:`EpisodeRecorder`, a gymnasium ``Wrapper`` that stores an environment's episodes
+  (labelled or not) as episodes of a task.
 - :class:`RemoteReward`: a gymnasium ``Wrapper`` that replaces the reward with a served
   model's and appends its hidden state to the observation (timing:
   :mod:`spectator.client.reward_wrapper`); :class:`VectorRemoteReward` for gymnasium vector envs.
@@ -30,6 +34,7 @@ Example (it needs a running server, so it is not a doctest)::
 
 from spectator import __version__
 from spectator.client.async_reward_client import AsyncRewardClient, AsyncSession
+from spectator.client.episode_recorder import EpisodeRecorder, RecordedEpisode
 from spectator.client.errors import (
     SESSION_LOST,
     APIError,
@@ -76,6 +81,7 @@ __all__ = [
     "AsyncRewardClient",
     "AsyncSession",
     "Conflict",
+    "EpisodeRecorder",
     "KeepAliveTransport",
     "LabelConflict",
     "ModelInfo",
@@ -87,6 +93,7 @@ __all__ = [
     "PendingStep",
     "PendingVectorStep",
     "RateLimited",
+    "RecordedEpisode",
     "RemoteReward",
     "RequestError",
     "RequestTimeout",

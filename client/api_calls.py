@@ -19,14 +19,21 @@ from __future__ import annotations
 
 import logging
 import uuid
-from collections.abc import Awaitable, Callable, Generator, Sequence
+from collections.abc import Awaitable, Callable, Generator, Iterator, Mapping, Sequence
 from typing import Any, TypeVar
 from urllib.parse import quote
 
 import numpy as np
 from numpy.typing import ArrayLike
 
-from spectator.client.errors import SESSION_LOST, APIError, SpectatorError, error_from_problem
+from spectator.client.errors import (
+    SESSION_LOST,
+    TYPE_PREFIX,
+    APIError,
+    PayloadTooLarge,
+    SpectatorError,
+    error_from_problem,
+)
 from spectator.client.session_state import SessionState
 from spectator.client.wire import (
     F32,
@@ -38,29 +45,45 @@ from spectator.client.wire import (
     as_observations,
     as_rows,
     as_trajectory,
+    dumps,
     parse_cell,
     parse_model_version,
     parse_scored,
 )
 
 __all__ = [
+    "BATCH_BYTES",
+    "BATCH_ITEMS",
     "REPLAY_CHUNK",
     "Plan",
+    "add_episodes",
     "arun",
+    "batches",
     "close_session",
     "create_session",
+    "create_task",
+    "episode_items",
+    "is_problem",
     "label",
+    "label_batch",
+    "label_episode",
+    "label_items",
     "label_session",
     "label_stats",
+    "label_task",
     "model",
     "model_path",
     "models",
+    "post_items",
     "ready",
     "replay",
     "rewards",
     "run",
     "split_ref",
     "step",
+    "task",
+    "task_path",
+    "tasks",
     "vector_body",
     "vector_steps",
 ]
@@ -74,6 +97,12 @@ Plan = Generator[Request, Any, T]
 
 #: Observations per steps call when replaying an episode (the server's default limit).
 REPLAY_CHUNK = 1024
+#: Most items in one batch call (``POST /v1/episodes`` and ``POST /v1/labels``: 1..1000).
+BATCH_ITEMS = 1000
+#: Most bytes of encoded items in one batch call: under the server's default body limit
+#: (1 MiB, ``max_body_bytes``). A server with a smaller limit answers 413, and the batch is
+#: then split in halves (:func:`post_items`).
+BATCH_BYTES = 768 * 1024
 
 
 def run(plan: Plan[T], request: Callable[[str, str, Any], Any]) -> T:
@@ -300,3 +329,241 @@ def label_stats() -> Plan[dict[str, Any]]:
     """``GET /v1/labels/stats``."""
     stats: dict[str, Any] = yield ("GET", "/v1/labels/stats", None)
     return stats
+
+
+# -- tasks, stored episodes and labels by task -----------------------------------------------
+def task_path(name: str) -> str:
+    """``GET /v1/tasks/{name}``."""
+    return "/v1/tasks/" + quote(name, safe="")
+
+
+def create_task(
+    name: str,
+    obs_dim: int,
+    obs_names: Sequence[str] | None = None,
+    description: str | None = None,
+) -> Plan[dict[str, Any]]:
+    """Creates a user task (``POST /v1/tasks``); the same spec again is not an error.
+
+    Args:
+        name: the task's name (``^[a-z][a-z0-9_]{0,63}$``, not a built-in task's).
+        obs_dim: D, the length of one observation (1..4096).
+        obs_names: D unique names of the observation's dimensions.
+        description: free text (at most 2000 characters).
+
+    Returns:
+        The task object, as :func:`task` reads it.
+    """
+    body: dict[str, Any] = {"name": name, "obs_dim": int(obs_dim)}
+    if obs_names is not None:
+        body["obs_names"] = [str(n) for n in obs_names]
+    if description is not None:
+        body["description"] = description
+    answer: dict[str, Any] = yield ("POST", "/v1/tasks", body)
+    inner = answer.get("task")
+    return dict(inner) if isinstance(inner, dict) else answer  # {"task": {...}} or the object
+
+
+def tasks() -> Plan[list[dict[str, Any]]]:
+    """Every task, built-in first and then the user's by name (``GET /v1/tasks``)."""
+    data = yield ("GET", "/v1/tasks", None)
+    return [dict(t) for t in data["tasks"]]
+
+
+def task(name: str) -> Plan[dict[str, Any]]:
+    """One task's spec and counts (``GET /v1/tasks/{name}``)."""
+    data: dict[str, Any] = yield ("GET", task_path(name), None)
+    return data
+
+
+def is_problem(item: Mapping[str, Any]) -> bool:
+    """Whether an item of a batch answer is a problem object (``{type, title, status,
+    detail}``) rather than a result (results carry no ``type``).
+
+    Example:
+        >>> is_problem({"type": "urn:spectator:problem:task-not-found", "status": 404})
+        True
+        >>> is_problem({"episode_id": "e1", "task": "key", "steps": 3, "duplicate": False})
+        False
+    """
+    return "type" in item and "status" in item
+
+
+def episode_items(
+    task: str, episodes: Sequence[ArrayLike | Mapping[str, Any]], source: str
+) -> list[dict[str, Any]]:
+    """The items of ``POST /v1/episodes`` for ``episodes`` of ``task``.
+
+    Each episode is a (T, D) array or a dict ``{observations, episode_id?, source?}``. An
+    ``episode_id`` is made up where none is given (a uuid4's hex), so that a resent batch
+    stores each episode once.
+
+    Example:
+        >>> [item] = episode_items("pick", [{"observations": [[0.5]], "episode_id": "e1"}], "api")
+        >>> item
+        {'task': 'pick', 'observations': [[0.5]], 'episode_id': 'e1', 'source': 'api'}
+    """
+    items = []
+    for i, episode in enumerate(episodes):
+        fields: Mapping[str, Any]
+        if isinstance(episode, Mapping):
+            unknown = set(episode) - {"observations", "episode_id", "source"}
+            if unknown or "observations" not in episode:
+                raise ValueError(
+                    f"episode {i}: expected {{observations, episode_id?, source?}}, got keys "
+                    f"{sorted(episode)} (labels go through label_task or label_batch)"
+                )
+            fields = episode
+        else:
+            fields = {"observations": episode}
+        episode_id = fields.get("episode_id")
+        items.append(
+            {
+                "task": task,
+                "observations": as_trajectory(fields["observations"]).tolist(),
+                "episode_id": str(episode_id) if episode_id is not None else uuid.uuid4().hex,
+                "source": str(fields.get("source") or source),
+            }
+        )
+    return items
+
+
+def label_items(items: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
+    """The items of a batch ``POST /v1/labels``, in any of its three forms: model
+    ``{model, observations, return, …}``, task ``{task, observations, return, …}`` and
+    episode ``{episode_id, return, source?}``.
+
+    Observations become JSON lists and returns floats; an item with observations and no
+    ``episode_id`` gets one made up, so that a resent batch stores it once.
+
+    Example:
+        >>> label_items([{"episode_id": "e1", "return": 2}])
+        [{'episode_id': 'e1', 'return': 2.0}]
+    """
+    out = []
+    for i, item in enumerate(items):
+        if not isinstance(item, Mapping):
+            raise TypeError(f"label {i}: expected a dict, got {type(item).__name__}")
+        body = dict(item)
+        if "observations" in body:
+            body["observations"] = as_trajectory(body["observations"]).tolist()
+            if body.get("episode_id") is None:
+                body["episode_id"] = uuid.uuid4().hex
+        if "return" in body:
+            body["return"] = float(body["return"])
+        out.append(body)
+    return out
+
+
+def batches(
+    items: Sequence[dict[str, Any]], max_items: int = BATCH_ITEMS, max_bytes: int = BATCH_BYTES
+) -> Iterator[list[dict[str, Any]]]:
+    """``items`` in order, cut into batches of at most ``max_items`` items and (unless one
+    item alone is larger) ``max_bytes`` bytes of JSON.
+
+    Example:
+        >>> [len(b) for b in batches([{"i": i} for i in range(5)], max_items=2)]
+        [2, 2, 1]
+    """
+    batch: list[dict[str, Any]] = []
+    size = 0
+    for item in items:
+        n = len(dumps(item)) + 1
+        if batch and (len(batch) >= max_items or size + n > max_bytes):
+            yield batch
+            batch, size = [], 0
+        batch.append(item)
+        size += n
+    if batch:
+        yield batch
+
+
+def _problem_of(error: APIError) -> dict[str, Any]:
+    """An error answer as a batch item's problem object."""
+    problem = dict(error.problem)
+    problem.setdefault("type", TYPE_PREFIX + "body-too-large")
+    problem.setdefault("title", error.title or "Request body too large")
+    problem.setdefault("status", error.status)
+    problem.setdefault("detail", error.detail)
+    return problem
+
+
+def _post_batch(path: str, key: str, batch: list[dict[str, Any]]) -> Plan[list[dict[str, Any]]]:
+    try:
+        answer = yield ("POST", path, {key: batch})
+    except PayloadTooLarge as exc:
+        if len(batch) == 1:  # this item alone is over the server's limit
+            return [_problem_of(exc)]
+        half = len(batch) // 2
+        first = yield from _post_batch(path, key, batch[:half])
+        return first + (yield from _post_batch(path, key, batch[half:]))
+    results = [dict(item) for item in answer["items"]]
+    if len(results) != len(batch):
+        raise ValueError(f"POST {path}: {len(batch)} items sent, {len(results)} answered")
+    return results
+
+
+def post_items(path: str, key: str, items: Sequence[dict[str, Any]]) -> Plan[list[dict[str, Any]]]:
+    """Sends ``items`` as batch calls ``POST path {key: [...]}`` (:func:`batches`); returns
+    one result or problem object per item, in order.
+
+    A batch the server finds too large (413) is split in halves and sent again; an item too
+    large on its own gets the 413's problem as its result. Other errors of a whole call
+    (401, 422 for the body, transport failures after the retries) are raised; the batches
+    sent before stay stored, and sending everything again stores each item once.
+    """
+    results: list[dict[str, Any]] = []
+    for batch in batches(items):
+        results.extend((yield from _post_batch(path, key, batch)))
+    return results
+
+
+def add_episodes(
+    task: str, episodes: Sequence[ArrayLike | Mapping[str, Any]], source: str = "api"
+) -> Plan[list[dict[str, Any]]]:
+    """Stores unlabelled episodes of ``task`` (``POST /v1/episodes``, batch form): one
+    result ``{episode_id, task, steps, source, created_at, duplicate}`` or problem object
+    per episode (:func:`episode_items`, :func:`post_items`)."""
+    if isinstance(episodes, np.ndarray) and episodes.ndim != 3:
+        raise TypeError(
+            f"episodes: expected a list of (T, D) arrays or dicts (or one (N, T, D) array), "
+            f"got an array of shape {episodes.shape}"
+        )
+    return (
+        yield from post_items("/v1/episodes", "episodes", episode_items(task, episodes, source))
+    )
+
+
+def label_task(
+    task: str,
+    observations: ArrayLike,
+    ret: float,
+    episode_id: str | None = None,
+    source: str = "api",
+) -> Plan[dict[str, Any]]:
+    """Stores an episode of ``task`` and its return in one call (``POST /v1/labels``, task
+    form); an ``episode_id`` is made up when none is given."""
+    body: dict[str, Any] = {
+        "task": task,
+        "observations": as_trajectory(observations).tolist(),
+        "return": float(ret),
+        "episode_id": episode_id if episode_id is not None else uuid.uuid4().hex,
+        "source": source,
+    }
+    answer: dict[str, Any] = yield ("POST", "/v1/labels", body)
+    return answer
+
+
+def label_episode(episode_id: str, ret: float, source: str = "api") -> Plan[dict[str, Any]]:
+    """Labels an episode stored earlier (``POST /v1/labels``, episode form), e.g. a recorded
+    session that has ended (its episode id is the session id)."""
+    body = {"episode_id": str(episode_id), "return": float(ret), "source": source}
+    answer: dict[str, Any] = yield ("POST", "/v1/labels", body)
+    return answer
+
+
+def label_batch(items: Sequence[Mapping[str, Any]]) -> Plan[dict[str, Any]]:
+    """Labels in batch calls (``POST /v1/labels {"labels": [...]}``, :func:`label_items`):
+    ``{"items": [result or problem, ...], "errors": n}`` over all of them."""
+    results = yield from post_items("/v1/labels", "labels", label_items(items))
+    return {"items": results, "errors": sum(1 for r in results if is_problem(r))}

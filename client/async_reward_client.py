@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from types import TracebackType
 from typing import Any, TypeVar
 
@@ -196,6 +196,118 @@ class AsyncRewardClient:
     async def label_stats(self) -> dict[str, Any]:
         """``GET /v1/labels/stats``."""
         return await self.run(api_calls.label_stats())
+
+    async def create_task(
+        self,
+        name: str,
+        obs_dim: int,
+        *,
+        obs_names: Sequence[str] | None = None,
+        description: str | None = None,
+    ) -> dict[str, Any]:
+        """Creates a user task (``POST /v1/tasks``; see :meth:`RewardClient.create_task`).
+
+        Args:
+            name: the task's name, ``^[a-z][a-z0-9_]{0,63}$``, not a built-in task's.
+            obs_dim: D, the length of one observation (1..4096).
+            obs_names: D unique names of the observation's dimensions.
+            description: free text (at most 2000 characters).
+
+        Returns:
+            The task object.
+        """
+        return await self.run(api_calls.create_task(name, obs_dim, obs_names, description))
+
+    async def tasks(self) -> list[dict[str, Any]]:
+        """Every task (``GET /v1/tasks``), built-in first.
+
+        Returns:
+            Task objects.
+        """
+        return await self.run(api_calls.tasks())
+
+    async def task(self, name: str) -> dict[str, Any]:
+        """One task (``GET /v1/tasks/{name}``; see :meth:`RewardClient.task`).
+
+        Args:
+            name: the task's name.
+
+        Returns:
+            The task object with its counts.
+        """
+        return await self.run(api_calls.task(name))
+
+    async def add_episodes(
+        self,
+        task: str,
+        episodes: Sequence[ArrayLike | Mapping[str, Any]],
+        *,
+        source: str = "api",
+    ) -> list[dict[str, Any]]:
+        """Stores unlabelled episodes of ``task`` (``POST /v1/episodes``, batches of at most
+        1000; see :meth:`RewardClient.add_episodes`).
+
+        Args:
+            task: the task's name.
+            episodes: (T, D) arrays, or dicts ``{observations, episode_id?, source?}``.
+            source: where the episodes come from.
+
+        Returns:
+            One result or problem object per episode, in order.
+        """
+        return await self.run(api_calls.add_episodes(task, episodes, source))
+
+    async def label_task(
+        self,
+        task: str,
+        observations: ArrayLike,
+        ret: float,
+        *,
+        episode_id: str | None = None,
+        source: str = "api",
+    ) -> dict[str, Any]:
+        """Stores an episode of ``task`` and its return (``POST /v1/labels``; see
+        :meth:`RewardClient.label_task`).
+
+        Args:
+            task: the task's name.
+            observations: the episode, (T, D).
+            ret: its return.
+            episode_id: its id (made up when none is given).
+            source: where the label comes from.
+
+        Returns:
+            The stored label.
+        """
+        return await self.run(api_calls.label_task(task, observations, ret, episode_id, source))
+
+    async def label_episode(
+        self, episode_id: str, ret: float, *, source: str = "api"
+    ) -> dict[str, Any]:
+        """Labels an episode stored earlier (``POST /v1/labels``; see
+        :meth:`RewardClient.label_episode`).
+
+        Args:
+            episode_id: the stored episode's id.
+            ret: its return.
+            source: where the label comes from.
+
+        Returns:
+            The stored label.
+        """
+        return await self.run(api_calls.label_episode(episode_id, ret, source))
+
+    async def label_batch(self, items: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+        """Many labels in batch calls (``POST /v1/labels {"labels": [...]}``; see
+        :meth:`RewardClient.label_batch`).
+
+        Args:
+            items: label dicts of the model, task or episode form.
+
+        Returns:
+            ``{"items": [result or problem object, ...], "errors": n}``.
+        """
+        return await self.run(api_calls.label_batch(items))
 
 
 class AsyncSession(SessionView):

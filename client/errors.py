@@ -14,12 +14,13 @@ Exceptions::
     └── APIError                    the server answered with an error (.status, .type, .detail)
         ├── RequestError            4xx: the request cannot succeed as sent
         │   ├── Unauthorized        401: missing or wrong bearer token
-        │   ├── NotFound            404
+        │   ├── NotFound            404: no such endpoint, task or stored episode (.type says)
         │   │   ├── ModelNotFound       unknown model or model version
         │   │   └── SessionNotFound     unknown session (closed, or lost by a restarted server)
-        │   ├── Conflict            409
+        │   ├── Conflict            409: task-conflict, the name holds another spec (or built-in)
         │   │   ├── SessionConflict     step index out of order (.expected_t), step conflict
-        │   │   └── LabelConflict       episode_id labelled with other content; not recorded
+        │   │   └── LabelConflict       episode_id stored or labelled with other content;
+        │   │                           session not recorded
         │   ├── SessionExpired      410: the session was idle past the server's TTL
         │   ├── ModelVersionRetired 410: the session's model version is no longer served
         │   ├── PayloadTooLarge     413: body over the server's limit
@@ -140,7 +141,8 @@ class Unauthorized(RequestError):  # noqa: N818
 
 
 class NotFound(RequestError):  # noqa: N818
-    """404: no such endpoint, model or session."""
+    """404: no such endpoint, model, session, task (``type`` ``task-not-found``) or stored
+    episode (``episode-not-found``); ``detail`` names what is missing."""
 
 
 class ModelNotFound(NotFound):
@@ -152,7 +154,8 @@ class SessionNotFound(NotFound):
 
 
 class Conflict(RequestError):  # noqa: N818
-    """409: the request conflicts with what the server holds."""
+    """409: the request conflicts with what the server holds, e.g. ``task-conflict``: the
+    task name is taken by another spec or by a built-in task."""
 
 
 class SessionConflict(Conflict):
@@ -169,8 +172,9 @@ class SessionConflict(Conflict):
 
 
 class LabelConflict(Conflict):
-    """409: the ``episode_id`` is labelled with other content, or the session to label was
-    not created with ``record=True``."""
+    """409: the ``episode_id`` is stored (``episode-conflict``) or labelled
+    (``label-conflict``) with other content, or the session to label was not created with
+    ``record=True``."""
 
 
 class SessionExpired(RequestError):  # noqa: N818
@@ -229,6 +233,10 @@ _BY_TYPE: dict[str, type[APIError]] = {
     "model-version-not-found": ModelNotFound,
     "session-not-found": SessionNotFound,
     "label-not-found": NotFound,
+    "task-not-found": NotFound,
+    "episode-not-found": NotFound,
+    "task-conflict": Conflict,
+    "episode-conflict": LabelConflict,
     "step-out-of-order": SessionConflict,
     "step-conflict": SessionConflict,
     "session-busy": SessionConflict,
@@ -242,6 +250,7 @@ _BY_TYPE: dict[str, type[APIError]] = {
     "invalid-request": ValidationError,
     "invalid-model-name": ValidationError,
     "observation-length": ValidationError,
+    "invalid-observations": ValidationError,
     "observation-not-finite": ValidationError,
     "observation-out-of-range": ValidationError,
     "too-many-steps": ValidationError,

@@ -16,6 +16,11 @@ Recovery: when the server has lost the session (404, e.g. an in-memory server re
 or expired it (410), the episode so far is replayed into a new session on the same model
 version in one request, and the episode continues with the rewards it would have had.
 
+Recording (``record=True``): the server keeps each session's observations, and a recorded
+session becomes a stored episode of the model's task when it is deleted; the step that ends
+an episode deletes it at once and returns its id in ``info["spectator_episode_id"]`` (also
+:attr:`RemoteReward.last_episode_id`), for ``client.label_episode(episode_id, ret)``.
+
 A wrapper stays on one model version for its whole life, the latest when it was made
 unless ``key-csc@2`` or ``version=`` picks one, so the reward does not change under an
 agent in training when a new version is published.
@@ -23,6 +28,7 @@ agent in training when a new version is published.
 
 from __future__ import annotations
 
+import logging
 from typing import Any
 
 import gymnasium as gym
@@ -35,6 +41,8 @@ from spectator.client.session_pool import SessionPool
 from spectator.client.wire import F32, Observe, StepResult, observed_state
 
 __all__ = ["RemoteReward"]
+
+log = logging.getLogger(__name__)
 
 
 class RemoteReward(RewardModelWrapper):
@@ -50,10 +58,19 @@ class RemoteReward(RewardModelWrapper):
         client: a :class:`RewardClient` to use instead of making one (not closed here).
         version: pin a model version (default: the latest when the wrapper is made).
         token: bearer token (default ``$SPECTATOR_TOKEN``), when no ``client`` is given.
-        record: ask the server to record the episodes (for labelling them later).
+        record: ask the server to record the episodes, to label them later: a recorded
+            session becomes a stored episode of the model's task when it ends, under the
+            session's id. The step that ends an episode waits for that (one round trip) and
+            puts the id in ``info["spectator_episode_id"]`` and :attr:`last_episode_id`;
+            ``client.label_episode(episode_id, ret)`` then labels it, at any time.
         observe: append ``"h"`` (default, as the paper), ``"hc"``, h and the LSTM cell
             state c: the model's whole recurrent state, or ``"htc"``, h and tanh(c): the
             same state bounded (:mod:`spectator.client.reward_wrapper`).
+
+    Attributes:
+        last_episode_id: with ``record=True``, the stored episode id of the last episode that
+            ended (terminated or truncated); None before. The episode holds the states that
+            were scored, s_0 … s_{T-1} (not the last state s_T, in which no action is taken).
 
     Example (it needs a running server, so it is not a doctest)::
 
@@ -62,6 +79,12 @@ class RemoteReward(RewardModelWrapper):
         obs, info = env.reset(seed=0)                  # [x, y, h_1, h_2]
         obs, reward, terminated, truncated, info = env.step(2)
         info["spectator"].session_id, info["spectator"].t
+
+    Recording episodes and labelling them later::
+
+        env = RemoteReward(make_env("key"), "key-csc", record=True)
+        ... # run an episode to its end
+        env.client.label_episode(env.last_episode_id, 1.0)  # or info["spectator_episode_id"]
     """
 
     def __init__(
@@ -88,9 +111,11 @@ class RemoteReward(RewardModelWrapper):
             observe=observe,
         )
         self._pool = SessionPool(self.client, served.name, served.version, spares=1, record=record)
+        self.record = record
         self.session: Session | None = None
         self._pending: PendingStep | None = None
         self.last_step: StepResult | None = None
+        self.last_episode_id: str | None = None
 
     def _begin(self) -> None:
         self.session = self._pool.take()
@@ -113,6 +138,22 @@ class RemoteReward(RewardModelWrapper):
         if self.session is not None:
             self._pool.release(self.session)  # reads any answer still in flight first
             self.session = None
+
+    def _finish(self) -> str | None:
+        if not self.record or self.session is None:
+            self._end()
+            return None
+        session, self.session = self.session, None
+        self._pending = None
+        episode_id = session.id  # after any recovery: the session holding the whole episode
+        if not self._pool.release(session, wait=True):
+            log.warning(
+                "recorded session %s: the server did not confirm its end; its episode is "
+                "stored when the server expires the session, unless the server lost it",
+                episode_id,
+            )
+        self.last_episode_id = episode_id
+        return episode_id
 
     def _session_id(self) -> str | None:
         return self.session.id if self.session is not None else None

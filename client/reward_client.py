@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from types import TracebackType
 from typing import Any, TypeVar
 
@@ -320,6 +320,155 @@ class RewardClient:
     def label_stats(self) -> dict[str, Any]:
         """``GET /v1/labels/stats``."""
         return self.run(api_calls.label_stats())
+
+    # -- tasks, stored episodes and labels by task -------------------------------------------
+    def create_task(
+        self,
+        name: str,
+        obs_dim: int,
+        *,
+        obs_names: Sequence[str] | None = None,
+        description: str | None = None,
+    ) -> dict[str, Any]:
+        """Creates a user task (``POST /v1/tasks``; needs the admin token where tokens are
+        configured). Creating the same spec again is not an error.
+
+        Args:
+            name: the task's name, ``^[a-z][a-z0-9_]{0,63}$``, not a built-in task's.
+            obs_dim: D, the length of one observation (1..4096).
+            obs_names: D unique names of the observation's dimensions.
+            description: free text (at most 2000 characters).
+
+        Returns:
+            The task object (as :meth:`task` returns it).
+
+        Raises:
+            Conflict: the name is taken by another spec or by a built-in task
+                (``task-conflict``).
+            ValidationError: a bad name, ``obs_dim`` or ``obs_names``.
+            Unauthorized: tokens are configured and this client has no admin token.
+        """
+        return self.run(api_calls.create_task(name, obs_dim, obs_names, description))
+
+    def tasks(self) -> list[dict[str, Any]]:
+        """Every task (``GET /v1/tasks``): the built-in ones first, then the user's by name.
+
+        Returns:
+            Task objects, as :meth:`task` returns them.
+        """
+        return self.run(api_calls.tasks())
+
+    def task(self, name: str) -> dict[str, Any]:
+        """One task (``GET /v1/tasks/{name}``).
+
+        Args:
+            name: the task's name.
+
+        Returns:
+            ``{name, obs_dim, obs_names, description, builtin, episodes, labels, models}``:
+            its spec, how many episodes are stored, labels by kind (``{"return": n}``) and
+            the served models of the task.
+
+        Raises:
+            NotFound: no such task (``type`` ``task-not-found``).
+        """
+        return self.run(api_calls.task(name))
+
+    def add_episodes(
+        self,
+        task: str,
+        episodes: Sequence[ArrayLike | Mapping[str, Any]],
+        *,
+        source: str = "api",
+    ) -> list[dict[str, Any]]:
+        """Stores unlabelled episodes of ``task``, to label later (``POST /v1/episodes``).
+
+        Sent in batch calls of at most 1000 episodes (and ~768 KiB; a batch the server
+        finds too large is split). An ``episode_id`` is made up for each episode that has
+        none, so a resent batch stores each episode once.
+
+        Args:
+            task: the task's name.
+            episodes: (T, D) arrays, or dicts ``{observations, episode_id?, source?}``.
+            source: where the episodes come from (an item's own ``source`` wins).
+
+        Returns:
+            One item per episode, in order: ``{episode_id, task, steps, source, created_at,
+            duplicate}``, or the problem object ``{type, title, status, detail}`` that kept
+            this episode from being stored (``api_calls.is_problem`` tells them apart); such
+            items are returned, not raised.
+
+        Raises:
+            TransportError: no answer (after the retries); the batches before were stored.
+            APIError: a whole call failed (401, 422 for the body…).
+        """
+        return self.run(api_calls.add_episodes(task, episodes, source))
+
+    def label_task(
+        self,
+        task: str,
+        observations: ArrayLike,
+        ret: float,
+        *,
+        episode_id: str | None = None,
+        source: str = "api",
+    ) -> dict[str, Any]:
+        """Stores an episode of ``task`` and its return in one call (``POST /v1/labels``).
+
+        Args:
+            task: the task's name.
+            observations: the episode, (T, D).
+            ret: its return.
+            episode_id: its id; one is made up when none is given (a resend stores once).
+            source: where the label comes from.
+
+        Returns:
+            ``{episode_id, task, return, source, steps, created_at, duplicate}``.
+
+        Raises:
+            NotFound: no such task (``task-not-found``).
+            LabelConflict: ``episode_id`` is stored with other content or another return.
+            ValidationError: observations of the wrong length, not finite, too many steps.
+        """
+        return self.run(api_calls.label_task(task, observations, ret, episode_id, source))
+
+    def label_episode(self, episode_id: str, ret: float, *, source: str = "api") -> dict[str, Any]:
+        """Labels an episode stored earlier with its return (``POST /v1/labels``): one
+        stored by :meth:`add_episodes`, or a recorded session that has ended (its episode id
+        is the session id: ``RemoteReward(..., record=True).last_episode_id``).
+
+        Args:
+            episode_id: the stored episode's id.
+            ret: its return.
+            source: where the label comes from.
+
+        Returns:
+            ``{episode_id, task, return, source, steps, created_at, duplicate}``.
+
+        Raises:
+            NotFound: no episode of that id is stored (``episode-not-found``).
+            LabelConflict: the episode is labelled with another return.
+        """
+        return self.run(api_calls.label_episode(episode_id, ret, source))
+
+    def label_batch(self, items: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+        """Many labels, of any of the three forms, in batch calls (``POST /v1/labels
+        {"labels": [...]}``, at most 1000 a call).
+
+        Args:
+            items: dicts ``{model, observations, return, episode_id?, source?}``,
+                ``{task, observations, return, episode_id?, source?}`` or
+                ``{episode_id, return, source?}``.
+
+        Returns:
+            ``{"items": [result or problem object, ...], "errors": n}``: per item, its
+            answer or the problem that kept it from being stored (returned, not raised).
+
+        Raises:
+            TransportError: no answer (after the retries); the batches before were stored.
+            APIError: a whole call failed.
+        """
+        return self.run(api_calls.label_batch(items))
 
 
 def connect(

@@ -22,7 +22,10 @@ So the k-th ``step`` of an episode returns the reward of s_{k-1}, exactly where
 Subclasses only say how a state is scored: :meth:`_send` may start the work and return at
 once (the remote wrapper writes the request to the socket as soon as s_t is known),
 and :meth:`_receive` waits for it, when the reward is needed, after the environment has
-stepped. The observation is returned as float32 (the model's precision), with the hidden
+stepped. A wrapper whose episodes the server stores (``RemoteReward(record=True)``) returns
+the stored episode's id from :meth:`_finish`, and the step that ends the episode puts it in
+``info["spectator_episode_id"]``: that episode holds s_0 … s_{T-1}, the states that were
+scored. The observation is returned as float32 (the model's precision), with the hidden
 dimensions bounded by ±inf; a model without hidden state (Instance Space NN) appends none.
 
 What is appended (``observe``): ``"h"``, the LSTM's hidden state h_t, as the paper does; or
@@ -142,6 +145,12 @@ class RewardModelWrapper(gym.Wrapper[NDArray[Any], Any, NDArray[Any], Any]):
         """The episode is over (ended, reset or closed): release what it holds."""
         raise NotImplementedError
 
+    def _finish(self) -> str | None:
+        """The episode has ended (terminated or truncated): release it as :meth:`_end` does
+        and return the id under which the server stores it, if it does (None here)."""
+        self._end()
+        return None
+
     def _session_id(self) -> str | None:
         return None
 
@@ -174,8 +183,10 @@ class RewardModelWrapper(gym.Wrapper[NDArray[Any], Any, NDArray[Any], Any]):
         state = np.asarray(obs, dtype=np.float32)
         out_info = self._info(info, float(env_reward))
         if terminated or truncated:
-            self._end()
+            episode_id = self._finish()
             self._t = -1
+            if episode_id is not None:
+                out_info["spectator_episode_id"] = episode_id
         else:
             self._send(state)
         return self._observe(state, h), reward, bool(terminated), bool(truncated), out_info

@@ -73,13 +73,30 @@ class SessionPool:
         while len(self._ready) < self.spares:
             self._ready.append(self.client.start("POST", "/v1/sessions", self._body))
 
-    def release(self, session: Session) -> None:
-        """Closes a finished episode's session (without waiting for the answer)."""
+    def release(self, session: Session, *, wait: bool = False) -> bool:
+        """Closes a finished episode's session, without waiting for the answer unless
+        ``wait`` (a recorded session becomes a stored episode when it is deleted, so whoever
+        labels it next must find it stored).
+
+        Returns:
+            With ``wait``, whether the server answered the ``DELETE`` with the session's
+            summary; else False.
+        """
         if session.in_flight is not None:
             session.in_flight.cancel()
-        if not session.state.closed:
-            session.state.closed = True
-            self._closing.append(self.client.start("DELETE", session.state.path))
+        if session.state.closed:
+            return False
+        session.state.closed = True
+        call = self.client.start("DELETE", session.state.path)
+        if not wait:
+            self._closing.append(call)
+            return False
+        try:
+            call.result()
+        except SpectatorError as exc:
+            log.debug("closing session %s failed: %s", session.id, exc)
+            return False
+        return True
 
     def _reap(self, everything: bool = False) -> None:
         keep = []

@@ -3,7 +3,8 @@
 Holds :class:`MemorySessionStore`. Records sit in an ``OrderedDict`` in the order they were
 last touched; every touch sets ``expires_at = now + ttl`` with one ttl, so that order is also
 the expiry order and a sweep pops expired sessions off the front in O(expired). Expired ids
-are remembered (``expired_memory_s``, at most ``max_sessions`` of them) to answer 410.
+are remembered (``expired_memory_s``, at most ``max_sessions`` of them) to answer 410. A
+recorded session that expires leaves its record and observations for :meth:`ended`.
 
 Every method completes without awaiting, so on one event loop each is atomic;
 ``advance`` still checks ``t``, because a request may await (the micro-batcher) between
@@ -41,6 +42,7 @@ class MemorySessionStore:
         self._live: OrderedDict[str, SessionRecord] = OrderedDict()
         self._expired: OrderedDict[str, float] = OrderedDict()  # id → when it expired
         self._recorded: dict[str, bytearray] = {}
+        self._ended: list[tuple[SessionRecord, bytes]] = []  # expired recorded sessions
 
     @classmethod
     def from_settings(
@@ -115,12 +117,18 @@ class MemorySessionStore:
         ]
 
     async def delete(self, session_id: str) -> SessionRecord:
+        return (await self.take(session_id))[0]
+
+    async def take(self, session_id: str) -> tuple[SessionRecord, bytes]:
         found = self._lookup(session_id)
         if isinstance(found, SessionMissingError):
             raise found
         del self._live[session_id]
-        self._recorded.pop(session_id, None)
-        return found
+        return found, bytes(self._recorded.pop(session_id, b""))
+
+    async def ended(self) -> list[tuple[SessionRecord, bytes]]:
+        ended, self._ended = self._ended, []
+        return ended
 
     async def recorded(self, session_id: str) -> bytes:
         await self.get(session_id)
@@ -160,8 +168,10 @@ class MemorySessionStore:
         return expired
 
     def _expire(self, session_id: str, when: float) -> None:
-        self._live.pop(session_id, None)
-        self._recorded.pop(session_id, None)
+        rec = self._live.pop(session_id, None)
+        recorded = self._recorded.pop(session_id, None)
+        if rec is not None and rec.record and rec.t > 0:
+            self._ended.append((rec, bytes(recorded or b"")))
         if self.expired_memory_s > 0:
             self._expired[session_id] = when
 
@@ -172,3 +182,4 @@ class MemorySessionStore:
         self._live.clear()
         self._expired.clear()
         self._recorded.clear()
+        self._ended.clear()

@@ -9,6 +9,8 @@ Every error the service returns is ``application/problem+json``::
 exception tree); ``detail`` says what to do. Extra members (``expected_t``, ``errors``…)
 carry what a program needs to recover. The catalogue :data:`PROBLEMS` lists every type with
 its status and title; docs/guide/service.md renders the same table.
+:func:`problem_from_errors` renders pydantic's validation errors as a problem (a whole body's,
+or one item's of a batch).
 
 Exceptions:
 
@@ -17,9 +19,17 @@ Exceptions:
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
-__all__ = ["PROBLEMS", "PROBLEM_MEDIA_TYPE", "TYPE_PREFIX", "ProblemError", "problem_body"]
+__all__ = [
+    "PROBLEMS",
+    "PROBLEM_MEDIA_TYPE",
+    "TYPE_PREFIX",
+    "ProblemError",
+    "problem_body",
+    "problem_from_errors",
+]
 
 PROBLEM_MEDIA_TYPE = "application/problem+json"
 TYPE_PREFIX = "urn:spectator:problem:"
@@ -33,12 +43,16 @@ PROBLEMS: dict[str, tuple[int, str]] = {
     "model-version-not-found": (404, "Unknown model version"),
     "session-not-found": (404, "Unknown session"),
     "label-not-found": (404, "Unknown label"),
+    "task-not-found": (404, "Unknown task"),
+    "episode-not-found": (404, "Unknown episode"),
     "method-not-allowed": (405, "Method not allowed"),
     "step-out-of-order": (409, "Step index out of order"),
     "step-conflict": (409, "Step already taken with other observations"),
     "session-busy": (409, "Session changed during the request"),
     "label-conflict": (409, "Episode already labelled with other content"),
     "session-not-recorded": (409, "Session was not recorded"),
+    "task-conflict": (409, "Task name taken by another spec"),
+    "episode-conflict": (409, "Episode already stored with other content"),
     "session-expired": (410, "Session expired"),
     "model-version-retired": (410, "Model version no longer served"),
     "body-too-large": (413, "Request body too large"),
@@ -110,3 +124,33 @@ def problem_body(
         body["instance"] = instance
     body.update(extra)
     return body
+
+
+def _location(loc: Sequence[Any]) -> str:
+    out = ""
+    for p in (str(p) for p in loc if p != "body"):
+        out += f"[{p}]" if p.isdigit() else (f".{p}" if out else p)
+    return out or "body"
+
+
+def problem_from_errors(errors: Sequence[Any]) -> ProblemError:
+    """pydantic / FastAPI validation errors → 400 (bad JSON) or 422 (schema) problem."""
+    bad_json = [e for e in errors if e.get("type") == "json_invalid"]
+    if bad_json:
+        reason = (bad_json[0].get("ctx") or {}).get("error") or bad_json[0].get("msg", "")
+        return ProblemError(
+            "malformed-json",
+            f"the body is not valid JSON ({reason}); send a JSON object with Content-Type: "
+            "application/json",
+        )
+    shown = [
+        {"loc": _location(e.get("loc", ())), "msg": e.get("msg", ""), "type": e.get("type", "")}
+        for e in errors[:20]
+    ]
+    first = shown[0] if shown else {"loc": "body", "msg": "invalid"}
+    more = f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""
+    return ProblemError(
+        "invalid-request",
+        f"{first['loc']}: {first['msg']}{more}; the request schemas are at /docs",
+        errors=shown,
+    )

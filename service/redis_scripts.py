@@ -86,14 +86,15 @@ end
 return out
 """
 
-# KEYS: session, active, obs. ARGV: id
+# KEYS: session, active, obs. ARGV: id. Answers the record and the recorded observations.
 DELETE = """
 local rec = redis.call('HGET', KEYS[1], 'rec')
 if not rec then
   if redis.call('ZSCORE', KEYS[2], ARGV[1]) then return {0} end
   return {-1}
 end
+local obs = redis.call('GET', KEYS[3]) or ''
 redis.call('DEL', KEYS[1], KEYS[3])
 redis.call('ZREM', KEYS[2], ARGV[1])
-return {1, rec}
+return {1, rec, obs}
 """

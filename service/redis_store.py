@@ -235,10 +235,18 @@ class RedisSessionStore:
         return out
 
     async def delete(self, session_id: str) -> SessionRecord:
+        return (await self.take(session_id))[0]
+
+    async def take(self, session_id: str) -> tuple[SessionRecord, bytes]:
         result = await self._eval("delete", self._keys(session_id), [session_id])
         if int(result[0]) != 1:
             raise SessionMissingError(session_id, expired=int(result[0]) == 0)
-        return unpack(session_id, result[1])
+        rec = unpack(session_id, _as_bytes(result[1]))
+        return rec, _as_bytes(result[2]) if len(result) > 2 else b""
+
+    async def ended(self) -> list[tuple[SessionRecord, bytes]]:
+        """None: Redis expires a session's keys itself, recorded observations included."""
+        return []
 
     async def recorded(self, session_id: str) -> bytes:
         await self.get(session_id)

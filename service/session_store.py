@@ -11,7 +11,14 @@ the one the settings name. Both give the same guarantees:
 - a session idle for ``session_ttl_s`` expires; for ``expired_memory_s`` afterwards it is
   remembered as expired, so the client hears 410 (replay the episode), not 404;
 - ``create`` refuses beyond ``max_sessions`` open sessions and says when the oldest one
-  expires (the 429's ``Retry-After``).
+  expires (the 429's ``Retry-After``);
+- ``take`` removes a session and hands back what a ``record: true`` session recorded, in one
+  step, so the episode it becomes holds exactly the steps taken.
+
+The in-memory store also keeps what recorded sessions held when they expire, until
+``ended`` is asked (the sweep stores them as episodes); Redis drops an expired session's
+keys by itself, observations included, so there a recorded session becomes an episode only
+when it is deleted.
 
 Exceptions:
 
@@ -95,6 +102,13 @@ class SessionStore(Protocol):
 
     async def delete(self, session_id: str) -> SessionRecord:
         """Removes the session and returns its last record; raises :class:`SessionMissingError`."""
+
+    async def take(self, session_id: str) -> tuple[SessionRecord, bytes]:
+        """``delete``, also returning the recorded observations (empty if none), atomically."""
+
+    async def ended(self) -> list[tuple[SessionRecord, bytes]]:
+        """The recorded sessions (record, observations) that expired since the last call,
+        for storing as episodes; a store that cannot tell (Redis) answers none."""
 
     async def recorded(self, session_id: str) -> bytes:
         """The float32 observations of a recorded session, in order (empty if none)."""

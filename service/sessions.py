@@ -25,7 +25,7 @@ import math
 import re
 import secrets
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Awaitable, Callable, Sequence
 
 import numpy as np
 
@@ -51,12 +51,25 @@ from spectator.service.session_store import (
 from spectator.service.settings import Settings
 from spectator.service.vector_step import VectorStep
 
-__all__ = ["SESSION_ID_PATTERN", "SessionService", "StepAnswer"]
+__all__ = ["SESSION_ID_PATTERN", "EndedSink", "SessionService", "StepAnswer", "new_session_id"]
 
 log = logging.getLogger(__name__)
 
 SESSION_ID_PATTERN = re.compile(r"[A-Za-z0-9_\-]{8,64}")
 _ATTEMPTS = 4
+
+#: Where recorded sessions go when they end (deleted or expired): each one's last record and
+#: its recorded float32 observations. The label intake stores them as episodes.
+EndedSink = Callable[[Sequence[tuple[SessionRecord, bytes]]], Awaitable[None]]
+
+
+def new_session_id() -> str:
+    """22 random URL-safe characters (128 bits) starting with a letter or digit, so that the
+    id is also a valid ``episode_id`` (the episode a recorded session becomes)."""
+    while True:
+        session_id = secrets.token_urlsafe(16)
+        if session_id[0].isalnum():
+            return session_id
 
 
 class SessionService:
@@ -78,6 +91,8 @@ class SessionService:
         self.batcher = batcher
         self.clock = clock
         self.ttl = settings.session_ttl_s
+        #: Set by the app: where recorded sessions go when they end (None: nowhere).
+        self.on_ended: EndedSink | None = None
 
     # -- store access with the service's errors ---------------------------------------------
     def missing(self, exc: SessionMissingError) -> ProblemError:
@@ -144,7 +159,7 @@ class SessionService:
         now = self.clock()
         h, c, prev = served.stepper.initial_state(1)
         rec = SessionRecord(
-            session_id=secrets.token_urlsafe(16),
+            session_id=new_session_id(),
             model=served.name,
             version=served.version,
             hidden_size=served.hidden_size,
@@ -177,16 +192,28 @@ class SessionService:
         return await self._get(session_id)
 
     async def close(self, session_id: str) -> SessionRecord:
+        """Ends a session; a recorded one goes to :attr:`on_ended` before this answers."""
         self.check_id(session_id)
         try:
-            rec = await self.store.delete(session_id)
+            rec, recorded = await self.store.take(session_id)
         except SessionMissingError as exc:
             raise self.missing(exc) from None
         except StoreUnavailableError as exc:
             raise self.unavailable(exc) from None
         self.metrics.sessions_closed.labels("deleted").inc()
         log.info("session %s closed after %d steps, return %.6g", session_id, rec.t, rec.total)
+        if rec.record and self.on_ended is not None:
+            await self.on_ended([(rec, recorded)])
         return rec
+
+    async def sweep(self) -> int:
+        """Drops expired sessions; the recorded ones among them go to :attr:`on_ended`.
+        Returns how many expired."""
+        expired = await self.store.sweep()
+        ended = await self.store.ended()
+        if ended and self.on_ended is not None:
+            await self.on_ended(ended)
+        return expired
 
     async def recorded(self, session_id: str) -> F32:
         """A recorded session's observations (t, D); at most ``max_label_steps`` of them."""

@@ -8,9 +8,11 @@ into a FastAPI app; with no argument it reads :class:`Settings` from the environ
 The lifespan loads the checkpoints in a worker thread while the server already answers
 (``/readyz`` is 503 until they are loaded; an empty directory is logged, not fatal), then
 runs two background loops: one rescans the directory every ``poll_interval_s``, one
-sweeps idle sessions out of the in-memory store. The label store (``label_store``) makes
-no connection until the first label call, so a label database that is down never stops the
-server from serving rewards; the lifespan closes its connections on shutdown.
+sweeps idle sessions out of the in-memory store (recorded ones become stored episodes, as
+deleted ones do: ``SessionService.on_ended`` is the episode intake's). The label store
+(``label_store``) makes no connection until the first label call, so a label database that
+is down never stops the server from serving rewards; the lifespan closes its connections on
+shutdown.
 """
 
 from __future__ import annotations
@@ -32,10 +34,24 @@ from spectator.service.api.deps import ClientAuth
 from spectator.service.api.errors import install_error_handlers
 from spectator.service.api.middleware import BodyLimitMiddleware, MetricsMiddleware
 from spectator.service.api.openapi_doc import finish_openapi
-from spectator.service.api.routes import admin, health, labels, models, rewards, sessions, steps
+from spectator.service.api.routes import (
+    admin,
+    episodes,
+    health,
+    labels,
+    models,
+    rewards,
+    sessions,
+    steps,
+    tasks,
+)
 from spectator.service.api.state import AppState
+from spectator.service.labels.episode_intake import EpisodeService
+from spectator.service.labels.episode_store import EpisodeStore
 from spectator.service.labels.label_intake import LabelService
 from spectator.service.labels.label_store import LabelStore
+from spectator.service.labels.task_intake import TaskService
+from spectator.service.labels.task_store import TaskStore
 from spectator.service.session_store import StoreUnavailableError
 from spectator.service.settings import Settings
 
@@ -92,7 +108,9 @@ def _limit_torch_threads(threads: int) -> None:
     asyncio.get_running_loop().set_default_executor(executor)
 
 
-def _lifespan(state: AppState, label_service: LabelService) -> Callable[[FastAPI], Any]:
+def _lifespan(
+    state: AppState, label_service: LabelService, episode_service: EpisodeService
+) -> Callable[[FastAPI], Any]:
     settings = state.settings
 
     async def poll() -> None:
@@ -102,7 +120,8 @@ def _lifespan(state: AppState, label_service: LabelService) -> Callable[[FastAPI
             log.info("models rescanned: added %s, retired %s", report.added, report.retired)
 
     async def sweep() -> None:
-        expired = await state.store.sweep()
+        await episode_service.retry_pending()
+        expired = await state.sessions.sweep()
         if expired:
             state.metrics.sessions_closed.labels("expired").inc(expired)
             log.info("%d idle sessions expired", expired)
@@ -134,6 +153,8 @@ def _lifespan(state: AppState, label_service: LabelService) -> Callable[[FastAPI
             for task in tasks:
                 with contextlib.suppress(asyncio.CancelledError, Exception):
                     await task
+            with contextlib.suppress(Exception):
+                await sweep()  # recorded sessions that expired since the last sweep
             await state.store.close()
             await asyncio.to_thread(label_service.store.close)
 
@@ -162,21 +183,27 @@ def create_app(
     """
     settings = settings if settings is not None else Settings()
     state = AppState.build(settings, clock)
+    label_store = LabelStore(settings.label_store, clock)
     label_service = LabelService(
-        settings,
-        LabelStore(settings.label_store, clock),
-        state.resolver,
-        state.sessions,
-        state.metrics,
+        settings, label_store, state.resolver, state.sessions, state.metrics
     )
+    episode_store = EpisodeStore(label_store)
+    task_service = TaskService(TaskStore(label_store), episode_store, state.registry)
+    episode_service = EpisodeService(
+        settings, task_service, episode_store, label_service, state.metrics
+    )
+    # A record: true session becomes a stored episode when it is deleted or expires.
+    state.sessions.on_ended = episode_service.store_sessions
     app = FastAPI(
         title="Spectator reward service",
         version=__version__,
         summary="Per-step rewards and hidden states from non-Markovian MIL reward models.",
-        lifespan=_lifespan(state, label_service),
+        lifespan=_lifespan(state, label_service, episode_service),
     )
     app.state.spectator = state
     app.state.labels = label_service
+    app.state.tasks = task_service
+    app.state.episodes = episode_service
     install_error_handlers(app, state.metrics)
     data_auth = [ClientAuth] if settings.api_tokens and settings.auth_scope == "all" else []
     # Per-step routes first: routes are matched in order, and each miss costs a few µs.
@@ -184,8 +211,10 @@ def create_app(
     app.include_router(steps.router)
     for module in (sessions, rewards, models):
         app.include_router(module.router, dependencies=data_auth)
-    # Label writes need a token whenever tokens are set; each route declares its own check.
-    app.include_router(labels.router)
+    # Label, task and episode writes need a token whenever tokens are set; each route
+    # declares its own check.
+    for module in (labels, tasks, episodes):
+        app.include_router(module.router)
     app.include_router(admin.router)
     app.include_router(health.router)
     _document_errors(app)

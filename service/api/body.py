@@ -13,54 +13,34 @@ turns its errors into the same problems FastAPI's would have become:
 
 NaN and ±Infinity literals parse (as Python's json module would); the service refuses them
 afterwards with a message naming the observation. :func:`body_doc` puts the model's schema
-into ``/docs`` (:func:`add_request_schemas` registers the nested ones).
+into ``/docs`` (:func:`add_request_schemas` registers the nested ones). Routes with several
+body forms (``POST /v1/labels``) read the bytes with :func:`read_body`, pick the form from
+:func:`json_object`'s members and parse with :func:`parse_json`.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from typing import Any, TypeVar
 
-from pydantic import BaseModel, ValidationError
+from pydantic import BaseModel, TypeAdapter, ValidationError
 from starlette.requests import Request
 
-from spectator.service.problem import ProblemError
+from spectator.service.problem import ProblemError, problem_from_errors
 
-__all__ = ["add_request_schemas", "body_doc", "problem_from_errors", "read_json"]
+__all__ = [
+    "add_request_schemas",
+    "body_doc",
+    "json_object",
+    "parse_json",
+    "problem_from_errors",
+    "read_body",
+    "read_json",
+]
 
 M = TypeVar("M", bound=BaseModel)
+_OBJECT: TypeAdapter[dict[str, Any]] = TypeAdapter(dict[str, Any])
 _REF = "#/components/schemas/{model}"
 _DEFS: dict[str, Any] = {}
-
-
-def _location(loc: Sequence[Any]) -> str:
-    out = ""
-    for p in (str(p) for p in loc if p != "body"):
-        out += f"[{p}]" if p.isdigit() else (f".{p}" if out else p)
-    return out or "body"
-
-
-def problem_from_errors(errors: Sequence[Any]) -> ProblemError:
-    """pydantic / FastAPI validation errors → 400 (bad JSON) or 422 (schema) problem."""
-    bad_json = [e for e in errors if e.get("type") == "json_invalid"]
-    if bad_json:
-        reason = (bad_json[0].get("ctx") or {}).get("error") or bad_json[0].get("msg", "")
-        return ProblemError(
-            "malformed-json",
-            f"the body is not valid JSON ({reason}); send a JSON object with Content-Type: "
-            "application/json",
-        )
-    shown = [
-        {"loc": _location(e.get("loc", ())), "msg": e.get("msg", ""), "type": e.get("type", "")}
-        for e in errors[:20]
-    ]
-    first = shown[0] if shown else {"loc": "body", "msg": "invalid"}
-    more = f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""
-    return ProblemError(
-        "invalid-request",
-        f"{first['loc']}: {first['msg']}{more}; the request schemas are at /docs",
-        errors=shown,
-    )
 
 
 def _is_json(content_type: str) -> bool:
@@ -68,8 +48,8 @@ def _is_json(content_type: str) -> bool:
     return media == "application/json" or media.endswith("+json")
 
 
-async def read_json(request: Request, model: type[M]) -> M:
-    """The request body as ``model``, or a :class:`ProblemError`."""
+async def read_body(request: Request) -> bytes:
+    """The raw body, once its Content-Type is JSON (or absent); else a 415 problem."""
     content_type = request.headers.get("content-type")
     if content_type and not _is_json(content_type):
         raise ProblemError(
@@ -77,10 +57,29 @@ async def read_json(request: Request, model: type[M]) -> M:
             f"the body has Content-Type {content_type!r}; send JSON with Content-Type: "
             "application/json",
         )
+    return await request.body()
+
+
+def parse_json(raw: bytes, model: type[M]) -> M:
+    """``raw`` as ``model``, or a :class:`ProblemError`."""
     try:
-        return model.model_validate_json(await request.body())
+        return model.model_validate_json(raw)
     except ValidationError as exc:
         raise problem_from_errors(exc.errors(include_url=False)) from None
+
+
+def json_object(raw: bytes) -> dict[str, Any] | None:
+    """``raw`` as a JSON object (NaN literals parse), or None for anything else: a route
+    with several body forms looks at its members to pick the form, then parses it."""
+    try:
+        return _OBJECT.validate_json(raw)
+    except ValidationError:
+        return None
+
+
+async def read_json(request: Request, model: type[M]) -> M:
+    """The request body as ``model``, or a :class:`ProblemError`."""
+    return parse_json(await read_body(request), model)
 
 
 def body_doc(model: type[BaseModel]) -> dict[str, Any]:

@@ -40,7 +40,14 @@ _V1_ERRORS = {
     "422": "A parameter does not match the schema",
 }
 # Routes that reach a model or a store: either may not be ready.
-_UNAVAILABLE = ("/v1/sessions", "/v1/steps", "/v1/rewards", "/v1/labels")
+_UNAVAILABLE = (
+    "/v1/sessions",
+    "/v1/steps",
+    "/v1/rewards",
+    "/v1/labels",
+    "/v1/tasks",
+    "/v1/episodes",
+)
 _UNAVAILABLE_ERROR = {"503": "Models still loading, or a store unavailable: retry (Retry-After)"}
 _FASTAPI_ONLY = ("HTTPValidationError", "ValidationError")
 

@@ -13,8 +13,13 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from spectator.service.labels.episode_schemas import EpisodeInfo
+from spectator.service.labels.label_schemas import LabelInfo, TaskLabelInfo
+
 __all__ = [
     "CreateSession",
+    "EpisodeBatchAnswer",
+    "LabelBatchAnswer",
     "ModelDetail",
     "ModelList",
     "ModelSummary",
@@ -179,3 +184,17 @@ class Problem(BaseModel):
     status: int
     detail: str
     instance: str | None = None
+
+
+class EpisodeBatchAnswer(BaseModel):
+    items: list[EpisodeInfo | Problem] = Field(
+        description="Per item, in request order: its answer, or its problem."
+    )
+    errors: int = Field(description="How many items are problems.")
+
+
+class LabelBatchAnswer(BaseModel):
+    items: list[LabelInfo | TaskLabelInfo | Problem] = Field(
+        description="Per item, in request order: its answer, or its problem."
+    )
+    errors: int = Field(description="How many items are problems.")

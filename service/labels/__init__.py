@@ -1,4 +1,4 @@
-"""Return labels in: the durable label store behind ``POST /v1/labels``.
+"""Return labels in: the durable label store behind ``POST /v1/labels``, tasks and episodes.
 
 Holds:
 
@@ -10,6 +10,13 @@ Holds:
   is stored (model, observation length and finiteness, trajectory length, return), and the
   labelling of recorded sessions.
 - :mod:`spectator.service.labels.label_schemas`: the request and response bodies.
+- :class:`~spectator.service.labels.task_store.TaskStore` and
+  :class:`~spectator.service.labels.task_intake.TaskService`: user tasks (``/v1/tasks``)
+  beside the built-in ones of ``spectator.tasks.registry``.
+- :class:`~spectator.service.labels.episode_store.EpisodeStore` and
+  :class:`~spectator.service.labels.episode_intake.EpisodeService`: stored episodes of a task
+  and their return labels (``POST /v1/episodes``, the task and episode forms of
+  ``POST /v1/labels``, batches), and the episodes recorded sessions become when they end.
 
 docs/guide/service.md describes the endpoints and docs/guide/retraining.md the whole loop.
 """

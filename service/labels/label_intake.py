@@ -16,7 +16,6 @@ session has been closed or has expired: a retry is recognised from the stored ro
 
 from __future__ import annotations
 
-import asyncio
 import math
 import uuid
 from typing import Any
@@ -28,10 +27,10 @@ from spectator.service.labels.label_schemas import LabelRequest, SessionLabelReq
 from spectator.service.labels.label_store import (
     LabelConflictError,
     LabelStore,
-    LabelStoreUnavailableError,
     NewLabel,
     StoredLabel,
 )
+from spectator.service.labels.store_call import in_thread
 from spectator.service.metrics import Metrics
 from spectator.service.model_resolver import ModelResolver
 from spectator.service.problem import ProblemError
@@ -67,27 +66,24 @@ class LabelService:
 
     # -- the store, with the service's errors -------------------------------------------------
     async def _call(self, fn: Any, *args: Any) -> Any:
-        try:
-            return await asyncio.to_thread(fn, *args)
-        except LabelStoreUnavailableError as exc:
-            raise ProblemError(
-                "label-store-unavailable",
-                f"the label store is unavailable ({exc}); nothing was stored: retry shortly "
-                "with the same episode_id",
-                headers={"Retry-After": "1"},
-            ) from None
+        return await in_thread(fn, *args)
+
+    def count_stored(self, label: NewLabel) -> None:
+        """Counts a label newly stored (by this service or in a batch)."""
+        self.stored.labels(label.model, label.source).inc()
 
     async def _add(self, label: NewLabel) -> tuple[StoredLabel, bool]:
         try:
             stored, created = await self._call(self.store.add, label)
         except LabelConflictError as exc:
-            raise self._conflict(exc.existing) from None
+            raise self.conflict(exc.existing) from None
         if created:
-            self.stored.labels(label.model, label.source).inc()
+            self.count_stored(label)
         return stored, created
 
     @staticmethod
-    def _conflict(existing: StoredLabel) -> ProblemError:
+    def conflict(existing: StoredLabel) -> ProblemError:
+        """The 409 for a model-form label whose episode id is stored with other content."""
         origin = f" from session {existing.session_id}" if existing.session_id else ""
         return ProblemError(
             "label-conflict",
@@ -99,7 +95,8 @@ class LabelService:
         )
 
     # -- checks -------------------------------------------------------------------------------
-    def _check_length(self, steps: int, what: str) -> None:
+    def check_length(self, steps: int, what: str) -> None:
+        """422 for an empty trajectory or one over ``max_label_steps``."""
         if steps == 0:
             raise ProblemError(
                 "invalid-request", f"{what} is empty: a label needs at least one observation"
@@ -114,7 +111,8 @@ class LabelService:
             )
 
     @staticmethod
-    def _check_return(ret: float) -> None:
+    def check_return(ret: float) -> None:
+        """422 for a return that is not a finite number."""
         if not math.isfinite(ret):
             raise ProblemError(
                 "return-not-finite",
@@ -144,21 +142,25 @@ class LabelService:
         )
 
     # -- the calls ----------------------------------------------------------------------------
+    async def prepare(self, body: LabelRequest) -> NewLabel:
+        """The checked model-form label, ready to store; raises :class:`ProblemError`."""
+        served = await self.models.resolve(body.model, body.version)
+        self.check_length(len(body.observations), "observations")
+        x = served.observations(body.observations)
+        self.check_return(body.return_)
+        episode_id = body.episode_id or uuid.uuid4().hex
+        return self._new(served, x, body.return_, episode_id, body.source)
+
     async def submit(self, body: LabelRequest) -> tuple[StoredLabel, bool]:
         """``POST /v1/labels``: the stored label and whether this request stored it."""
-        served = await self.models.resolve(body.model, body.version)
-        self._check_length(len(body.observations), "observations")
-        x = served.observations(body.observations)
-        self._check_return(body.return_)
-        episode_id = body.episode_id or uuid.uuid4().hex
-        return await self._add(self._new(served, x, body.return_, episode_id, body.source))
+        return await self._add(await self.prepare(body))
 
     async def submit_session(
         self, session_id: str, body: SessionLabelRequest
     ) -> tuple[StoredLabel, bool]:
         """``POST /v1/sessions/{id}/label``: labels a recorded session's observations."""
         self.sessions.check_id(session_id)
-        self._check_return(body.return_)
+        self.check_return(body.return_)
         episode_id = body.episode_id or f"session-{session_id}"
         existing: StoredLabel | None = await self._call(self.store.get, episode_id)
         if existing is not None:
@@ -169,7 +171,7 @@ class LabelService:
             )
             if same:
                 return existing, False
-            raise self._conflict(existing)
+            raise self.conflict(existing)
         rec = await self.sessions.get(session_id)
         if not rec.record:
             raise ProblemError(
@@ -179,7 +181,7 @@ class LabelService:
                 "or send the trajectory itself to POST /v1/labels",
                 session_id=session_id,
             )
-        self._check_length(rec.t, f"session {session_id}")
+        self.check_length(rec.t, f"session {session_id}")
         served = await self.models.pinned(rec.model, rec.version)
         x = await self.sessions.recorded(session_id)
         if x.shape[0] != rec.t:

@@ -20,14 +20,15 @@ Exceptions:
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any
 
-from sqlalchemy import func, insert, select
+from sqlalchemy import Connection, func, insert, select
 from sqlalchemy.exc import IntegrityError, SQLAlchemyError
 
 from spectator.labelstore import LABELS, METADATA, make_engine, redact_url, sqlite_path
@@ -141,6 +142,10 @@ class LabelStore:
     def __repr__(self) -> str:
         return f"LabelStore({redact_url(self.url)!r})"
 
+    def unavailable(self, exc: Exception) -> LabelStoreUnavailableError:
+        """``exc`` (a database error) as :class:`LabelStoreUnavailableError`, logged."""
+        return self._unavailable(exc)
+
     def _unavailable(self, exc: Exception) -> LabelStoreUnavailableError:
         reason = str(getattr(exc, "orig", None) or exc).strip().splitlines()[0][:300]
         log.warning("label store %s: %s", redact_url(self.url), reason)
@@ -220,6 +225,26 @@ class LabelStore:
         if existing.digest != label.digest:
             raise LabelConflictError(existing)
         return existing, False
+
+    @contextlib.contextmanager
+    def begin_write(self) -> Iterator[Connection]:
+        """One write transaction, committed when the block ends (rolled back on an error).
+
+        On SQLite it holds this process's write lock and starts with ``BEGIN IMMEDIATE``, so
+        the transaction owns the database's write lock before its first read: a transaction
+        that reads, then writes, never fails because another process wrote in between.
+        Database errors are the caller's to turn into :meth:`unavailable`.
+        """
+        lock = self._write_lock if self._write_lock is not None else contextlib.nullcontext()
+        with lock, self.engine.connect() as conn:
+            if self.kind == "sqlite":
+                conn.exec_driver_sql("BEGIN IMMEDIATE")
+            try:
+                yield conn
+            except BaseException:
+                conn.rollback()
+                raise
+            conn.commit()
 
     def _insert(self, values: dict[str, Any]) -> int | None:
         if self._write_lock is None:

@@ -12,6 +12,7 @@ from spectator.cli.models_cmd import app as models_app
 from spectator.cli.probe_cmd import probe
 from spectator.cli.retrain_cmd import retrain
 from spectator.cli.serve_cmd import serve
+from spectator.cli.tasks_cmd import app as tasks_app
 from spectator.cli.train_cmd import pending, train
 
 __all__ = ["app", "main"]
@@ -29,6 +30,7 @@ app = typer.Typer(
 app.add_typer(models_app, name="models")
 app.add_typer(data_app, name="data")
 app.add_typer(labels_app, name="labels")
+app.add_typer(tasks_app, name="tasks")
 app.command("serve")(serve)
 app.command("train")(train)
 app.command("pending")(pending)

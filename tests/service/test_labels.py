@@ -285,3 +285,225 @@ def test_a_down_label_store_answers_503_and_rewards_still_flow(make_client: AppF
         f"/v1/sessions/{sid}/steps", json={"t": 0, "observations": [[0.1, 0.2]]}
     ).is_success
     assert client.get("/readyz").status_code == 200
+
+
+# -- the task and episode forms, and batches ---------------------------------------------------
+CART = {"name": "cart", "obs_dim": 4}
+CART_OBS = [[0.0, 0.1, 0.2, 0.3], [0.4, 0.5, 0.6, 0.7]]
+
+
+def _task_label(episode_id: str | None = "t-1", ret: float = 1.5, **extra: object) -> dict:
+    body: dict = {"task": "cart", "observations": CART_OBS, "return": ret}
+    if episode_id is not None:
+        body["episode_id"] = episode_id
+    return body | extra
+
+
+def _task_labels(url: str, task: str) -> list[tuple[str, float, str]]:
+    from spectator.labelstore import make_reader_engine, read_task_labels
+
+    engine = make_reader_engine(url)
+    try:
+        return [(t.episode_id, t.return_value, t.source) for t in read_task_labels(engine, task)]
+    finally:
+        engine.dispose()
+
+
+def test_task_form_labels_store_the_episode_and_its_return_once(
+    make_client: AppFactory, label_url: str
+) -> None:
+    client = make_client(label_store=label_url)
+    assert client.post("/v1/tasks", json=CART).status_code == 201
+    first = client.post("/v1/labels", json=_task_label(source="oracle"))
+    assert first.status_code == 201, first.text
+    stored = first.json()
+    assert stored == {
+        "episode_id": "t-1",
+        "task": "cart",
+        "return": 1.5,
+        "source": "oracle",
+        "steps": 2,
+        "created_at": stored["created_at"],
+        "duplicate": False,
+    }
+    again = client.post("/v1/labels", json=_task_label(source="oracle"))
+    assert again.status_code == 200 and again.json() == stored | {"duplicate": True}
+    other_return = client.post("/v1/labels", json=_task_label(ret=2.5, source="oracle"))
+    assert other_return.status_code == 409
+    assert other_return.json()["type"] == "urn:spectator:problem:label-conflict"
+    other_obs = client.post("/v1/labels", json=_task_label(observations=CART_OBS[:1]))
+    assert other_obs.status_code == 409
+    assert other_obs.json()["type"] == "urn:spectator:problem:episode-conflict"
+    generated = client.post("/v1/labels", json=_task_label(episode_id=None))
+    assert generated.status_code == 201 and len(generated.json()["episode_id"]) == 32
+    assert _task_labels(label_url, "cart") == [
+        ("t-1", 1.5, "oracle"),
+        (generated.json()["episode_id"], 1.5, "api"),
+    ]
+    task = client.get("/v1/tasks/cart").json()
+    assert task["episodes"] == 2 and task["labels"] == {"return": 2}
+    # The model form's stats are the model form's: nothing of the task form is in them.
+    assert client.get("/v1/labels/stats").json()["total"] == 0
+    metrics = client.get("/metrics").text
+    assert 'spectator_returns_stored_total{source="oracle",task="cart"} 1.0' in metrics
+    assert 'spectator_returns_stored_total{source="api",task="cart"} 1.0' in metrics
+
+
+def test_an_unlabelled_episode_is_labelled_by_its_id(
+    make_client: AppFactory, label_url: str
+) -> None:
+    client = make_client(label_store=label_url)
+    assert client.post("/v1/tasks", json=CART).status_code == 201
+    missing = client.post("/v1/labels", json={"episode_id": "e-1", "return": 1.0})
+    assert missing.status_code == 404
+    assert missing.json()["type"] == "urn:spectator:problem:episode-not-found"
+    assert missing.json()["episode_id"] == "e-1"
+    episode = {"task": "cart", "observations": CART_OBS, "episode_id": "e-1"}
+    assert client.post("/v1/episodes", json=episode).status_code == 201
+    assert _task_labels(label_url, "cart") == []
+    label = client.post("/v1/labels", json={"episode_id": "e-1", "return": -3.0})
+    assert label.status_code == 201, label.text
+    assert label.json()["steps"] == 2 and label.json()["task"] == "cart"
+    # A task-form label of the stored episode, with the same return, is the same label.
+    same = client.post("/v1/labels", json=_task_label("e-1", ret=-3.0))
+    assert same.status_code == 200 and same.json()["duplicate"] is True
+    assert _task_labels(label_url, "cart") == [("e-1", -3.0, "api")]
+
+
+@pytest.mark.parametrize(
+    ("body", "status", "slug"),
+    [
+        (_task_label(task="nope"), 404, "task-not-found"),
+        (_task_label(observations=[[0.1, 0.2, 0.3]]), 422, "observation-length"),
+        (_task_label(observations=[[0.1, 0.2, 0.3, 1e39]]), 422, "observation-not-finite"),
+        (_task_label(observations=[]), 422, "invalid-request"),
+        (_task_label(observations=[[0.0] * 4] * 6), 422, "label-too-long"),
+        (_task_label(model="key-csc"), 422, "invalid-request"),
+        ({"episode_id": "e-1", "return": "lots"}, 422, "invalid-request"),
+        ({"episode_id": "e 1", "return": 1.0}, 422, "invalid-request"),
+        ({"episode_id": "e-1", "return": 1.0, "colour": "red"}, 422, "invalid-request"),
+        ({"return": 1.0}, 422, "invalid-request"),
+        ({"labels": []}, 422, "invalid-request"),
+        ({"labels": [1]}, 422, "invalid-request"),
+    ],
+)
+def test_bad_task_and_episode_labels_are_problems_and_store_nothing(
+    make_client: AppFactory, tmp_path: Path, body: dict, status: int, slug: str
+) -> None:
+    url = f"sqlite:///{tmp_path / 'l.sqlite'}"
+    client = make_client(label_store=url, max_label_steps=5)
+    assert client.post("/v1/tasks", json=CART).status_code == 201
+    answer = client.post("/v1/labels", json=body)
+    assert answer.status_code == status, answer.text
+    assert answer.headers["content-type"] == "application/problem+json"
+    assert answer.json()["type"] == f"urn:spectator:problem:{slug}"
+    task = client.get("/v1/tasks/cart").json()
+    assert task["episodes"] == 0 and task["labels"] == {"return": 0}
+
+
+def test_non_finite_returns_of_the_new_forms_are_422(
+    make_client: AppFactory, tmp_path: Path
+) -> None:
+    client = make_client(label_store=f"sqlite:///{tmp_path / 'l.sqlite'}")
+    assert client.post("/v1/tasks", json=CART).status_code == 201
+    assert client.post(
+        "/v1/episodes", json={"task": "cart", "observations": CART_OBS, "episode_id": "e-1"}
+    ).is_success
+    for raw in (
+        b'{"task": "cart", "observations": [[0, 0, 0, 0]], "return": NaN}',
+        b'{"task": "cart", "observations": [[0, 0, 0, 0]], "return": 1e400}',
+        b'{"episode_id": "e-1", "return": -Infinity}',
+    ):
+        answer = client.post(
+            "/v1/labels", content=raw, headers={"content-type": "application/json"}
+        )
+        assert answer.status_code == 422, answer.text
+        assert answer.json()["type"].endswith(":return-not-finite")
+    batch = b'{"labels": [{"episode_id": "e-1", "return": NaN}]}'
+    answer = client.post("/v1/labels", content=batch, headers={"content-type": "application/json"})
+    assert answer.json()["errors"] == 1
+    assert answer.json()["items"][0]["type"].endswith(":return-not-finite")
+    task = client.get("/v1/tasks/cart").json()
+    assert task["episodes"] == 1 and task["labels"] == {"return": 0}
+
+
+def test_the_task_form_names_both_feature_counts(make_client: AppFactory, tmp_path: Path) -> None:
+    client = make_client(label_store=f"sqlite:///{tmp_path / 'l.sqlite'}")
+    assert client.post("/v1/tasks", json=CART).status_code == 201
+    answer = client.post("/v1/labels", json=_task_label(observations=[[0.1, 0.2, 0.3]]))
+    assert "task cart observes 4 features, got 3" in answer.json()["detail"]
+    assert answer.json()["expected"] == 4 and answer.json()["got"] == 3
+
+
+def test_a_label_batch_with_one_bad_item_stores_the_others_once(
+    make_client: AppFactory, label_url: str
+) -> None:
+    client = make_client(label_store=label_url)
+    assert client.post("/v1/tasks", json=CART).status_code == 201
+    assert (
+        client.post(
+            "/v1/episodes", json={"task": "cart", "observations": CART_OBS, "episode_id": "u-1"}
+        ).status_code
+        == 201
+    )
+    batch = {
+        "labels": [
+            _task_label("b-1"),
+            _body("m-1"),  # the model form
+            {"episode_id": "u-1", "return": 0.25},  # the episode form
+            _task_label("b-2", observations=[[0.1, 0.2, 0.3]]),  # bad: 3 features
+            {"episode_id": "nothing", "return": 1.0},  # no such episode
+            _body("m-2", model="nope-csc"),  # no such model
+        ]
+    }
+    answer = client.post("/v1/labels", json=batch)
+    assert answer.status_code == 200, answer.text
+    body = answer.json()
+    assert body["errors"] == 3
+    items = body["items"]
+    assert items[0]["episode_id"] == "b-1" and items[0]["task"] == "cart"
+    assert items[0]["duplicate"] is False
+    assert items[1]["episode_id"] == "m-1" and items[1]["model"] == "key-csc"
+    assert items[1]["label_id"] >= 1 and items[1]["version"] == 1
+    assert items[2] | {"created_at": "…"} == {
+        "episode_id": "u-1",
+        "task": "cart",
+        "return": 0.25,
+        "source": "api",
+        "steps": 2,
+        "created_at": "…",
+        "duplicate": False,
+    }
+    assert items[3]["type"].endswith(":observation-length") and items[3]["status"] == 422
+    assert items[4]["type"].endswith(":episode-not-found") and items[4]["status"] == 404
+    assert items[5]["type"].endswith(":model-not-found") and items[5]["status"] == 404
+    assert _task_labels(label_url, "cart") == [("b-1", 1.5, "api"), ("u-1", 0.25, "api")]
+    assert client.get("/v1/labels/m-1").json() == items[1]
+
+    retried = client.post("/v1/labels", json=batch).json()
+    assert retried["errors"] == 3
+    for i in (0, 1, 2):
+        assert retried["items"][i] == items[i] | {"duplicate": True}
+    assert _task_labels(label_url, "cart") == [("b-1", 1.5, "api"), ("u-1", 0.25, "api")]
+    assert client.get("/v1/labels/stats").json()["total"] == 1
+    assert client.get("/v1/tasks/cart").json()["labels"] == {"return": 2}
+    changed = client.post("/v1/labels", json={"labels": [_task_label("b-1", ret=9.0)]}).json()
+    assert changed["errors"] == 1 and changed["items"][0]["type"].endswith(":label-conflict")
+    model_conflict = client.post("/v1/labels", json={"labels": [_body("m-1", ret=9.0)]}).json()
+    assert model_conflict["items"][0]["type"].endswith(":label-conflict")
+
+
+def test_new_label_forms_need_a_token_when_tokens_are_set(
+    make_client: AppFactory, tmp_path: Path
+) -> None:
+    client = make_client(label_store=f"sqlite:///{tmp_path / 'l.sqlite'}", api_tokens=TOKEN)
+    auth = {"Authorization": f"Bearer {TOKEN}"}
+    assert client.post("/v1/tasks", json=CART, headers=auth).status_code == 201
+    for body in (
+        _task_label(),
+        {"episode_id": "t-1", "return": 1.0},
+        {"labels": [_task_label()]},
+    ):
+        assert client.post("/v1/labels", json=body).status_code == 401
+    assert client.get("/v1/tasks/cart").json()["labels"] == {"return": 0}
+    assert client.post("/v1/labels", json=_task_label(), headers=auth).status_code == 201

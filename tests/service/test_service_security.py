@@ -20,7 +20,9 @@ from spectator.models import save_checkpoint
 
 TOKEN = "s3cret-token-0123456789"
 OPEN = {"/healthz", "/readyz", "/metrics"}  # for load balancers and scrapers
-ADMIN = {"/v1/admin/reload", "/v1/labels", "/v1/sessions/{session_id}/label"}
+ADMIN = {"/v1/admin/reload", "/v1/labels", "/v1/sessions/{session_id}/label", "/v1/episodes"}
+# Paths whose reads are data calls but whose writes need a token.
+ADMIN_WRITES = {("post", "/v1/tasks")}
 
 
 def _operations(client: TestClient) -> list[tuple[str, str]]:
@@ -46,7 +48,11 @@ def test_every_operation_needs_a_token_where_configured(
     operations = _operations(client)
     assert len(operations) >= 16
     for method, path in operations:
-        needs = path in ADMIN or (scope == "all" and path.startswith("/v1/"))
+        needs = (
+            path in ADMIN
+            or (method, path) in ADMIN_WRITES
+            or (scope == "all" and path.startswith("/v1/"))
+        )
         r = _call(client, method, path, {})
         assert (r.status_code == 401) == needs, (method, path, r.status_code, r.text)
         if needs:
