@@ -1,15 +1,36 @@
-"""Training hyperparameters per task: :data:`RECIPES` and :func:`recipe_for`.
+"""Training hyperparameters per task: :data:`RECIPES`, :func:`recipe_for` and the default recipe
+of a user task, :func:`user_task_recipe`.
 
 The paper trained one bag per step (batch size 1) for 150–250 epochs (Early et al. 2022, appendix
 tables A1, A7, A12). We train padded batches; in our measurements batch 64 / lr 1e-3 came close to
 the paper on Timer and Key. A recipe may be overridden per run from the command line.
+
+A task that is not built-in (a user task, trained from its stored labels) gets
+:data:`USER_TASK_RECIPE` with a batch size that grows with the number of training bags
+(:func:`label_batch_size`), so a few hundred labels still make a few dozen steps an epoch and
+tens of thousands do not make thousands; the epoch limit and early stopping on the validation
+return MSE bound the rest. Measured on a toy counting task
+(``python -m benchmarks.label_recipe``: reward 1 on every step after a flag was seen, D = 3,
+5–20 steps; the model sized by :mod:`spectator.training.label_runs`; seeds 0 and 1; scored on
+2,000 held-out episodes, whose return variance is 31.4)::
+
+    labels  batch  best / epochs      held-out return MSE   held-out reward MSE
+    300     8      191/200, 196/200   0.00023, 0.00072      0.00037, 0.0011
+    1,000   16     41/72, 189/200     0.0005, 8.7e-05       0.0011, 0.00023
+    3,000   64     197/200, 196/200   9.6e-05, 8.2e-05      0.00029, 0.00021
+
+25–75 s a run on one core of a shared 2-core machine. docs/guide/retraining.md has the table
+in full. At 30,000 labels (``--sizes 30000 --seeds 0``; batch 128) it stopped early at epoch
+105 (best 74) after 366 s: held-out return MSE 7.3e-05, reward MSE 0.00057.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 from typing import Any
 
+from spectator.tasks.registry import TASKS
 from spectator.training.mil_training import TrainConfig
 
 __all__ = [
@@ -18,8 +39,11 @@ __all__ = [
     "BASELINE_OVERRIDES",
     "BASELINE_RESTARTS",
     "RECIPES",
+    "USER_TASK_RECIPE",
     "baseline_recipe",
+    "label_batch_size",
     "recipe_for",
+    "user_task_recipe",
 ]
 
 # Measured on Timer CSC (seeds 0–3, one core each, two jobs): batch 32 with lr 3e-3 decayed
@@ -85,6 +109,23 @@ RECIPES: dict[str, TrainConfig] = {
 }
 
 
+# A user task's recipe, tried on the counting task of `python -m benchmarks.label_recipe` (300,
+# 1,000 and 3,000 labels, seeds 0 and 1, the model sized by spectator.training.label_runs).
+# With the batch size at train bags / 25 (8, 32, 128) and dropout 0.1 (the nav2d preset's) the
+# held-out return MSE was 0.002–0.013 (return variance 31); without dropout (`--dropout 0`)
+# 0.0002–0.0009, so the rule-sized models have none. More labels then did not help: at 3,000
+# labels, batches of 128 made 19 steps an epoch and 0.0007–0.0009; batches of 64
+# (`--set batch_size=64`) 0.0001 on both seeds, at 1,000 labels batches of 16 0.0001–0.0005
+# (against 0.0006–0.0007 with 32), while at 300 batches of 16 did worse than 8 (0.0012–0.0023
+# against 0.0002–0.0007). Hence train bags / 50: the steps an epoch grow with the data. Most
+# runs were still improving slowly at the epoch limit (best epochs 181–199; the cosine decay
+# ends there); one stopped early (1,000 labels, batch 16, seed 0: best epoch 41 of 72).
+#: A user task's recipe (:func:`user_task_recipe`; the batch size is :func:`label_batch_size`'s).
+USER_TASK_RECIPE = TrainConfig(
+    lr=3e-3, batch_size=32, max_epochs=200, patience=30, min_lr_ratio=0.05
+)
+
+
 # The baselines' paper figures are far looser than CSC's (e.g. Timer reward MSE 0.263 for the
 # Instance Space LSTM against 0.073), and compute is what limits the sweep: the other
 # architectures train for 100 epochs on the tasks whose recipe allows more, with one start
@@ -140,14 +181,39 @@ def baseline_recipe(task: str) -> TrainConfig:
     )
 
 
-def recipe_for(task: str, arch: str = "csc", **overrides: Any) -> TrainConfig:
-    """The task's recipe for ``arch`` with any non-``None`` overrides applied."""
-    try:
-        base = RECIPES[task]
-    except KeyError:
-        raise KeyError(
-            f"no training recipe for task {task!r}: known {', '.join(RECIPES)}"
-        ) from None
-    if arch != "csc":
+def label_batch_size(train_bags: int) -> int:
+    """The batch size of a user task's recipe for ``train_bags`` training bags: the power of
+    two nearest ``train_bags / 50`` within [8, 128] (8 up to 565 bags, 16 at 800, 64 at 2,400,
+    128 from 4,500 on), so that the steps an epoch grow with the data (29 at 232 bags, 50 at
+    800, 38 at 2,400, 188 at 24,000)."""
+    if train_bags < 1:
+        return USER_TASK_RECIPE.batch_size
+    return int(min(128, max(8, 2 ** round(math.log2(train_bags / 50)))))
+
+
+def user_task_recipe(train_bags: int | None = None) -> TrainConfig:
+    """:data:`USER_TASK_RECIPE`, its batch size from :func:`label_batch_size` when the number of
+    training bags is known."""
+    if train_bags is None:
+        return USER_TASK_RECIPE
+    return replace(USER_TASK_RECIPE, batch_size=label_batch_size(train_bags))
+
+
+def recipe_for(
+    task: str, arch: str = "csc", *, bags: int | None = None, **overrides: Any
+) -> TrainConfig:
+    """The task's recipe for ``arch`` with any non-``None`` overrides applied.
+
+    A built-in task has its entry of :data:`RECIPES` (the baselines' rules for other
+    architectures); any other name is a user task, which gets :func:`user_task_recipe` for
+    ``bags`` training bags (the same for every architecture).
+    """
+    if task not in RECIPES:
+        if task in TASKS:
+            raise KeyError(f"no training recipe for task {task!r}: known {', '.join(RECIPES)}")
+        base = user_task_recipe(bags)
+    elif arch != "csc":
         base = replace(baseline_recipe(task), **BASELINE_OVERRIDES.get((task, arch), {}))
+    else:
+        base = RECIPES[task]
     return replace(base, **{k: v for k, v in overrides.items() if v is not None})

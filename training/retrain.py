@@ -1,16 +1,21 @@
 """Retraining from stored labels, published only through a no-regression gate.
 
-Holds :class:`RetrainSpec`, :func:`retrain` (→ :class:`RetrainReport` with its :class:`Gate`),
+Holds :func:`retrain` (→ :class:`RetrainReport` with its :class:`Gate`) and re-exports what
+every retrain shares (:mod:`spectator.training.retrain_parts`): :class:`RetrainSpec`,
 :func:`retrain_config`, :func:`fine_tune_config`, :func:`latest_checkpoint`,
 :func:`labels_to_bags`, :func:`concat_bags` and :class:`RetrainError`.
 
-One retrain of ``<task>-<arch>``:
+A **user task** (not built-in: defined in the label store, or known only from its labels) has
+no base data: its retrain is :func:`spectator.training.task_retrain.retrain_user_task`, gated
+on the test split of its own labels (by a hash of each ``episode_id``, so it stays put as
+labels grow). One retrain of a **built-in task**'s ``<task>-<arch>``:
 
 1. the current checkpoint is the highest version of that name under the models directory
    (the layout the service serves, ``<dir>/<task>-<arch>/v<version>.safetensors``);
 2. the base dataset (``data/<task>.npz`` by default) is split 80/10/10 with the current
-   checkpoint's own split seed, so its test split is data that model never trained on; the labels
-   (:func:`spectator.training.label_export.read_labels`) are split 80/10/10 with their own seed;
+   checkpoint's own split seed, so its test split is data that model never trained on; the
+   task's labels, of either form (:func:`spectator.labelstore.read_task_labels`: labels of its
+   models and of its stored episodes), are split 80/10/10 with their own seed;
 3. a candidate is fine-tuned from the current weights (its normaliser kept) or, with
    ``from_scratch``, trained afresh (normaliser fitted on the new training split), on base
    train + label train, early-stopped on base val + label val (:func:`train_model`);
@@ -31,11 +36,8 @@ not an error, it is the report's ``gate.passed``.
 from __future__ import annotations
 
 import copy
-import json
-import logging
-import os
-from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field, replace
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -45,25 +47,38 @@ import torch
 from spectator.labelstore import redact_url
 from spectator.models import (
     Checkpoint,
-    CheckpointError,
     MILRewardModel,
     ModelConfig,
     build_model,
     fit_minmax,
     fit_zscore,
-    load_checkpoint,
-    read_checkpoint,
-    save_checkpoint,
 )
-from spectator.models.config import ARCHITECTURES
-from spectator.tasks.registry import get_task
+from spectator.tasks.registry import TASKS, get_task
 from spectator.training.bags import Bags
 from spectator.training.datasets import split_indices
-from spectator.training.label_export import LabelReadError, LabelSet, read_labels, task_of
+from spectator.training.label_export import LabelSet
 from spectator.training.metrics import evaluate_bags
 from spectator.training.mil_training import EpochLog, TrainConfig, TrainResult, train_model
-from spectator.training.recipes import recipe_for
+from spectator.training.retrain_parts import (
+    GATE_METRIC,
+    Gate,
+    RetrainError,
+    RetrainReport,
+    RetrainSpec,
+    concat_bags,
+    conclude,
+    find_current,
+    fine_tune_config,
+    judge,
+    labels_to_bags,
+    latest_checkpoint,
+    publish_version,
+    read_labels_of_task,
+    retrain_config,
+    task_and_arch,
+)
 from spectator.training.runs import dataset_bags
+from spectator.training.task_retrain import retrain_user_task
 
 __all__ = [
     "Gate",
@@ -78,200 +93,7 @@ __all__ = [
     "retrain_config",
 ]
 
-log = logging.getLogger(__name__)
-
-GATE_METRIC = "base_test_return_mse"
-
-
-class RetrainError(RuntimeError):
-    """Retraining cannot start or publish (the message says what to do)."""
-
-
-@dataclass(frozen=True)
-class RetrainSpec:
-    """What to retrain, from which labels and data, and how.
-
-    Attributes:
-        model: ``<task>-<arch>``.
-        labels: the label store URL.
-        models_dir: where the current versions are and the new one goes.
-        base_dataset: the base data (default ``data/<task>.npz``).
-        from_scratch: train a fresh model instead of fine-tuning the current one.
-        train: optimisation settings (default :func:`retrain_config`: :func:`fine_tune_config`,
-            or the task's recipe with ``from_scratch``).
-        sources: only labels from these sources (all when empty).
-        split_seed: the base split's seed (default: the current checkpoint's, else 0).
-        label_split_seed: the seed of the labels' 80/10/10 split.
-        label_repeat: each training label appears this many times per epoch (weight).
-        max_base_bags: at most this many base training bags (validation: an eighth of it),
-            for quick runs; the base test split is always whole.
-        tolerance: relative slack of the gate (0: not worse at all).
-        dry_run: evaluate and report, never publish.
-    """
-
-    model: str
-    labels: str
-    models_dir: Path
-    base_dataset: Path | None = None
-    from_scratch: bool = False
-    train: TrainConfig | None = None
-    sources: tuple[str, ...] = ()
-    split_seed: int | None = None
-    label_split_seed: int = 0
-    label_repeat: int = 1
-    max_base_bags: int | None = None
-    tolerance: float = 0.0
-    dry_run: bool = False
-
-
-@dataclass(frozen=True)
-class Gate:
-    """The publication rule and its numbers (stored as ``metadata["gate"]``)."""
-
-    metric: str
-    bags: int
-    current_version: int | None
-    current: float | None
-    candidate: float
-    tolerance: float
-    threshold: float | None
-    passed: bool
-
-    def as_dict(self) -> dict[str, Any]:
-        return asdict(self)
-
-    def describe(self) -> str:
-        verdict = "PASSED" if self.passed else "REFUSED"
-        if self.current is None or self.threshold is None:
-            return (
-                f"gate ({self.metric}, {self.bags} base test bags): no current version; "
-                f"candidate {self.candidate:.6g}: {verdict}"
-            )
-        slack = f" × (1 + {self.tolerance:g}) = {self.threshold:.6g}" if self.tolerance else ""
-        relation = "<=" if self.passed else ">"
-        return (
-            f"gate ({self.metric}, {self.bags} base test bags): candidate {self.candidate:.6g} "
-            f"{relation} current v{self.current_version} {self.current:.6g}{slack}: {verdict}"
-        )
-
-
-@dataclass
-class RetrainReport:
-    """What a retrain did; ``as_dict`` is what ``--report`` writes."""
-
-    model: str
-    gate: Gate
-    published: bool
-    version: int | None
-    path: Path | None
-    current_version: int | None
-    metrics: dict[str, dict[str, float | None]]
-    data: dict[str, Any]
-    training: dict[str, Any] = field(default_factory=dict)
-
-    def as_dict(self) -> dict[str, Any]:
-        out = asdict(self)
-        out["gate"] = self.gate.as_dict()
-        out["path"] = None if self.path is None else str(self.path)
-        return out
-
-    def write(self, path: Path) -> None:
-        """Writes :meth:`as_dict` as JSON to ``path`` (its folder created if missing)."""
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(self.as_dict(), indent=2, sort_keys=True) + "\n")
-
-    def score_lines(self) -> list[str]:
-        """One line per scored model (the current version, the candidate), then the gate."""
-        lines = []
-        for who, scores in self.metrics.items():
-            name = f"v{self.current_version}" if who == "current" else who
-            shown = ", ".join(f"{k} {v:.6g}" for k, v in scores.items() if v is not None)
-            lines.append(f"{name:>9}: {shown}")
-        return [*lines, self.gate.describe()]
-
-
-def fine_tune_config(task: str, **overrides: Any) -> TrainConfig:
-    """The task's recipe made gentler for fine-tuning: a third of the learning rate, held
-    constant, 30 epochs, patience 10 (the starting point is already a good model)."""
-    base = recipe_for(task)
-    tuned = replace(base, lr=base.lr / 3, max_epochs=30, patience=10, min_lr_ratio=1.0)
-    return replace(tuned, **{k: v for k, v in overrides.items() if v is not None})
-
-
-def retrain_config(model: str, *, from_scratch: bool = False, **overrides: Any) -> TrainConfig:
-    """The optimisation settings of a retrain of ``model``: the task's recipe with
-    ``from_scratch``, else :func:`fine_tune_config`; any non-``None`` ``overrides`` applied.
-
-    Raises:
-        RetrainError: the task has no training recipe.
-    """
-    task = model.rpartition("-")[0]
-    try:
-        base = recipe_for(task) if from_scratch else fine_tune_config(task)
-    except KeyError as exc:
-        raise RetrainError(str(exc.args[0])) from None
-    return replace(base, **{k: v for k, v in overrides.items() if v is not None})
-
-
-def _name_of(meta: dict[str, Any]) -> str:
-    return f"{meta.get('task')}-{meta.get('model', {}).get('arch')}"
-
-
-def latest_checkpoint(models_dir: Path, name: str) -> tuple[Checkpoint | None, list[int]]:
-    """The highest version of ``name`` under ``models_dir`` and every version found.
-
-    Names and versions come from each file's verified metadata, as the service reads them;
-    hidden files are skipped and unreadable ones ignored.
-    """
-    found: dict[int, Path] = {}
-    if models_dir.is_dir():
-        for path in sorted(models_dir.rglob("*.safetensors")):
-            if any(part.startswith(".") for part in path.relative_to(models_dir).parts):
-                continue
-            try:
-                meta = read_checkpoint(path).metadata
-            except (CheckpointError, OSError, ValueError) as exc:
-                log.warning("skipping %s: %s", path, exc)
-                continue
-            if _name_of(meta) == name:
-                found.setdefault(int(meta["version"]), path)
-    if not found:
-        return None, []
-    return load_checkpoint(found[max(found)]), sorted(found)
-
-
-def labels_to_bags(labels: LabelSet) -> Bags:
-    """Labels as padded :class:`Bags` (no per-step rewards: they are unknown)."""
-    lengths = np.array([len(x) for x in labels.observations], np.int64)
-    T, D = int(lengths.max()), labels.obs_dim
-    x = np.zeros((len(labels), T, D), np.float32)  # N,T,D
-    for i, obs in enumerate(labels.observations):
-        x[i, : len(obs)] = obs
-    return Bags(x, lengths, labels.returns.astype(np.float32))
-
-
-def concat_bags(parts: Sequence[Bags]) -> Bags:
-    """Bags one after another, padded to the longest; rewards kept only if all have them."""
-    parts = [p for p in parts if len(p)]
-    T = max(p.observations.shape[1] for p in parts)
-    D = parts[0].observations.shape[2]
-    x = np.zeros((sum(len(p) for p in parts), T, D), np.float32)  # N,T,D
-    rewards = None
-    if all(p.rewards is not None for p in parts):
-        rewards = np.zeros(x.shape[:2], np.float32)  # N,T
-    at = 0
-    for p in parts:
-        n, t = len(p), p.observations.shape[1]
-        x[at : at + n, :t] = p.observations
-        if rewards is not None and p.rewards is not None:
-            rewards[at : at + n, :t] = p.rewards
-        at += n
-    return Bags(
-        x,
-        np.concatenate([p.lengths for p in parts]),
-        np.concatenate([p.returns for p in parts]),
-        rewards,
-    )
+_publish = publish_version  # the name the tests know
 
 
 def _scores(model: MILRewardModel, base_test: Bags, label_test: Bags) -> dict[str, float | None]:
@@ -303,30 +125,6 @@ def _fresh_model(task: str, arch: str, train: Bags, seed: int) -> MILRewardModel
     )
     torch.manual_seed(seed)
     return build_model(config)
-
-
-def _publish(model: MILRewardModel, models_dir: Path, name: str, version: int, **meta: Any) -> Path:
-    folder = models_dir / name
-    final = folder / f"v{version}.safetensors"
-    # A hidden name: the service skips dot files, so it never sees a half-written version.
-    tmp = folder / f".v{version}.{os.getpid()}.safetensors"
-    save_checkpoint(model, tmp, version=version, **meta)
-    try:
-        load_checkpoint(tmp)  # what the service will do: never publish what it cannot load
-    except CheckpointError as exc:
-        tmp.unlink(missing_ok=True)
-        raise RetrainError(f"the new checkpoint does not load back: {exc}") from None
-    try:
-        # link, not replace: a version that appeared meanwhile is never overwritten.
-        os.link(tmp, final)
-    except FileExistsError:
-        raise RetrainError(
-            f"{final} appeared while retraining (another retrain?); nothing was published: "
-            "rerun to train against the new current version"
-        ) from None
-    finally:
-        tmp.unlink(missing_ok=True)
-    return final
 
 
 @dataclass(frozen=True)
@@ -372,24 +170,6 @@ class _Splits:
         }
 
 
-def _task_and_arch(model: str) -> tuple[str, str]:
-    task, arch = task_of(model), model.rpartition("-")[2]
-    if arch not in ARCHITECTURES:
-        raise RetrainError(f"{model!r}: the architecture must be one of {ARCHITECTURES}")
-    return task, arch
-
-
-def _find_current(spec: RetrainSpec) -> tuple[Checkpoint | None, list[int]]:
-    """The current checkpoint and every version; none is an error unless ``from_scratch``."""
-    current, versions = latest_checkpoint(spec.models_dir, spec.model)
-    if current is None and not spec.from_scratch:
-        raise RetrainError(
-            f"no checkpoint of {spec.model} under {spec.models_dir}: point --models at the "
-            "served checkpoints, or pass --from-scratch to train a first version"
-        )
-    return current, versions
-
-
 def _load_base(spec: RetrainSpec, task: str) -> tuple[Path, Bags, dict[str, Any]]:
     """The base dataset's path, bags and metadata; it must exist and hold ``task``."""
     base_path = spec.base_dataset or Path("data") / f"{task}.npz"
@@ -404,15 +184,13 @@ def _load_base(spec: RetrainSpec, task: str) -> tuple[Path, Bags, dict[str, Any]
     return base_path, base, base_meta
 
 
-def _load_labels(spec: RetrainSpec, obs_dim: int) -> LabelSet:
-    """The model's stored labels: at least 3 (train, validation, test), of ``obs_dim``."""
-    try:
-        labels = read_labels(spec.labels, spec.model, sources=spec.sources)
-    except LabelReadError as exc:
-        raise RetrainError(str(exc)) from None
+def _load_labels(spec: RetrainSpec, task: str, obs_dim: int) -> LabelSet:
+    """The task's stored labels, of either form: at least 3 (train, validation, test), of
+    ``obs_dim``."""
+    labels = read_labels_of_task(spec.labels, spec.model, task, spec.sources)
     if len(labels) < 3:
         raise RetrainError(
-            f"{len(labels)} labels for {spec.model} in the store (need at least 3 to hold out "
+            f"{len(labels)} labels of task {task!r} in the store (need at least 3 to hold out "
             "validation and test labels): submit labels with POST /v1/labels first"
         )
     if labels.obs_dim != obs_dim:
@@ -423,11 +201,11 @@ def _load_labels(spec: RetrainSpec, obs_dim: int) -> LabelSet:
 
 
 def _gather_inputs(spec: RetrainSpec) -> _Inputs:
-    task, arch = _task_and_arch(spec.model)
+    task, arch = task_and_arch(spec.model)
     task_spec = get_task(task)
-    current, versions = _find_current(spec)
+    current, versions = find_current(spec)
     base_path, base, base_meta = _load_base(spec, task)
-    labels = _load_labels(spec, task_spec.obs_dim)
+    labels = _load_labels(spec, task, task_spec.obs_dim)
     return _Inputs(task, arch, current, versions, base_path, base, base_meta, labels)
 
 
@@ -483,29 +261,6 @@ def _plan(spec: RetrainSpec, what: str, splits: _Splits) -> str:
     )
 
 
-def _judge(
-    metrics: dict[str, dict[str, float | None]],
-    current_version: int | None,
-    bags: int,
-    tolerance: float,
-) -> Gate:
-    """The gate: the candidate's :data:`GATE_METRIC` against the current one's × (1 + tolerance)."""
-    score = metrics["candidate"][GATE_METRIC]
-    assert score is not None
-    before = None if current_version is None else metrics["current"][GATE_METRIC]
-    threshold = None if before is None else before * (1.0 + tolerance)
-    return Gate(
-        metric=GATE_METRIC,
-        bags=bags,
-        current_version=current_version,
-        current=before,
-        candidate=score,
-        tolerance=tolerance,
-        threshold=threshold,
-        passed=threshold is None or score <= threshold,
-    )
-
-
 def _data_record(spec: RetrainSpec, inputs: _Inputs, splits: _Splits) -> dict[str, Any]:
     """Which data the retrain used (the report's ``data``, ``metadata["retrain"]``)."""
     return {
@@ -543,7 +298,7 @@ def _publish_candidate(
     """Writes the candidate as the next version, with the report's numbers in its metadata."""
     version = max(inputs.versions, default=0) + 1
     scores = report.metrics["candidate"]
-    path = _publish(
+    path = publish_version(
         candidate,
         spec.models_dir,
         spec.model,
@@ -581,11 +336,14 @@ def retrain(
         RetrainError: it cannot start (no checkpoint, base dataset or labels) or publish.
         ValueError: ``spec.model`` is not ``<task>-<arch>``.
     """
+    task, _ = task_and_arch(spec.model)
+    if task not in TASKS:
+        return retrain_user_task(spec, on_epoch=on_epoch, echo=echo)
     inputs = _gather_inputs(spec)
     splits = _split(spec, inputs)
     config = spec.train
     if config is None:
-        config = retrain_config(spec.model, from_scratch=spec.from_scratch)
+        config = retrain_config(spec.model, from_scratch=spec.from_scratch, **spec.train_overrides)
     metrics: dict[str, dict[str, float | None]] = {}
     if inputs.current is not None:
         metrics["current"] = _scores(inputs.current.model, splits.base_test, splits.label_test)
@@ -593,7 +351,9 @@ def retrain(
     echo(_plan(spec, what, splits))
     result = train_model(candidate, splits.train, splits.val, config, on_epoch=on_epoch)
     metrics["candidate"] = _scores(candidate, splits.base_test, splits.label_test)
-    gate = _judge(metrics, inputs.current_version, len(splits.base_test), spec.tolerance)
+    gate = judge(
+        metrics, GATE_METRIC, inputs.current_version, len(splits.base_test), spec.tolerance
+    )
     report = RetrainReport(
         spec.model,
         gate,
@@ -605,14 +365,6 @@ def retrain(
         _data_record(spec, inputs, splits),
         _training_record(spec, inputs, config, result),
     )
-    for line in report.score_lines():
-        echo(line)
-    if spec.dry_run:
-        echo("dry run: nothing published")
-    elif not gate.passed:
-        echo(f"not published: {spec.model} stays at v{inputs.current_version}")
-    else:
-        report.version, report.path = _publish_candidate(candidate, spec, inputs, config, report)
-        report.published = True
-        echo(f"published {spec.model} v{report.version} → {report.path}")
-    return report
+    return conclude(
+        report, spec, echo, lambda: _publish_candidate(candidate, spec, inputs, config, report)
+    )

@@ -1,12 +1,15 @@
 """One training run end to end, and where its files go.
 
-Holds :class:`RunSpec`, :func:`run_dir`, :func:`run_status` and :func:`train_run`. A run is
-(task, architecture, repeat): repeat ``k`` uses split seed ``k`` (80/10/10) and torch/numpy seed
-``seed + k``, so a rerun reproduces it. A recipe with ``restarts`` > 1 trains that many
-independent starts per run (start j with seed ``seed + k + j ·`` :data:`RESTART_SEED_STRIDE`, on
-the same split) and keeps the one with the lowest validation return MSE. Its directory holds
-``model.safetensors`` (metrics in the metadata), ``metrics.json`` (written last, atomically,
-after every start) and ``history.json`` (loss per epoch of the kept start).
+Holds :class:`RunSpec`, :class:`RunData`, :func:`run_dir`, :func:`run_status` and
+:func:`train_run`. A run is (task, architecture, repeat): repeat ``k`` uses split seed ``k``
+(80/10/10) and torch/numpy seed ``seed + k``, so a rerun reproduces it. A run from stored labels
+(:class:`RunData`, made by :mod:`spectator.training.label_runs`) comes already split, by a hash
+of each episode's id, the same for every repeat, and with its model's configuration. A recipe
+with ``restarts`` > 1 trains that many independent starts per run (start j with seed
+``seed + k + j ·`` :data:`RESTART_SEED_STRIDE`, on the same split) and keeps the one with the
+lowest validation return MSE. Its directory holds ``model.safetensors`` (metrics in the
+metadata), ``metrics.json`` (written last, atomically, after every start) and ``history.json``
+(loss per epoch of the kept start).
 
 A run is finished when its ``metrics.json`` records as many starts as the recipe asks
 (:func:`run_status`), so reruns skip it. A run with fewer (interrupted between starts, or
@@ -47,6 +50,7 @@ from spectator.training.mil_training import EpochLog, TrainConfig, TrainResult, 
 
 __all__ = [
     "RECIPE_FIELDS",
+    "RunData",
     "RunSpec",
     "RunStatus",
     "dataset_bags",
@@ -67,6 +71,27 @@ class RunSpec:
     out: Path
     train: TrainConfig
     label_noise: float = 0.0
+
+
+@dataclass(frozen=True)
+class RunData:
+    """A run's bags already split, and its model's configuration (normaliser fitted on
+    ``train``): what :func:`train_run` uses instead of the dataset's seeded split and the
+    task's preset, for a run from stored labels.
+
+    Attributes:
+        train, val, test: the splits.
+        model_config: the model to build.
+        dataset: what the checkpoint records as its dataset (the label store's URL).
+        record: metrics.json's ``data`` (label counts, split rule, fingerprint).
+    """
+
+    train: Bags
+    val: Bags
+    test: Bags
+    model_config: ModelConfig
+    dataset: str
+    record: dict[str, Any]
 
 
 def run_dir(out: Path, task: str, arch: str, repeat: int, label_noise: float = 0.0) -> Path:
@@ -186,21 +211,27 @@ def train_run(
     *,
     bags: Bags | None = None,
     data_meta: dict[str, Any] | None = None,
+    data: RunData | None = None,
     on_epoch: Callable[[EpochLog, TrainResult], None] | None = None,
 ) -> dict[str, Any]:
     """Trains, evaluates and saves one run; returns its metrics.
 
-    A finished run (:func:`run_status`) is read back, not retrained; a run with fewer
-    starts than its recipe asks is extended with the missing ones.
+    The bags are ``data``'s (already split) when given, else ``bags`` (or ``spec.data``'s
+    dataset) split with the repeat's seed. A finished run (:func:`run_status`) is read back,
+    not retrained; a run with fewer starts than its recipe asks is extended with the missing
+    ones.
     """
     folder = run_dir(spec.out, spec.task, spec.arch, spec.repeat, spec.label_noise)
     status = run_status(spec)
     if status.finished:
         metrics: dict[str, Any] = json.loads((folder / "metrics.json").read_text())
         return metrics
-    if bags is None:
-        bags, data_meta = dataset_bags(spec.data)
-    run = _prepare_run(spec, folder, bags, data_meta or {})
+    if data is not None:
+        run = _prepare_label_run(spec, folder, data)
+    else:
+        if bags is None:
+            bags, data_meta = dataset_bags(spec.data)
+        run = _prepare_run(spec, folder, bags, data_meta or {})
     kept, starts = _read_run(folder, spec.train) if status.starts_done else (None, [])
     metrics = {}
     for k in range(len(starts), status.starts_wanted):
@@ -233,12 +264,19 @@ class _Run:
     val: Bags
     test: Bags
     code_revision: str  # the commit, with "+dirty" for uncommitted changes
+    split_seed: int | None = None  # None: the labels' hash split
+    dataset: str = ""
+    data_record: dict[str, Any] | None = None
 
 
 def _split_run(spec: RunSpec, bags: Bags) -> tuple[Bags, Bags, Bags]:
     """The run's 80/10/10 split (seed ``repeat``), its label noise applied."""
     train_idx, val_idx, test_idx = split_indices(len(bags), seed=spec.repeat)
-    train, val, test = bags.subset(train_idx), bags.subset(val_idx), bags.subset(test_idx)
+    return _with_noise(spec, bags.subset(train_idx), bags.subset(val_idx), bags.subset(test_idx))
+
+
+def _with_noise(spec: RunSpec, train: Bags, val: Bags, test: Bags) -> tuple[Bags, Bags, Bags]:
+    """The splits with ``spec.label_noise`` applied to the training and validation labels."""
     if spec.label_noise > 0:
         # Training and validation labels are noisy (all a user would have); the test split
         # is scored against the oracle's true rewards and returns.
@@ -276,6 +314,27 @@ def _prepare_run(spec: RunSpec, folder: Path, bags: Bags, data_meta: dict[str, A
         val=val,
         test=test,
         code_revision=revision + ("+dirty" if dirty else ""),
+        split_seed=spec.repeat,
+        dataset=str(spec.data),
+    )
+
+
+def _prepare_label_run(spec: RunSpec, folder: Path, data: RunData) -> _Run:
+    train, val, test = _with_noise(spec, data.train, data.val, data.test)
+    revision, dirty = code_revision()
+    return _Run(
+        spec=spec,
+        folder=folder,
+        data_meta={},
+        label_scale=data.model_config.label_scale,
+        model_config=data.model_config,
+        train=train,
+        val=val,
+        test=test,
+        code_revision=revision + ("+dirty" if dirty else ""),
+        split_seed=None,
+        dataset=data.dataset,
+        data_record=data.record,
     )
 
 
@@ -288,7 +347,7 @@ def _run_metrics(run: _Run, kept: _Start, starts: list[dict[str, Any]]) -> dict[
         "arch": spec.arch,
         "repeat": spec.repeat,
         "seed": train_config.seed,
-        "split_seed": spec.repeat,
+        "split_seed": run.split_seed,
         "label_noise": spec.label_noise,
         "val_return_mse": val_m.return_mse,
         "val_reward_mse": val_m.reward_mse,
@@ -301,6 +360,8 @@ def _run_metrics(run: _Run, kept: _Start, starts: list[dict[str, Any]]) -> dict[
         "bags": {"train": len(run.train), "val": len(run.val), "test": len(run.test)},
         "code_revision": run.code_revision,
     }
+    if run.data_record is not None:
+        metrics["data"] = run.data_record
     if len(starts) > 1:
         metrics["starts"] = starts  # the kept one is the start whose seed is metrics' "seed"
     return metrics
@@ -317,9 +378,10 @@ def _save_run(run: _Run, kept: _Start, starts: list[dict[str, Any]]) -> dict[str
         training={
             **train_config.as_dict(),
             "restarts": len(starts),
-            "dataset": str(spec.data),
+            "dataset": run.dataset,
             "dataset_config": run.data_meta.get("config"),
-            "split_seed": spec.repeat,
+            "split_seed": run.split_seed,
+            **({} if run.data_record is None else {"data": run.data_record}),
             "label_noise": spec.label_noise,
             "code_revision": run.code_revision,
         },

@@ -1,7 +1,9 @@
-"""``spectator labels``: count the stored return labels and export them as a dataset.
+"""``spectator labels``: count the stored return labels, export them as a dataset, import
+episodes and their labels from a file.
 
-Reads the label store directly by URL (``--labels``, else ``SPECTATOR_LABEL_STORE``, else
-the server's default ``sqlite:///data/labels.sqlite``), not through the server.
+Reads (and, for ``import``, writes) the label store directly by URL (``--labels``, else
+``SPECTATOR_LABEL_STORE``, else the server's default ``sqlite:///data/labels.sqlite``), not
+through the server.
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ import typer
 __all__ = ["app"]
 
 app = typer.Typer(
-    help="Inspect and export the return labels submitted to the service (POST /v1/labels).",
+    help="Inspect, export and import return labels (POST /v1/labels; spectator labels import).",
     no_args_is_help=True,
 )
 
@@ -99,3 +101,46 @@ def export(
         _fail(str(exc), 1)
     sources = ", ".join(f"{k} {v}" for k, v in found.source_counts().items())
     typer.echo(f"exported {len(found)} labels of {model} ({sources}) to {path}")
+
+
+IMPORT_HELP = """Store a file's episodes and their return labels for a task, directly in the store.
+
+Formats, by suffix: .npz, the project's dataset format (spectator data generate, spectator
+labels export; its task must be --task), every bag an episode labelled with its return;
+.jsonl (or .ndjson), one JSON object per line,
+{"observations": [[...], ...], "return": 3.0, "episode_id": "run7-ep42"}, with "return"
+optional (absent or null: stored unlabelled, to label later with POST /v1/labels) and
+"episode_id" optional (1-128 characters; by default "import-" and 32 hex digits of the
+episode's digest); .parquet (or .pq), the same fields as columns, which needs pyarrow.
+
+The task must be built-in or defined in the store (POST /v1/tasks), and every observation
+must have its D. Idempotent by episode_id: what is stored already is skipped; an episode_id
+stored with another trajectory or return is an error. Everything is checked first and
+written in one transaction: an error stores nothing (exit 2).
+"""
+
+
+@app.command("import", help=IMPORT_HELP)
+def import_file(
+    file: Annotated[Path, typer.Argument(help="Episodes: .npz, .jsonl or .parquet.")],
+    task: Annotated[str, typer.Option(help="The task the episodes belong to.")],
+    labels: Annotated[str | None, typer.Option(help=LABELS_HELP)] = None,
+    source: Annotated[
+        str, typer.Option(help="Source recorded for the episodes and labels (1-64 chars).")
+    ] = "import",
+) -> None:
+    from spectator.labelstore import redact_url
+    from spectator.training.label_export import label_store_url
+    from spectator.training.label_import import (
+        LabelImportError,
+        import_episodes,
+        read_episode_file,
+    )
+
+    url = label_store_url(labels)
+    try:
+        episodes = read_episode_file(file, task)
+        result = import_episodes(url, task, episodes, source=source)
+    except LabelImportError as exc:
+        _fail(str(exc))
+    typer.echo(f"imported {file} into {redact_url(url)}: {result.describe()}")

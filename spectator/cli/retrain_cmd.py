@@ -1,5 +1,6 @@
 """``spectator retrain``: fine-tune a served model on its base data plus the stored labels,
-and publish the result as a new version only if it is not worse on the base test split.
+and publish the result as a new version only if it is not worse on the base test split (a
+built-in task), or on the test split of its own labels (a user task, which has no base data).
 
 Exit status: 0 when a version was published (or a dry run passed), 3 when the gate refused
 the candidate, 2 when retraining could not start (or publish): the library raises, this prints.
@@ -10,7 +11,7 @@ from __future__ import annotations
 import importlib.util
 import os
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
@@ -19,7 +20,7 @@ from spectator.cli.labels_cmd import LABELS_HELP
 if TYPE_CHECKING:
     from spectator.training.retrain import RetrainReport, RetrainSpec
 
-__all__ = ["retrain"]
+__all__ = ["reload_server", "retrain"]
 
 REFUSED = 3
 
@@ -40,7 +41,9 @@ def _fail(message: str, code: int = 2) -> typer.Exit:
     return typer.Exit(code)
 
 
-def _reload(url: str, token: str | None) -> None:
+def reload_server(url: str, token: str | None) -> bool:
+    """``POST <url>/v1/admin/reload`` so a running server serves what was just published;
+    a failure is a warning (the server also finds new versions at its next poll)."""
     import httpx
 
     headers = {"Authorization": f"Bearer {token}"} if token else {}
@@ -48,29 +51,29 @@ def _reload(url: str, token: str | None) -> None:
         answer = httpx.post(f"{url.rstrip('/')}/v1/admin/reload", headers=headers, timeout=30)
     except httpx.HTTPError as exc:
         typer.secho(f"warning: reload of {url} failed: {exc}", fg="yellow", err=True)
-        return
+        return False
     if answer.status_code != 200:
         typer.secho(
             f"warning: {url} answered {answer.status_code} to the reload: {answer.text[:300]}",
             fg="yellow",
             err=True,
         )
-        return
+        return False
     typer.echo(f"{url} reloaded: added {', '.join(answer.json().get('added', [])) or 'nothing'}")
+    return True
 
 
-def _run_with_progress(spec: RetrainSpec, quiet: bool) -> RetrainReport:
-    """Runs the retrain with a progress bar of its epochs (none when ``quiet``); a retrain that
-    cannot start or publish exits with status 2 and its message."""
+def _run_with_progress(spec: RetrainSpec, epochs: int, quiet: bool) -> RetrainReport:
+    """Runs the retrain with a progress bar of its ``epochs`` (none when ``quiet``); a retrain
+    that cannot start or publish exits with status 2 and its message."""
     from tqdm import tqdm
 
     from spectator.training.mil_training import EpochLog, TrainResult
     from spectator.training.retrain import RetrainError
     from spectator.training.retrain import retrain as run_retrain
 
-    assert spec.train is not None
     desc = f"retrain {spec.model}"
-    bar = None if quiet else tqdm(total=spec.train.max_epochs, desc=desc, unit="epoch")
+    bar = None if quiet else tqdm(total=epochs, desc=desc, unit="epoch")
 
     def on_epoch(log: EpochLog, result: TrainResult) -> None:
         if bar is not None:
@@ -90,7 +93,8 @@ def retrain(
     model: Annotated[str, typer.Option(help="Model name <task>-<arch>, e.g. key-csc.")],
     labels: Annotated[str | None, typer.Option(help=LABELS_HELP)] = None,
     base_dataset: Annotated[
-        Path | None, typer.Option(help="Base dataset .npz (default data/<task>.npz).")
+        Path | None,
+        typer.Option(help="Base dataset .npz (default data/<task>.npz; built-in tasks only)."),
     ] = None,
     models: Annotated[
         Path | None,
@@ -119,7 +123,13 @@ def retrain(
     split_seed: Annotated[
         int | None, typer.Option(help="Base split seed (default: the current checkpoint's).")
     ] = None,
-    label_split_seed: Annotated[int, typer.Option(help="Seed of the labels' split.")] = 0,
+    label_split_seed: Annotated[
+        int,
+        typer.Option(
+            help="Seed of a built-in task's labels' split (a user task's labels split by "
+            "sha256(episode_id))."
+        ),
+    ] = 0,
     label_repeat: Annotated[
         int, typer.Option(min=1, help="Times each training label is seen per epoch.")
     ] = 1,
@@ -146,26 +156,32 @@ def retrain(
 ) -> None:
     """Retrain a model on its base data plus the stored labels; publish only if not worse.
 
-    Fine-tunes the highest version of MODEL under --models (or trains afresh) on the base
-    dataset's training split plus 80% of the labels, early-stops on both validation
-    splits, and scores current and candidate on the base test split (the gate) and on the
-    held-out labels. A candidate that passes is written as the next version; the gate and
-    its numbers are printed and stored in the checkpoint's metadata.
+    Built-in task: fine-tunes the highest version of MODEL under --models (or trains afresh)
+    on the base dataset's training split plus 80% of the task's labels (either form),
+    early-stops on both validation splits, and scores current and candidate on the base
+    test split (the gate) and on the held-out labels.
+
+    User task (no base data; the base options are refused): trains on the task's labels
+    split 80/10/10 by sha256(episode_id), the split of `spectator train --labels`, early-stops
+    on its validation part and gates on its test part, which stays put as labels grow.
+
+    A candidate that passes is written as the next version; the gate, the split it was
+    computed on and its numbers are printed and stored in the checkpoint's metadata.
     """
     from spectator.training.label_export import label_store_url
     from spectator.training.retrain import RetrainError, RetrainSpec, retrain_config
 
+    overrides: dict[str, Any] = {
+        "lr": lr,
+        "batch_size": batch_size,
+        "max_epochs": max_epochs,
+        "patience": patience,
+        "seed": seed,
+        "threads": threads,
+    }
     try:
-        config = retrain_config(
-            model,
-            from_scratch=from_scratch,
-            lr=lr,
-            batch_size=batch_size,
-            max_epochs=max_epochs,
-            patience=patience,
-            seed=seed,
-            threads=threads,
-        )
+        # The batch size of a user task's recipe follows its labels: decided by the retrain.
+        epochs = retrain_config(model, from_scratch=from_scratch, **overrides).max_epochs
     except RetrainError as exc:
         raise _fail(str(exc)) from None
     spec = RetrainSpec(
@@ -174,7 +190,7 @@ def retrain(
         models_dir=models or _default_models_dir(),
         base_dataset=base_dataset,
         from_scratch=from_scratch,
-        train=config,
+        train_overrides=overrides,
         sources=tuple(source or ()),
         split_seed=split_seed,
         label_split_seed=label_split_seed,
@@ -183,10 +199,10 @@ def retrain(
         tolerance=tolerance,
         dry_run=dry_run,
     )
-    done = _run_with_progress(spec, quiet)
+    done = _run_with_progress(spec, epochs, quiet)
     if report is not None:
         done.write(report)
     if done.published and reload:
-        _reload(reload, token)
+        reload_server(reload, token)
     if not done.gate.passed:
         raise typer.Exit(REFUSED)

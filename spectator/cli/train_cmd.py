@@ -1,4 +1,5 @@
-"""``spectator train``: batched MIL training of one architecture on one task, N repeats."""
+"""``spectator train``: batched MIL training of one architecture on one task, N repeats, from a
+dataset file or from the task's stored labels, and publishing the best repeat."""
 
 from __future__ import annotations
 
@@ -10,16 +11,57 @@ import typer
 __all__ = ["pending", "train"]
 
 ARCH_HELP = "isnn (Instance Space NN), emb (Embedding Space LSTM), ins (Instance Space LSTM), csc"
+TRAIN_LABELS_HELP = (
+    "Train from the task's return labels in this label store (sqlite:///path.sqlite or "
+    "postgresql://user@host/db), of either form (POST /v1/labels for a model or a task, "
+    "spectator labels import), instead of a dataset file. Split train/val/test 80/10/10 by "
+    "sha256(episode_id), so an episode never changes split as labels grow; at least 10 labels."
+)
+PRESET_HELP = (
+    "With --labels: size the model as this preset (toy, nav2d, lunar) instead of the task's "
+    "own (a built-in task's preset; a user task's rule from D: D<=16 encoder 64-32-32 head "
+    "32-16, D<=64 128-64-64 / 64-32, larger 256-128-64 / 64-32)."
+)
 
 
 def train(
-    task: Annotated[str, typer.Option(help="Task name, e.g. key, timer, lunar_lander, dial.")],
+    task: Annotated[
+        str,
+        typer.Option(
+            help="Task name: a built-in one (key, timer, lunar_lander, dial, ...) or, with "
+            "--labels, a task of your own (POST /v1/tasks)."
+        ),
+    ],
     model: Annotated[str, typer.Option(help=ARCH_HELP)],
     repeats: Annotated[int, typer.Option(min=1, help="Repeats; repeat k uses split seed k.")] = 1,
     first_repeat: Annotated[int, typer.Option(min=0, help="Index of the first repeat.")] = 0,
     seed: Annotated[int, typer.Option(help="Base seed; repeat k trains with seed + k.")] = 0,
     data: Annotated[
-        Path | None, typer.Option(help="Dataset .npz (default data/<task>.npz).")
+        Path | None,
+        typer.Option(
+            help="Dataset .npz of this task (default data/<task>.npz); its task and feature "
+            "count must be --task's."
+        ),
+    ] = None,
+    labels: Annotated[str | None, typer.Option(help=TRAIN_LABELS_HELP)] = None,
+    preset: Annotated[str | None, typer.Option(help=PRESET_HELP)] = None,
+    publish: Annotated[
+        Path | None,
+        typer.Option(
+            help="Then publish the best repeat (lowest validation figure) as the next "
+            "<task>-<arch> version in this models folder (PUBLISH/<task>-<arch>/vN.safetensors)."
+        ),
+    ] = None,
+    server: Annotated[
+        str | None,
+        typer.Option(
+            help="After --publish, POST <URL>/v1/admin/reload so the running server serves "
+            "the new version now."
+        ),
+    ] = None,
+    token: Annotated[
+        str | None,
+        typer.Option(envvar="SPECTATOR_TOKEN", help="Bearer token for --server's reload."),
     ] = None,
     out: Annotated[Path, typer.Option(help="Where runs go: OUT/<task>/<arch>/rNN/.")] = Path(
         "runs"
@@ -64,10 +106,21 @@ def train(
     finished and skipped, so an interrupted sweep resumes where it stopped; one with fewer
     starts (interrupted between starts, or trained before the recipe asked for more) trains
     only the missing starts and keeps the best of all. A finished repeat trained with
-    another recipe is kept as it is (the message says how it differs). Generate the dataset
-    first with `spectator data generate`.
+    another recipe is kept as it is (the message says how it differs).
+
+    Data: a dataset file (--data, or data/<task>.npz from `spectator data generate`), or the
+    task's stored labels (--labels URL): the task is a built-in one or a user task (its
+    TASKS row; without one, the labels' D). A run from labels that were since added to is
+    trained again. A user task's model is sized from D (see --preset), z-scored on the
+    training split, label scale 1; its recipe (training/recipes.py) takes 200 epochs at
+    most, stops early after 30 without a better validation return MSE, with a batch size of
+    the power of two nearest train bags / 50, within 8..128.
     """
-    from spectator.cli.train_runner import run_training
+    from spectator.cli.train_runner import Publish, run_training
+
+    if server is not None and publish is None:
+        typer.secho("error: --server reloads a server after --publish DIR", fg="red", err=True)
+        raise typer.Exit(2)
 
     run_training(
         task=task,
@@ -88,6 +141,9 @@ def train(
         },
         label_noise=label_noise,
         progress=not quiet,
+        labels=labels,
+        preset=preset,
+        publish=None if publish is None else Publish(publish, server, token),
     )
 
 

@@ -16,10 +16,15 @@ ROOT = Path(__file__).resolve().parents[2]
 runner = CliRunner()
 
 
-def test_a_task_without_a_recipe_exits_2_with_the_known_tasks(tmp_path: Path) -> None:
-    result = runner.invoke(app, ["retrain", "--model", "nonsense-csc", "--models", str(tmp_path)])
+def test_a_task_that_is_neither_built_in_nor_stored_exits_2_naming_the_known_ones(
+    tmp_path: Path,
+) -> None:
+    url = f"sqlite:///{tmp_path / 'labels.sqlite'}"
+    (tmp_path / "labels.sqlite").touch()  # an empty database
+    command = ["retrain", "--model", "nonsense-csc", "--models", str(tmp_path), "--labels", url]
+    result = runner.invoke(app, [*command, "--from-scratch", "--quiet"])
     assert result.exit_code == 2
-    assert "no training recipe for task 'nonsense'" in result.output and "key" in result.output
+    assert "unknown task 'nonsense'" in result.output and "key" in result.output
 
 
 def test_no_current_checkpoint_exits_2_and_says_what_to_do(tmp_path: Path) -> None:

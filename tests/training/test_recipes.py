@@ -9,6 +9,7 @@ from spectator.training.recipes import (
     BASELINE_MAX_EPOCHS,
     BASELINE_OVERRIDES,
     RECIPES,
+    USER_TASK_RECIPE,
     baseline_recipe,
     recipe_for,
 )
@@ -56,9 +57,11 @@ def test_explicit_overrides_win_and_none_is_ignored() -> None:
     assert recipe_for("dial", "emb", lr=None).lr == 1e-2
 
 
-def test_unknown_task_names_the_known_ones() -> None:
-    with pytest.raises(KeyError, match=r"known .*timer"):
-        recipe_for("nope")
+def test_a_task_that_is_not_built_in_gets_the_user_task_recipe() -> None:
+    assert recipe_for("nope") == USER_TASK_RECIPE == recipe_for("nope", "ins")
+    small, large = recipe_for("nope", bags=240), recipe_for("nope", bags=24_000, lr=0.01)
+    assert (small.batch_size, large.batch_size, large.lr) == (8, 128, 0.01)
+    assert small.max_epochs == large.max_epochs == USER_TASK_RECIPE.max_epochs
 
 
 def test_the_recipe_table_shows_the_shared_baseline_recipe_and_lists_overrides() -> None:

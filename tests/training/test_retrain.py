@@ -5,11 +5,14 @@ the demonstration's changed oracles change only what they say."""
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 import torch
+from typer.testing import CliRunner
 
 from experiments.changed_key import (
     EXTENDED_WIDTH,
@@ -20,10 +23,12 @@ from experiments.changed_key import (
     agent_rollouts,
     noisy_returns,
 )
+from spectator.cli import app as cli
 from spectator.models import ModelConfig, build_model, read_checkpoint, save_checkpoint
 from spectator.tasks.nav_layout import TREASURE
 from spectator.tasks.nav_oracles import KeyOracle
 from spectator.training.bags import Bags
+from spectator.training.label_runs import SPLIT_RULE, split_of
 from spectator.training.recipes import recipe_for
 from spectator.training.retrain import (
     Gate,
@@ -35,6 +40,10 @@ from spectator.training.retrain import (
     latest_checkpoint,
     retrain_config,
 )
+from spectator.training.retrain_parts import read_labels_of_task
+from spectator.training.task_retrain import LABEL_TEST_SPLIT
+
+Counting = Callable[..., list[tuple[np.ndarray, np.ndarray]]]
 
 
 def _model() -> torch.nn.Module:
@@ -100,8 +109,11 @@ def test_a_retrain_config_is_the_recipe_or_the_gentler_one_with_overrides() -> N
     assert retrain_config("key-csc", lr=None, seed=4) == fine_tune_config("key", seed=4)
     afresh = retrain_config("key-csc", from_scratch=True, max_epochs=2)
     assert afresh == recipe_for("key", max_epochs=2)
-    with pytest.raises(RetrainError, match="no training recipe for task 'nonsense'"):
-        retrain_config("nonsense-csc")
+    # A name that is no built-in task's is a user task's: the default recipe, its batch size
+    # following the number of training labels.
+    assert retrain_config("nonsense-csc") == fine_tune_config("nonsense")
+    assert retrain_config("mine-csc", from_scratch=True, bags=800).batch_size == 16
+    assert fine_tune_config("mine", bags=2400).batch_size == 64
 
 
 def test_a_report_prints_its_scores_and_writes_its_json(tmp_path: Path) -> None:
@@ -137,3 +149,59 @@ def test_the_changed_oracles_change_only_what_they_say(rng: np.random.Generator)
     assert (moved[~MOVED_TREASURE.contains_batch(square)] == 0).all()
     labels = noisy_returns(trace.rewards.sum(1), np.random.default_rng(0))
     assert labels.shape == (256,) and 0.5 < np.std(labels - trace.rewards.sum(1)) < 5
+
+
+def test_a_builtin_task_retrains_on_its_labels_of_either_form(
+    label_store: Any, counting: Counting, rng: np.random.Generator
+) -> None:
+    label_store.add_model_labels("key-emb", counting(3, rng, obs_dim=2), prefix="m")
+    label_store.add_episodes("key", counting(4, rng, obs_dim=2), prefix="e")
+    labels = read_labels_of_task(label_store.url, "key-csc", "key")
+    assert len(labels) == 7 and labels.model == "key-csc" and labels.obs_dim == 2
+    assert labels.source_counts() == {"api": 3, "oracle": 4}
+    assert len(read_labels_of_task(label_store.url, "key-csc", "key", ["api"])) == 3
+
+
+@pytest.mark.slow
+def test_a_user_task_retrain_gates_on_the_test_split_of_its_own_labels(
+    label_store: Any, counting: Counting, rng: np.random.Generator, tmp_path: Path
+) -> None:
+    label_store.add_task("counting", 3)
+    first = label_store.add_episodes("counting", counting(60, rng))
+    models, url = tmp_path / "models", label_store.url
+    trained = CliRunner().invoke(
+        cli,
+        [
+            "train", "--task", "counting", "--model", "csc", "--labels", url,
+            "--out", str(tmp_path / "runs"), "--max-epochs", "1", "--quiet",
+            "--publish", str(models),
+        ],
+    )  # fmt: skip
+    assert trained.exit_code == 0, trained.output
+    more = label_store.add_episodes("counting", counting(40, rng), start=60)
+    retrain = ["retrain", "--model", "counting-csc", "--labels", url, "--models", str(models)]
+    result = CliRunner().invoke(
+        cli,
+        [*retrain, "--max-epochs", "2", "--tolerance", "1000", "--quiet",
+         "--report", str(tmp_path / "report.json")],
+    )  # fmt: skip
+    assert result.exit_code == 0, result.output
+    test_ids = [i for i in first + more if split_of(i) == "test"]
+    assert any(split_of(i) == "test" for i in first)  # the earlier test labels gate it still
+    assert f"gating on the {len(test_ids)} of the test split" in result.output
+    gate_line = f"gate (label_test_return_mse, {len(test_ids)} {LABEL_TEST_SPLIT}): candidate"
+    assert gate_line in result.output and "sha256(episode_id) 80/10/10" in gate_line
+    assert "published counting-csc v2" in result.output
+    report = json.loads((tmp_path / "report.json").read_text())
+    gate = report["gate"]
+    assert gate["metric"] == "label_test_return_mse" and gate["bags"] == len(test_ids)
+    assert gate["split"] == LABEL_TEST_SPLIT and gate["current_version"] == 1
+    assert report["data"]["split"] == SPLIT_RULE and report["data"]["labels"] == 100
+    assert set(report["metrics"]["current"]) == {"label_val_return_mse", "label_test_return_mse"}
+    shipped = read_checkpoint(models / "counting-csc" / "v2.safetensors").metadata
+    assert shipped["gate"]["split"] == LABEL_TEST_SPLIT
+    assert shipped["retrain"]["parent_version"] == 1
+    assert shipped["training"]["batch_size"] == fine_tune_config("counting", bags=80).batch_size
+
+    refused = CliRunner().invoke(cli, [*retrain, "--base-dataset", "x.npz", "--quiet"])
+    assert refused.exit_code == 2 and "has no base data" in refused.output
