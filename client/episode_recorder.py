@@ -205,12 +205,12 @@ class EpisodeRecorder(gym.Wrapper[NDArray[Any], Any, NDArray[Any], Any]):
         environment, and the client if the recorder made it."""
         if self._closed:
             return
-        self._closed = True
         self._running = False
         try:
             if self.unsent:
                 self._flush_or_keep(final=True)
         finally:
+            self._closed = True
             if self._owns_client:
                 self.client.close()
             super().close()

@@ -5,6 +5,7 @@ unreachable; against a MockTransport that answers as the service contract says."
 from __future__ import annotations
 
 import warnings
+from typing import Any
 
 import httpx
 import numpy as np
@@ -230,3 +231,19 @@ def test_a_user_task_of_its_own(rc: RewardClient, server: ContractServer) -> Non
     assert len(env.episode_ids) == 3 and all(
         server.returns[i]["return"] == 303 for i in env.episode_ids
     )
+
+
+def test_a_recorder_that_made_its_own_client_still_sends_on_close(
+    server: ContractServer, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from spectator.client import episode_recorder
+
+    def make(url: str, **kwargs: Any) -> RewardClient:
+        return RewardClient(url, transport=server.transport(), **kwargs)
+
+    monkeypatch.setattr(episode_recorder, "RewardClient", make)
+    env = EpisodeRecorder(Counter(2), "key", url="http://t", label="env", flush_every=10)
+    ids = [run_episode(env, [0, 1])["info"]["spectator_episode_id"] for _ in range(3)]
+    assert not server.returns
+    env.close()  # flushes before it closes the client it made
+    assert set(server.returns) == set(ids) and not env.unsent
