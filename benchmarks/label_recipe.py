@@ -69,28 +69,36 @@ def counting_episodes(n: int, rng: np.random.Generator) -> list[tuple[np.ndarray
     return episodes
 
 
-def write_store(url: str, episodes: list[tuple[np.ndarray, np.ndarray]]) -> None:
+def write_store(
+    url: str,
+    episodes: list[tuple[np.ndarray, np.ndarray]],
+    task: str = TASK,
+    obs_names: tuple[str, ...] = OBS_NAMES,
+) -> None:
+    """A fresh label store at ``url``: a ``TASKS`` row for ``task`` (D = ``len(obs_names)``)
+    and episode ``ep-i`` of ``episodes`` with its return (the sum of its rewards)."""
+    obs_dim = len(obs_names)
     engine = make_engine(url)
     METADATA.create_all(engine)
     now = time.time()
     with engine.begin() as conn:
         conn.execute(
             insert(TASKS).values(
-                name=TASK, obs_dim=3, obs_names=json.dumps(OBS_NAMES), description=None,
+                name=task, obs_dim=obs_dim, obs_names=json.dumps(obs_names), description=None,
                 digest="0" * 64, created_at=now,
             )
         )  # fmt: skip
         for i, (x, rewards) in enumerate(episodes):
             conn.execute(
                 insert(EPISODES).values(
-                    episode_id=f"ep-{i}", task=TASK, source="benchmark", steps=len(x),
-                    obs_dim=3, observations=encode_observations(x),
-                    digest=episode_digest(TASK, x), session_id=None, created_at=now,
+                    episode_id=f"ep-{i}", task=task, source="benchmark", steps=len(x),
+                    obs_dim=obs_dim, observations=encode_observations(x),
+                    digest=episode_digest(task, x), session_id=None, created_at=now,
                 )
             )  # fmt: skip
             conn.execute(
                 insert(RETURNS).values(
-                    episode_id=f"ep-{i}", task=TASK, return_value=float(rewards.sum()),
+                    episode_id=f"ep-{i}", task=task, return_value=float(rewards.sum()),
                     source="oracle", created_at=now,
                 )
             )  # fmt: skip
@@ -98,8 +106,10 @@ def write_store(url: str, episodes: list[tuple[np.ndarray, np.ndarray]]) -> None
 
 
 def held_out_bags(episodes: list[tuple[np.ndarray, np.ndarray]]) -> Bags:
+    """``episodes`` (observations (T, D), rewards (T,)) as padded bags with their rewards."""
     lengths = np.array([len(x) for x, _ in episodes], np.int64)
-    x = np.zeros((len(episodes), int(lengths.max()), 3), np.float32)
+    obs_dim = int(episodes[0][0].shape[1])
+    x = np.zeros((len(episodes), int(lengths.max()), obs_dim), np.float32)
     r = np.zeros(x.shape[:2], np.float32)
     for i, (obs, rewards) in enumerate(episodes):
         x[i, : len(obs)], r[i, : len(obs)] = obs, rewards

@@ -44,7 +44,7 @@ def machine_line(load_at_start: Sequence[float] | None = None) -> str:
     try:
         import torch
 
-        torch_version = torch.__version__
+        torch_version = str(torch.__version__)
     except ImportError:
         torch_version = "not installed"
     import os
