@@ -32,8 +32,10 @@ from sqlalchemy.exc import SQLAlchemyError
 
 from spectator.labelstore import (
     DEFAULT_URL,
+    EPISODES,
     LABEL_TABLE,
     LABELS,
+    RETURNS,
     LabelDatabaseMissingError,
     content_digest,
     decode_observations,
@@ -50,6 +52,7 @@ __all__ = [
     "label_store_url",
     "labels_to_dataset",
     "read_labels",
+    "task_label_stats",
     "task_of",
 ]
 
@@ -180,6 +183,51 @@ def label_stats(url: str) -> list[dict[str, Any]]:
     return [
         {"model": str(m), "source": str(s), "labels": int(n), "steps": int(t)}
         for m, s, n, t in sorted(rows, key=lambda r: (r[0], r[1]))
+    ]
+
+
+def task_label_stats(url: str) -> list[dict[str, Any]]:
+    """Per task of the task form (``POST /v1/episodes``, ``POST /v1/labels`` with ``task``):
+    ``[{task, episodes, labelled, unlabelled, steps, sources: {source: labels}}]``, sorted."""
+    engine = _engine(url)
+    try:
+        tables = inspect(engine)
+        if not (tables.has_table(EPISODES.name) and tables.has_table(RETURNS.name)):
+            return []
+        labelled = select(RETURNS.c.episode_id).distinct().subquery()
+        episodes = (
+            select(
+                EPISODES.c.task,
+                func.count(),
+                func.coalesce(func.sum(EPISODES.c.steps), 0),
+                func.count(labelled.c.episode_id),
+            )
+            .outerjoin(labelled, labelled.c.episode_id == EPISODES.c.episode_id)
+            .group_by(EPISODES.c.task)
+        )
+        sources = select(RETURNS.c.task, RETURNS.c.source, func.count()).group_by(
+            RETURNS.c.task, RETURNS.c.source
+        )
+        with engine.connect() as conn:
+            per_task = conn.execute(episodes).all()
+            per_source = conn.execute(sources).all()
+    except SQLAlchemyError as exc:
+        raise LabelReadError(f"cannot read labels from {redact_url(url)}: {exc}") from None
+    finally:
+        engine.dispose()
+    by_source: dict[str, dict[str, int]] = {}
+    for task, source, n in per_source:
+        by_source.setdefault(str(task), {})[str(source)] = int(n)
+    return [
+        {
+            "task": str(task),
+            "episodes": int(n),
+            "labelled": int(done),
+            "unlabelled": int(n) - int(done),
+            "steps": int(steps),
+            "sources": dict(sorted(by_source.get(str(task), {}).items())),
+        }
+        for task, n, steps, done in sorted(per_task, key=lambda r: str(r[0]))
     ]
 
 

@@ -37,30 +37,44 @@ def stats(
     labels: Annotated[str | None, typer.Option(help=LABELS_HELP)] = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
 ) -> None:
-    """Labels and steps per model and source."""
+    """Labels and steps per model and source (model form), and per task (task form: episodes,
+    labelled and not, labels per source)."""
     from spectator.labelstore import redact_url
-    from spectator.training.label_export import LabelReadError, label_stats, label_store_url
+    from spectator.training.label_export import (
+        LabelReadError,
+        label_stats,
+        label_store_url,
+        task_label_stats,
+    )
 
     url = label_store_url(labels)
     try:
-        rows = label_stats(url)
+        rows, tasks = label_stats(url), task_label_stats(url)
     except LabelReadError as exc:
         _fail(str(exc))
     if as_json:
-        typer.echo(json.dumps(rows, indent=2))
+        typer.echo(json.dumps({"models": rows, "tasks": tasks}, indent=2))
         return
     typer.echo(f"labels in {redact_url(url)}")
-    if not rows:
+    if not rows and not tasks:
         typer.echo("  none yet")
         return
-    width = max(len(r["model"]) for r in rows)
-    swidth = max(6, *(len(r["source"]) for r in rows))
-    typer.echo(f"  {'model':<{width}}  {'source':<{swidth}}  {'labels':>7}  {'steps':>9}")
-    for r in rows:
+    if rows:
+        width = max(5, *(len(r["model"]) for r in rows))
+        swidth = max(6, *(len(r["source"]) for r in rows))
+        typer.echo(f"  {'model':<{width}}  {'source':<{swidth}}  {'labels':>7}  {'steps':>9}")
+        for r in rows:
+            typer.echo(
+                f"  {r['model']:<{width}}  {r['source']:<{swidth}}  {r['labels']:>7}"
+                f"  {r['steps']:>9}"
+            )
+        typer.echo(f"  total {sum(r['labels'] for r in rows)} labels")
+    for t in tasks:
+        by_source = ", ".join(f"{s} {n}" for s, n in t["sources"].items()) or "none"
         typer.echo(
-            f"  {r['model']:<{width}}  {r['source']:<{swidth}}  {r['labels']:>7}  {r['steps']:>9}"
+            f"  task {t['task']}: {t['episodes']} episodes ({t['steps']} steps), {t['labelled']}"
+            f" labelled, {t['unlabelled']} unlabelled; labels by source: {by_source}"
         )
-    typer.echo(f"  total {sum(r['labels'] for r in rows)} labels")
 
 
 @app.command("export")

@@ -115,6 +115,16 @@ def test_jsonl_with_and_without_returns_and_ids(tmp_path: Path, label_url: str) 
     assert labels["a"] == 1.0 and sorted(labels.values()) == [0.0, 1.0, 2.5]
     assert sum(k.endswith("-2") for k in labels) == 1  # the second copy of [[0, 0, 0]]
     assert "(0 new, 4 already stored)" in _import(path, url, "counting")
+    stats = runner.invoke(app, ["labels", "stats", "--labels", url])
+    assert stats.exit_code == 0, stats.output
+    assert "task counting: 4 episodes (7 steps), 3 labelled, 1 unlabelled" in stats.output
+    assert "labels by source: import 3" in stats.output
+    as_json = json.loads(runner.invoke(app, ["labels", "stats", "--labels", url, "--json"]).output)
+    assert as_json["models"] == []
+    assert as_json["tasks"] == [
+        {"task": "counting", "episodes": 4, "labelled": 3, "unlabelled": 1, "steps": 7,
+         "sources": {"import": 3}}
+    ]  # fmt: skip
 
     conflict = tmp_path / "conflict.jsonl"
     conflict.write_text(
