@@ -173,13 +173,19 @@ def retrain_section(runs: Path) -> str:
         "",
         markdown_table(["spectator retrain", "lake-csc"], rows),
     ]
-    before, after = _load(runs / "score-v1.json"), _load(runs / "score-v2.json")
+    before, after = _load(runs / "agent-score-v1.json"), _load(runs / "agent-score-v2.json")
     if before and after:
-        header = ["1,000 held-out scripted episodes", "v1", f"v{after['version']}"]
+        n = before["agent_episodes"]
+        header = ["served model", "v1", f"v{after['version']}"]
         table = [
-            ["per-step MSE", _g(before["reward_mse"]), _g(after["reward_mse"])],
-            ["return MSE", _g(before["return_mse"]), _g(after["return_mse"])],
-        ]
+            ["1,000 held-out scripted episodes: per-step MSE", _g(before["reward_mse"]),
+             _g(after["reward_mse"])],
+            ["the same: return MSE", _g(before["return_mse"]), _g(after["return_mse"])],
+            [f"the agent's {n} labelled episodes: return MSE", _g(before["agent_return_mse"]),
+             _g(after["agent_return_mse"])],
+            ["… of them paid more than 5 for a true return of 0",
+             str(before["agent_paid_for_nothing"]), str(after["agent_paid_for_nothing"])],
+        ]  # fmt: skip
         lines += [markdown_table(header, table)]
     return "\n".join(lines) + f"\nReproduce: `{COMMAND}`.\n"
 

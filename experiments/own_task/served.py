@@ -45,19 +45,55 @@ def memoryless_mse(observations: list[np.ndarray], rewards: list[np.ndarray]) ->
     return float(np.mean((mean[squares] - r) ** 2))
 
 
-def score(url: str | None, model: str, version: int | None, episodes: int = 1000) -> dict[str, Any]:
+def _agent_episodes(labels: str, task: str) -> list[tuple[np.ndarray, float]]:
+    """The agent's labelled episodes (source ``agent``) in the label store, with their labels."""
+    from spectator.labelstore import make_reader_engine, read_task_labels
+
+    engine = make_reader_engine(labels)
+    try:
+        return [
+            (np.asarray(label.observations, np.float32), float(label.return_value))
+            for label in read_task_labels(engine, task)
+            if label.source == "agent"
+        ]
+    finally:
+        engine.dispose()
+
+
+def score(
+    url: str | None,
+    model: str,
+    version: int | None,
+    episodes: int = 1000,
+    agent_labels: str | None = None,
+) -> dict[str, Any]:
+    """Scores the held-out scripted episodes (and, with ``agent_labels``, the agent's labelled
+    episodes in that store) with the served model."""
     from spectator.client import RewardClient
 
     held = list(collect(episodes, seed=HELD_OUT_SEED))
     observations = [e.observations for e in held]
     rewards = [e.rewards for e in held]
+    agent = _agent_episodes(agent_labels, model.rsplit("-", 1)[0]) if agent_labels else []
     with RewardClient(url, timeout=60) as client:
         scored = client.rewards(model, observations, version=version)
+        on_agent = client.rewards(model, [o for o, _ in agent], version=version) if agent else None
     predicted = np.concatenate(scored.rewards).astype(np.float64)
     true = np.concatenate(rewards)
     returns = np.array([r.sum() for r in rewards])
     baseline = memoryless_mse(observations, rewards)
     reward_mse = float(np.mean((predicted - true) ** 2))
+    extra: dict[str, Any] = {}
+    if on_agent is not None:
+        truth = np.array([r for _, r in agent])
+        paid = on_agent.returns.astype(np.float64)
+        extra = {
+            "agent_episodes": len(agent),
+            "agent_return_mse": float(np.mean((paid - truth) ** 2)),
+            # episodes the model pays well although they earned nothing: reward hacks
+            "agent_paid_for_nothing": int(np.sum((truth == 0) & (paid > 5))),
+            "agent_off_by_more_than_5": int(np.sum(np.abs(paid - truth) > 5)),
+        }
     return {
         "model": scored.model,
         "version": scored.version,
@@ -68,6 +104,7 @@ def score(url: str | None, model: str, version: int | None, episodes: int = 1000
         "return_variance": float(returns.var()),
         "memoryless_reward_mse": baseline,
         "ratio_to_memoryless": reward_mse / baseline,
+        **extra,
     }
 
 
@@ -118,12 +155,16 @@ def main(argv: list[str] | None = None) -> None:
         p.add_argument("--version", type=int, help="default: the newest")
         p.add_argument("--out", type=Path, help="write the figures here (JSON)")
         p.add_argument("--episodes", type=int, default=1000 if verb == "score" else 300)
+        if verb == "score":
+            p.add_argument(
+                "--agent-labels", help="also score the agent's labelled episodes in this store"
+            )
         if verb == "agent-episodes":
             p.add_argument("--agent", type=Path, required=True, help="an agent.zip")
             p.add_argument("--seed", type=int, default=70_000, help="first reset seed")
     args = parser.parse_args(argv)
     if args.verb == "score":
-        result = score(args.url, args.model, args.version, args.episodes)
+        result = score(args.url, args.model, args.version, args.episodes, args.agent_labels)
     else:
         result = agent_episodes(
             args.agent, args.url, args.model, args.version, args.episodes, args.seed

@@ -57,9 +57,12 @@ if [ ! -f "$OUT/retrain.json" ]; then
     spectator retrain --model lake-csc --labels "$LABELS" --models "$WORK/models" \
         --reload "$SPECTATOR_URL" --report "$OUT/retrain.json" --quiet | tee "$OUT/retrain.log"
 fi
-if [ -f "$WORK/models/lake-csc/v2.safetensors" ] && [ ! -f "$OUT/score-v2.json" ]; then
-    python -m experiments.own_task.served score --version 2 --out "$OUT/score-v2.json" > /dev/null
-fi
+for v in 1 2; do  # both versions on the held-out episodes and on the agent's labelled ones
+    if [ -f "$WORK/models/lake-csc/v$v.safetensors" ] && [ ! -f "$OUT/agent-score-v$v.json" ]; then
+        python -m experiments.own_task.served score --version $v --agent-labels "$LABELS" \
+            --out "$OUT/agent-score-v$v.json" > /dev/null
+    fi
+done
 
 # 5. the figures
 python -m experiments.own_task.report --runs "$OUT" --doc docs/your-own-task.md \
