@@ -45,6 +45,7 @@ from spectator.models.config import Architecture
 from spectator.tasks.registry import TaskSpec, get_task
 from spectator.training.bags import Bags
 from spectator.training.datasets import code_revision, load_dataset, split_indices
+from spectator.training.member_training import MemberEpoch, train_members
 from spectator.training.metrics import evaluate_bags
 from spectator.training.mil_training import EpochLog, TrainConfig, TrainResult, train_model
 
@@ -58,6 +59,7 @@ __all__ = [
     "run_dir",
     "run_status",
     "train_run",
+    "train_runs",
     "write_json",
 ]
 
@@ -367,10 +369,14 @@ def _run_metrics(run: _Run, kept: _Start, starts: list[dict[str, Any]]) -> dict[
     return metrics
 
 
-def _save_run(run: _Run, kept: _Start, starts: list[dict[str, Any]]) -> dict[str, Any]:
+def _save_run(
+    run: _Run, kept: _Start, starts: list[dict[str, Any]], *, trained_with: int = 1
+) -> dict[str, Any]:
     """Writes the kept start's checkpoint, ``history.json`` and, last, ``metrics.json``."""
     spec, (model, train_config, result) = run.spec, kept
     metrics = _run_metrics(run, kept, starts)
+    if trained_with > 1:
+        metrics["trained_with"] = trained_with
     save_checkpoint(
         model,
         run.folder / "model.safetensors",
@@ -463,3 +469,83 @@ def _train_start(
     if kept is None or result.best_val_return_mse < kept[2].best_val_return_mse:
         return model, start_config, result
     return kept
+
+
+def train_runs(
+    specs: list[RunSpec],
+    *,
+    bags: Bags | None = None,
+    data_meta: dict[str, Any] | None = None,
+    data: RunData | None = None,
+    on_epoch: Callable[[MemberEpoch], None] | None = None,
+) -> list[dict[str, Any]]:
+    """Trains several runs (the repeats of one task and architecture) as one batched model.
+
+    Every start of every fresh run is a member of one :func:`train_members` call: each with
+    its run's split, its own seed (start ``j`` of repeat ``k``: ``seed + k + j ·``
+    :data:`RESTART_SEED_STRIDE`, as :func:`train_run` would use) and its own early stopping;
+    each run then keeps its best start and is saved as :func:`train_run` saves it, so the
+    records are the same. Finished runs are read back; a run with some starts done is
+    extended alone (:func:`train_run`). Each start's ``seconds`` is the shared wall time until
+    that member stopped; ``metrics.json`` adds ``trained_with`` (how many members trained
+    together).
+    """
+    metrics: dict[int, dict[str, Any]] = {}
+    fresh: list[tuple[int, RunSpec, Path]] = []
+    for i, spec in enumerate(specs):
+        status = run_status(spec)
+        if status.finished or status.starts_done:
+            metrics[i] = train_run(spec, bags=bags, data_meta=data_meta, data=data)
+        else:
+            fresh.append(
+                (i, spec, run_dir(spec.out, spec.task, spec.arch, spec.repeat, spec.label_noise))
+            )
+    if bags is None and data is None and fresh:
+        bags, data_meta = dataset_bags(fresh[0][1].data)
+    runs: list[_Run] = []
+    members: list[tuple[int, MILRewardModel, TrainConfig]] = []  # (index into runs, model, recipe)
+    for _, spec, folder in fresh:
+        if data is not None:
+            run = _prepare_label_run(spec, folder, data)
+        else:
+            assert bags is not None
+            run = _prepare_run(spec, folder, bags, data_meta or {})
+        runs.append(run)
+        for j in range(max(spec.train.restarts, 1)):
+            seed = spec.train.seed + spec.repeat + j * RESTART_SEED_STRIDE
+            torch.manual_seed(seed)
+            members.append(
+                (len(runs) - 1, build_model(run.model_config), replace(spec.train, seed=seed))
+            )
+    if members:
+        results = train_members(
+            [m for _, m, _ in members],
+            [runs[r].train for r, _, _ in members],
+            [runs[r].val for r, _, _ in members],
+            [c for _, _, c in members],
+            on_epoch=on_epoch,
+        )
+        for r, run in enumerate(runs):
+            kept: _Start | None = None
+            starts: list[dict[str, Any]] = []
+            for (owner, model, config), result in zip(members, results, strict=True):
+                if owner != r:
+                    continue
+                scored = evaluate_bags(model, run.test)
+                starts.append(
+                    {
+                        "seed": config.seed,
+                        "best_val_return_mse": result.best_val_return_mse,
+                        "best_epoch": result.best_epoch,
+                        "epochs_run": result.epochs_run,
+                        "seconds": round(result.seconds, 2),
+                        "test_return_mse": scored.return_mse,
+                        "test_reward_mse": scored.reward_mse,
+                    }
+                )
+                if kept is None or result.best_val_return_mse < kept[2].best_val_return_mse:
+                    kept = (model, config, result)
+            assert kept is not None
+            saved = _save_run(run, kept, starts, trained_with=len(members))
+            metrics[fresh[r][0]] = saved
+    return [metrics[i] for i in range(len(specs))]
