@@ -376,7 +376,9 @@ def _save_run(
     spec, (model, train_config, result) = run.spec, kept
     metrics = _run_metrics(run, kept, starts)
     if trained_with > 1:
+        # Trained together: the starts' times overlap, so the run took as long as its last.
         metrics["trained_with"] = trained_with
+        metrics["train_seconds"] = round(max(start["seconds"] for start in starts), 2)
     save_checkpoint(
         model,
         run.folder / "model.safetensors",

@@ -97,6 +97,14 @@ def train(
         ),
     ] = 0.0,
     threads: Annotated[int, typer.Option(min=1, help="torch threads (1 per job is best).")] = 1,
+    one_by_one: Annotated[
+        bool,
+        typer.Option(
+            "--one-by-one",
+            help="Train the repeats (and starts) one after another instead of together as one "
+            "batched model (the default for more than one; the same records either way).",
+        ),
+    ] = False,
     quiet: Annotated[bool, typer.Option(help="No progress bar.")] = False,
 ) -> None:
     """Train a MIL reward model on a task's return labels, with early stopping.
@@ -144,6 +152,7 @@ def train(
         labels=labels,
         preset=preset,
         publish=None if publish is None else Publish(publish, server, token),
+        one_by_one=one_by_one,
     )
 
 

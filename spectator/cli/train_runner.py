@@ -20,6 +20,7 @@ from tqdm import tqdm
 from spectator.models.config import ARCHITECTURES, Architecture
 from spectator.models.presets import PRESETS
 from spectator.tasks.registry import UnknownTaskError, get_task
+from spectator.training.member_training import MemberEpoch
 from spectator.training.mil_training import EpochLog, TrainConfig, TrainResult
 from spectator.training.recipes import recipe_for
 from spectator.training.runs import (
@@ -29,6 +30,7 @@ from spectator.training.runs import (
     run_dir,
     run_status,
     train_run,
+    train_runs,
 )
 
 __all__ = ["Publish", "pending_runs", "run_training"]
@@ -122,6 +124,7 @@ def run_training(
     labels: str | None = None,
     preset: str | None = None,
     publish: Publish | None = None,
+    one_by_one: bool = False,
 ) -> list[dict[str, Any]]:
     """Trains the repeats (from ``data``, or from the task's labels in the store ``labels``),
     prints each and a summary, and publishes the best when ``publish`` says where."""
@@ -146,18 +149,87 @@ def run_training(
         path, bags, meta = _dataset_source(task, data)
         config = recipe_for(task, arch, seed=seed, **overrides)
     results: list[dict[str, Any]] = []
+    specs = []
     for repeat in range(first_repeat, first_repeat + repeats):
         spec = RunSpec(task, model, repeat, path, out, config, label_noise)
-        folder = run_dir(out, task, arch, repeat, label_noise)
         if run_data is not None:
+            folder = run_dir(out, task, arch, repeat, label_noise)
             _discard_if_stale(folder, run_data, task, arch, repeat)
-        metrics = _train_one(spec, folder, config, bags, meta, run_data, progress)
-        metrics["_dir"] = str(folder)
-        results.append(metrics)
+        specs.append(spec)
+    if not one_by_one and repeats * max(config.restarts, 1) > 1:
+        results = _train_together(specs, config, bags, meta, run_data, progress)
+    else:
+        for spec in specs:
+            folder = run_dir(out, task, arch, spec.repeat, label_noise)
+            metrics = _train_one(spec, folder, config, bags, meta, run_data, progress)
+            metrics["_dir"] = str(folder)
+            results.append(metrics)
     _summarise(results)
     if publish is not None:
         _publish(task, arch, results, publish)
     return results
+
+
+def _train_together(
+    specs: list[RunSpec],
+    config: TrainConfig,
+    bags: Any,
+    meta: dict[str, Any] | None,
+    data: RunData | None,
+    progress: bool,
+) -> list[dict[str, Any]]:
+    """Every start of every unfinished repeat trained as one batched model (train_runs)."""
+    fresh = []
+    for spec in specs:
+        status = run_status(spec)
+        name = f"{spec.task}-{spec.arch} r{spec.repeat:02d}"
+        folder = run_dir(spec.out, spec.task, spec.arch, spec.repeat, spec.label_noise)
+        if status.finished:
+            why = (
+                f"; trained with another recipe: {status.other_recipe}"
+                if status.other_recipe
+                else ""
+            )
+            typer.echo(f"{name}: done already ({folder}{why}), skipped")
+        elif status.starts_done:
+            typer.echo(
+                f"{name}: {status.starts_done} of {status.starts_wanted} starts done "
+                f"({folder}), training the rest alone"
+            )
+        else:
+            fresh.append(spec)
+    members = len(fresh) * max(config.restarts, 1)
+    if members:
+        starts = max(config.restarts, 1)
+        typer.echo(
+            f"training {members} members together ({len(fresh)} repeats × {starts} starts;"
+            " --one-by-one trains them in turn)"
+        )
+    bar = tqdm(
+        total=config.max_epochs * members,  # early stopping may end a member sooner
+        desc=f"{specs[0].task}-{specs[0].arch} ×{members}",
+        disable=not progress or not members,
+        unit="epoch",
+        dynamic_ncols=True,
+    )
+
+    def on_epoch(event: MemberEpoch) -> None:
+        bar.update(1)
+        bar.set_postfix(best=f"{event.result.best_val_return_mse:.4g}@{event.result.best_epoch}")
+
+    metrics_list = train_runs(specs, bags=bags, data_meta=meta, data=data, on_epoch=on_epoch)
+    bar.close()
+    for spec, metrics in zip(specs, metrics_list, strict=True):
+        folder = run_dir(spec.out, spec.task, spec.arch, spec.repeat, spec.label_noise)
+        if spec in fresh:
+            typer.echo(
+                f"{spec.task}-{spec.arch} r{spec.repeat:02d}: best epoch {metrics['best_epoch']} "
+                f"of {metrics['epochs_run']} (batch {config.batch_size}); test return MSE "
+                f"{_figure(metrics['test_return_mse'])}, reward MSE "
+                f"{_figure(metrics['test_reward_mse'])} → {folder}"
+            )
+        metrics["_dir"] = str(folder)
+    return metrics_list
 
 
 def _discard_if_stale(folder: Path, data: RunData, task: str, arch: str, repeat: int) -> None:

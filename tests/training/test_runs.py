@@ -188,7 +188,9 @@ def test_restarts_keep_the_start_with_the_best_validation_loss(
     metrics = json.loads((run / "metrics.json").read_text())
     starts = metrics["starts"]
     assert [s["seed"] for s in starts] == [2, 2 + 100_003, 2 + 2 * 100_003]
-    assert sum(s["seconds"] for s in starts) == pytest.approx(metrics["train_seconds"], abs=0.05)
+    # The three starts trained together: their times overlap, the run took its longest.
+    assert metrics["trained_with"] == 3
+    assert max(s["seconds"] for s in starts) == pytest.approx(metrics["train_seconds"], abs=0.01)
     kept = min(starts, key=lambda s: s["best_val_return_mse"])
     assert metrics["seed"] == kept["seed"] and metrics["best_epoch"] == kept["best_epoch"]
     assert metrics["val_return_mse"] == pytest.approx(kept["best_val_return_mse"], rel=1e-5)
@@ -226,7 +228,7 @@ def test_a_run_with_fewer_starts_than_its_recipe_is_extended_not_retrained(
     assert load_checkpoint(run / "model.safetensors").metadata["training"]["restarts"] == 3
 
     # ...and ends where a run trained with three starts from the beginning does.
-    _train(dataset_path, out / "fresh", "--restarts", "3", "--first-repeat", "1")
+    _train(dataset_path, out / "fresh", "--restarts", "3", "--first-repeat", "1", "--one-by-one")
     fresh = json.loads((out / "fresh/push_switch/csc/r01/metrics.json").read_text())
     assert [s["best_val_return_mse"] for s in extended["starts"]] == [
         s["best_val_return_mse"] for s in fresh["starts"]
