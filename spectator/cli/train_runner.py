@@ -344,7 +344,7 @@ def pending_runs(lines: Iterable[str], out: Path) -> Iterator[str]:
         fields = line.split()
         if not fields:
             continue
-        if len(fields) != 3 or not fields[2].isdigit():
+        if len(fields) != 3 or not (fields[2].isascii() and fields[2].isdigit()):
             raise _fail(f"expected lines `TASK ARCH REPEAT`, got {line.strip()!r}")
         task, arch, repeat = fields[0], fields[1], int(fields[2])
         if arch not in ARCHITECTURES:

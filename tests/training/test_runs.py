@@ -277,8 +277,9 @@ def test_pending_lists_the_runs_a_sweep_still_has_to_train(
     )
     assert list(train_cli.pending_runs(queue, out)) == ["push_switch csc 0", "push_switch csc 1"]
 
-    result = runner.invoke(app, ["pending", "--out", str(out)], input="push_switch csc x\n")
-    assert result.exit_code == 2 and "TASK ARCH REPEAT" in result.output
+    for bad in ("push_switch csc x\n", "push_switch csc ²\n", "push_switch csc ٢\n"):
+        result = runner.invoke(app, ["pending", "--out", str(out)], input=bad)
+        assert result.exit_code == 2 and "TASK ARCH REPEAT" in result.output, bad
     result = runner.invoke(app, ["pending", "--out", str(out)], input="push_switch cnn 0\n")
     assert result.exit_code == 2 and "unknown model 'cnn'" in result.output
 
