@@ -142,7 +142,7 @@ def rl_section(runs: Path) -> str:
             f" ({'met' if ratio >= 0.9 else 'missed'}); clearly above the position-only agent:"
             f" {means['served']:.1f} against {means['oracle']:.1f}.\n"
         )
-    return text + f"\n{machine}. Reproduce: `{COMMAND}`.\n"
+    return text + f"\n{machine.rstrip('.')}. Reproduce: `{COMMAND}`.\n"
 
 
 def retrain_section(runs: Path) -> str:
