@@ -37,8 +37,9 @@ class TaskLabel:
 
 
 def model_task(model: str) -> str:
-    """The task of a served model's name: ``key-csc`` → ``key`` (task names have no '-')."""
-    return model.rsplit("-", 1)[0]
+    """The task of a served model's name: ``key-csc`` → ``key``, and an ensemble's
+    ``key-ens-csc`` → ``key`` (task names have no '-', so the task is the first part)."""
+    return model.split("-", 1)[0]
 
 
 def read_task_labels(engine: Engine, task: str) -> list[TaskLabel]:

@@ -4,7 +4,8 @@ A checkpoint is one ``.safetensors`` file: the weights, and in the header's
 ``__metadata__`` the JSON metadata under the key ``spectator`` (architecture and sizes, obs
 names, normaliser, label scale, task, training config, seed, metrics, created-at, version,
 content hash). One file means weights and metadata can never be mismatched, and the file is
-written atomically.
+written atomically. An ensemble's file holds every member (``members``: K, ``member_models``:
+each member's config; tensors ``members.<k>.<name>``), all under the one content hash.
 
 Holds :func:`read_checkpoint` (header, metadata and verified hash, from raw bytes),
 :func:`content_hash`, :func:`refuse_unsafe` and the errors :class:`CheckpointError`,
@@ -29,6 +30,7 @@ from typing import Any
 __all__ = [
     "FORMAT",
     "FORMAT_VERSION",
+    "SINGLE_MODEL_FORMAT_VERSION",
     "CheckpointError",
     "CheckpointIntegrityError",
     "RawCheckpoint",
@@ -36,10 +38,16 @@ __all__ = [
     "content_hash",
     "read_checkpoint",
     "refuse_unsafe",
+    "served_name",
 ]
 
 FORMAT = "spectator-checkpoint"
-FORMAT_VERSION = 1
+#: The newest format this code reads. 1: one model; 2: an ensemble (``members``, its members'
+#: configs in ``member_models``, tensors ``members.<k>.…``). A file records the oldest format
+#: that describes it, so single-model files stay 1 and older readers keep loading them, and
+#: an older reader refuses an ensemble file as "written by a newer Spectator".
+FORMAT_VERSION = 2
+SINGLE_MODEL_FORMAT_VERSION = 1
 METADATA_KEY = "spectator"
 _MAX_HEADER = 16 * 1024 * 1024
 _PICKLE_SUFFIXES = {".pt", ".pth", ".pkl", ".pickle", ".ckpt", ".bin", ".joblib"}
@@ -79,6 +87,14 @@ def content_hash(
         digest.update(json.dumps([name, dtype, list(shape)]).encode())
         digest.update(raw)
     return "sha256:" + digest.hexdigest()
+
+
+def served_name(metadata: Mapping[str, Any]) -> str:
+    """The name a checkpoint is served under, from its metadata: ``<task>-<arch>``, or
+    ``<task>-<variant>-<arch>`` where it has a ``variant`` (every ensemble: ``key-ens-csc``)."""
+    variant = metadata.get("variant")
+    middle = f"-{variant}" if variant else ""
+    return f"{metadata['task']}{middle}-{metadata['model']['arch']}"
 
 
 def _looks_like_safetensors(blob: bytes) -> bool:

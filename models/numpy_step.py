@@ -1,13 +1,16 @@
 """The streaming step in plain numpy, for callers that step one or a few sessions at a time.
 
-Holds :class:`NumpyStepper`. For a single session torch's per-operator dispatch costs more
-than the arithmetic (we measured 72 µs against 26 µs for the same maths in numpy), so a server
-stepping one session per request can use this path; ``benchmarks/model_step.py`` measures both
-(docs/benchmarks.md). Results equal :meth:`MILRewardModel.step` to float32 rounding.
+Holds :class:`NumpyStepper` and, for an :class:`~spectator.models.EnsembleRewardModel`,
+:class:`EnsembleNumpyStepper` (what ``NumpyStepper.from_model`` gives for one). For a
+single session torch's per-operator dispatch costs more than the arithmetic (we measured 72 µs
+against 26 µs for the same maths in numpy), so a server stepping one session per request can
+use this path; ``benchmarks/model_step.py`` measures both (docs/benchmarks.md). Results equal
+:meth:`MILRewardModel.step` to float32 rounding.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -15,9 +18,10 @@ import torch
 from numpy.typing import NDArray
 from torch import nn
 
+from spectator.models.ensemble import EnsembleRewardModel
 from spectator.models.mil_reward_model import MILRewardModel
 
-__all__ = ["NumpyStepper"]
+__all__ = ["EnsembleNumpyStepper", "NumpyStepper"]
 
 F32 = NDArray[np.float32]
 
@@ -56,6 +60,10 @@ class NumpyStepper:
 
     @classmethod
     def from_model(cls, model: MILRewardModel) -> NumpyStepper:
+        """The stepper of ``model``: an :class:`EnsembleNumpyStepper` for an ensemble."""
+        if isinstance(model, EnsembleRewardModel):
+            return EnsembleNumpyStepper.from_ensemble(model)
+
         def linears(seq: nn.Sequential) -> list[tuple[F32, F32]]:
             return [(_np(m.weight).T.copy(), _np(m.bias)) for m in seq if isinstance(m, nn.Linear)]
 
@@ -115,3 +123,125 @@ class NumpyStepper:
         if self.cumulative:
             return out - prev, h, c, out
         return out, h, c, prev
+
+
+class EnsembleNumpyStepper(NumpyStepper):
+    """An ensemble's step in numpy: the members' weights stacked on a leading member axis,
+    each layer one batched product, as :meth:`EnsembleRewardModel.step` runs them.
+
+    The state is the ensemble's: h and c (B, K·H), member k's in columns k·H … (k+1)·H − 1,
+    and prev (B,), the members' mean previous cumulative prediction. ``step`` gives the
+    members' mean reward, ``step_with_std`` their std too (``ddof = 1``; 0 for one member).
+    Measured for K = 5 nav2d-size CSC members: 86 µs a step at B = 1 and 259 µs at B = 64,
+    against 344 µs and 564 µs for the five members' steppers in turn (one model's stepper:
+    64 µs and 106 µs; ``python -m benchmarks.ensemble_step``).
+    """
+
+    def __init__(self, members: Sequence[NumpyStepper]) -> None:
+        # Not the dataclass's __init__: the members' fields, stacked, replace its own.
+        first = members[0]
+        self.members = len(members)
+        self.hidden = first.h0.shape[0]
+        self.shift = np.stack([m.shift for m in members])[:, None, :]  # K,1,D
+        self.scale = np.stack([m.scale for m in members])[:, None, :]
+
+        def stack(layers: Sequence[list[tuple[F32, F32]]]) -> list[tuple[F32, F32]]:
+            return [
+                (np.stack([w for w, _ in per]), np.stack([b for _, b in per])[:, None, :])
+                for per in zip(*layers, strict=True)
+            ]  # W^T (K, in, out), b (K, 1, out)
+
+        self.encoder = stack([m.encoder for m in members])
+        self.head = stack([m.head for m in members])
+        self.lstm = None
+        if first.lstm is not None:
+            parts = [m.lstm for m in members if m.lstm is not None]
+            self.lstm = (
+                np.stack([p[0] for p in parts]),
+                np.stack([p[1] for p in parts]),
+                np.stack([p[2] for p in parts])[:, None, :],
+            )
+        self.h0 = np.concatenate([m.h0 for m in members])
+        self.c0 = np.concatenate([m.c0 for m in members])
+        self.head_mode = first.head_mode
+        self.cumulative = first.cumulative
+        self.leaky_slope = first.leaky_slope
+        self.label_scale = first.label_scale
+
+    @classmethod
+    def from_ensemble(cls, model: EnsembleRewardModel) -> EnsembleNumpyStepper:
+        return cls(
+            [NumpyStepper.from_model(m) for m in model.members if isinstance(m, MILRewardModel)]
+        )
+
+    def __repr__(self) -> str:
+        return f"EnsembleNumpyStepper(members={self.members}, hidden={self.hidden})"
+
+    __eq__ = object.__eq__
+    __hash__ = object.__hash__
+
+    def _head(self, z: F32) -> F32:
+        for k, (w, b) in enumerate(self.head):
+            z = z @ w + b
+            if k < len(self.head) - 1:
+                z = np.maximum(z, 0.0)
+        out = z[..., 0]
+        if self.leaky_slope is not None:
+            out = np.where(out >= 0, out, out * self.leaky_slope)
+        result: F32 = (out * self.label_scale).astype(np.float32)
+        return result  # K,B
+
+    def _members(self, x: F32, h: F32, c: F32) -> tuple[F32, F32, F32]:
+        """Each member's output (K, B) (C_t for the Embedding Space LSTM), h and c (B, K·H)."""
+        B, K, H = x.shape[0], self.members, self.hidden
+        e = (np.asarray(x, np.float32)[None] - self.shift) / self.scale  # K,B,D
+        for w, b in self.encoder:
+            e = np.maximum(e @ w + b, 0.0)  # K,B,E
+        hk = np.zeros((K, B, 0), np.float32)
+        if self.lstm is not None:
+            w_ih, w_hh, bias = self.lstm
+            hk = np.asarray(h, np.float32).reshape(B, K, H).transpose(1, 0, 2)  # K,B,H
+            ck = np.asarray(c, np.float32).reshape(B, K, H).transpose(1, 0, 2)
+            gates = e @ w_ih + hk @ w_hh + bias  # K,B,4H in torch's order i, f, g, o
+            i, f, g, o = np.split(gates, 4, axis=-1)
+            ck = _sigmoid(f) * ck + _sigmoid(i) * np.tanh(g)
+            hk = _sigmoid(o) * np.tanh(ck)
+            h = hk.transpose(1, 0, 2).reshape(B, K * H)
+            c = ck.transpose(1, 0, 2).reshape(B, K * H)
+        z = {"e": e, "h": hk}.get(self.head_mode)
+        if z is None:
+            z = np.concatenate((e, hk), axis=-1)
+        return self._head(z), h, c
+
+    def step(self, x: F32, h: F32, c: F32, prev: F32) -> tuple[F32, F32, F32, F32]:
+        """x (B, D) → the members' mean rewards (B,), h (B, K·H), c (B, K·H), prev (B,)."""
+        out, h, c = self._members(x, h, c)
+        mean: F32 = out.mean(0)
+        if self.cumulative:
+            return mean - prev, h, c, mean
+        return mean, h, c, prev
+
+    def step_with_std(self, x: F32, h: F32, c: F32, prev: F32) -> tuple[F32, F32, F32, F32, F32]:
+        """``step``'s rewards, the members' std of each (B,), then h, c and prev."""
+        out, h_new, c_new = self._members(x, h, c)
+        mean: F32 = out.mean(0)
+        if not self.cumulative:
+            return mean, _member_std(out), h_new, c_new, prev
+        return mean - prev, _member_std(out - self._previous(h, c, prev)), h_new, c_new, mean
+
+    def _previous(self, h: F32, c: F32, prev: F32) -> F32:
+        """Each member's previous cumulative prediction (K, B): its head on its previous h,
+        or 0 where the state is the initial one (an episode's first step)."""
+        B, K, H = h.shape[0], self.members, self.hidden
+        before = self._head(np.asarray(h, np.float32).reshape(B, K, H).transpose(1, 0, 2))
+        first = (h == self.h0).all(1) & (c == self.c0).all(1) & (np.asarray(prev) == 0)
+        out: F32 = np.where(first, np.float32(0.0), before)
+        return out
+
+
+def _member_std(values: F32) -> F32:
+    """Std over the member axis (K, B) → (B,): ``ddof = 1``, 0 for one member."""
+    if values.shape[0] < 2:
+        return np.zeros(values.shape[1:], np.float32)
+    out: F32 = values.std(axis=0, ddof=1).astype(np.float32)
+    return out

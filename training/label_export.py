@@ -233,8 +233,9 @@ def task_label_stats(url: str) -> list[dict[str, Any]]:
 
 # -- exporting -------------------------------------------------------------------------------
 def task_of(model: str) -> str:
-    """``key-csc`` → ``key``; ``lunar_lander-emb`` → ``lunar_lander``."""
-    task, sep, _ = model.rpartition("-")
+    """``key-csc`` → ``key``; ``lunar_lander-emb`` → ``lunar_lander``; an ensemble's
+    ``key-ens-csc`` → ``key`` (task names have no '-')."""
+    task, sep, _ = model.partition("-")
     if not sep or not task:
         raise ValueError(f"{model!r} is not a model name <task>-<arch>")
     return task

@@ -203,7 +203,7 @@ def retrain_config(
     Raises:
         RetrainError: the task has no training recipe.
     """
-    task = model.rpartition("-")[0]
+    task = task_of(model)
     try:
         base = recipe_for(task, bags=bags) if from_scratch else fine_tune_config(task, bags=bags)
     except KeyError as exc:
@@ -302,6 +302,11 @@ def task_and_arch(model: str) -> tuple[str, str]:
     task, arch = task_of(model), model.rpartition("-")[2]
     if arch not in ARCHITECTURES:
         raise RetrainError(f"{model!r}: the architecture must be one of {ARCHITECTURES}")
+    if model.count("-") > 1:
+        raise RetrainError(
+            f"{model!r} is an ensemble: retraining one is not supported yet; retrain the runs of "
+            f"its members (spectator train) and write it again (spectator models ensemble)"
+        )
     return task, arch
 
 

@@ -1,4 +1,4 @@
-"""``spectator models``: inspect checkpoints."""
+"""``spectator models``: inspect checkpoints, and build ensembles from trained runs."""
 
 from __future__ import annotations
 
@@ -10,27 +10,42 @@ import typer
 
 __all__ = ["app"]
 
-app = typer.Typer(help="Inspect reward-model checkpoints.", no_args_is_help=True)
+app = typer.Typer(
+    help="Inspect reward-model checkpoints; build ensembles from trained runs.",
+    no_args_is_help=True,
+)
 
 
 def _summary(meta: dict[str, Any], path: Path) -> list[tuple[str, str]]:
+    from spectator.models.checkpoint_format import served_name
+
     model = meta.get("model", {})
     norm = model.get("normaliser", {})
+    members = int(meta.get("members", 1))
+    hidden = 0 if model.get("arch") == "isnn" else model.get("hidden_size")
+    if members > 1 and isinstance(hidden, int):
+        hidden_text = f"{members * hidden} ({members} members × {hidden})"
+    else:
+        hidden_text = str(hidden)
     rows = [
         ("file", str(path)),
-        ("name", f"{meta.get('task')}-{model.get('arch')}"),
+        (
+            "name",
+            served_name({**meta, "task": meta.get("task"), "model": {"arch": model.get("arch")}}),
+        ),
         ("version", str(meta.get("version"))),
+        *([("members", f"{members} (ensemble: the mean reward)")] if "members" in meta else []),
         ("architecture", str(model.get("arch"))),
         ("preset", str(model.get("preset"))),
         ("parameters", f"{meta.get('parameters', '?'):,}" if meta.get("parameters") else "?"),
         ("observation", f"{model.get('obs_dim')}: [{', '.join(model.get('obs_names', []))}]"),
-        ("hidden size", str(0 if model.get("arch") == "isnn" else model.get("hidden_size"))),
+        ("hidden size", hidden_text),
         (
             "sizes",
             f"encoder {model.get('encoder')} head {model.get('head')} "
             f"dropout {model.get('dropout')} output {model.get('output_activation')}",
         ),
-        ("normaliser", str(norm.get("kind"))),
+        ("normaliser", str(norm.get("kind")) + (" (each member its own)" if members > 1 else "")),
         ("label scale", str(model.get("label_scale"))),
         ("seed", str(meta.get("seed"))),
         ("created", str(meta.get("created_at"))),
@@ -66,3 +81,67 @@ def show(
     width = max(len(k) for k, _ in rows)
     for key, value in rows:
         typer.echo(f"{key:<{width}}  {value}")
+
+
+@app.command("ensemble")
+def ensemble(
+    runs: Annotated[
+        Path,
+        typer.Option(help="The runs of one task and architecture: RUNS/rNN/model.safetensors."),
+    ],
+    out: Annotated[
+        Path,
+        typer.Option(help="Models folder to write to: OUT/<task>-ens-<arch>/vN.safetensors."),
+    ],
+    repeats: Annotated[
+        str | None,
+        typer.Option(
+            help="The repeats to take, comma-separated: --repeats 0,1,2,3,4 (default: every "
+            "repeat with weights)."
+        ),
+    ] = None,
+    variant: Annotated[str, typer.Option(help="Served as <task>-<variant>-<arch>.")] = "ens",
+) -> None:
+    """Write the runs as one ensemble checkpoint: the next version of <task>-ens-<arch>.
+
+    The ensemble's reward is its members' mean; each member keeps its own normaliser (the
+    repeats' splits differ). Each member's run, weights hash and metrics go into the
+    metadata. The latest version holding the same members already is left as it is.
+    """
+    from spectator.models import CheckpointError
+    from spectator.training.ensembles import repeat_folders, ship_ensemble
+
+    chosen = None
+    if repeats is not None:
+        items = [r.strip() for r in repeats.split(",")]
+        if not all(r.isascii() and r.isdigit() for r in items):
+            typer.secho(
+                f"error: --repeats takes repeat numbers separated by commas, got {repeats!r}",
+                fg=typer.colors.RED,
+                err=True,
+            )
+            raise typer.Exit(2)
+        chosen = [int(r) for r in items]
+    folders = repeat_folders(runs, chosen)
+    if not folders:
+        typer.secho(f"error: no run with weights under {runs}/rNN/", fg=typer.colors.RED, err=True)
+        raise typer.Exit(1)
+    try:
+        shipped = ship_ensemble(folders, out, variant=variant)
+    except (CheckpointError, FileNotFoundError, ValueError) as exc:
+        typer.secho(f"error: {exc}", fg=typer.colors.RED, err=True)
+        raise typer.Exit(1) from None
+    members = ", ".join(Path(m["run"]).name for m in shipped.metadata["member_metrics"])
+    if not shipped.written:
+        typer.echo(
+            f"nothing new: {shipped.name} v{shipped.version} ({shipped.path}) holds these "
+            f"members already ({members})"
+        )
+        return
+    figures = "; ".join(
+        f"{k.removeprefix('members_mean_')} {v:.4g}" for k, v in shipped.metadata["metrics"].items()
+    )
+    typer.echo(
+        f"wrote {shipped.name} v{shipped.version} → {shipped.path} "
+        f"({len(folders)} members: {members}; members' mean {figures or 'figures unknown'})"
+    )

@@ -53,3 +53,11 @@ def test_the_default_models_folder_is_ours_from_a_folder_with_its_own_models(
     )
     assert found.returncode == 0, found.stderr
     assert Path(found.stdout.strip()) == (ROOT / "models" / "checkpoints").resolve()
+
+
+def test_an_ensemble_is_refused_with_what_to_do_instead(tmp_path: Path) -> None:
+    result = runner.invoke(
+        app, ["retrain", "--model", "key-ens-csc", "--models", str(tmp_path), "--dry-run"]
+    )
+    assert result.exit_code == 2, result.output
+    assert "is an ensemble" in result.output and "spectator models ensemble" in result.output

@@ -1,0 +1,100 @@
+"""Ensembles from runs: the runs' models as members, shipped as the next version of
+``<task>-ens-<arch>`` with each member's metrics; ``spectator models ensemble``."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from spectator.cli import app
+from spectator.models import (
+    EnsembleRewardModel,
+    ModelConfig,
+    NormaliserSpec,
+    build_model,
+    load_checkpoint,
+    save_checkpoint,
+)
+from spectator.training.ensembles import ensemble_from_runs, repeat_folders, ship_ensemble
+from spectator.training.runs import write_json
+
+runner = CliRunner()
+
+
+def _fake_runs(root: Path, repeats: int = 3, arch: str = "csc", task: str = "key") -> Path:
+    """``root/<task>/<arch>/rNN`` as ``spectator train`` leaves them: weights (each repeat its
+    own normaliser, as its own split gives) and metrics.json."""
+    runs = root / task / arch
+    for k in range(repeats):
+        gen = np.random.default_rng(k)
+        config = ModelConfig.from_preset(
+            arch,  # type: ignore[arg-type]
+            "toy",
+            normaliser=NormaliserSpec("zscore", tuple(gen.normal(size=2)), (1.0, 2.0 + k)),
+        )
+        torch.manual_seed(k)
+        folder = runs / f"r{k:02d}"
+        metrics = {"task": task, "arch": arch, "repeat": k, "seed": k, "split_seed": k,
+                   "val_return_mse": 0.1 * (k + 1), "val_reward_mse": 0.01 * (k + 1),
+                   "test_return_mse": 0.2 * (k + 1), "test_reward_mse": 0.02}  # fmt: skip
+        save_checkpoint(build_model(config), folder / "model.safetensors", task=task, seed=k,
+                        metrics={"val_return_mse": metrics["val_return_mse"]})  # fmt: skip
+        write_json(folder / "metrics.json", metrics)
+    return runs
+
+
+def test_ensemble_from_runs_takes_each_run_as_a_member(tmp_path: Path) -> None:
+    runs = _fake_runs(tmp_path)
+    folders = repeat_folders(runs, [0, 2])
+    ensemble = ensemble_from_runs(folders)
+    assert isinstance(ensemble, EnsembleRewardModel) and len(ensemble.members) == 2
+    for member, folder in zip(ensemble.members, folders, strict=True):
+        alone = load_checkpoint(folder / "model.safetensors").model
+        assert member.config == alone.config  # its own normaliser
+    assert repeat_folders(runs) == [runs / "r00", runs / "r01", runs / "r02"]
+    with pytest.raises(FileNotFoundError, match=r"no model\.safetensors"):
+        ensemble_from_runs(repeat_folders(runs, [0, 7]))
+    other = _fake_runs(tmp_path, repeats=1, arch="ins")
+    with pytest.raises(ValueError, match="differs from member 0"):
+        ensemble_from_runs([runs / "r00", other / "r00"])
+
+
+def test_ship_ensemble_writes_the_next_version(tmp_path: Path) -> None:
+    runs, dest = _fake_runs(tmp_path), tmp_path / "models"
+    first = ship_ensemble(repeat_folders(runs, [0, 1]), dest)
+    assert first.written and first.name == "key-ens-csc" and first.version == 1
+    assert first.path == dest / "key-ens-csc" / "v1.safetensors"
+    again = ship_ensemble(repeat_folders(runs, [0, 1]), dest)
+    assert not again.written and again.version == 1  # the same members: nothing new
+    second = ship_ensemble(repeat_folders(runs, [0, 1, 2]), dest)
+    assert second.written and second.version == 2 and first.path.exists()
+    loaded = load_checkpoint(second.path)
+    assert loaded.name == "key-ens-csc" and loaded.member_count == 3
+    meta = loaded.metadata
+    assert [m["repeat"] for m in meta["member_metrics"]] == [0, 1, 2]
+    assert meta["member_metrics"][1]["val_reward_mse"] == pytest.approx(0.02)
+    assert meta["metrics"]["members_mean_val_return_mse"] == pytest.approx(0.2)
+    assert len(meta["training"]["members"]) == 3
+    assert json.loads(second.path.with_suffix(".json").read_text())["members"] == 3
+
+
+def test_the_cli_writes_an_ensemble(tmp_path: Path) -> None:
+    runs, dest = _fake_runs(tmp_path), tmp_path / "models"
+    args = ["models", "ensemble", "--runs", str(runs), "--out", str(dest)]
+    result = runner.invoke(app, [*args, "--repeats", "0,1,2"])
+    assert result.exit_code == 0, result.output
+    assert "wrote key-ens-csc v1" in result.output and "r00, r01, r02" in result.output
+    assert load_checkpoint(dest / "key-ens-csc" / "v1.safetensors").member_count == 3
+    result = runner.invoke(app, args)  # every repeat with weights: the same three
+    assert result.exit_code == 0 and "nothing new" in result.output
+    shown = runner.invoke(app, ["models", "show", str(dest / "key-ens-csc" / "v1.safetensors")])
+    assert shown.exit_code == 0 and "key-ens-csc" in shown.output and "3 members" in shown.output
+    missing = runner.invoke(app, [*args, "--repeats", "5"])
+    assert missing.exit_code == 1 and "no model.safetensors" in missing.output
+    bad = runner.invoke(app, [*args, "--repeats", "0 1"])
+    assert bad.exit_code == 2 and "separated by commas" in bad.output

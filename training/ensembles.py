@@ -1,0 +1,179 @@
+"""Ensembles from trained runs: :func:`ensemble_from_runs` and :func:`ship_ensemble`.
+
+The members are runs of one task and architecture (``spectator train`` writes them to
+``<runs>/<task>/<arch>/rNN/``): the paper's repeats, each trained on its own split with its
+own normaliser, which each member keeps. :func:`ship_ensemble` publishes them as the next
+version of the ensemble's served name, ``<task>-ens-<arch>`` (beside the ``<task>-<arch>``
+single models, in the folder ``spectator serve`` reads), with every member's run, weights
+hash and metrics in the metadata.
+"""
+
+from __future__ import annotations
+
+import json
+import statistics
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from spectator.models import (
+    ENSEMBLE_VARIANT,
+    Checkpoint,
+    CheckpointError,
+    EnsembleRewardModel,
+    load_checkpoint,
+    read_checkpoint,
+    save_checkpoint,
+    served_name,
+)
+
+__all__ = ["ShippedEnsemble", "ensemble_from_runs", "repeat_folders", "ship_ensemble"]
+
+#: What each member's record keeps of its run's ``metrics.json``.
+_MEMBER_FIELDS = (
+    "repeat",
+    "seed",
+    "split_seed",
+    "label_noise",
+    "best_epoch",
+    "val_return_mse",
+    "val_reward_mse",
+    "test_return_mse",
+    "test_reward_mse",
+)
+
+
+@dataclass(frozen=True)
+class ShippedEnsemble:
+    """What :func:`ship_ensemble` did: the served name, the version and file, its metadata,
+    and whether it was new (False: the latest version already held these members)."""
+
+    name: str
+    version: int
+    path: Path
+    metadata: dict[str, Any]
+    written: bool
+
+
+def repeat_folders(runs: Path, repeats: Sequence[int] | None = None) -> list[Path]:
+    """``runs/rNN`` for each repeat (``runs`` is ``<runs>/<task>/<arch>``), or, without
+    ``repeats``, every repeat there with weights, in order."""
+    if repeats is not None:
+        return [runs / f"r{int(k):02d}" for k in repeats]
+    return sorted(p.parent for p in runs.glob("r[0-9]*/model.safetensors"))
+
+
+def _load_runs(folders: Sequence[Path]) -> list[Checkpoint]:
+    if not folders:
+        raise ValueError("an ensemble needs at least one run")
+    if len(set(folders)) != len(folders):
+        raise ValueError("a run is named twice: each member is a different run")
+    checkpoints = []
+    for folder in folders:
+        path = folder / "model.safetensors"
+        if not path.exists():
+            raise FileNotFoundError(
+                f"{folder} has no model.safetensors (the repository keeps runs' metrics, not "
+                "their weights): train it (spectator train), then build the ensemble"
+            )
+        checkpoints.append(load_checkpoint(path))
+    tasks = {c.metadata["task"] for c in checkpoints}
+    if len(tasks) > 1:
+        raise ValueError(f"the runs are of different tasks ({', '.join(sorted(tasks))})")
+    for c in checkpoints:
+        if isinstance(c.model, EnsembleRewardModel):
+            raise ValueError(f"{c.path} is an ensemble already: name the runs it was made of")
+    return checkpoints
+
+
+def ensemble_from_runs(folders: Sequence[Path]) -> EnsembleRewardModel:
+    """The runs' models (each folder's ``model.safetensors``) as one ensemble, in order.
+
+    Raises:
+        FileNotFoundError: a run has no weights.
+        ValueError: the runs differ in task, architecture or size (their normalisers may
+            differ: each member applies its own).
+    """
+    return EnsembleRewardModel([c.model for c in _load_runs(folders)]).eval()
+
+
+def _member_record(folder: Path, checkpoint: Checkpoint) -> dict[str, Any]:
+    metrics_file = folder / "metrics.json"
+    metrics = json.loads(metrics_file.read_text()) if metrics_file.exists() else {}
+    metrics = {**checkpoint.metadata.get("metrics", {}), **metrics}
+    record: dict[str, Any] = {
+        "run": str(folder),
+        "weights_hash": checkpoint.metadata["content_hash"],
+    }
+    record.update({k: metrics[k] for k in _MEMBER_FIELDS if k in metrics})
+    if record.get("seed") is None:
+        record["seed"] = checkpoint.metadata.get("seed")
+    return record
+
+
+def _versions(folder: Path) -> dict[int, Path]:
+    versions = {}
+    for path in folder.glob("v*.safetensors"):
+        try:
+            versions[int(read_checkpoint(path).metadata["version"])] = path
+        except (CheckpointError, KeyError, ValueError):
+            continue
+    return versions
+
+
+def ship_ensemble(
+    folders: Sequence[Path], dest: Path, *, variant: str = ENSEMBLE_VARIANT
+) -> ShippedEnsemble:
+    """Writes the runs' ensemble as the next version of ``<task>-<variant>-<arch>`` in
+    ``dest`` (``dest/<name>/vN.safetensors``, its record beside it as ``vN.json``).
+
+    N is one more than the highest version there (1 for a new name); older versions stay, so
+    sessions pinned to them keep stepping. When the latest version already holds these
+    members (the same runs' weights, in order) nothing is written.
+
+    The metadata records each member's run, weights hash and metrics (``member_metrics``),
+    the members' training recipes, and, as ``metrics``, the mean over members of each of
+    their own figures (``members_mean_<figure>``; each member's test split is its own, so
+    this is not the ensemble's test figure).
+    """
+    checkpoints = _load_runs(folders)
+    ensemble = EnsembleRewardModel([c.model for c in checkpoints])
+    task = checkpoints[0].metadata["task"]
+    records = [_member_record(f, c) for f, c in zip(folders, checkpoints, strict=True)]
+    weights = [r["weights_hash"] for r in records]
+    name = served_name({"task": task, "variant": variant, "model": {"arch": ensemble.arch}})
+    folder = dest / name
+    current = _versions(folder)
+    if current:
+        latest = read_checkpoint(current[max(current)]).metadata
+        if [m.get("weights_hash") for m in latest.get("member_metrics", [])] == weights:
+            return ShippedEnsemble(name, max(current), current[max(current)], latest, False)
+    figures = sorted({k for r in records for k in r if k.endswith("_mse")})
+    metrics = {
+        f"members_mean_{k}": statistics.fmean(r[k] for r in records)
+        for k in figures
+        if all(isinstance(r.get(k), (int, float)) for r in records)
+    }
+    version = max(current, default=0) + 1
+    target = folder / f"v{version}.safetensors"
+    metadata = save_checkpoint(
+        ensemble,
+        target,
+        task=task,
+        version=version,
+        variant=variant,
+        training={"members": [c.metadata.get("training", {}) for c in checkpoints]},
+        seed=None,
+        metrics=metrics,
+        extra={"member_metrics": records},
+    )
+    record = {
+        "name": name,
+        "version": version,
+        "members": len(records),
+        "metrics": metrics,
+        "member_metrics": records,
+    }
+    target.with_suffix(".json").write_text(json.dumps(record, indent=2, sort_keys=True) + "\n")
+    return ShippedEnsemble(name, version, target, metadata, True)
