@@ -31,7 +31,8 @@ from typing import Any
 from sqlalchemy import Connection, func, insert, select
 from sqlalchemy.exc import IntegrityError, SQLAlchemyError
 
-from spectator.labelstore import LABELS, METADATA, make_engine, redact_url, sqlite_path
+from spectator.labelstore import LABELS, make_engine, redact_url, sqlite_path
+from spectator.labelstore.engine import create_schema
 
 __all__ = [
     "LabelConflictError",
@@ -152,7 +153,12 @@ class LabelStore:
         return LabelStoreUnavailableError(reason)
 
     def ensure_schema(self) -> None:
-        """Creates the label database's tables if they are missing (once per process)."""
+        """Creates the label database's tables if they are missing (once per process).
+
+        Safe when several processes (``--workers N``) meet a fresh database at once:
+        :func:`~spectator.labelstore.engine.create_schema` creates the tables under the
+        database's lock, and treats a table another creator made first as success.
+        """
         if self._schema_ready:
             return
         with self._schema_lock:
@@ -162,10 +168,11 @@ class LabelStore:
                 path = sqlite_path(self.url)
                 if path is not None:
                     path.parent.mkdir(parents=True, exist_ok=True)
-                METADATA.create_all(self.engine, checkfirst=True)
-            except IntegrityError:
-                # Two processes creating the table at once (PostgreSQL): the other one won.
-                METADATA.create_all(self.engine, checkfirst=True)
+                # This process's SQLite writers wait for the schema rather than for the database's
+                # lock (create_schema holds it), so their busy timeout is not spent on it.
+                lock = self._write_lock or contextlib.nullcontext()
+                with lock:
+                    create_schema(self.engine)
             except (SQLAlchemyError, OSError) as exc:
                 raise self._unavailable(exc) from None
             self._schema_ready = True
