@@ -146,7 +146,8 @@ def split_ref(model: str, version: int | None = None) -> tuple[str, int | None]:
     """``"key-csc@2"`` → ``("key-csc", 2)``; an explicit ``version`` wins."""
     name, _, pinned = model.partition("@")
     if version is None and pinned:
-        if not pinned.isdigit():
+        # ASCII digits only: str.isdigit() also takes '²' (int() refuses it) and '٢' (2).
+        if not (pinned.isascii() and pinned.isdigit()) or int(pinned) < 1:
             raise ValueError(f"{model!r}: the version after '@' must be a positive integer")
         version = int(pinned)
     return name, version

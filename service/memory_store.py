@@ -6,6 +6,13 @@ the expiry order and a sweep pops expired sessions off the front in O(expired). 
 are remembered (``expired_memory_s``, at most ``max_sessions`` of them) to answer 410. A
 recorded session that expires leaves its record and observations for :meth:`ended`.
 
+The byte budget (``max_bytes``) is counted exactly as
+:func:`~spectator.service.session_record.footprint` defines it, in one running total: a
+create adds the session's footprint, an advance the difference it makes (a longer answer,
+appended observations), and a delete, an expiry or :meth:`ended` (for the recorded sessions
+the sweep hands on) take it back. A write that would pass the budget first sweeps expired
+sessions, then raises :class:`SessionBudgetError` if it still does not fit.
+
 Every method completes without awaiting, so on one event loop each is atomic;
 ``advance`` still checks ``t``, because a request may await (the micro-batcher) between
 its read and its write.
@@ -17,8 +24,13 @@ import time
 from collections import OrderedDict
 from collections.abc import Callable, Sequence
 
-from spectator.service.session_record import SessionRecord
-from spectator.service.session_store import SessionLimitError, SessionMissingError
+from spectator.service.session_record import SessionRecord, footprint
+from spectator.service.session_store import (
+    SessionBudgetError,
+    SessionLimitError,
+    SessionMissingError,
+    SessionStoreError,
+)
 from spectator.service.settings import Settings
 
 __all__ = ["MemorySessionStore"]
@@ -34,11 +46,14 @@ class MemorySessionStore:
         *,
         max_sessions: int,
         expired_memory_s: float,
+        max_bytes: int | None = None,
         clock: Callable[[], float] = time.time,
     ) -> None:
         self.max_sessions = max_sessions
         self.expired_memory_s = expired_memory_s
+        self.max_bytes = max_bytes  # None: no byte budget
         self.clock = clock
+        self._bytes = 0  # Σ footprint of live sessions and of those waiting in _ended
         self._live: OrderedDict[str, SessionRecord] = OrderedDict()
         self._expired: OrderedDict[str, float] = OrderedDict()  # id → when it expired
         self._recorded: dict[str, bytearray] = {}
@@ -51,8 +66,20 @@ class MemorySessionStore:
         return cls(
             max_sessions=settings.max_sessions,
             expired_memory_s=settings.expired_memory_s,
+            max_bytes=settings.max_session_bytes,
             clock=clock,
         )
+
+    def _budget_refuses(self, needed: int) -> SessionBudgetError | None:
+        """None if ``needed`` more bytes fit in the budget (after a sweep, if they did not)."""
+        if self.max_bytes is None or needed <= 0 or self._bytes + needed <= self.max_bytes:
+            return None
+        self._sweep()
+        if self._bytes + needed <= self.max_bytes:
+            return None
+        oldest = next(iter(self._live.values()), None)
+        retry = oldest.expires_at - self.clock() if oldest is not None else 1.0
+        return SessionBudgetError(self.max_bytes, self._bytes, retry)
 
     async def create(self, rec: SessionRecord) -> None:
         if len(self._live) >= self.max_sessions:
@@ -60,7 +87,12 @@ class MemorySessionStore:
             if len(self._live) >= self.max_sessions:
                 oldest = next(iter(self._live.values()))
                 raise SessionLimitError(self.max_sessions, oldest.expires_at - self.clock())
+        charge = footprint(rec)
+        refused = self._budget_refuses(charge)
+        if refused is not None:
+            raise refused
         self._live[rec.session_id] = rec
+        self._bytes += charge
         if rec.record:
             self._recorded[rec.session_id] = bytearray()
 
@@ -86,15 +118,21 @@ class MemorySessionStore:
 
     def _advance(
         self, rec: SessionRecord, expected_t: int, observations: bytes | None
-    ) -> bool | SessionMissingError:
+    ) -> bool | SessionMissingError | SessionBudgetError:
         current = self._lookup(rec.session_id)
         if isinstance(current, SessionMissingError):
             return current
         if current.t != expected_t:
             return False
+        appended = len(observations) if observations and rec.record else 0
+        grown = footprint(rec) - footprint(current) + appended
+        refused = self._budget_refuses(grown)
+        if refused is not None:
+            return refused
         self._live[rec.session_id] = rec
         self._live.move_to_end(rec.session_id)
-        if observations and rec.record:
+        self._bytes += grown
+        if appended and observations:
             self._recorded.setdefault(rec.session_id, bytearray()).extend(observations)
         return True
 
@@ -102,7 +140,7 @@ class MemorySessionStore:
         self, rec: SessionRecord, expected_t: int, observations: bytes | None = None
     ) -> bool:
         done = self._advance(rec, expected_t, observations)
-        if isinstance(done, SessionMissingError):
+        if isinstance(done, SessionStoreError):
             raise done
         return done
 
@@ -112,9 +150,12 @@ class MemorySessionStore:
         expected_ts: Sequence[int],
         observations: Sequence[bytes | None],
     ) -> list[bool | SessionMissingError]:
-        return [
-            self._advance(r, t, o) for r, t, o in zip(recs, expected_ts, observations, strict=True)
-        ]
+        out: list[bool | SessionMissingError] = []
+        for r, t, o in zip(recs, expected_ts, observations, strict=True):
+            done = self._advance(r, t, o)
+            # Refused by the budget: False, so the caller steps it alone (see the protocol).
+            out.append(False if isinstance(done, SessionBudgetError) else done)
+        return out
 
     async def delete(self, session_id: str) -> SessionRecord:
         return (await self.take(session_id))[0]
@@ -124,10 +165,14 @@ class MemorySessionStore:
         if isinstance(found, SessionMissingError):
             raise found
         del self._live[session_id]
-        return found, bytes(self._recorded.pop(session_id, b""))
+        recorded = bytes(self._recorded.pop(session_id, b""))
+        self._bytes -= footprint(found, len(recorded))
+        return found, recorded
 
     async def ended(self) -> list[tuple[SessionRecord, bytes]]:
         ended, self._ended = self._ended, []
+        # Handed on: the caller holds them now (the episode intake stores them).
+        self._bytes -= sum(footprint(rec, len(obs)) for rec, obs in ended)
         return ended
 
     async def recorded(self, session_id: str) -> bytes:
@@ -136,6 +181,9 @@ class MemorySessionStore:
 
     async def count(self) -> int:
         return len(self._live)
+
+    async def used_bytes(self) -> int:
+        return self._bytes
 
     async def sweep(self) -> int:
         return self._sweep()
@@ -171,7 +219,10 @@ class MemorySessionStore:
         rec = self._live.pop(session_id, None)
         recorded = self._recorded.pop(session_id, None)
         if rec is not None and rec.record and rec.t > 0:
+            # Still held, so still counted, until ended() hands it on.
             self._ended.append((rec, bytes(recorded or b"")))
+        elif rec is not None:
+            self._bytes -= footprint(rec, len(recorded or b""))
         if self.expired_memory_s > 0:
             self._expired[session_id] = when
 
@@ -183,3 +234,4 @@ class MemorySessionStore:
         self._expired.clear()
         self._recorded.clear()
         self._ended.clear()
+        self._bytes = 0

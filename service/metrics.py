@@ -9,6 +9,7 @@ name                                       type       labels
 =========================================  =========  =====================================
 spectator_http_request_duration_seconds    histogram  method, route, status
 spectator_sessions_active                  gauge
+spectator_session_bytes                    gauge      (the byte budget's count, read at scrape time)
 spectator_sessions_created_total           counter    model
 spectator_sessions_closed_total            counter    reason (deleted, expired)
 spectator_steps_total                      counter    model
@@ -71,6 +72,11 @@ class Metrics:
         )
         self.sessions_active = Gauge(
             "spectator_sessions_active", "Live sessions in the session store.", registry=r
+        )
+        self.session_bytes = Gauge(
+            "spectator_session_bytes",
+            "Bytes the sessions hold, as SPECTATOR_MAX_SESSION_BYTES counts them (at each sweep).",
+            registry=r,
         )
         self.sessions_created = Counter(
             "spectator_sessions_created", "Sessions created.", ("model",), registry=r

@@ -8,6 +8,13 @@ With several workers each one polls the directory on its own, so a session creat
 version that one worker has just found may reach a worker that has not scanned yet: a miss
 triggers a rescan (at most one per ``refresh_gap_s``, so unknown names cannot make the
 server rescan in a loop) before the answer is 404 or 410.
+
+A version is the same weights on every worker (:mod:`spectator.service.version_pins`): one
+whose file holds other weights than the version was first served with is refused, and a
+request that names it, or a session pinned to it on a worker that does not hold its first
+weights, gets 410 ``model-version-retired`` with a detail that says so. A version this
+worker loaded while the shared record did not answer is checked before its first use; until
+the store answers, that is 503 ``store-unavailable``.
 """
 
 from __future__ import annotations
@@ -15,8 +22,9 @@ from __future__ import annotations
 import time
 
 from spectator.service.problem import ProblemError
-from spectator.service.registry import ModelRegistry
+from spectator.service.registry import ModelRegistry, VersionConflict
 from spectator.service.served_model import ServedModel, parse_model_ref
+from spectator.service.version_pins import VersionPinsUnavailableError
 
 __all__ = ["ModelResolver"]
 
@@ -46,7 +54,39 @@ class ModelResolver:
         await self.registry.refresh()
         return True
 
-    def _unknown(self, name: str) -> ProblemError:
+    @staticmethod
+    def _refused(conflict: VersionConflict, session: bool = False) -> ProblemError:
+        if session:
+            what = f"this session runs on {conflict.ref}, which this server refuses"
+            then = "start a new session and replay the episode's observations from t = 0"
+        else:
+            what = f"{conflict.ref} is not served"
+            then = "GET /v1/models lists the versions served"
+        return ProblemError(
+            "model-version-retired",
+            f"{what}: {conflict.reason(for_client=True)}. {then}",
+            model=conflict.name,
+            version=conflict.version,
+            content_hash=conflict.recorded,
+            refused_hash=conflict.found,
+        )
+
+    async def _check(self, served: ServedModel) -> None:
+        """Checks a pending version against the shared record (one round trip)."""
+        try:
+            await self.registry.check_pending()
+        except VersionPinsUnavailableError as exc:
+            raise ProblemError(
+                "store-unavailable",
+                f"{served.ref} cannot be checked against the shared record of model versions "
+                f"({exc}); retry shortly",
+                headers={"Retry-After": "1"},
+            ) from None
+
+    def _unknown(self, name: str, version: int | None = None) -> ProblemError:
+        refused = self.registry.refusal(name, version)
+        if refused is not None:
+            return self._refused(refused)
         served = ", ".join(self.registry.names()) or "none yet"
         return ProblemError(
             "model-not-found",
@@ -60,9 +100,12 @@ class ModelResolver:
             return latest if latest is not None else self._unknown(name)
         versions = self.registry.versions(name)
         if not versions:
-            return self._unknown(name)
+            return self._unknown(name, version)
         if version in versions:
             return versions[version]
+        refused = self.registry.refusal(name, version)
+        if refused is not None:
+            return self._refused(refused)
         listed = ", ".join(str(v) for v in sorted(versions))
         return ProblemError(
             "model-version-not-found",
@@ -78,6 +121,17 @@ class ModelResolver:
         found = self._lookup(name, pinned)
         if isinstance(found, ProblemError) and await self._maybe_refresh():
             found = self._lookup(name, pinned)
+        for _ in range(3):  # one check settles every pending version
+            if not (isinstance(found, ServedModel) and self.registry.is_pending(found)):
+                break
+            await self._check(found)
+            found = self._lookup(name, pinned)
+        else:
+            raise ProblemError(
+                "store-unavailable",
+                f"{name}: the versions found keep changing; retry shortly",
+                headers={"Retry-After": "1"},
+            )
         if isinstance(found, ProblemError):
             raise found
         return found
@@ -89,7 +143,13 @@ class ModelResolver:
             self._check_loaded()
             if await self._maybe_refresh():
                 served = self.registry.get(name, version)
+        if served is not None and self.registry.is_pending(served):
+            await self._check(served)
+            served = self.registry.get(name, version)
         if served is None:
+            refused = self.registry.refusal(name, version)
+            if refused is not None:
+                raise self._refused(refused, session=True)
             latest = self.registry.latest(name)
             now = f"; new sessions get {latest.ref}" if latest is not None else ""
             raise ProblemError(

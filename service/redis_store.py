@@ -2,15 +2,29 @@
 
 Holds :class:`RedisSessionStore`. Keys, under a configurable prefix P (``spectator:``)::
 
-    P s:<id>     hash {t: "<next index>", rec: <packed SessionRecord>}, PEXPIRE = ttl
-    P o:<id>     a recorded session's observations, float32 appended step by step
+    P s:<id>     hash {t: "<next index>", rec: <packed SessionRecord>, n: <bytes recorded>},
+                 PEXPIRE = ttl
+    P o:<id>     a recorded session's observations: a list of float32 chunks, one per request
+                 (not one string grown by APPEND, which Redis over-allocates up to 2.5 times)
     P active     sorted set id → expires_at (ms): counts live sessions for the limit, and
                  remembers expired ones (410, not 404) until expired_memory_s has passed
+    P bytes      the byte budget's count: the sum of P charges
+    P charges    hash id → the bytes a session counts (footprint: packed record, recorded
+                 observations, overhead)
+    P charged    sorted set id → expires_at (ms) of each session holding a charge, so that
+                 the charges of expired sessions are found and taken back (reclaimed)
+    P versions   hash name@version → content hash it was first served with, never expires
+                 (:mod:`spectator.service.version_pins`)
 
 Each state change is one Lua script, so it is atomic on the server: ``create`` checks the
 limit and writes; ``advance`` compares ``t`` and writes (the check-and-set that lets two
 workers race on one session safely); ``delete`` reads and removes. Scripts are sent by
 SHA (EVALSHA) and reloaded if the server forgot them (a restart or SCRIPT FLUSH).
+
+The byte budget is shared by every worker (one count in Redis) and kept by the same scripts:
+``create`` and ``advance`` refuse a write that would take the count past the budget, after
+reclaiming the charges of sessions whose expiry has passed; ``delete`` gives a session's charge
+back; :meth:`RedisSessionStore.sweep` reclaims what expired since the last sweep.
 """
 
 from __future__ import annotations
@@ -25,20 +39,33 @@ from redis.exceptions import ConnectionError as RedisConnectionError
 from redis.exceptions import NoScriptError, RedisError
 from redis.exceptions import TimeoutError as RedisTimeoutError
 
-from spectator.service.redis_scripts import ADVANCE, ADVANCE_MANY, CREATE, DELETE, GET_MANY
-from spectator.service.session_record import SessionRecord, pack, unpack
+from spectator.service.redis_scripts import (
+    ADVANCE,
+    ADVANCE_MANY,
+    CREATE,
+    DELETE,
+    GET_MANY,
+    RECLAIM,
+    RECORDED,
+)
+from spectator.service.session_record import SESSION_OVERHEAD_BYTES, SessionRecord, pack, unpack
 from spectator.service.session_store import (
+    SessionBudgetError,
     SessionLimitError,
     SessionMissingError,
     StoreUnavailableError,
 )
 from spectator.service.settings import Settings
+from spectator.service.version_pins import RedisVersionPins
 
 __all__ = ["RedisSessionStore"]
 
 log = logging.getLogger(__name__)
 
 _POOL_WAIT_S = 5.0  # the longest a request waits for a free Redis connection
+_RECLAIM_BATCH = 1000  # expired charges taken back per RECLAIM call (one sweep loops)
+#: The budget when none is given: more than any Redis holds.
+_NO_BUDGET = 1 << 50
 
 
 def _as_bytes(value: bytes | str) -> bytes:
@@ -63,6 +90,7 @@ class RedisSessionStore:
         ttl_s: float,
         max_sessions: int,
         expired_memory_s: float,
+        max_bytes: int | None = None,
         clock: Callable[[], float] = time.time,
     ) -> None:
         self._redis = client
@@ -70,16 +98,22 @@ class RedisSessionStore:
         self.ttl_ms = max(int(ttl_s * 1000), 1)
         self.max_sessions = max_sessions
         self.expired_memory_ms = int(expired_memory_s * 1000)
+        self.max_bytes = max_bytes  # None: no byte budget
+        self._byte_limit = _NO_BUDGET if max_bytes is None else max_bytes
         self.clock = clock
         self._active = f"{prefix}active"
+        self._budget_keys = [f"{prefix}bytes", f"{prefix}charges", f"{prefix}charged"]
         self._scripts = {
             "create": CREATE,
             "advance": ADVANCE,
             "delete": DELETE,
             "get_many": GET_MANY,
             "advance_many": ADVANCE_MANY,
+            "reclaim": RECLAIM,
+            "recorded": RECORDED,
         }
         self._shas: dict[str, str] = {}
+        self.version_pins = RedisVersionPins(client, prefix)  # P versions: name@version → hash
 
     @classmethod
     def from_settings(
@@ -104,12 +138,17 @@ class RedisSessionStore:
             ttl_s=settings.session_ttl_s,
             max_sessions=settings.max_sessions,
             expired_memory_s=settings.expired_memory_s,
+            max_bytes=settings.max_session_bytes,
             clock=clock,
         )
 
     # -- keys and scripts ---------------------------------------------------------------------
     def _keys(self, session_id: str) -> list[str]:
         return [f"{self.prefix}s:{session_id}", self._active, f"{self.prefix}o:{session_id}"]
+
+    def _all_keys(self, session_id: str) -> list[str]:
+        """A session's keys, then the byte budget's."""
+        return [*self._keys(session_id), *self._budget_keys]
 
     def _now_ms(self) -> int:
         return int(self.clock() * 1000)
@@ -137,11 +176,24 @@ class RedisSessionStore:
             raise _unavailable(exc) from exc
 
     # -- the protocol -----------------------------------------------------------------------
+    async def _budget_error(self, oldest_ms: float | None = None) -> SessionBudgetError:
+        """The refusal, with the count now and when the oldest charged session expires."""
+        try:
+            used = int(await self._redis.get(self._budget_keys[0]) or 0)
+            if oldest_ms is None:
+                first = await self._redis.zrange(self._budget_keys[2], 0, 0, withscores=True)
+                oldest_ms = float(first[0][1]) if first else None
+        except (RedisConnectionError, RedisTimeoutError) as exc:
+            raise _unavailable(exc) from exc
+        now = self._now_ms()
+        retry = (oldest_ms - now) / 1000 if oldest_ms is not None else 1.0
+        return SessionBudgetError(self._byte_limit, used, retry)
+
     async def create(self, rec: SessionRecord) -> None:
         now = self._now_ms()
         status, score = await self._eval(
             "create",
-            self._keys(rec.session_id),
+            self._all_keys(rec.session_id),
             [
                 now,
                 now - self.expired_memory_ms,
@@ -151,10 +203,14 @@ class RedisSessionStore:
                 self.ttl_ms,
                 int(rec.expires_at * 1000),
                 rec.session_id,
+                self._byte_limit,
+                SESSION_OVERHEAD_BYTES,
             ],
         )
         if int(status) == 0:
             raise SessionLimitError(self.max_sessions, (float(score) - now) / 1000)
+        if int(status) == -2:
+            raise await self._budget_error(float(score))
         if int(status) < 0:
             raise RuntimeError(f"session id collision: {rec.session_id}")
 
@@ -195,13 +251,11 @@ class RedisSessionStore:
     async def advance(
         self, rec: SessionRecord, expected_t: int, observations: bytes | None = None
     ) -> bool:
-        status = int(
-            await self._eval(
-                "advance",
-                self._keys(rec.session_id),
-                self._advance_args(rec, expected_t, observations),
-            )
-        )
+        args = self._advance_args(rec, expected_t, observations)
+        args += [self._byte_limit, SESSION_OVERHEAD_BYTES, self._now_ms()]
+        status = int(await self._eval("advance", self._all_keys(rec.session_id), args))
+        if status == -2:
+            raise await self._budget_error()
         if status < 0:
             raise SessionMissingError(
                 rec.session_id, expired=await self._was_expired(rec.session_id)
@@ -216,8 +270,8 @@ class RedisSessionStore:
     ) -> list[bool | SessionMissingError]:
         if not recs:
             return []
-        keys = [self._active]
-        args: list[Any] = [self.ttl_ms]
+        keys = [self._active, *self._budget_keys]
+        args: list[Any] = [self.ttl_ms, self._byte_limit, SESSION_OVERHEAD_BYTES, self._now_ms()]
         for rec, expected_t, obs in zip(recs, expected_ts, observations, strict=True):
             session_key, _, obs_key = self._keys(rec.session_id)
             keys += [session_key, obs_key]
@@ -227,10 +281,11 @@ class RedisSessionStore:
         replies = await self._eval("advance_many", keys, args)
         out: list[bool | SessionMissingError] = []
         for rec, reply in zip(recs, replies, strict=True):
-            if int(reply) < 0:
+            if int(reply) == -1:
                 expired = await self._was_expired(rec.session_id)
                 out.append(SessionMissingError(rec.session_id, expired=expired))
             else:
+                # -2 (the byte budget refused it) is False too: see the protocol.
                 out.append(int(reply) == 1)
         return out
 
@@ -238,7 +293,7 @@ class RedisSessionStore:
         return (await self.take(session_id))[0]
 
     async def take(self, session_id: str) -> tuple[SessionRecord, bytes]:
-        result = await self._eval("delete", self._keys(session_id), [session_id])
+        result = await self._eval("delete", self._all_keys(session_id), [session_id])
         if int(result[0]) != 1:
             raise SessionMissingError(session_id, expired=int(result[0]) == 0)
         rec = unpack(session_id, _as_bytes(result[1]))
@@ -250,11 +305,7 @@ class RedisSessionStore:
 
     async def recorded(self, session_id: str) -> bytes:
         await self.get(session_id)
-        try:
-            blob = await self._redis.get(self._keys(session_id)[2])
-        except (RedisConnectionError, RedisTimeoutError) as exc:
-            raise _unavailable(exc) from exc
-        return _as_bytes(blob) if blob is not None else b""
+        return _as_bytes(await self._eval("recorded", [self._keys(session_id)[2]], []))
 
     async def count(self) -> int:
         try:
@@ -262,13 +313,25 @@ class RedisSessionStore:
         except (RedisConnectionError, RedisTimeoutError) as exc:
             raise _unavailable(exc) from exc
 
-    async def sweep(self) -> int:
-        """Redis expires sessions itself; this only forgets old expired ids."""
+    async def used_bytes(self) -> int:
         try:
-            forget = self._now_ms() - self.expired_memory_ms
+            return int(await self._redis.get(self._budget_keys[0]) or 0)
+        except (RedisConnectionError, RedisTimeoutError) as exc:
+            raise _unavailable(exc) from exc
+
+    async def sweep(self) -> int:
+        """Redis expires sessions itself; this forgets old expired ids and takes back the
+        byte charges of the sessions that expired."""
+        now = self._now_ms()
+        try:
+            forget = now - self.expired_memory_ms
             await self._redis.zremrangebyscore(self._active, "-inf", f"({forget}")
         except (RedisConnectionError, RedisTimeoutError) as exc:
             raise _unavailable(exc) from exc
+        while int(await self._eval("reclaim", self._budget_keys, [now, _RECLAIM_BATCH])) == (
+            _RECLAIM_BATCH
+        ):
+            pass
         return 0
 
     async def ping(self) -> None:

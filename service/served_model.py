@@ -36,6 +36,7 @@ __all__ = ["F32", "NAME_PATTERN", "ServedModel", "parse_model_ref"]
 F32 = NDArray[np.float32]
 NAME_PATTERN = re.compile(r"[a-z0-9][a-z0-9_\-]{0,78}-(isnn|emb|ins|csc)")
 _REF = re.compile(r"(?P<name>[^@]{1,200})(?:@(?P<version>[^@]{1,20}))?")
+_ASCII_DIGITS = re.compile(r"[0-9]+")  # not \d, which matches every script's digits
 
 
 def parse_model_ref(ref: str, version: int | None = None) -> tuple[str, int | None]:
@@ -51,10 +52,12 @@ def parse_model_ref(ref: str, version: int | None = None) -> tuple[str, int | No
         )
     pinned: int | None = None
     if match["version"] is not None:
-        if not match["version"].isdigit() or int(match["version"]) < 1:
+        # ASCII digits only: str.isdigit() also takes '²' and '①' (which int() refuses:
+        # a 500) and '٢' or '２' (which int() reads as 2).
+        if not _ASCII_DIGITS.fullmatch(match["version"]) or int(match["version"]) < 1:
             raise ProblemError(
                 "invalid-model-name",
-                f"{ref!r}: the version after '@' must be a positive integer",
+                f"{ref!r}: the version after '@' must be a positive integer (ASCII digits 0-9)",
             )
         pinned = int(match["version"])
     if version is not None and pinned is not None and version != pinned:

@@ -10,6 +10,10 @@ a replay.
 :func:`pack` / :func:`unpack` give the compact binary form the Redis store keeps (about
 110 bytes for a one-step session on a 2-d hidden state); the in-memory store keeps the
 record object itself.
+
+:func:`footprint` is what a session counts against the stores' byte budget
+(``SPECTATOR_MAX_SESSION_BYTES``): its packed size (:func:`packed_size`), its recorded
+observations and :data:`SESSION_OVERHEAD_BYTES`, the same in both stores.
 """
 
 from __future__ import annotations
@@ -22,12 +26,15 @@ import numpy as np
 from numpy.typing import NDArray
 
 __all__ = [
+    "SESSION_OVERHEAD_BYTES",
     "SessionRecord",
     "StepAnswer",
     "digest",
+    "footprint",
     "pack",
     "pack_answer",
     "pack_state",
+    "packed_size",
     "unpack",
     "unpack_answer",
     "unpack_state",
@@ -39,6 +46,14 @@ F32 = NDArray[np.float32]
 _HEADER = struct.Struct("<BBHHIqqIddd8s")
 _FORMAT = 1
 _RECORD_FLAG = 1
+
+#: What a session holds beyond its packed record and its recorded observations, as the byte
+#: budget counts it: the store's bookkeeping (in memory, the record's Python objects and its
+#: dict entries; in Redis, its keys, hash fields and sorted-set entries, the budget's own
+#: included). Set so that an idle session counts at least what it measures in either store
+#: (about 460–570 bytes in memory, 740 in Redis: ``python -m benchmarks.session_memory``,
+#: docs/benchmarks.md).
+SESSION_OVERHEAD_BYTES = 650
 
 
 @dataclass(slots=True)
@@ -118,8 +133,23 @@ def unpack_answer(answer: bytes, hidden_size: int) -> tuple[F32, F32]:
 
 
 def digest(x: F32) -> bytes:
-    """8-byte digest of a request's observations (n, D) as float32."""
-    return hashlib.blake2b(x.tobytes(), digest_size=8).digest()
+    """8-byte digest of a request's observations (n, D) as float32; -0.0 counts as 0.0
+    (they are the same number to the model, so a retry may send either)."""
+    # Adding +0.0 turns -0.0 into 0.0 and leaves every other float32 as it is.
+    return hashlib.blake2b((x + np.float32(0.0)).tobytes(), digest_size=8).digest()
+
+
+def packed_size(rec: SessionRecord) -> int:
+    """``len(pack(rec))``, without packing: header, model name, state and last answer."""
+    return _HEADER.size + len(rec.model.encode()) + len(rec.state) + len(rec.last_answer)
+
+
+def footprint(rec: SessionRecord, recorded: int = 0) -> int:
+    """The bytes a session counts against the byte budget: ``rec`` packed, ``recorded`` bytes
+    of recorded observations, and :data:`SESSION_OVERHEAD_BYTES`. The stored answer (the last
+    request's rewards and hidden states, kept for retries) is in the record, so a session
+    that steps 1,024 observations a request counts 4 · 1,024 · (1 + H) bytes for it."""
+    return SESSION_OVERHEAD_BYTES + packed_size(rec) + recorded
 
 
 def pack(rec: SessionRecord) -> bytes:

@@ -12,6 +12,12 @@ the one the settings name. Both give the same guarantees:
   remembered as expired, so the client hears 410 (replay the episode), not 404;
 - ``create`` refuses beyond ``max_sessions`` open sessions and says when the oldest one
   expires (the 429's ``Retry-After``);
+- a byte budget (``max_session_bytes``) bounds what the sessions hold, recorded observations
+  and stored answers included: ``create`` and ``advance`` refuse a write that would take the
+  count past it (:class:`SessionBudgetError`, with the same retry time), and a session gives
+  its bytes back when it is deleted or expires. A session counts
+  :func:`~spectator.service.session_record.footprint` bytes: its packed record, its recorded
+  observations and a fixed overhead for the store's bookkeeping;
 - ``take`` removes a session and hands back what a ``record: true`` session recorded, in one
   step, so the episode it becomes holds exactly the steps taken.
 
@@ -25,6 +31,7 @@ Exceptions:
     SessionStoreError
      ├── SessionMissingError          no such session (``expired`` says whether it timed out)
      ├── SessionLimitError            max_sessions open (``retry_after`` seconds)
+     ├── SessionBudgetError           the byte budget is spent (``retry_after`` seconds)
      └── StoreUnavailableError        the backing server does not answer
 """
 
@@ -36,6 +43,7 @@ from typing import Protocol
 from spectator.service.session_record import SessionRecord
 
 __all__ = [
+    "SessionBudgetError",
     "SessionLimitError",
     "SessionMissingError",
     "SessionStore",
@@ -66,6 +74,17 @@ class SessionLimitError(SessionStoreError):
         self.retry_after = retry_after
 
 
+class SessionBudgetError(SessionStoreError):
+    """The sessions hold ``used`` of the store's ``limit`` bytes, too many for one more write;
+    the oldest session expires in ``retry_after`` seconds."""
+
+    def __init__(self, limit: int, used: int, retry_after: float) -> None:
+        super().__init__(f"{used} of {limit} session bytes in use")
+        self.limit = limit
+        self.used = used
+        self.retry_after = retry_after
+
+
 class StoreUnavailableError(SessionStoreError):
     """The backing server (Redis) cannot be reached."""
 
@@ -76,7 +95,7 @@ class SessionStore(Protocol):
     kind: str
 
     async def create(self, rec: SessionRecord) -> None:
-        """Adds a new session; raises :class:`SessionLimitError`."""
+        """Adds a new session; raises :class:`SessionLimitError` or :class:`SessionBudgetError`."""
 
     async def get(self, session_id: str) -> SessionRecord:
         """The live record; raises :class:`SessionMissingError`."""
@@ -90,7 +109,9 @@ class SessionStore(Protocol):
         self, rec: SessionRecord, expected_t: int, observations: bytes | None = None
     ) -> bool:
         """Writes ``rec`` if the stored t is ``expected_t``; appends ``observations`` for a
-        recorded session. False if the session moved on; raises :class:`SessionMissingError`."""
+        recorded session. False if the session moved on; raises :class:`SessionMissingError`,
+        or :class:`SessionBudgetError` when the write would take the byte count past the
+        budget (nothing is written)."""
 
     async def advance_many(
         self,
@@ -98,7 +119,9 @@ class SessionStore(Protocol):
         expected_ts: Sequence[int],
         observations: Sequence[bytes | None],
     ) -> list[bool | SessionMissingError]:
-        """``advance`` for many sessions in one round trip, each independently."""
+        """``advance`` for many sessions in one round trip, each independently. An item the byte
+        budget refuses is False, as if it had moved on (nothing is written): the caller steps
+        it again alone, and that ``advance`` raises the :class:`SessionBudgetError`."""
 
     async def delete(self, session_id: str) -> SessionRecord:
         """Removes the session and returns its last record; raises :class:`SessionMissingError`."""
@@ -115,6 +138,10 @@ class SessionStore(Protocol):
 
     async def count(self) -> int:
         """Live sessions."""
+
+    async def used_bytes(self) -> int:
+        """Bytes counted against the budget (sessions whose expiry has not yet been noticed
+        included, until a sweep)."""
 
     async def sweep(self) -> int:
         """Drops expired sessions (and old memories of them); returns how many expired."""

@@ -43,6 +43,7 @@ from spectator.service.session_record import (
     unpack_answer,
 )
 from spectator.service.session_store import (
+    SessionBudgetError,
     SessionLimitError,
     SessionMissingError,
     SessionStore,
@@ -121,6 +122,22 @@ class SessionService:
             headers={"Retry-After": "1"},
         )
 
+    @staticmethod
+    def budget_full(exc: SessionBudgetError) -> ProblemError:
+        """The byte budget's 429 (a create's or a step's): what is full, what to do."""
+        retry = max(1, math.ceil(exc.retry_after))
+        return ProblemError(
+            "session-limit",
+            f"the session store holds its byte budget: {exc.used:,} of {exc.limit:,} bytes "
+            "(SPECTATOR_MAX_SESSION_BYTES) are held by open sessions' records, stored answers "
+            "and recorded observations. Nothing was changed: close finished episodes with "
+            "DELETE /v1/sessions/{id} (a record: true session gives its observations back when "
+            f"it ends), or retry this request in {retry} s, when the oldest idle session expires",
+            headers={"Retry-After": str(retry)},
+            limit_bytes=exc.limit,
+            used_bytes=exc.used,
+        )
+
     def check_id(self, session_id: str) -> None:
         if not SESSION_ID_PATTERN.fullmatch(session_id):
             raise self.missing(SessionMissingError(session_id[:80], expired=False))
@@ -150,6 +167,8 @@ class SessionService:
             )
         except SessionMissingError as exc:
             raise self.missing(exc) from None
+        except SessionBudgetError as exc:
+            raise self.budget_full(exc) from None
         except StoreUnavailableError as exc:
             raise self.unavailable(exc) from None
 
@@ -182,6 +201,8 @@ class SessionService:
                 headers={"Retry-After": str(retry)},
                 limit=exc.limit,
             ) from None
+        except SessionBudgetError as exc:
+            raise self.budget_full(exc) from None
         except StoreUnavailableError as exc:
             raise self.unavailable(exc) from None
         self.metrics.sessions_created.labels(served.name).inc()
@@ -211,6 +232,7 @@ class SessionService:
         Returns how many expired."""
         expired = await self.store.sweep()
         ended = await self.store.ended()
+        self.metrics.session_bytes.set(await self.store.used_bytes())
         if ended and self.on_ended is not None:
             await self.on_ended(ended)
         return expired

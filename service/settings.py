@@ -85,6 +85,14 @@ class Settings(BaseSettings):
         description="How long an expired session is remembered, so it answers 410, not 404.",
     )
     max_sessions: int = Field(default=100_000, ge=1, description="Open sessions before 429.")
+    max_session_bytes: int = Field(
+        default=1 << 30,
+        ge=4096,
+        description=(
+            "Bytes the sessions of one store may hold (records, stored answers, recorded "
+            "observations; session_record.footprint) before creates and steps answer 429."
+        ),
+    )
 
     # -- labels --------------------------------------------------------------------------------
     label_store: str = Field(
@@ -113,6 +121,15 @@ class Settings(BaseSettings):
         default=262_144,
         ge=1,
         description="Total steps over all trajectories of one /v1/rewards call.",
+    )
+    header_timeout_s: float = Field(
+        default=10.0,
+        gt=0,
+        le=3600,
+        description=(
+            "Seconds a connection may take to send a request's line and headers (from its "
+            "opening, or a later request's first byte) before it is closed (spectator serve)."
+        ),
     )
 
     # -- micro-batching ------------------------------------------------------------------------

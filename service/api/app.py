@@ -32,7 +32,11 @@ from fastapi import FastAPI
 from spectator import __version__
 from spectator.service.api.deps import ClientAuth
 from spectator.service.api.errors import install_error_handlers
-from spectator.service.api.middleware import BodyLimitMiddleware, MetricsMiddleware
+from spectator.service.api.middleware import (
+    BodyLimitMiddleware,
+    HeadMiddleware,
+    MetricsMiddleware,
+)
 from spectator.service.api.openapi_doc import finish_openapi
 from spectator.service.api.routes import (
     admin,
@@ -223,5 +227,6 @@ def create_app(
         max_bytes=settings.max_body_bytes,
         on_reject=state.metrics.errors.labels("body-too-large").inc,
     )
+    app.add_middleware(HeadMiddleware, router=app.router)
     app.add_middleware(MetricsMiddleware, metrics=state.metrics)
     return app

@@ -6,7 +6,9 @@ that was a fifth of the server's time. :func:`read_json` hands the raw bytes to
 ``Model.model_validate_json`` (pydantic's Rust parser and validator, ~2 µs) instead, and
 turns its errors into the same problems FastAPI's would have become:
 
-- not JSON (``Content-Type``) → 415 ``unsupported-media-type``;
+- not JSON (``Content-Type``), or compressed (any ``Content-Encoding`` but identity: the
+  service reads bodies as they come, and a gzip body is no JSON) → 415
+  ``unsupported-media-type``, the latter with ``Accept-Encoding: identity``;
 - malformed JSON (or an empty body) → 400 ``malformed-json``;
 - valid JSON that does not match the schema → 422 ``invalid-request``, with every error's
   location and message in ``errors``.
@@ -48,8 +50,22 @@ def _is_json(content_type: str) -> bool:
     return media == "application/json" or media.endswith("+json")
 
 
+def _compressed(content_encoding: str) -> bool:
+    codings = (c.strip().lower() for c in content_encoding.split(","))
+    return any(c not in ("", "identity") for c in codings)
+
+
 async def read_body(request: Request) -> bytes:
-    """The raw body, once its Content-Type is JSON (or absent); else a 415 problem."""
+    """The raw body, once it is uncompressed and its Content-Type is JSON (or absent); else
+    a 415 problem."""
+    content_encoding = request.headers.get("content-encoding")
+    if content_encoding and _compressed(content_encoding):
+        raise ProblemError(
+            "unsupported-media-type",
+            f"the body has Content-Encoding {content_encoding!r}: compressed bodies are not "
+            "accepted; send it uncompressed (no Content-Encoding, or identity)",
+            headers={"Accept-Encoding": "identity"},
+        )
     content_type = request.headers.get("content-type")
     if content_type and not _is_json(content_type):
         raise ProblemError(

@@ -8,9 +8,11 @@
   ``invalid-request`` with the pydantic errors (location and message) in ``errors``;
 - Starlette's ``HTTPException`` (unknown route 404, wrong method 405, …); a 405's
   ``Allow`` lists the methods of every route on the path (Starlette's names only the first
-  route's, and ``GET`` and ``DELETE /v1/sessions/{id}`` are two routes);
-- anything else → 500 ``internal-error``, logged with its traceback. Bad input never gets
-  here: every input is checked above.
+  route's, and ``GET`` and ``DELETE /v1/sessions/{id}`` are two routes), ``HEAD`` beside
+  every ``GET`` (:class:`spectator.service.api.middleware.HeadMiddleware` answers it);
+- anything else → 500 ``internal-error``, logged with its traceback, with ``Connection:
+  close`` (the server closes the connection after it). Bad input never gets here: every
+  input is checked above.
 """
 
 from __future__ import annotations
@@ -45,6 +47,8 @@ def _allowed_methods(request: Request) -> str:
         scope = dict(request.scope, method=method)
         if any(route.matches(scope)[0] == Match.FULL for route in request.app.router.routes):
             allowed.append(method)
+        elif method == "HEAD" and "GET" in allowed:
+            allowed.append(method)  # HeadMiddleware answers HEAD wherever GET is
     return ", ".join(allowed)
 
 
@@ -88,6 +92,10 @@ def install_error_handlers(app: FastAPI, metrics: Metrics) -> None:
             "internal-error",
             "the server failed while handling this request; this is a bug, please report it "
             "with the request that caused it",
+            # Starlette re-raises the exception once this answer is sent, and uvicorn then
+            # closes the connection: say so, or a client reuses it for its next request,
+            # which fails with the connection reset.
+            headers={"Connection": "close"},
         )
         return respond(problem, request)
 

@@ -1,4 +1,4 @@
-"""Pure ASGI middleware: the request-body limit and request-latency metrics.
+"""Pure ASGI middleware: the request-body limit, HEAD and request-latency metrics.
 
 :class:`BodyLimitMiddleware` reads the body before the app sees it and answers 413 (as
 problem+json) once it passes ``max_body_bytes``, whether the client declared a
@@ -10,22 +10,39 @@ while it reads the body into a 400, so the limit lives here, in front of both.
 ``spectator_http_request_duration_seconds`` by route template (``/v1/sessions/{session_id}/
 steps``, never the raw path, so session ids do not become label values).
 
-Both are plain ASGI callables: a ``BaseHTTPMiddleware`` costs tens of microseconds a
+:class:`HeaderTimeoutProtocol` is no ASGI middleware but the connection under it: uvicorn's
+HTTP protocol with a bound on how long a request's line and headers may take to arrive
+(``SPECTATOR_HEADER_TIMEOUT_S``; ``spectator serve`` installs it). uvicorn bounds only an
+idle keep-alive connection, so a client that opened a connection and sent nothing, or
+dribbled header bytes, held it (and its file descriptor) for ever.
+
+:class:`HeadMiddleware` answers ``HEAD`` on every ``GET`` route as the ``GET`` would be
+answered, headers and status, without the body (RFC 9110 §9.3.2): FastAPI's routes answer
+only the methods they declare, so HEAD was a 405. It leaves the OpenAPI document as it was.
+
+All are plain ASGI callables: a ``BaseHTTPMiddleware`` costs tens of microseconds a
 request, on a path whose whole budget is a few hundred.
 """
 
 from __future__ import annotations
 
+import asyncio
+import logging
 import time
 from collections.abc import Callable
+from typing import Any
 
 import orjson
+from starlette.routing import Match, Router
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
+from uvicorn.protocols.http.auto import AutoHTTPProtocol
 
 from spectator.service.metrics import Metrics
 from spectator.service.problem import PROBLEM_MEDIA_TYPE, problem_body
 
-__all__ = ["BodyLimitMiddleware", "MetricsMiddleware"]
+__all__ = ["BodyLimitMiddleware", "HeadMiddleware", "HeaderTimeoutProtocol", "MetricsMiddleware"]
+
+log = logging.getLogger(__name__)
 
 
 class BodyLimitMiddleware:
@@ -106,6 +123,45 @@ class BodyLimitMiddleware:
         await send({"type": "http.response.body", "body": body})
 
 
+class HeadMiddleware:
+    """``HEAD`` on a ``GET`` route runs the ``GET``; every ``HEAD`` answer leaves bodiless.
+
+    A ``HEAD`` no ``GET`` route matches stays ``HEAD``: the router answers it (404, or 405
+    with ``Allow``). The ``GET`` runs on a copy of the scope, so the server, which reads
+    the method from its own, still knows the request was ``HEAD``; the matched route is
+    copied back for :class:`MetricsMiddleware` (which labels the request ``HEAD``).
+    """
+
+    def __init__(self, app: ASGIApp, router: Router) -> None:
+        self.app = app
+        self.router = router
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http" or scope["method"] != "HEAD":
+            await self.app(scope, receive, send)
+            return
+        as_get = dict(scope, method="GET")
+        runs_get = any(route.matches(as_get)[0] == Match.FULL for route in self.router.routes)
+
+        async def without_body(message: Message) -> None:
+            if message["type"] == "http.response.body":
+                message = {
+                    "type": "http.response.body",
+                    "body": b"",
+                    "more_body": message.get("more_body", False),
+                }
+            await send(message)
+
+        if not runs_get:
+            await self.app(scope, receive, without_body)
+            return
+        try:
+            await self.app(as_get, receive, without_body)
+        finally:
+            if "route" in as_get:
+                scope["route"] = as_get["route"]
+
+
 class MetricsMiddleware:
     """Observes each request's latency, labelled by method, route template and status."""
 
@@ -134,3 +190,81 @@ class MetricsMiddleware:
             self.metrics.child(
                 self.metrics.latency, scope["method"], template, str(status)
             ).observe(time.perf_counter() - start)
+
+
+class HeaderTimeoutProtocol(asyncio.Protocol):
+    """uvicorn's HTTP protocol, closing a connection whose request headers are too slow.
+
+    The clock starts when the connection opens, and again at the first byte of each later
+    request (after an idle keep-alive, which uvicorn's ``timeout_keep_alive`` bounds); it
+    stops when the request line and headers are complete. Past ``header_timeout_s`` the
+    connection is closed without an answer, as uvicorn closes an idle one: no request has
+    begun that an answer could belong to. A slow body, or a slow answer, is not timed.
+
+    It wraps the protocol uvicorn would pick (httptools, else h11) and forwards every
+    call: the inner protocol registers itself with the server, which shuts it down
+    directly. ``spectator serve`` gives it to uvicorn as the ``http`` class, its timeout
+    set by a partial (which pickles for the worker processes)::
+
+        uvicorn.run(..., http=functools.partial(HeaderTimeoutProtocol, header_timeout_s=10))
+
+    Plain uvicorn takes it as ``--http spectator.service.api.middleware:HeaderTimeoutProtocol``
+    (with the default, 10 s).
+    """
+
+    def __init__(self, *args: Any, header_timeout_s: float = 10.0, **kwargs: Any) -> None:
+        self.inner: Any = AutoHTTPProtocol(*args, **kwargs)
+        self.header_timeout_s = header_timeout_s
+        self._timer: asyncio.TimerHandle | None = None
+        self._transport: asyncio.BaseTransport | None = None
+
+    def _start(self) -> None:
+        if self._timer is None and self._transport is not None:
+            loop = asyncio.get_running_loop()
+            self._timer = loop.call_later(self.header_timeout_s, self._expire)
+
+    def _stop(self) -> None:
+        if self._timer is not None:
+            self._timer.cancel()
+            self._timer = None
+
+    def _expire(self) -> None:
+        self._timer = None
+        if self._transport is not None and not self._transport.is_closing():
+            peer = self._transport.get_extra_info("peername")
+            log.debug(
+                "closed the connection from %s: no complete request headers within %g s "
+                "(SPECTATOR_HEADER_TIMEOUT_S)",
+                peer,
+                self.header_timeout_s,
+            )
+            self._transport.close()
+
+    # -- asyncio.Protocol, forwarded ----------------------------------------------------------
+    def connection_made(self, transport: asyncio.BaseTransport) -> None:
+        self._transport = transport  # uvloop's transports are no asyncio.Transport
+        self.inner.connection_made(transport)
+        self._start()
+
+    def data_received(self, data: bytes) -> None:
+        before = getattr(self.inner, "cycle", None)
+        between = before is None or before.response_complete
+        self.inner.data_received(data)
+        if getattr(self.inner, "cycle", None) is not before:
+            self._stop()  # a request's headers are complete: its cycle has begun
+        elif between:
+            self._start()  # bytes of a request whose headers are not complete yet
+
+    def eof_received(self) -> bool | None:
+        result: bool | None = self.inner.eof_received()
+        return result
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        self._stop()
+        self.inner.connection_lost(exc)
+
+    def pause_writing(self) -> None:
+        self.inner.pause_writing()
+
+    def resume_writing(self) -> None:
+        self.inner.resume_writing()

@@ -16,6 +16,7 @@ from spectator.service.session_store import SessionStore
 from spectator.service.sessions import SessionService
 from spectator.service.settings import Settings
 from spectator.service.store_factory import open_store
+from spectator.service.version_pins import version_pins_of
 
 __all__ = ["AppState"]
 
@@ -36,9 +37,11 @@ class AppState:
     @classmethod
     def build(cls, settings: Settings, clock: Callable[[], float] = time.time) -> AppState:
         metrics = Metrics()
-        registry = ModelRegistry(settings.models_dir)
-        resolver = ModelResolver(registry)
         store = open_store(settings, clock)
+        # The store's record of which weights each name@version was first served with
+        # (shared by every worker with the Redis store): a version's weights never change.
+        registry = ModelRegistry(settings.models_dir, pins=version_pins_of(store))
+        resolver = ModelResolver(registry)
         batcher = None
         if settings.microbatch:
             batcher = MicroBatcher(

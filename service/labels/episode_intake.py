@@ -174,6 +174,9 @@ class EpisodeService:
     def _episode(
         spec: TaskDef, x: F32, episode_id: str | None, source: str, session_id: str | None = None
     ) -> NewEpisode:
+        # -0.0 is stored (and digested) as 0.0, so a retry may send either; the digest
+        # itself is unchanged, so the rows stored before still verify.
+        x = x + np.float32(0.0)
         return NewEpisode(
             episode_id=episode_id or uuid.uuid4().hex,
             task=spec.name,

@@ -20,6 +20,7 @@ import math
 import uuid
 from typing import Any
 
+import numpy as np
 from prometheus_client import Counter
 
 from spectator.labelstore import content_digest, encode_observations
@@ -128,12 +129,15 @@ class LabelService:
         source: str,
         session_id: str | None = None,
     ) -> NewLabel:
+        # -0.0 is stored (and digested) as 0.0, so a retry may send either; the digest
+        # itself is unchanged, so the rows stored before still verify.
+        x, ret = x + np.float32(0.0), float(ret) + 0.0
         return NewLabel(
             episode_id=episode_id,
             model=served.name,
             model_version=served.version,
             source=source,
-            ret=float(ret),
+            ret=ret,
             steps=int(x.shape[0]),
             obs_dim=int(x.shape[1]),
             observations=encode_observations(x),

@@ -1,19 +1,23 @@
 """``spectator serve``: run the reward service under uvicorn.
 
 Options given on the command line override the ``SPECTATOR_*`` environment; everything else
-(limits, tokens, TTL, micro-batching) is set through the environment, as docs/guide/service.md
-lists. The service (and torch) is imported only when the command runs, so
+(limits, tokens, TTL, micro-batching, the header timeout) is set through the environment, as
+docs/guide/service.md lists. The service (and torch) is imported only when the command runs, so
 ``spectator --help`` stays fast.
 """
 
 from __future__ import annotations
 
 import copy
+import functools
 import os
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any, cast
 
 import typer
+
+if TYPE_CHECKING:
+    import asyncio
 
 __all__ = ["serve"]
 
@@ -81,6 +85,7 @@ def serve(
     import uvicorn
     from pydantic import ValidationError
 
+    from spectator.service.api.middleware import HeaderTimeoutProtocol
     from spectator.service.settings import Settings
 
     try:
@@ -110,4 +115,10 @@ def serve(
         access_log=settings.access_log,
         server_header=False,
         timeout_graceful_shutdown=5,
+        # uvicorn's protocol, closing connections whose request headers are too slow; a
+        # partial (not a subclass per value) pickles for the worker processes.
+        http=cast(
+            "type[asyncio.Protocol]",
+            functools.partial(HeaderTimeoutProtocol, header_timeout_s=settings.header_timeout_s),
+        ),
     )

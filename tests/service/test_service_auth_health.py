@@ -92,6 +92,8 @@ def test_health_readiness_and_metrics(client) -> None:
     client.post(f"/v1/sessions/{sid}/steps", json={"t": 9, "observations": [[0, 0]]})
     text = client.get("/metrics").text
     assert "spectator_sessions_active 1.0" in text
+    held = [line for line in text.splitlines() if line.startswith("spectator_session_bytes ")]
+    assert len(held) == 1 and float(held[0].split()[1]) > 500  # one session, read at scrape
     assert 'spectator_steps_total{model="key-csc"} 3.0' in text
     assert "spectator_step_replays_total 1.0" in text
     assert 'spectator_errors_total{type="step-out-of-order"} 1.0' in text

@@ -15,15 +15,18 @@ run is ``scripts/fuzz_long.sh``.
 from __future__ import annotations
 
 import os
+import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
+from urllib.parse import quote
 
 import hypothesis.strategies as st
+import orjson
 import pytest
 import schemathesis
 from fastapi.testclient import TestClient
-from hypothesis import HealthCheck, settings
+from hypothesis import HealthCheck, given, settings
 from schemathesis import GenerationMode
 from schemathesis.checks import positive_data_acceptance
 
@@ -134,6 +137,128 @@ def test_every_operation_answers_as_documented_and_never_5xx(
     response = _send(fuzz_client, case)
     # A random model name or session id is a 404, not a rejection of valid input.
     case.validate_response(response, excluded_checks=[positive_data_acceptance])
+
+
+# -- non-ASCII text in every name and id -----------------------------------------------------
+# Found by hand (hardening round 2): str.isdigit() took '²' as a digit, int() did not, and
+# `key-csc@²` was a 500 on four routes (and '٢' read as version 2). Every model name,
+# version, session id, episode id and task name, in a path, a query or a body, gets text
+# of any script here: digits of every kind ('²', '①', '٢', '２', 'Ⅻ'), letters, marks,
+# controls, around and inside names the server serves.
+_DIGITS = st.characters(categories=("Nd", "No", "Nl"))
+_TEXT = st.text(st.characters(exclude_categories=("Cs",)), max_size=24)
+_UNICODE = st.one_of(
+    _TEXT,
+    st.text(_DIGITS, min_size=1, max_size=6),
+    st.text(st.characters(min_codepoint=0x80, exclude_categories=("Cs",)), min_size=1),
+)
+_VERSION = st.one_of(
+    st.sampled_from(["²", "¹", "³", "①", "٢", "２", "१", "𝟐", "Ⅻ", "1²", "٢٢"]),
+    st.text(st.characters(categories=("No",)), min_size=1, max_size=3),  # isdigit(), no int()
+    st.text(_DIGITS, min_size=1, max_size=4),
+    st.tuples(st.sampled_from(["", "1", "2", "01"]), st.text(_DIGITS, min_size=1, max_size=2)).map(
+        "".join
+    ),
+    _UNICODE,
+)
+_NAME = st.one_of(
+    _UNICODE,
+    st.tuples(st.sampled_from(["key-csc", "toggle-emb", "key", "toggle", "cart"]), _UNICODE).map(
+        "".join
+    ),
+    st.tuples(_UNICODE, st.sampled_from(["-csc", "-emb", ""])).map("".join),
+)
+_REF = st.one_of(
+    _NAME,
+    st.tuples(st.sampled_from(["key-csc", "toggle-emb"]) | _NAME, _VERSION).map("@".join),
+)
+_ID = st.one_of(_UNICODE, st.tuples(st.sampled_from(["ep-", "e", LIVE]), _UNICODE).map("".join))
+_OBS = [[0.1, 0.2], [0.3, 0.4]]
+
+
+def _path(text: str) -> str:
+    return quote(text, safe="@")
+
+
+def _unicode_calls() -> st.SearchStrategy[tuple[str, str, Any]]:
+    """(method, url, JSON body or None), each with non-ASCII text in a name or an id."""
+    label = st.fixed_dictionaries(
+        {"model": _REF, "observations": st.just(_OBS), "return": st.just(1.0)},
+        optional={"episode_id": _ID, "source": _UNICODE, "version": st.integers(1, 3)},
+    )
+    task_label = st.fixed_dictionaries(
+        {"task": _NAME, "observations": st.just(_OBS), "return": st.just(1.0)},
+        optional={"episode_id": _ID, "source": _UNICODE},
+    )
+    episode_label = st.fixed_dictionaries({"episode_id": _ID, "return": st.just(1.0)})
+    episode = st.fixed_dictionaries(
+        {"task": _NAME, "observations": st.just(_OBS)},
+        optional={"episode_id": _ID, "source": _UNICODE},
+    )
+    task = st.fixed_dictionaries(
+        {"name": _NAME, "obs_dim": st.just(2)},
+        optional={"obs_names": st.lists(_UNICODE, max_size=2), "description": _UNICODE},
+    )
+    return st.one_of(
+        st.builds(lambda r: ("POST", "/v1/sessions", {"model": r}), _REF),
+        st.builds(lambda r: ("POST", "/v1/sessions", {"model": r, "version": 1}), _REF),
+        st.builds(lambda r: ("POST", "/v1/rewards", {"model": r, "trajectories": [_OBS]}), _REF),
+        st.builds(lambda r: ("GET", f"/v1/models/{_path(r)}", None), _REF),
+        st.builds(lambda b: ("POST", "/v1/labels", b), label | task_label | episode_label),
+        st.builds(lambda b: ("POST", "/v1/labels", {"labels": [b]}), label | task_label),
+        st.builds(lambda r: ("GET", f"/v1/labels/stats?model={quote(r, safe='')}", None), _REF),
+        st.builds(lambda i: ("GET", f"/v1/labels/{_path(i)}", None), _ID),
+        st.builds(lambda i: ("GET", f"/v1/sessions/{_path(i)}", None), _ID),
+        st.builds(lambda i: ("DELETE", f"/v1/sessions/{_path(i)}", None), _ID),
+        st.builds(
+            lambda i: ("POST", f"/v1/sessions/{_path(i)}/steps", {"t": 0, "observations": _OBS}),
+            _ID,
+        ),
+        st.builds(
+            lambda i, e: ("POST", f"/v1/sessions/{_path(i)}/label", {"return": 1, "episode_id": e}),
+            _ID,
+            _ID,
+        ),
+        st.builds(
+            lambda i: (
+                "POST",
+                "/v1/steps",
+                {"items": [{"session_id": i, "t": 0, "observation": [0, 1]}]},
+            ),
+            _ID,
+        ),
+        st.builds(lambda b: ("POST", "/v1/tasks", b), task),
+        st.builds(lambda n: ("GET", f"/v1/tasks/{_path(n)}", None), _NAME),
+        st.builds(lambda b: ("POST", "/v1/episodes", b), episode),
+        st.builds(lambda b: ("POST", "/v1/episodes", {"episodes": [b]}), episode),
+    )
+
+
+@given(call=_unicode_calls())
+@settings(
+    max_examples=EXAMPLES * 10,
+    deadline=None,
+    database=None,
+    suppress_health_check=list(HealthCheck),
+)
+def test_unicode_in_every_name_and_id_is_never_5xx(
+    call: tuple[str, str, Any], fuzz_client: TestClient
+) -> None:
+    deadline = time.monotonic() + 30
+    while fuzz_client.get("/readyz").status_code != 200:  # models-loading is a fair 503
+        assert time.monotonic() < deadline, "models not loaded"
+        time.sleep(0.01)
+    method, url, body = call
+    if LIVE in url or (body is not None and LIVE in str(body)):
+        created = fuzz_client.post("/v1/sessions", json={"model": "key-csc", "record": True})
+        sid = created.json()["session_id"]
+        url = url.replace(LIVE, sid)
+        if body is not None:
+            body = orjson.loads(orjson.dumps(body).replace(LIVE.encode(), sid.encode()))
+    response = fuzz_client.request(method, url, json=body)
+    assert response.status_code < 500, (method, url, body, response.text)
+    if response.status_code >= 400:
+        assert response.headers["content-type"] == "application/problem+json", response.text
 
 
 def test_every_error_is_documented_as_problem_json() -> None:

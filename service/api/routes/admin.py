@@ -1,7 +1,10 @@
 """``POST /v1/admin/reload``: rescan the models directory now (needs a token when tokens are
 configured). Each worker also rescans every ``poll_interval_s`` on its own; with several
 workers this call reaches one of them, and the others catch up at their next poll or at the
-first request for a version they have not seen."""
+first request for a version they have not seen. ``errors`` names the files that failed to
+load in this scan, and every file refused for holding other weights than its version was
+first served with (a version is bound to its first weights on every worker:
+spectator.service.registry)."""
 
 from __future__ import annotations
 

@@ -60,5 +60,6 @@ async def readyz(state: StateDep) -> Response:
 async def metrics(state: StateDep) -> Response:
     with contextlib.suppress(StoreUnavailableError):
         state.metrics.sessions_active.set(await state.store.count())
+        state.metrics.session_bytes.set(await state.store.used_bytes())
     state.metrics.models_loaded.set(len(state.registry))
     return Response(state.metrics.render(), media_type=CONTENT_TYPE_LATEST)

@@ -44,11 +44,21 @@ async def list_models(registry: RegistryDep, settings: SettingsDep) -> Response:
     "/{ref}",
     response_model=ModelDetail,
     summary="One model: every version's details (or one, with name@version)",
-    responses={404: {"model": Problem}, 422: {"model": Problem}},
+    responses={404: {"model": Problem}, 410: {"model": Problem}, 422: {"model": Problem}},
 )
 async def get_model(ref: str, registry: RegistryDep) -> Response:
     name, version = parse_model_ref(ref)
     versions = registry.versions(name)
+    unserved = not versions if version is None else version not in versions
+    if unserved and (refused := registry.refusal(name, version)) is not None:
+        raise ProblemError(
+            "model-version-retired",
+            f"{refused.ref} is not served: {refused.reason(for_client=True)}",
+            model=name,
+            version=refused.version,
+            content_hash=refused.recorded,
+            refused_hash=refused.found,
+        )
     if not versions:
         served = ", ".join(registry.names()) or "none yet"
         raise ProblemError(

@@ -36,6 +36,10 @@ _INLINE_STEPS = 4096
     openapi_extra=body_doc(RewardsRequest),
     responses={
         404: {"model": Problem, "description": "Unknown model"},
+        410: {
+            "model": Problem,
+            "description": "Version retired, or its file now holds other weights (refused)",
+        },
         422: {"model": Problem, "description": "Bad observations or too many trajectories"},
     },
 )

@@ -51,6 +51,10 @@ def _summary(rec: SessionRecord) -> dict[str, Any]:
     openapi_extra=body_doc(CreateSession),
     responses={
         404: {"model": Problem, "description": "Unknown model or version"},
+        410: {
+            "model": Problem,
+            "description": "Version retired, or its file now holds other weights (refused)",
+        },
         429: {"model": Problem, "description": "Session limit reached (see Retry-After)"},
     },
 )
