@@ -44,7 +44,10 @@ class VecRemoteReward(VecEnvWrapper):
         client: a :class:`~spectator.client.RewardClient` to use instead of making one (not closed).
         version: pin a model version (default: the latest when the wrapper is made).
         token: bearer token, when no ``client`` is given.
-        record: ask the server to record the episodes.
+        record: ask the server to record the episodes: each becomes a stored episode of the
+            model's task when its session closes (in the background; ``close()`` waits for
+            the last), and the step that ends it puts its id in that env's
+            ``info["spectator_episode_id"]``, for ``client.label_episode(episode_id, ret)``.
         observe: append ``"h"`` (default), ``"hc"`` (h and the LSTM cell state c) or
             ``"htc"`` (h and tanh(c)).
 
@@ -79,6 +82,7 @@ class VecRemoteReward(VecEnvWrapper):
         self._owns_client = own
         self.served = served
         self.stream = VectorStream(rc, served, venv.num_envs, record=record, observe=observe)
+        self.record = record
         self._h = np.zeros((venv.num_envs, size), np.float32)
         self._started = False
 
@@ -109,6 +113,8 @@ class VecRemoteReward(VecEnvWrapper):
         for i, info in enumerate(infos):
             new = dict(info)
             new["spectator"] = self._spectator(i, float(env_rewards[i]), self.stream.session_id(i))
+            if dones[i] and self.record:  # the ended episode, stored once its session closes
+                new["spectator_episode_id"] = self.stream.session_id(i)
             if dones[i] and "terminal_observation" in info:
                 terminal = np.asarray(info["terminal_observation"], dtype=np.float32)
                 new["terminal_observation"] = np.concatenate([terminal, self._h[i]])

@@ -45,7 +45,11 @@ class VectorRemoteReward(VectorWrapper):
         client: a :class:`RewardClient` to use instead of making one (not closed here).
         version: pin a model version (default: the latest when the wrapper is made).
         token: bearer token, when no ``client`` is given.
-        record: ask the server to record the episodes.
+        record: ask the server to record the episodes: each becomes a stored episode of the
+            model's task when its session closes (in the background; ``close()`` waits for
+            the last), and the step that ends it puts its id in
+            ``info["spectator_episode_id"][i]`` (``info["_spectator_episode_id"]`` marks
+            which), for ``client.label_episode(episode_id, ret)``.
         observe: append ``"h"`` (default), ``"hc"`` (h and the LSTM cell state c) or
             ``"htc"`` (h and tanh(c)).
 
@@ -85,6 +89,7 @@ class VectorRemoteReward(VectorWrapper):
         self.stream = VectorStream(
             self.client, served, env.num_envs, record=record, observe=observe
         )
+        self.record = record
         n = env.num_envs
         self._h = np.zeros((n, size), np.float32)  # what the last observation appended
         self._running = np.zeros(n, bool)  # an episode is under way (a state is in flight)
@@ -142,6 +147,11 @@ class VectorRemoteReward(VectorWrapper):
             a if g else b for a, b, g in zip(scored_by, self.stream.session_ids(), got, strict=True)
         ]
         out_info = self._info(info, np.asarray(env_rewards, dtype=np.float64), ids)
+        if self.record and done.any():  # the ended episodes, stored once their sessions close
+            ended = np.empty(self.num_envs, dtype=object)
+            ended[done] = [scored_by[i] for i in np.flatnonzero(done).tolist()]
+            out_info["spectator_episode_id"] = ended
+            out_info["_spectator_episode_id"] = done.copy()
         self.stream.send(np.flatnonzero(self._running), states[self._running])
         return (
             self._observe(states),

@@ -85,3 +85,42 @@ def test_the_recorder_and_recorded_sessions_on_the_real_app(
     after = rc.task("key")
     assert after["episodes"] == before["episodes"] + 1
     assert after["labels"]["return"] >= before["labels"]["return"] + 1
+
+
+def test_vector_wrappers_give_each_recorded_episode_its_id(reward_client: RewardClient) -> None:
+    """VecRemoteReward (SB3) and VectorRemoteReward (gymnasium) with record=True: the step
+    that ends an episode gives its id, and once the wrapper is closed it can be labelled."""
+    import gymnasium as gym
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from spectator.client import VectorRemoteReward
+    from spectator.client.sb3 import VecRemoteReward
+
+    rc = reward_client
+    before = rc.task("key")["episodes"]
+    sb3 = VecRemoteReward(DummyVecEnv([lambda: make_env("key")] * 2), "key-csc", client=rc,
+                          record=True)  # fmt: skip
+    sb3.reset()
+    ended: list[str] = []
+    while len(ended) < 2:
+        _, _, dones, infos = sb3.step(np.array([1, 2]))
+        for info, done in zip(infos, dones, strict=True):
+            assert ("spectator_episode_id" in info) == bool(done)
+            if done:
+                ended.append(info["spectator_episode_id"])
+    sb3.close()
+    vec = VectorRemoteReward(
+        gym.vector.SyncVectorEnv([lambda: make_env("key")] * 2), "key-csc", client=rc, record=True
+    )
+    vec.reset(seed=0)
+    while len(ended) < 4:
+        _, _, terminated, truncated, info = vec.step(np.array([1, 2]))
+        if "spectator_episode_id" in info:
+            mask = info["_spectator_episode_id"]
+            assert np.array_equal(mask, terminated | truncated)
+            ended += list(info["spectator_episode_id"][mask])
+    vec.close()
+    assert len(set(ended)) == len(ended) and all(isinstance(e, str) for e in ended)
+    for episode_id in ended:
+        assert rc.label_episode(episode_id, 1.0)["episode_id"] == episode_id
+    assert rc.task("key")["episodes"] >= before + len(ended)
