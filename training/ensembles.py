@@ -20,13 +20,13 @@ from typing import Any
 from spectator.models import (
     ENSEMBLE_VARIANT,
     Checkpoint,
-    CheckpointError,
     EnsembleRewardModel,
     load_checkpoint,
     read_checkpoint,
     save_checkpoint,
     served_name,
 )
+from spectator.training.shipping import shipped_versions
 
 __all__ = ["ShippedEnsemble", "ensemble_from_runs", "repeat_folders", "ship_ensemble"]
 
@@ -112,16 +112,6 @@ def _member_record(folder: Path, checkpoint: Checkpoint) -> dict[str, Any]:
     return record
 
 
-def _versions(folder: Path) -> dict[int, Path]:
-    versions = {}
-    for path in folder.glob("v*.safetensors"):
-        try:
-            versions[int(read_checkpoint(path).metadata["version"])] = path
-        except (CheckpointError, KeyError, ValueError):
-            continue
-    return versions
-
-
 def ship_ensemble(
     folders: Sequence[Path], dest: Path, *, variant: str = ENSEMBLE_VARIANT
 ) -> ShippedEnsemble:
@@ -144,7 +134,7 @@ def ship_ensemble(
     weights = [r["weights_hash"] for r in records]
     name = served_name({"task": task, "variant": variant, "model": {"arch": ensemble.arch}})
     folder = dest / name
-    current = _versions(folder)
+    current = shipped_versions(folder)
     if current:
         latest = read_checkpoint(current[max(current)]).metadata
         if [m.get("weights_hash") for m in latest.get("member_metrics", [])] == weights:

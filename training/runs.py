@@ -433,6 +433,23 @@ def _read_run(folder: Path, recipe: TrainConfig) -> tuple[_Start, list[dict[str,
     return (model, replace(recipe, seed=metrics["seed"]), result), starts
 
 
+def _start_record(
+    model: MILRewardModel, seed: int, result: TrainResult, test: Bags
+) -> dict[str, Any]:
+    """What ``metrics.json`` lists of one start (its test figures with it)."""
+    scored = evaluate_bags(model, test)
+    return {
+        "seed": seed,
+        "best_val_return_mse": result.best_val_return_mse,
+        "best_epoch": result.best_epoch,
+        "epochs_run": result.epochs_run,
+        "seconds": round(result.seconds, 2),
+        # Reported, never used to choose: start 0 alone is the one-start run's figure.
+        "test_return_mse": scored.return_mse,
+        "test_reward_mse": scored.reward_mse,
+    }
+
+
 def _train_start(
     config: ModelConfig,
     train: Bags,
@@ -455,19 +472,7 @@ def _train_start(
     model = build_model(config)
     start_config = replace(recipe, seed=start_seed)
     result = train_model(model, train, val, start_config, on_epoch=on_epoch)
-    scored = evaluate_bags(model, test)
-    starts.append(
-        {
-            "seed": start_seed,
-            "best_val_return_mse": result.best_val_return_mse,
-            "best_epoch": result.best_epoch,
-            "epochs_run": result.epochs_run,
-            "seconds": round(result.seconds, 2),
-            # Reported, never used to choose: start 0 alone is the one-start run's figure.
-            "test_return_mse": scored.return_mse,
-            "test_reward_mse": scored.reward_mse,
-        }
-    )
+    starts.append(_start_record(model, start_seed, result, test))
     if kept is None or result.best_val_return_mse < kept[2].best_val_return_mse:
         return model, start_config, result
     return kept
@@ -533,18 +538,7 @@ def train_runs(
             for (owner, model, config), result in zip(members, results, strict=True):
                 if owner != r:
                     continue
-                scored = evaluate_bags(model, run.test)
-                starts.append(
-                    {
-                        "seed": config.seed,
-                        "best_val_return_mse": result.best_val_return_mse,
-                        "best_epoch": result.best_epoch,
-                        "epochs_run": result.epochs_run,
-                        "seconds": round(result.seconds, 2),
-                        "test_return_mse": scored.return_mse,
-                        "test_reward_mse": scored.reward_mse,
-                    }
-                )
+                starts.append(_start_record(model, config.seed, result, run.test))
                 if kept is None or result.best_val_return_mse < kept[2].best_val_return_mse:
                     kept = (model, config, result)
             assert kept is not None

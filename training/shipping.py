@@ -14,7 +14,7 @@ from typing import Any
 
 from spectator.models import CheckpointError, load_checkpoint, read_checkpoint, save_checkpoint
 
-__all__ = ["MissingRunWeightsError", "collect_runs", "selection", "ship_best"]
+__all__ = ["MissingRunWeightsError", "collect_runs", "selection", "ship_best", "shipped_versions"]
 
 
 class MissingRunWeightsError(FileNotFoundError):
@@ -31,7 +31,8 @@ def collect_runs(runs: Path) -> dict[tuple[str, str], list[dict[str, Any]]]:
     return found
 
 
-def _shipped_versions(folder: Path) -> dict[int, Path]:
+def shipped_versions(folder: Path) -> dict[int, Path]:
+    """The readable checkpoints in a model's folder, by the version their metadata holds."""
     versions = {}
     for path in folder.glob("v*.safetensors"):
         try:
@@ -75,7 +76,7 @@ def ship_best(
         run_file = Path(best["_dir"]) / "model.safetensors"
         stored = read_checkpoint(run_file) if run_file.exists() else None
         folder = dest / f"{task}-{arch}"
-        current = _shipped_versions(folder)
+        current = shipped_versions(folder)
         record = {k: v for k, v in best.items() if not k.startswith("_")}
         record.update(
             selected_from_repeats=len(runs),
