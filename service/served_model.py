@@ -29,6 +29,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from spectator.models import Checkpoint, MILRewardModel, NumpyStepper, Prediction
+from spectator.service.offload import CHUNK_ROWS, pace
 from spectator.service.problem import ProblemError
 
 __all__ = ["F32", "NAME_PATTERN", "ServedModel", "parse_model_ref"]
@@ -154,6 +155,28 @@ class ServedModel:
         return self._checked([row], lambda _: where)
 
     def _checked(self, rows: Sequence[Sequence[float]], name: Callable[[int], str]) -> F32:
+        if len(rows) <= CHUNK_ROWS:
+            return self._checked_chunk(rows, name, 0)
+        # In chunks of rows, so that a large request's thread can hand the GIL back to the
+        # event loop between them (spectator.service.offload); the same errors, in the same
+        # order: the first row of a wrong length anywhere, then the first value not finite.
+        chunks = [rows[i : i + CHUNK_ROWS] for i in range(0, len(rows), CHUNK_ROWS)]
+        arrays = [self._converted(c, name, k * CHUNK_ROWS) for k, c in enumerate(chunks)]
+        for k, (chunk, x) in enumerate(zip(chunks, arrays, strict=True)):
+            self._finite(chunk, x, name, k * CHUNK_ROWS)
+        return np.concatenate(arrays)
+
+    def _checked_chunk(
+        self, rows: Sequence[Sequence[float]], name: Callable[[int], str], start: int
+    ) -> F32:
+        x = self._converted(rows, name, start)
+        self._finite(rows, x, name, start)
+        return x
+
+    def _converted(
+        self, rows: Sequence[Sequence[float]], name: Callable[[int], str], start: int
+    ) -> F32:
+        pace()
         try:
             with np.errstate(over="ignore", invalid="ignore"):  # reported below, with a reason
                 x = np.asarray(rows, dtype=np.float32)
@@ -162,19 +185,23 @@ class ServedModel:
         if x.ndim != 2 or x.shape[1] != self.obs_dim:
             for i, row in enumerate(rows):
                 if len(row) != self.obs_dim:
-                    raise self._length_error(name(i), len(row))
-            raise self._length_error(name(0), x.shape[-1] if x.ndim else 0)
+                    raise self._length_error(name(start + i), len(row))
+            raise self._length_error(name(start), x.shape[-1] if x.ndim else 0)
+        return x
+
+    def _finite(
+        self, rows: Sequence[Sequence[float]], x: F32, name: Callable[[int], str], start: int
+    ) -> None:
         finite = np.isfinite(x)
         if not finite.all():
             i, j = (int(k) for k in np.argwhere(~finite)[0])
             raise ProblemError(
                 "observation-not-finite",
-                f"{name(i)}[{j}] ({self.obs_names[j]}) is {rows[i][j]!r}, which is not a "
+                f"{name(start + i)}[{j}] ({self.obs_names[j]}) is {rows[i][j]!r}, which is not a "
                 "finite float32 (NaN, ±inf and magnitudes over 3.4e38 are refused): send the "
                 "observation the environment produced",
-                at=[i, j],
+                at=[start + i, j],
             )
-        return x
 
     def _length_error(self, where: str, got: int) -> ProblemError:
         names = ", ".join(self.obs_names)
@@ -222,6 +249,7 @@ class ServedModel:
         rewards = np.empty(n, np.float32)
         hidden = np.empty((n, self.hidden_size), np.float32)
         for i in range(n):
+            pace()  # in the large-request thread: the event loop's turn, now and then
             r, h, c, prev = self.stepper.step(x[i : i + 1], h, c, prev)  # 1,D → 1
             rewards[i] = r[0]
             hidden[i] = h[0]
@@ -238,6 +266,7 @@ class ServedModel:
         out: list[Prediction | None] = [None] * len(order)
         start = 0
         while start < len(order):
+            pace()
             stop = start + 1
             while (
                 stop < len(order)

@@ -32,6 +32,7 @@ import numpy as np
 from spectator.service.batcher import MicroBatcher
 from spectator.service.metrics import Metrics
 from spectator.service.model_resolver import ModelResolver
+from spectator.service.offload import in_thread
 from spectator.service.problem import ProblemError
 from spectator.service.served_model import F32
 from spectator.service.session_record import (
@@ -58,6 +59,8 @@ log = logging.getLogger(__name__)
 
 SESSION_ID_PATTERN = re.compile(r"[A-Za-z0-9_\-]{8,64}")
 _ATTEMPTS = 4
+#: Steps of one request stepped on the event loop; more go to the large-request thread.
+_INLINE_STEPS = 32
 
 #: Where recorded sessions go when they end (deleted or expired): each one's last record and
 #: its recorded float32 observations. The label intake stores them as episodes.
@@ -323,6 +326,9 @@ class SessionService:
             if x.shape[0] == 1 and self.batcher is not None:
                 rewards, h, c, prev = await self.batcher.step(served, x, h, c, prev)
                 hidden = h
+            elif x.shape[0] > _INLINE_STEPS:
+                # ~40 µs a step: a long request off the event loop (the store stays on it)
+                rewards, hidden, h, c, prev = await in_thread(served.step_many, x, h, c, prev)
             else:
                 rewards, hidden, h, c, prev = served.step_many(x, h, c, prev)
             if not served.all_finite(rewards, hidden, h, c, prev):

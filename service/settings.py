@@ -110,6 +110,14 @@ class Settings(BaseSettings):
     max_body_bytes: int = Field(
         default=1024 * 1024, ge=1024, description="Largest request body (413)."
     )
+    large_body_bytes: int = Field(
+        default=64 * 1024,
+        ge=0,
+        description=(
+            "Bodies larger than this are parsed, checked, scored and answered in a worker "
+            "thread, so that the event loop keeps answering small requests meanwhile."
+        ),
+    )
     max_steps_per_request: int = Field(
         default=1024, ge=1, description="Observations per steps call."
     )

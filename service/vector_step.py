@@ -24,6 +24,7 @@ import numpy as np
 
 from spectator.service.metrics import Metrics
 from spectator.service.model_resolver import ModelResolver
+from spectator.service.offload import in_thread, pace
 from spectator.service.problem import ProblemError
 from spectator.service.served_model import F32, ServedModel
 from spectator.service.session_record import SessionRecord, StepAnswer, digest
@@ -36,6 +37,19 @@ from spectator.service.session_store import (
 __all__ = ["SessionSteps", "VectorStep"]
 
 _Item = tuple[str, int, Sequence[float]]
+#: What a group's preparation leaves for the store's write: the advancing items (index,
+#: record, observation, digest), their new records and recorded observations, rewards, h, c.
+_Prepared = tuple[
+    list[tuple[int, SessionRecord, F32, bytes]],
+    list[SessionRecord],
+    list[bytes | None],
+    F32,
+    F32,
+    F32,
+]
+#: Items of one model version prepared on the event loop; more go to the large-request
+#: thread (spectator.service.offload).
+_INLINE_ITEMS = 64
 
 
 class SessionSteps(Protocol):
@@ -176,46 +190,16 @@ class VectorStep:
         return checked
 
     async def _step_group(self, group: _Group) -> None:
-        advancing: list[tuple[int, SessionRecord, F32, bytes]] = []
-        for i, rec, x in self._observations(group):
-            dig = digest(x)
-            try:
-                answer = self.sessions.replay_or_check(rec, self.items[i][1], dig)
-            except ProblemError as exc:
-                self.results[i] = exc
-                continue
-            if answer is not None:
-                self.results[i] = answer
-            else:
-                advancing.append((i, rec, x, dig))
-        if not advancing:
+        # The group's checks and maths, between the store's read and its write: in the
+        # large-request thread for a long vector (the store stays on the event loop).
+        if len(group.index) > _INLINE_ITEMS:
+            prepared = await in_thread(self._prepare, group)
+        else:
+            prepared = self._prepare(group)
+        if prepared is None:
             return
-        hs = group.served.hidden_size
-        x = np.concatenate([a[2] for a in advancing])  # B,D
-        state = np.stack([np.frombuffer(a[1].state, np.float32) for a in advancing])  # B,2H+1
-        h, c, prev = state[:, :hs], state[:, hs : 2 * hs], state[:, 2 * hs]
-        rewards, h, c, prev = group.served.step(x, h, c, prev)  # B,D → B
-        if not group.served.all_finite(rewards, h, c, prev):
-            finite = group.served.finite_rows(rewards, h, c, prev)
-            for row in np.flatnonzero(~finite):
-                item = advancing[int(row)][0]
-                self.results[item] = group.served.out_of_range(f"items[{item}].observation")
-            advancing = [a for a, ok in zip(advancing, finite, strict=True) if ok]
-            rewards, h, c, prev = rewards[finite], h[finite], c[finite], prev[finite]
-            if not advancing:
-                return
+        advancing, new, observations, rewards, h, c = prepared
         metrics = self.sessions.metrics
-        metrics.child(metrics.batch_size, "vector").observe(len(advancing))
-        states = np.concatenate([h, c, prev[:, None]], axis=1)  # B,2H+1: packed state rows
-        answers = np.concatenate([rewards[:, None], h], axis=1)  # B,1+H: packed answer rows
-        reward_list = rewards.tolist()
-        new = [
-            self.sessions.advanced(
-                rec, 1, dig, reward_list[k], states[k].tobytes(), answers[k].tobytes()
-            )
-            for k, (_, rec, _, dig) in enumerate(advancing)
-        ]
-        observations = [self.sessions.recordable(a[1].record, a[1].t, a[2]) for a in advancing]
         try:
             done = await self.sessions.store.advance_many(
                 new, [a[1].t for a in advancing], observations
@@ -233,6 +217,52 @@ class VectorStep:
                 self.later.append(i)
         self.later.sort()
         metrics.child(metrics.steps, group.served.name).inc(stepped)
+
+    def _prepare(self, group: _Group) -> _Prepared | None:
+        """The group's observations checked, retries answered and the advancing sessions
+        stepped: what to write back, or None when nothing advances."""
+        advancing: list[tuple[int, SessionRecord, F32, bytes]] = []
+        for i, rec, x in self._observations(group):
+            pace()
+            dig = digest(x)
+            try:
+                answer = self.sessions.replay_or_check(rec, self.items[i][1], dig)
+            except ProblemError as exc:
+                self.results[i] = exc
+                continue
+            if answer is not None:
+                self.results[i] = answer
+            else:
+                advancing.append((i, rec, x, dig))
+        if not advancing:
+            return None
+        hs = group.served.hidden_size
+        x = np.concatenate([a[2] for a in advancing])  # B,D
+        state = np.stack([np.frombuffer(a[1].state, np.float32) for a in advancing])  # B,2H+1
+        h, c, prev = state[:, :hs], state[:, hs : 2 * hs], state[:, 2 * hs]
+        rewards, h, c, prev = group.served.step(x, h, c, prev)  # B,D → B
+        if not group.served.all_finite(rewards, h, c, prev):
+            finite = group.served.finite_rows(rewards, h, c, prev)
+            for row in np.flatnonzero(~finite):
+                item = advancing[int(row)][0]
+                self.results[item] = group.served.out_of_range(f"items[{item}].observation")
+            advancing = [a for a, ok in zip(advancing, finite, strict=True) if ok]
+            rewards, h, c, prev = rewards[finite], h[finite], c[finite], prev[finite]
+            if not advancing:
+                return None
+        metrics = self.sessions.metrics
+        metrics.child(metrics.batch_size, "vector").observe(len(advancing))
+        states = np.concatenate([h, c, prev[:, None]], axis=1)  # B,2H+1: packed state rows
+        answers = np.concatenate([rewards[:, None], h], axis=1)  # B,1+H: packed answer rows
+        reward_list = rewards.tolist()
+        new = [
+            self.sessions.advanced(
+                rec, 1, dig, reward_list[k], states[k].tobytes(), answers[k].tobytes()
+            )
+            for k, (_, rec, _, dig) in enumerate(advancing)
+        ]
+        observations = [self.sessions.recordable(a[1].record, a[1].t, a[2]) for a in advancing]
+        return advancing, new, observations, rewards, h, c
 
     def _lost(self, i: int) -> ProblemError:
         return ProblemError("internal-error", f"items[{i}] was not processed")

@@ -10,7 +10,9 @@ from __future__ import annotations
 
 import copy
 import functools
+import gc
 import os
+import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any, cast
 
@@ -19,7 +21,33 @@ import typer
 if TYPE_CHECKING:
     import asyncio
 
-__all__ = ["serve"]
+__all__ = ["SWITCH_INTERVAL_S", "create_app", "serve"]
+
+#: The interpreter's switch interval in a worker (Python's default is 5 ms): how long a
+#: large request's thread may keep the GIL while the event loop waits for it. Each time the
+#: loop comes back from waiting for sockets it needs the GIL again, several times per
+#: request: at 5 ms a one-step request beside a large one took tens of milliseconds
+#: (docs/guide/reliability.md, "Event loop under large requests").
+SWITCH_INTERVAL_S = 0.0005
+
+
+def create_app() -> Any:
+    """The app factory a worker runs: the service's app, with the worker's switch interval
+    set first (in the worker, not in the command's process, so it holds for every worker),
+    and every object alive once it is built moved out of the garbage collector's reach.
+
+    ``gc.freeze()``: the imports (torch, numpy, FastAPI, pydantic) leave about 250,000
+    objects that live as long as the worker, and a full collection walked them all: 114 ms
+    on the loop, or on whichever thread allocated, every so often under large requests,
+    whose parsed bodies are many lists.
+    """
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
+    from spectator.service.api.app import create_app as service_app
+
+    app = service_app()
+    gc.collect()
+    gc.freeze()
+    return app
 
 
 def _log_config(level: str) -> dict[str, Any]:
@@ -105,7 +133,7 @@ def serve(
         )
         raise typer.Exit(2)
     uvicorn.run(
-        "spectator.service.api.app:create_app",
+        "spectator.cli.serve_cmd:create_app",
         factory=True,
         host=settings.host,
         port=settings.port,

@@ -2,24 +2,30 @@
 
 Each trajectory is scored from the learnt initial state by the batched forward of the
 torch model; the results equal streaming the same observations through a session (to
-float32 rounding; tested). Large requests run in a worker thread so that the event loop
-keeps answering steps meanwhile.
+float32 rounding; tested). A body over ``SPECTATOR_LARGE_BODY_BYTES``, or a forward of many
+steps, runs in the large-request thread (:mod:`spectator.service.offload`): parsing,
+observation checks, the forward and serialising, so that the event loop keeps answering
+steps meanwhile; only the model lookup stays on the loop.
 """
 
 from __future__ import annotations
 
-import asyncio
+import re
 
 import numpy as np
+import torch
 from fastapi import APIRouter, Request
+from pydantic import ConfigDict, TypeAdapter, ValidationError
 from starlette.responses import Response
 
-from spectator.service.api.body import body_doc, read_json
+from spectator.service.api.body import body_doc, parse_json, read_body
 from spectator.service.api.deps import ResolverDep, SettingsDep
 from spectator.service.api.responses import json_response
 from spectator.service.api.schemas import Problem, RewardsRequest, RewardsResponse
+from spectator.service.offload import in_thread, pace
 from spectator.service.problem import ProblemError
-from spectator.service.served_model import F32
+from spectator.service.served_model import F32, ServedModel
+from spectator.service.settings import Settings
 
 __all__ = ["router"]
 
@@ -27,6 +33,65 @@ router = APIRouter(prefix="/v1", tags=["rewards"])
 
 # Below this many steps the forward takes well under a millisecond: run it inline.
 _INLINE_STEPS = 4096
+#: Bytes of trajectories parsed by one pydantic call in the large-request thread.
+_PIECE_BYTES = 64 * 1024
+_KEY = re.compile(rb'"trajectories"\s*:\s*\[')
+_BOUNDARY = re.compile(rb"\]\s*\]\s*,\s*\[\s*\[")  # between two trajectories
+_TRAJECTORIES: TypeAdapter[list[list[list[float]]]] = TypeAdapter(
+    list[list[list[float]]], config=ConfigDict(strict=True)
+)
+
+
+def parse_rewards(raw: bytes) -> RewardsRequest:
+    """``raw`` as a :class:`RewardsRequest`, as :func:`parse_json` reads it; a large body in
+    pieces of about 64 KiB of trajectories (:func:`_in_pieces`), so that its thread lets the
+    event loop in between them (one pydantic call over 1 MiB held the GIL for 7 to 15 ms)."""
+    if len(raw) > _PIECE_BYTES:
+        body = _in_pieces(raw)
+        if body is not None:
+            return body
+    return parse_json(raw, RewardsRequest)
+
+
+def _in_pieces(raw: bytes) -> RewardsRequest | None:
+    """The body parsed as its other members (trajectories: []) and its trajectories a few at
+    a time; None (parse it whole) unless that reads it exactly as one call would.
+
+    The trajectories' text runs from the ``[`` after the first ``"trajectories":`` to the
+    body's last ``]``, holds no ``"`` and is cut between two trajectories (``]],[[``); the
+    text before it has no backslash and closes every string it opens, and the text after
+    it has no backslash and no second ``"trajectories"``: then that text is the member's
+    value, not part of a string, and the only one. Anything else, every error included, is
+    parsed whole, so errors are the ones a single call gives.
+    """
+    key = _KEY.search(raw)
+    if key is None:
+        return None
+    start, end = key.end() - 1, raw.rfind(b"]") + 1
+    prefix, region, suffix = raw[: key.start()], raw[start:end], raw[end:]
+    if (
+        b"\\" in prefix
+        or prefix.count(b'"') % 2
+        or b'"trajectories"' in prefix
+        or b'"' in region
+        or b"\\" in suffix
+        or b'"trajectories"' in suffix
+    ):
+        return None
+    try:
+        envelope = RewardsRequest.model_validate_json(raw[:start] + b"[]" + suffix)
+        trajectories: list[list[list[float]]] = []
+        piece = 1  # after the region's "["
+        for cut in _BOUNDARY.finditer(region):
+            if cut.start() - piece >= _PIECE_BYTES:
+                stop = region.index(b"]", cut.start() + 1) + 1  # after the trajectory's "]]"
+                trajectories += _TRAJECTORIES.validate_json(b"[" + region[piece:stop] + b"]")
+                piece = region.index(b"[", stop)
+                pace()
+        trajectories += _TRAJECTORIES.validate_json(b"[" + region[piece:])
+    except ValidationError:
+        return None
+    return envelope.model_copy(update={"trajectories": trajectories})
 
 
 @router.post(
@@ -44,7 +109,12 @@ _INLINE_STEPS = 4096
     },
 )
 async def score(request: Request, resolver: ResolverDep, settings: SettingsDep) -> Response:
-    body = await read_json(request, RewardsRequest)
+    raw = await read_body(request)
+    large = len(raw) > settings.large_body_bytes
+    if large:
+        body = await in_thread(parse_rewards, raw)
+    else:
+        body = parse_json(raw, RewardsRequest)
     served = await resolver.resolve(body.model, body.version)
     count = len(body.trajectories)
     if count > settings.max_trajectories:
@@ -62,17 +132,27 @@ async def score(request: Request, resolver: ResolverDep, settings: SettingsDep) 
             "the trajectories over several requests",
             limit=settings.max_scored_steps,
         )
+    if large or total > _INLINE_STEPS:
+        return await in_thread(_scored, served, body, settings, in_worker=True)
+    return _scored(served, body, settings, in_worker=False)
+
+
+def _scored(
+    served: ServedModel, body: RewardsRequest, settings: Settings, *, in_worker: bool
+) -> Response:
+    """The checked observations, their forward and the answer (``in_worker``: in the
+    large-request thread, which runs torch with ``SPECTATOR_TORCH_THREADS`` threads too)."""
+    if in_worker and torch.get_num_threads() != settings.torch_threads:
+        torch.set_num_threads(settings.torch_threads)  # OpenMP's count is per thread
     arrays: list[F32] = [
         served.observations(t, f"trajectories[{i}]")
         if t
         else np.zeros((0, served.obs_dim), np.float32)
         for i, t in enumerate(body.trajectories)
     ]
-    if total > _INLINE_STEPS:
-        predictions = await asyncio.to_thread(served.score, arrays)
-    else:
-        predictions = served.score(arrays)
+    predictions = served.score(arrays)
     for i, p in enumerate(predictions):
+        pace()
         finite = served.finite_rows(p.rewards, p.hidden)
         if not finite.all():
             raise served.out_of_range(f"trajectories[{i}][{int(np.argmin(finite))}]")
@@ -85,5 +165,6 @@ async def score(request: Request, resolver: ResolverDep, settings: SettingsDep) 
             "rewards": [np.ascontiguousarray(p.rewards) for p in predictions],
             "returns": [np.float32(p.returns) for p in predictions],
             "hidden": [np.ascontiguousarray(p.hidden) for p in predictions],
-        }
+        },
+        chunked=in_worker,
     )

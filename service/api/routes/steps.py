@@ -4,7 +4,10 @@ environment of a vector, errors per item).
 
 They are the hot path, so they are :class:`spectator.service.api.direct_route.DirectRoute`s: each
 reads its own body and checks its own token, and FastAPI's per-request parameter solving
-is skipped (measured reason in that module).
+is skipped (measured reason in that module). A body over ``SPECTATOR_LARGE_BODY_BYTES`` is
+parsed and its answer serialised in the large-request thread
+(:mod:`spectator.service.offload`); the session rules and the store run on the loop, as for
+any request (the model work of a many-step request goes to the thread there).
 """
 
 from __future__ import annotations
@@ -14,7 +17,7 @@ from typing import Any
 from fastapi import APIRouter, Request
 from starlette.responses import Response
 
-from spectator.service.api.body import body_doc, read_json
+from spectator.service.api.body import body_doc, parse_json, read_body
 from spectator.service.api.deps import check_client_token, state_of
 from spectator.service.api.direct_route import DirectRoute
 from spectator.service.api.responses import json_response
@@ -25,7 +28,10 @@ from spectator.service.api.schemas import (
     VectorStepRequest,
     VectorStepResponse,
 )
+from spectator.service.api.state import AppState
+from spectator.service.offload import in_thread, pace
 from spectator.service.problem import ProblemError
+from spectator.service.session_record import StepAnswer
 
 __all__ = ["router"]
 
@@ -52,7 +58,9 @@ router = APIRouter(prefix="/v1", tags=["sessions"], route_class=DirectRoute)
 async def step_session(session_id: str, request: Request) -> Response:
     state = state_of(request)
     check_client_token(request, state.settings)
-    body = await read_json(request, StepRequest)
+    raw = await read_body(request)
+    large = len(raw) > state.settings.large_body_bytes
+    body = await in_thread(parse_json, raw, StepRequest) if large else parse_json(raw, StepRequest)
     answer = await state.sessions.step(session_id, body.t, body.observations)
     content = {
         "rewards": answer.rewards,
@@ -61,6 +69,8 @@ async def step_session(session_id: str, request: Request) -> Response:
         "t": answer.t,
     }
     headers = {"X-Spectator-Replayed": "1"} if answer.replayed else None
+    if large:
+        return await in_thread(json_response, content, headers=headers, chunked=True)
     return json_response(content, headers=headers)
 
 
@@ -80,14 +90,28 @@ async def step_session(session_id: str, request: Request) -> Response:
 async def step_vector(request: Request) -> Response:
     state = state_of(request)
     check_client_token(request, state.settings)
-    body = await read_json(request, VectorStepRequest)
+    raw = await read_body(request)
+    large = len(raw) > state.settings.large_body_bytes
+    if large:
+        body = await in_thread(parse_json, raw, VectorStepRequest)
+    else:
+        body = parse_json(raw, VectorStepRequest)
     results = await state.sessions.step_vector(
         [(item.session_id, item.t, item.observation) for item in body.items]
     )
+    if large:
+        return await in_thread(_vector_answer, state, body, results)
+    return _vector_answer(state, body, results)
+
+
+def _vector_answer(
+    state: AppState, body: VectorStepRequest, results: list[StepAnswer | ProblemError]
+) -> Response:
     out: list[dict[str, Any]] = []
     errors = 0
     metrics = state.metrics
     for item, result in zip(body.items, results, strict=True):
+        pace()
         if isinstance(result, ProblemError):
             errors += 1
             metrics.child(metrics.errors, result.slug).inc()
