@@ -25,6 +25,7 @@ from spectator.labelstore.encoding import (
 from spectator.labelstore.engine import (
     DEFAULT_URL,
     LabelDatabaseMissingError,
+    create_schema,
     make_engine,
     make_reader_engine,
     normalise_url,
@@ -51,6 +52,7 @@ __all__ = [
     "LabelDatabaseMissingError",
     "TaskLabel",
     "content_digest",
+    "create_schema",
     "decode_observations",
     "encode_observations",
     "episode_digest",

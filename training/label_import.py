@@ -46,9 +46,9 @@ from sqlalchemy.exc import SQLAlchemyError
 
 from spectator.labelstore import (
     EPISODES,
-    METADATA,
     RETURNS,
     LabelDatabaseMissingError,
+    create_schema,
     encode_observations,
     episode_digest,
     make_engine,
@@ -401,7 +401,7 @@ def import_episodes(
         folder.parent.mkdir(parents=True, exist_ok=True)
     engine = make_engine(url)
     try:
-        METADATA.create_all(engine)
+        create_schema(engine)  # safe beside a server creating the same tables
         with engine.begin() as conn:
             return _write(conn, task, rows, source)
     except SQLAlchemyError as exc:
