@@ -145,9 +145,20 @@ class ModelLabelStats(BaseModel):
     sources: dict[str, int] = Field(description="Labels per source.")
 
 
+class TaskLabelCounts(BaseModel):
+    episodes: int = Field(description="Stored episodes of the task (labelled or not).")
+    labels: dict[str, int] = Field(
+        description="Return labels of the task in either form, each once (as GET /v1/tasks/{name})."
+    )
+
+
 class LabelStats(BaseModel):
-    total: int
+    total: int = Field(description="Model-form labels (POST /v1/labels with model).")
     models: dict[str, ModelLabelStats]
+    tasks: dict[str, TaskLabelCounts] = Field(
+        default_factory=dict,
+        description="Per task: its episodes and return labels (task and episode forms too).",
+    )
     store: str = Field(description="sqlite or postgresql.")
 
 

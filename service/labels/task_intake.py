@@ -128,6 +128,14 @@ class TaskService:
         counts: dict[str, TaskCounts] = await in_thread(self.episodes.counts, name)
         return self._info(spec, counts.get(name, TaskCounts()), self._models())
 
+    async def counts(self, task: str | None = None) -> dict[str, dict[str, Any]]:
+        """``GET /v1/labels/stats``' ``tasks``: episodes and return labels per task."""
+        counts: dict[str, TaskCounts] = await in_thread(self.episodes.counts, task)
+        return {
+            name: {"episodes": c.episodes, "labels": {"return": c.labels}}
+            for name, c in counts.items()
+        }
+
     async def all(self) -> list[dict[str, Any]]:
         """``GET /v1/tasks``: built-in tasks first (in the library's order), then by name."""
         stored: list[StoredTask] = await in_thread(self.store.all)

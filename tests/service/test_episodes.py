@@ -103,6 +103,14 @@ def test_an_episode_is_stored_once_and_other_content_conflicts(
     assert rows[0].digest == episode_digest("cart", x)
     assert rows[0].source == "ppo" and rows[0].session_id is None
     assert _episodes_of(client, "cart") == 2
+    stats = client.get("/v1/labels/stats").json()  # the task form is counted there too
+    assert stats["total"] == 0 and stats["tasks"]["cart"] == {
+        "episodes": 2,
+        "labels": {"return": 0},
+    }
+    assert client.get("/v1/labels/stats", params={"model": "cart-csc"}).json()["tasks"] == {
+        "cart": {"episodes": 2, "labels": {"return": 0}}
+    }
     metrics = client.get("/metrics").text  # new rows only, not the repeat
     assert 'spectator_episodes_stored_total{source="ppo",task="cart"} 1.0' in metrics
     assert 'spectator_episodes_stored_total{source="api",task="cart"} 1.0' in metrics

@@ -22,6 +22,7 @@ from typing import Annotated, Any
 from fastapi import APIRouter, Depends, Path, Query, Request
 from starlette.responses import Response
 
+from spectator.labelstore import model_task
 from spectator.service.api.body import body_doc, json_object, parse_json, read_body, read_json
 from spectator.service.api.deps import AdminAuth, ClientAuth
 from spectator.service.api.outcomes import batch_answer, label_info, location, outcome_body
@@ -39,6 +40,7 @@ from spectator.service.labels.label_schemas import (
     TaskLabelInfo,
 )
 from spectator.service.labels.label_store import StoredLabel
+from spectator.service.labels.task_intake import TaskService
 
 __all__ = ["router"]
 
@@ -133,10 +135,14 @@ async def label_session(session_id: str, request: Request, labels: LabelsDep) ->
     dependencies=[ClientAuth],
 )
 async def label_stats(
+    request: Request,
     labels: LabelsDep,
     model: Annotated[str | None, Query(max_length=80, description="Only this model.")] = None,
 ) -> Response:
-    return json_response(await labels.stats(model))
+    answer = await labels.stats(model)
+    tasks: TaskService = request.app.state.tasks
+    answer["tasks"] = await tasks.counts(None if model is None else model_task(model))
+    return json_response(answer)
 
 
 @router.get(
