@@ -1,8 +1,16 @@
-"""Helpers the service tests import: tiny perturbed models, the architectures, a fake clock."""
+"""Helpers the service tests import: tiny perturbed models, the architectures, a fake clock,
+a ``spectator serve`` process on a free port."""
 
 from __future__ import annotations
 
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -53,3 +61,62 @@ class FakeClock:
 
     def advance(self, seconds: float) -> None:
         self.now += seconds
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 nothing listens on now."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+class ServeProcess:
+    """``spectator serve`` in its own process group on a free port, its output in ``tmp``;
+    stopped by its PID (its group), never by name. ``env`` adds ``SPECTATOR_*`` settings
+    to the defaults (the models folder, polling off, a label store in ``tmp``)."""
+
+    def __init__(self, models: Path, tmp: Path, **env: str) -> None:
+        self.port = free_port()
+        self.url = f"http://127.0.0.1:{self.port}"
+        self.log = tmp / "server.log"
+        environ = {k: v for k, v in os.environ.items() if not k.startswith("SPECTATOR_")}
+        environ.update(
+            SPECTATOR_MODELS_DIR=str(models),
+            SPECTATOR_POLL_INTERVAL_S="0",
+            SPECTATOR_LABEL_STORE=f"sqlite:///{tmp / 'labels.sqlite'}",
+            **env,
+        )
+        cmd = [sys.executable, "-m", "spectator.cli", "serve", "--port", str(self.port)]
+        with self.log.open("ab") as out:
+            self.proc = subprocess.Popen(
+                cmd, cwd=tmp, env=environ, stdout=out, stderr=subprocess.STDOUT,
+                start_new_session=True,
+            )  # fmt: skip
+
+    def wait_ready(self, timeout: float = 60.0) -> None:
+        """Until ``GET /readyz`` answers 200 (asked over a raw socket)."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if self.proc.poll() is not None:
+                raise AssertionError(f"server exited:\n{self.output()}")
+            try:
+                with socket.create_connection(("127.0.0.1", self.port), timeout=1) as s:
+                    s.sendall(b"GET /readyz HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\r\n")
+                    if s.recv(64).startswith(b"HTTP/1.1 200"):
+                        return
+            except OSError:
+                pass
+            time.sleep(0.1)
+        raise AssertionError(f"server not ready:\n{self.output()}")
+
+    def output(self) -> str:
+        return self.log.read_text(errors="replace")[-4000:]
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            os.killpg(self.proc.pid, signal.SIGTERM)  # the group our child leads
+        try:
+            self.proc.wait(10)
+        except subprocess.TimeoutExpired:
+            os.killpg(self.proc.pid, signal.SIGKILL)
+            self.proc.wait(5)

@@ -11,11 +11,7 @@ The server runs in its own process group on a free port and is stopped by its PI
 
 from __future__ import annotations
 
-import os
-import signal
 import socket
-import subprocess
-import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -23,65 +19,19 @@ from pathlib import Path
 import httpx
 import orjson
 import pytest
+from service_helpers import ServeProcess
 
 pytestmark = pytest.mark.slow
 
 TIMEOUT_S = 1.0
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-class _Server:
-    def __init__(self, models: Path, tmp: Path) -> None:
-        self.port = _free_port()
-        self.url = f"http://127.0.0.1:{self.port}"
-        self.log = tmp / "server.log"
-        env = {k: v for k, v in os.environ.items() if not k.startswith("SPECTATOR_")}
-        env.update(
-            SPECTATOR_MODELS_DIR=str(models),
-            SPECTATOR_POLL_INTERVAL_S="0",
-            SPECTATOR_LABEL_STORE=f"sqlite:///{tmp / 'labels.sqlite'}",
-            SPECTATOR_HEADER_TIMEOUT_S=str(TIMEOUT_S),
-        )
-        cmd = [sys.executable, "-m", "spectator.cli", "serve", "--port", str(self.port)]
-        with self.log.open("ab") as out:
-            self.proc = subprocess.Popen(
-                cmd, cwd=tmp, env=env, stdout=out, stderr=subprocess.STDOUT, start_new_session=True
-            )
-
-    def wait_ready(self, timeout: float = 60.0) -> None:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if self.proc.poll() is not None:
-                raise AssertionError(f"server exited:\n{self.output()}")
-            try:
-                if httpx.get(f"{self.url}/readyz", timeout=1).status_code == 200:
-                    return
-            except httpx.TransportError:
-                pass
-            time.sleep(0.1)
-        raise AssertionError(f"server not ready:\n{self.output()}")
-
-    def output(self) -> str:
-        return self.log.read_text(errors="replace")[-4000:]
-
-    def stop(self) -> None:
-        if self.proc.poll() is None:
-            os.killpg(self.proc.pid, signal.SIGTERM)  # the group our child leads
-        try:
-            self.proc.wait(10)
-        except subprocess.TimeoutExpired:
-            os.killpg(self.proc.pid, signal.SIGKILL)
-            self.proc.wait(5)
-
-
 @pytest.fixture(scope="module")
-def server(checkpoint_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> Iterator[_Server]:
-    s = _Server(checkpoint_dir, tmp_path_factory.mktemp("hardening-server"))
+def server(
+    checkpoint_dir: Path, tmp_path_factory: pytest.TempPathFactory
+) -> Iterator[ServeProcess]:
+    tmp = tmp_path_factory.mktemp("hardening-server")
+    s = ServeProcess(checkpoint_dir, tmp, SPECTATOR_HEADER_TIMEOUT_S=str(TIMEOUT_S))
     try:
         s.wait_ready()
         yield s
@@ -89,7 +39,7 @@ def server(checkpoint_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> It
         s.stop()
 
 
-def _connect(server: _Server) -> socket.socket:
+def _connect(server: ServeProcess) -> socket.socket:
     sock = socket.create_connection(("127.0.0.1", server.port), timeout=10)
     sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
     return sock
@@ -144,7 +94,7 @@ def _get(path: str) -> bytes:
 
 # -- slow headers ----------------------------------------------------------------------------
 def test_a_connection_dribbling_its_headers_is_closed_after_the_header_timeout(
-    server: _Server,
+    server: ServeProcess,
 ) -> None:
     request = b"GET /healthz HTTP/1.1\r\nHost: 127.0.0.1\r\n" + b"X-Slow: a\r\n" * 40
     with _connect(server) as sock:
@@ -166,7 +116,7 @@ def test_a_connection_dribbling_its_headers_is_closed_after_the_header_timeout(
 
 
 def test_a_connection_that_sends_nothing_is_closed_after_the_header_timeout(
-    server: _Server,
+    server: ServeProcess,
 ) -> None:
     with _connect(server) as sock:
         # EOF, no answer: no request began.
@@ -174,7 +124,7 @@ def test_a_connection_that_sends_nothing_is_closed_after_the_header_timeout(
 
 
 def test_a_second_request_dribbling_on_a_kept_alive_connection_is_closed(
-    server: _Server,
+    server: ServeProcess,
 ) -> None:
     with _connect(server) as sock:
         sock.sendall(_get("/healthz"))
@@ -184,7 +134,7 @@ def test_a_second_request_dribbling_on_a_kept_alive_connection_is_closed(
 
 
 def test_idle_keep_alive_slow_bodies_and_ordinary_requests_are_untouched(
-    server: _Server,
+    server: ServeProcess,
 ) -> None:
     with _connect(server) as sock:
         sock.sendall(_get("/healthz"))
@@ -213,7 +163,7 @@ def test_idle_keep_alive_slow_bodies_and_ordinary_requests_are_untouched(
 # -- defect 1 over a real connection --------------------------------------------------------
 @pytest.mark.parametrize("version", ["%C2%B2", "%E2%91%A0", "%D9%A2", "%EF%BC%92"])
 def test_a_unicode_digit_version_is_a_422_and_the_connection_stays_open(
-    server: _Server, version: str
+    server: ServeProcess, version: str
 ) -> None:
     with _connect(server) as sock:
         sock.sendall(_get(f"/v1/models/key-csc@{version}"))

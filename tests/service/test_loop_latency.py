@@ -12,12 +12,8 @@ The server runs in its own process group on a free port and is stopped by its PI
 
 from __future__ import annotations
 
-import os
 import random
-import signal
 import socket
-import subprocess
-import sys
 import threading
 import time
 from collections.abc import Iterator
@@ -26,6 +22,7 @@ from pathlib import Path
 import numpy as np
 import orjson
 import pytest
+from service_helpers import ServeProcess
 
 from spectator.models import load_checkpoint
 from spectator.service.api.responses import json_bytes
@@ -99,12 +96,6 @@ def test_observations_checked_in_chunks_fail_as_the_whole_array_did(served: Serv
 
 
 # -- against a real server ----------------------------------------------------------------------
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 class _Conn:
     """One keep-alive HTTP/1.1 connection, Content-Length framed."""
 
@@ -141,50 +132,12 @@ class _Conn:
         self.sock.close()
 
 
-class _Server:
-    def __init__(self, models: Path, tmp: Path) -> None:
-        self.port = _free_port()
-        self.log = tmp / "server.log"
-        env = {k: v for k, v in os.environ.items() if not k.startswith("SPECTATOR_")}
-        env.update(
-            SPECTATOR_MODELS_DIR=str(models),
-            SPECTATOR_POLL_INTERVAL_S="0",
-            SPECTATOR_LABEL_STORE=f"sqlite:///{tmp / 'labels.sqlite'}",
-            SPECTATOR_LOG_LEVEL="warning",
-        )
-        cmd = [sys.executable, "-m", "spectator.cli", "serve", "--port", str(self.port)]
-        with self.log.open("ab") as out:
-            self.proc = subprocess.Popen(
-                cmd, cwd=tmp, env=env, stdout=out, stderr=subprocess.STDOUT, start_new_session=True
-            )
-
-    def wait_ready(self, timeout: float = 60.0) -> None:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            assert self.proc.poll() is None, f"server exited:\n{self.log.read_text()[-3000:]}"
-            try:
-                with socket.create_connection(("127.0.0.1", self.port), timeout=1) as s:
-                    s.sendall(b"GET /readyz HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\r\n")
-                    if s.recv(64).startswith(b"HTTP/1.1 200"):
-                        return
-            except OSError:
-                pass
-            time.sleep(0.1)
-        raise AssertionError(f"server not ready:\n{self.log.read_text()[-3000:]}")
-
-    def stop(self) -> None:
-        if self.proc.poll() is None:
-            os.killpg(self.proc.pid, signal.SIGTERM)  # the group our child leads
-        try:
-            self.proc.wait(10)
-        except subprocess.TimeoutExpired:
-            os.killpg(self.proc.pid, signal.SIGKILL)
-            self.proc.wait(5)
-
-
 @pytest.fixture(scope="module")
-def server(checkpoint_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> Iterator[_Server]:
-    s = _Server(checkpoint_dir, tmp_path_factory.mktemp("loop-latency-server"))
+def server(
+    checkpoint_dir: Path, tmp_path_factory: pytest.TempPathFactory
+) -> Iterator[ServeProcess]:
+    tmp = tmp_path_factory.mktemp("loop-latency-server")
+    s = ServeProcess(checkpoint_dir, tmp, SPECTATOR_LOG_LEVEL="warning")
     try:
         s.wait_ready()
         yield s
@@ -251,7 +204,7 @@ def _probe_round(port: int, big: bytes) -> tuple[float, float, float]:
 
 
 @pytest.mark.slow
-def test_a_one_step_request_is_not_held_behind_a_one_mib_rewards_call(server: _Server) -> None:
+def test_a_one_step_request_is_not_held_behind_a_one_mib_rewards_call(server: ServeProcess) -> None:
     """A probe beside back-to-back 1 MiB ``/v1/rewards`` calls is answered within a small
     part of one call's time (before the fix, the loop parsed, checked and serialised each
     call: the probe's 90th percentile was most of a call). Ratios, retried, for a loaded
