@@ -207,17 +207,9 @@ class EnsembleRewardModel(MILRewardModel):
         self, trajectories: Sequence[NDArray[Any]] | NDArray[Any]
     ) -> list[EnsemblePrediction]:
         """Scores whole trajectories (T_i, D): the mean, and the members' std, of each."""
-        arrays = [np.asarray(t, dtype=np.float32) for t in trajectories]
-        if not arrays:
+        if len(trajectories) == 0:
             return []
-        for a in arrays:
-            if a.ndim != 2 or a.shape[1] != self.config.obs_dim:
-                raise ValueError(self._dim_message(a.shape[-1] if a.ndim else 0))
-        lengths = np.array([len(a) for a in arrays])
-        T = max(int(lengths.max()), 1)
-        padded = np.zeros((len(arrays), T, self.config.obs_dim), np.float32)  # B,T,D
-        for i, a in enumerate(arrays):
-            padded[i, : len(a)] = a
+        padded, lengths = self._padded(trajectories)
         with self._inference():
             out = self.forward_members(torch.from_numpy(padded), torch.from_numpy(lengths))
             returns, rewards = out.returns.mean(0).numpy(), out.rewards.mean(0).numpy()

@@ -251,22 +251,29 @@ class MILRewardModel(nn.Module):
         finally:
             self.train(was_training)
 
+    def _padded(
+        self, trajectories: Sequence[NDArray[Any]] | NDArray[Any]
+    ) -> tuple[NDArray[np.float32], NDArray[np.int64]]:
+        """Trajectories (T_i, D), checked, as one zero-padded batch (B, T, D) and lengths (B,)."""
+        arrays = [np.asarray(t, dtype=np.float32) for t in trajectories]
+        for a in arrays:
+            if a.ndim != 2 or a.shape[1] != self.config.obs_dim:
+                raise ValueError(self._dim_message(a.shape[-1] if a.ndim else 0))
+        lengths = np.array([len(a) for a in arrays], dtype=np.int64)
+        T = max(int(lengths.max()), 1)
+        padded = np.zeros((len(arrays), T, self.config.obs_dim), np.float32)  # B,T,D
+        for i, a in enumerate(arrays):
+            padded[i, : len(a)] = a
+        return padded, lengths
+
     def predict(self, trajectories: Sequence[NDArray[Any]] | NDArray[Any]) -> list[Prediction]:
         """Scores whole trajectories of any lengths, each (T_i, D); one ``Prediction`` each.
 
         Runs in eval mode under ``torch.inference_mode()``; inputs are padded into one batch.
         """
-        arrays = [np.asarray(t, dtype=np.float32) for t in trajectories]
-        if not arrays:
+        if len(trajectories) == 0:
             return []
-        for a in arrays:
-            if a.ndim != 2 or a.shape[1] != self.config.obs_dim:
-                raise ValueError(self._dim_message(a.shape[-1] if a.ndim else 0))
-        lengths = np.array([len(a) for a in arrays])
-        T = max(int(lengths.max()), 1)
-        padded = np.zeros((len(arrays), T, self.config.obs_dim), np.float32)  # B,T,D
-        for i, a in enumerate(arrays):
-            padded[i, : len(a)] = a
+        padded, lengths = self._padded(trajectories)
         with self._inference():
             out = self(torch.from_numpy(padded), torch.from_numpy(lengths))
             returns, rewards, hidden = (t.numpy() for t in out)
