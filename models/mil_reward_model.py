@@ -14,6 +14,7 @@ Shapes: B bags (episodes), T steps, D observation features, E encoder width, H h
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from itertools import pairwise
@@ -62,11 +63,15 @@ class Prediction(NamedTuple):
 class FastDropout(nn.Module):
     """Inverted dropout whose mask comes from numpy's PCG64 rather than torch's CPU RNG.
 
-    Measured (one core, a 3,200 × 64 activation, forward + backward): 0.76 ms against
-    torch's 1.62 ms; dropout was half of an Instance Space NN epoch. The mask keeps a unit
-    when a uniform 16-bit draw is at or above ``round(p · 65536)``, so the drop rate is
-    ``p`` to within 1e-5. Each call seeds a numpy generator from torch's RNG, so
-    ``torch.manual_seed`` alone makes training reproducible, as with ``nn.Dropout``.
+    The mask keeps a unit when a uniform 8-bit draw (the raw PCG64 stream's bytes) is at or
+    above ``round(p · 256)``: the drop rate is ``p`` rounded to a multiple of 1/256
+    (:attr:`rate`; 0.1 drops 26/256 = 0.1016), and the kept units are scaled by
+    ``1 / (1 − rate)``, so the layer's mean is unchanged. Measured (one core, ten
+    3,200 × 64 activations, forward and backward): 4.3 ms against 26 ms for 16-bit draws
+    from ``Generator.bytes`` made into a torch mask; dropout was half of an Instance
+    Space NN epoch, and most of a batched members' epoch. Each call seeds its generator from
+    torch's RNG, so ``torch.manual_seed`` alone makes training reproducible, as with
+    ``nn.Dropout``.
     """
 
     def __init__(self, p: float) -> None:
@@ -74,15 +79,24 @@ class FastDropout(nn.Module):
         if not 0.0 <= p < 1.0:
             raise ValueError(f"dropout must be in [0, 1), got {p}")
         self.p = p
-        self._threshold = round(p * 65536)
+        self._threshold = min(round(p * 256), 255)
+        #: The drop rate the masks have: ``p`` rounded to a multiple of 1/256.
+        self.rate = self._threshold / 256
+        self.scale = 1.0 / (1.0 - self.rate)
+
+    def mask(self, seed: int, shape: tuple[int, ...], out: np.ndarray | None = None) -> np.ndarray:
+        """The mask (float32, ``shape``: 0 where dropped, :attr:`scale` where kept) drawn from
+        ``seed``, written into ``out`` (a float32 view of that shape) if given."""
+        n = math.prod(shape)
+        draws = np.random.PCG64(seed).random_raw((n + 7) // 8).view(np.uint8)[:n]
+        keep = draws.reshape(shape) >= self._threshold
+        return np.multiply(keep, np.float32(self.scale), dtype=np.float32, out=out)
 
     def forward(self, x: Tensor) -> Tensor:
         if not self.training or self._threshold == 0:
             return x
         seed = int(torch.randint(0, 2**62, (1,)))
-        draws = np.frombuffer(np.random.default_rng(seed).bytes(2 * x.numel()), np.uint16)
-        keep = torch.from_numpy(draws.reshape(x.shape) >= self._threshold)
-        return x * (keep * (1.0 / (1.0 - self.p)))
+        return x * torch.from_numpy(self.mask(seed, tuple(x.shape)))
 
     def extra_repr(self) -> str:
         return f"p={self.p}"

@@ -163,13 +163,25 @@ class _Forward:
         self.encoder = _layers(first.encoder)
         self.head = _layers(first.head)
         self.hidden = first.hidden_size
-        self._lstms: dict[int, nn.LSTM] = {}
+        self._lstms: dict[tuple[int, bool], nn.LSTM] = {}
+        self._identities: dict[int, dict[str, Tensor]] = {}
 
-    def _lstm(self, k: int) -> nn.LSTM:
-        if k not in self._lstms:
-            emb = self.model.config.encoder[-1]
-            self._lstms[k] = nn.LSTM(emb * k, self.hidden * k, batch_first=True)
-        return self._lstms[k]
+    def _lstm(self, k: int, *, projected: bool = False) -> nn.LSTM:
+        """An LSTM module for ``functional_call`` with k members' units: its input is the
+        embedding (k = 1) or, ``projected``, the members' input products (4·k·H wide)."""
+        key = (k, projected)
+        if key not in self._lstms:
+            width = 4 * self.hidden * k if projected else self.model.config.encoder[-1] * k
+            self._lstms[key] = nn.LSTM(width, self.hidden * k, batch_first=True)
+        return self._lstms[key]
+
+    def _identity_weights(self, n: int) -> dict[str, Tensor]:
+        """The projected joint LSTM's input weights: the identity (n × n), biases zero."""
+        if n not in self._identities:
+            zeros = torch.zeros(n)
+            self._identities[n] = {"weight_ih_l0": torch.eye(n), "bias_ih_l0": zeros,
+                                   "bias_hh_l0": zeros}  # fmt: skip
+        return self._identities[n]
 
     def _linear(self, z: Tensor, prefix: str, name: str, index: Tensor) -> Tensor:
         w = self.stack.params[f"{prefix}.{name}.weight"][index]  # K,out,in
@@ -185,12 +197,11 @@ class _Forward:
         K, _, W = z.shape
         B = max(b for b, _ in shapes)
         T = z.shape[1] // B
-        keep = torch.zeros(K, B, T, W)
+        mask = np.zeros((K, B, T, W), np.float32)
         for k, (gen, (b, t)) in enumerate(zip(gens, shapes, strict=True)):
             seed = int(torch.randint(0, 2**62, (1,), generator=gen))
-            draws = np.frombuffer(np.random.default_rng(seed).bytes(2 * b * t * W), np.uint16)
-            keep[k, :b, :t] = torch.from_numpy(draws.reshape(b, t, W) >= layer._threshold)
-        return z * (keep.reshape(K, B * T, W) * (1.0 / (1.0 - layer.p)))
+            layer.mask(seed, (b, t, W), out=mask[k, :b, :t])
+        return z * torch.from_numpy(mask).view(K, B * T, W)
 
     def _run_lstm(self, e: Tensor, index: Tensor, B: int, T: int) -> Tensor:  # noqa: N803
         """h (K, B·T, H) of every member's LSTM on its embeddings e (K, B·T, E)."""
@@ -210,21 +221,20 @@ class _Forward:
                 outs.append(out.reshape(B * T, H))
             return torch.stack(outs)
 
-        def gates(w: Tensor) -> Tensor:  # K,4H,X → 4KH,KX: gate by gate, block-diagonal
-            blocks = [torch.block_diag(*w[:, g * H : (g + 1) * H]) for g in range(4)]  # type: ignore[no-untyped-call]
-            return torch.cat(blocks)
-
-        def bias(b: Tensor) -> Tensor:  # K,4H → 4KH
-            return b.view(K, 4, H).transpose(0, 1).reshape(4 * K * H)
-
-        weights = {"weight_ih_l0": gates(w_ih), "weight_hh_l0": gates(w_hh),
-                   "bias_ih_l0": bias(b_ih), "bias_hh_l0": bias(b_hh)}  # fmt: skip
-        x = e.view(K, B, T, E).permute(1, 2, 0, 3).reshape(B, T, K * E)
+        # The input product of every member as one batched product, in the joint LSTM's
+        # gate-major order (gate, member, unit); the joint LSTM's own input weights are then
+        # the identity, so its input product and the gradient of its input weights are
+        # 4KH wide rather than KE (a quarter of the block-diagonal's cost at E = 32, H = 2).
+        bias = (b_ih + b_hh)[:, None, :]  # K,1,4H
+        x = torch.baddbmm(bias, e, w_ih.transpose(1, 2))  # K,B·T,4H
+        x = x.view(K, B, T, 4, H).permute(1, 2, 3, 0, 4).reshape(B, T, 4 * K * H)
+        blocks = [torch.block_diag(*w_hh[:, g * H : (g + 1) * H]) for g in range(4)]  # type: ignore[no-untyped-call]
+        weights = {**self._identity_weights(4 * K * H), "weight_hh_l0": torch.cat(blocks)}
         state = (
             h0.reshape(1, 1, K * H).expand(1, B, K * H).contiguous(),
             c0.reshape(1, 1, K * H).expand(1, B, K * H).contiguous(),
         )
-        joint: Tensor = functional_call(self._lstm(K), weights, (x, state))[0]  # B,T,KH
+        joint: Tensor = functional_call(self._lstm(K, projected=True), weights, (x, state))[0]
         return joint.reshape(B, T, K, H).permute(2, 0, 1, 3).reshape(K, B * T, H)
 
     def returns(

@@ -73,6 +73,14 @@ class RunSpec:
     out: Path
     train: TrainConfig
     label_noise: float = 0.0
+    #: The dataset split's seed; None: the repeat's own (``repeat``). Members of one
+    #: ensemble share one.
+    split_seed: int | None = None
+
+    @property
+    def split(self) -> int:
+        """The seed of this run's dataset split."""
+        return self.repeat if self.split_seed is None else self.split_seed
 
 
 @dataclass(frozen=True)
@@ -165,7 +173,14 @@ def run_status(spec: RunSpec) -> RunStatus:
     done = folder / "metrics.json"
     if not done.exists() or not (folder / "model.safetensors").exists():
         return RunStatus(0, wanted)
-    starts = _recorded_starts(json.loads(done.read_text()))
+    recorded = json.loads(done.read_text())
+    split = recorded.get("split_seed")
+    if split is not None and split != spec.split:
+        raise ValueError(
+            f"{folder} was trained on split {split}, not split {spec.split}: give runs on "
+            "another split (--split-seed) their own --out"
+        )
+    starts = _recorded_starts(recorded)
     if len(starts) >= wanted:
         return RunStatus(len(starts), wanted)
     trained = read_checkpoint(folder / "model.safetensors", verify=False).metadata["training"]
@@ -272,8 +287,8 @@ class _Run:
 
 
 def _split_run(spec: RunSpec, bags: Bags) -> tuple[Bags, Bags, Bags]:
-    """The run's 80/10/10 split (seed ``repeat``), its label noise applied."""
-    train_idx, val_idx, test_idx = split_indices(len(bags), seed=spec.repeat)
+    """The run's 80/10/10 split (seed ``spec.split``), its label noise applied."""
+    train_idx, val_idx, test_idx = split_indices(len(bags), seed=spec.split)
     return _with_noise(spec, bags.subset(train_idx), bags.subset(val_idx), bags.subset(test_idx))
 
 
@@ -316,7 +331,7 @@ def _prepare_run(spec: RunSpec, folder: Path, bags: Bags, data_meta: dict[str, A
         val=val,
         test=test,
         code_revision=revision + ("+dirty" if dirty else ""),
-        split_seed=spec.repeat,
+        split_seed=spec.split,
         dataset=str(spec.data),
     )
 

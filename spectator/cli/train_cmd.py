@@ -96,6 +96,16 @@ def train(
             "(Early et al. 2022, §4.4); runs go to OUT/<task>/<arch>/noise<F>/rNN.",
         ),
     ] = 0.0,
+    split_seed: Annotated[
+        int | None,
+        typer.Option(
+            min=0,
+            help="Every repeat trains on this one split (seed S) instead of repeat k's own "
+            "split k: the members of an ensemble (`spectator models ensemble`), whose test "
+            "split none of them saw. Use its own --out. Not with --labels (their split is fixed "
+            "by episode id).",
+        ),
+    ] = None,
     threads: Annotated[int, typer.Option(min=1, help="torch threads (1 per job is best).")] = 1,
     one_by_one: Annotated[
         bool,
@@ -153,6 +163,7 @@ def train(
         preset=preset,
         publish=None if publish is None else Publish(publish, server, token),
         one_by_one=one_by_one,
+        split_seed=split_seed,
     )
 
 

@@ -125,6 +125,7 @@ def run_training(
     preset: str | None = None,
     publish: Publish | None = None,
     one_by_one: bool = False,
+    split_seed: int | None = None,
 ) -> list[dict[str, Any]]:
     """Trains the repeats (from ``data``, or from the task's labels in the store ``labels``),
     prints each and a summary, and publishes the best when ``publish`` says where."""
@@ -135,6 +136,8 @@ def run_training(
         raise _fail("pass --data FILE or --labels URL, not both")
     if preset is not None and labels is None:
         raise _fail("--preset sizes a model trained from labels: pass --labels URL")
+    if split_seed is not None and labels is not None:
+        raise _fail("--split-seed chooses a dataset's split; stored labels split by episode id")
     if preset is not None and preset not in PRESETS:
         raise _fail(f"unknown preset {preset!r}: choose one of {', '.join(PRESETS)}")
     # A run from labels has them in run_data (its checkpoint records their store), not a path.
@@ -151,7 +154,11 @@ def run_training(
     results: list[dict[str, Any]] = []
     specs = []
     for repeat in range(first_repeat, first_repeat + repeats):
-        spec = RunSpec(task, model, repeat, path, out, config, label_noise)
+        spec = RunSpec(task, model, repeat, path, out, config, label_noise, split_seed)
+        try:
+            run_status(spec)
+        except ValueError as e:  # a finished run on another split
+            raise _fail(str(e)) from None
         if run_data is not None:
             folder = run_dir(out, task, arch, repeat, label_noise)
             _discard_if_stale(folder, run_data, task, arch, repeat)

@@ -12,9 +12,10 @@ def test_drop_rate_and_scaling() -> None:
     torch.manual_seed(0)
     layer = FastDropout(0.1).train()
     out = layer(torch.ones(400, 500))
+    assert layer.rate == 26 / 256  # p rounded to a multiple of 1/256
     dropped = float((out == 0).float().mean())
-    assert dropped == pytest.approx(0.1, abs=0.003)
-    assert torch.allclose(out[out != 0], torch.tensor(1 / 0.9))
+    assert dropped == pytest.approx(layer.rate, abs=0.003)
+    assert torch.allclose(out[out != 0], torch.tensor(1 / (1 - layer.rate)))
     assert float(out.mean()) == pytest.approx(1.0, abs=0.005)
 
 

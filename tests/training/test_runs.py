@@ -320,3 +320,34 @@ def test_runs_without_their_weights_ship_as_shipped_and_train_again(
     again = _train(dataset_path, out, "--repeats", "2")
     assert "skipped" not in again
     assert len(list(out.glob("push_switch/csc/r*/model.safetensors"))) == 2
+
+
+def test_split_seed_gives_every_repeat_one_split_and_guards_its_folder(
+    dataset_path: Path, tmp_path: Path
+) -> None:
+    out = tmp_path / "ensemble"
+    _train(dataset_path, out, "--repeats", "2", "--split-seed", "3", "--max-epochs", "1")
+    records = [
+        json.loads((out / "push_switch" / "csc" / f"r0{k}" / "metrics.json").read_text())
+        for k in (0, 1)
+    ]
+    assert [m["split_seed"] for m in records] == [3, 3]
+    assert records[0]["seed"] != records[1]["seed"]
+    # One split: the members were scored on the same test bags (seed 3's).
+    ds = load_dataset(dataset_path)
+    _, _, test = split_indices(len(ds), seed=3)
+    for k, m in enumerate(records):
+        model = load_checkpoint(out / "push_switch" / "csc" / f"r0{k}" / "model.safetensors").model
+        preds = model.predict([ds.bag(int(i))[0] for i in test])
+        mse = np.mean([(p.returns - ds.returns[i]) ** 2 for p, i in zip(preds, test, strict=True)])
+        assert mse == pytest.approx(m["test_return_mse"], rel=1e-4)
+    # Runs on another split do not reuse (or overwrite) these.
+    result = runner.invoke(
+        app,
+        [
+            "train", "--task", "push_switch", "--model", "csc", "--data", str(dataset_path),
+            "--out", str(out), "--max-epochs", "1", "--quiet", "--split-seed", "4",
+        ],
+    )  # fmt: skip
+    assert result.exit_code == 2
+    assert "trained on split 3, not split 4" in result.output
