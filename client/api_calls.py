@@ -49,6 +49,7 @@ from spectator.client.wire import (
     parse_cell,
     parse_model_version,
     parse_scored,
+    parse_std,
 )
 
 __all__ = [
@@ -209,6 +210,7 @@ def replay(state: SessionState, x: F32, cause: APIError) -> Plan[StepResult]:
         state.rebind(created)
         rewards: list[F32] = []
         hidden: list[F32] = []
+        stds: list[F32 | None] = []  # an ensemble's reward std per chunk (None: a single model)
         cell: F32 | None = None
         try:
             for t, chunk in state.replay_plan(x, REPLAY_CHUNK):
@@ -216,13 +218,18 @@ def replay(state: SessionState, x: F32, cause: APIError) -> Plan[StepResult]:
                 data = yield ("POST", state.path + "/steps", body)
                 rewards.append(np.asarray(data["rewards"], np.float32).reshape(-1))
                 hidden.append(as_rows(data["hidden"], chunk.shape[0]))
+                stds.append(parse_std(data, chunk.shape[0]))
                 cell = parse_cell(data.get("cell"), hidden[-1].shape[1])
         except SESSION_LOST:
             state.t = history_len
             if attempt == 2:
                 raise
             continue
-        return state.finish_replay(x, np.concatenate(rewards), np.concatenate(hidden), cell)
+        known = [s for s in stds if s is not None]
+        reward_std = np.concatenate(known) if stds and len(known) == len(stds) else None
+        return state.finish_replay(
+            x, np.concatenate(rewards), np.concatenate(hidden), cell, reward_std
+        )
     raise AssertionError("unreachable")
 
 
@@ -278,7 +285,10 @@ def vector_steps(
         problem = answer.get("error")
         if problem is None:
             one = {"rewards": [answer["reward"]], "hidden": [answer["hidden"]]}
-            result = state.advance(obs, one | {"cell": answer.get("cell"), "t": answer["t"]})
+            one |= {"cell": answer.get("cell"), "t": answer["t"]}
+            if answer.get("reward_std") is not None:  # an ensemble's session
+                one["reward_std"] = [answer["reward_std"]]
+            result = state.advance(obs, one)
         else:
             error = error_from_problem(int(problem.get("status", 500)), problem)
             if not (isinstance(error, SESSION_LOST) and state.can_recover()):

@@ -49,7 +49,8 @@ class RemoteReward(RewardModelWrapper):
     """Replaces the reward with a served model's and appends its hidden state h.
 
     ``info["spectator"]`` (a :class:`~spectator.client.reward_wrapper.SpectatorInfo`) carries the
-    session id and step index.
+    session id and step index, and for an ensemble checkpoint the members' std of the
+    step's reward (``reward_std``).
 
     Args:
         env: an environment of the model's task (observes what the model observes).
@@ -157,6 +158,10 @@ class RemoteReward(RewardModelWrapper):
 
     def _session_id(self) -> str | None:
         return self.session.id if self.session is not None else None
+
+    def _reward_std(self) -> float | None:
+        std = self.last_step.reward_std if self.last_step is not None else None
+        return float(std[-1]) if std is not None else None
 
     def _replays(self) -> int:
         return self.session.state.replays if self.session is not None else 0

@@ -57,7 +57,9 @@ class SpectatorInfo:
     """``info["spectator"]``: where a step's reward came from.
 
     Equality ignores ``session_id`` and ``replays`` (server-side bookkeeping), so two runs
-    of the same episode have equal infos (``gymnasium``'s determinism checks compare them).
+    of the same episode have equal infos (``gymnasium``'s determinism checks compare them),
+    and ``reward_std``, which (like the reward) agrees between the served and the in-process
+    model only to float32 rounding.
 
     Attributes:
         model: the model's name (``key-csc``).
@@ -68,6 +70,8 @@ class SpectatorInfo:
             oracle's, for an ``OracleReward``); None after ``reset``.
         session_id: the server's session id (None in-process).
         replays: how many times the episode was replayed into a new session.
+        reward_std: for an ensemble checkpoint, the members' std of this step's reward
+            (their mean is the reward); None for a single model and after ``reset``.
     """
 
     model: str
@@ -76,6 +80,7 @@ class SpectatorInfo:
     env_reward: float | None = None
     session_id: str | None = field(default=None, compare=False)
     replays: int = field(default=0, compare=False)
+    reward_std: float | None = field(default=None, compare=False)
 
 
 def augmented_space(space: gym.Space[Any], obs_dim: int, appended: int, name: str) -> spaces.Box:
@@ -154,6 +159,11 @@ class RewardModelWrapper(gym.Wrapper[NDArray[Any], Any, NDArray[Any], Any]):
     def _session_id(self) -> str | None:
         return None
 
+    def _reward_std(self) -> float | None:
+        """The members' std of the reward :meth:`_receive` gave last (an ensemble's), or
+        None (a single model)."""
+        return None
+
     def _replays(self) -> int:
         return 0
 
@@ -181,7 +191,7 @@ class RewardModelWrapper(gym.Wrapper[NDArray[Any], Any, NDArray[Any], Any]):
         reward, h = self._receive()  # r_t, h_t: for s_t, the state the action was taken in
         self._t += 1
         state = np.asarray(obs, dtype=np.float32)
-        out_info = self._info(info, float(env_reward))
+        out_info = self._info(info, float(env_reward), self._reward_std())
         if terminated or truncated:
             episode_id = self._finish()
             self._t = -1
@@ -201,7 +211,9 @@ class RewardModelWrapper(gym.Wrapper[NDArray[Any], Any, NDArray[Any], Any]):
     def _observe(self, state: F32, h: F32) -> NDArray[np.float32]:
         return np.concatenate([state, h]).astype(np.float32, copy=False)
 
-    def _info(self, info: dict[str, Any], env_reward: float | None) -> dict[str, Any]:
+    def _info(
+        self, info: dict[str, Any], env_reward: float | None, reward_std: float | None = None
+    ) -> dict[str, Any]:
         out = dict(info)
         out["spectator"] = SpectatorInfo(
             model=self.model_name,
@@ -210,5 +222,6 @@ class RewardModelWrapper(gym.Wrapper[NDArray[Any], Any, NDArray[Any], Any]):
             env_reward=env_reward,
             session_id=self._session_id(),
             replays=self._replays(),
+            reward_std=reward_std,
         )
         return out

@@ -10,7 +10,8 @@ environments reset an ended sub-environment at once: the observation returned fo
 new episode's ``[s_0 ; h0]`` (a new session), and ``infos[i]["terminal_observation"]`` gets
 the last state's hidden state appended (``[s_T ; h_{T-1}]``), which is what off-policy
 algorithms store as the next observation. ``infos[i]["spectator"]`` is a
-:class:`~spectator.client.reward_wrapper.SpectatorInfo` naming the session that scored the step.
+:class:`~spectator.client.reward_wrapper.SpectatorInfo` naming the session that scored the step
+(with, for an ensemble checkpoint, the members' std of its reward in ``reward_std``).
 
 The request for the next states is written to the socket at the end of
 ``step_wait``; the next ``step_wait`` steps the environments first and only then waits for
@@ -110,9 +111,13 @@ class VecRemoteReward(VecEnvWrapper):
         self._h[got] = hidden[got]
         self.stream.steps[got] += 1
         out_infos: list[dict[str, Any]] = []
+        stds = self.stream.reward_std
         for i, info in enumerate(infos):
             new = dict(info)
-            new["spectator"] = self._spectator(i, float(env_rewards[i]), self.stream.session_id(i))
+            std = float(stds[i]) if got[i] and not np.isnan(stds[i]) else None
+            new["spectator"] = self._spectator(
+                i, float(env_rewards[i]), self.stream.session_id(i), std
+            )
             if dones[i] and self.record:  # the ended episode, stored once its session closes
                 new["spectator_episode_id"] = self.stream.session_id(i)
             if dones[i] and "terminal_observation" in info:
@@ -129,7 +134,13 @@ class VecRemoteReward(VecEnvWrapper):
     def _observe(self, states: NDArray[np.float32]) -> NDArray[np.float32]:
         return np.concatenate([states, self._h], axis=1).astype(np.float32, copy=False)
 
-    def _spectator(self, i: int, env_reward: float | None, session_id: str | None) -> SpectatorInfo:
+    def _spectator(
+        self,
+        i: int,
+        env_reward: float | None,
+        session_id: str | None,
+        reward_std: float | None = None,
+    ) -> SpectatorInfo:
         return SpectatorInfo(
             model=self.served.name,
             version=self.served.version,
@@ -137,6 +148,7 @@ class VecRemoteReward(VecEnvWrapper):
             env_reward=env_reward,
             session_id=session_id,
             replays=self.stream.replays_of(i),
+            reward_std=reward_std,
         )
 
     def close(self) -> None:

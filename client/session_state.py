@@ -111,10 +111,16 @@ class SessionState:
             yield start, full[start : start + chunk]
 
     def finish_replay(
-        self, x: F32, rewards: F32, hidden: F32, cell: F32 | None = None
+        self,
+        x: F32,
+        rewards: F32,
+        hidden: F32,
+        cell: F32 | None = None,
+        reward_std: F32 | None = None,
     ) -> StepResult:
-        """After a replay whose answers were rewards (T + n,), hidden (T + n, H) and the last
-        answer's cell state (H,): records x (n, D) and returns its part of the answer."""
+        """After a replay whose answers were rewards (T + n,), hidden (T + n, H), the last
+        answer's cell state (H,) and, for an ensemble, each reward's std (T + n,): records
+        x (n, D) and returns its part of the answer."""
         n = x.shape[0]
         past = rewards[:-n]
         if self._rewards:
@@ -140,7 +146,15 @@ class SessionState:
             self.version,
             self.session_id,
         )
-        return StepResult(rewards[-n:].copy(), hidden[-n:].copy(), self.t, replayed=True, cell=cell)
+        std = reward_std[-n:].copy() if reward_std is not None else None
+        return StepResult(
+            rewards[-n:].copy(),
+            hidden[-n:].copy(),
+            self.t,
+            replayed=True,
+            cell=cell,
+            reward_std=std,
+        )
 
 
 class SessionView:

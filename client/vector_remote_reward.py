@@ -15,7 +15,9 @@ gymnasium 1.x is handled:
 - ``DISABLED``: ended sub-environments wait for ``reset(options={"reset_mask": mask})``.
 
 ``info["spectator"]`` holds per-environment arrays (``session_id``, ``t``, ``env_reward``,
-``replays``) with the mask ``info["_spectator"]``, as gymnasium's vector infos do.
+``replays``, and for an ensemble checkpoint ``reward_std``, the members' std of each reward,
+NaN where a step scored nothing) with the mask ``info["_spectator"]``, as gymnasium's vector
+infos do.
 """
 
 from __future__ import annotations
@@ -146,7 +148,9 @@ class VectorRemoteReward(VectorWrapper):
         ids = [
             a if g else b for a, b, g in zip(scored_by, self.stream.session_ids(), got, strict=True)
         ]
-        out_info = self._info(info, np.asarray(env_rewards, dtype=np.float64), ids)
+        out_info = self._info(
+            info, np.asarray(env_rewards, dtype=np.float64), ids, self.stream.reward_std
+        )
         if self.record and done.any():  # the ended episodes, stored once their sessions close
             ended = np.empty(self.num_envs, dtype=object)
             ended[done] = [scored_by[i] for i in np.flatnonzero(done).tolist()]
@@ -178,6 +182,7 @@ class VectorRemoteReward(VectorWrapper):
         info: dict[str, Any],
         env_rewards: NDArray[np.float64] | None,
         session_ids: list[str | None],
+        reward_std: F32 | None = None,
     ) -> dict[str, Any]:
         out = dict(info)
         ids = np.empty(self.num_envs, dtype=object)
@@ -190,6 +195,12 @@ class VectorRemoteReward(VectorWrapper):
             else np.full(self.num_envs, np.nan),
             "replays": np.array(self.stream.replays(), dtype=np.int64),
         }
+        if self.stream.ensemble:  # an ensemble: its members' std of each reward
+            out["spectator"]["reward_std"] = (
+                reward_std.copy()
+                if reward_std is not None
+                else np.full(self.num_envs, np.nan, np.float32)
+            )
         out["_spectator"] = np.ones(self.num_envs, bool)
         return out
 

@@ -5,7 +5,8 @@ The engine of the two vector wrappers (:class:`spectator.client.VectorRemoteRewa
 its own session; :meth:`send` writes one request for the states of the environments given
 and returns at once (:mod:`spectator.client.pending_call`), and :meth:`collect` reads every answer
 sent and returns the rewards and appended states (h, or h and c: ``observe``) of the
-environments that had one. An
+environments that had one (and keeps, for an ensemble, the members' std of those rewards:
+:attr:`VectorStream.reward_std`). An
 environment has at most one request in flight, so several requests can be outstanding (a
 partial reset sends its first states separately) without reordering a session's steps.
 """
@@ -57,7 +58,14 @@ class VectorStream:
         # Answers read but not collected yet (see settle).
         self._rewards = np.zeros(num_envs, np.float32)
         self._hidden = np.zeros((num_envs, self.h0.shape[0]), np.float32)
+        self._std = np.full(num_envs, np.nan, np.float32)
         self._got = np.zeros(num_envs, bool)
+        #: Whether the answers carry the members' reward std: an ensemble of K > 1 members
+        #: is known from the model's details, any ensemble from its first answer.
+        self.ensemble = served.members > 1
+        #: The members' std of each reward :meth:`collect` returned last (B,), NaN for the
+        #: environments that had none; all NaN for a single model.
+        self.reward_std = np.full(num_envs, np.nan, np.float32)
 
     def restart(self, indices: NDArray[np.intp]) -> None:
         """New episodes in the environments ``indices``: fresh sessions, index 0."""
@@ -105,17 +113,22 @@ class VectorStream:
                 result = step.result()
                 self._rewards[indices] = result.rewards
                 self._hidden[indices] = observed_state(result.hidden, result.cell, self.observe)
+                if result.reward_std is not None:
+                    self._std[indices] = result.reward_std
+                    self.ensemble = True
                 self._got[indices] = True
         finally:
             self._waiting[:] = False
 
     def collect(self) -> tuple[F32, F32, NDArray[np.bool_]]:
         """Reads every answer in flight: rewards (B,), appended states (B, H or 2H), which
-        envs had one."""
+        envs had one (and the rewards' std in :attr:`reward_std`)."""
         self.settle()
         got = self._got.copy()
         rewards = np.where(got, self._rewards, np.float32(0.0)).astype(np.float32)
         hidden = self._hidden.copy()
+        self.reward_std = np.where(got, self._std, np.float32(np.nan)).astype(np.float32)
+        self._std[got] = np.nan
         self._got[:] = False
         return rewards, hidden, got
 

@@ -5,6 +5,10 @@ Holds the results the clients return (:class:`ModelInfo`, :class:`ModelVersion`,
 and read responses, :func:`resolve_url` / :func:`resolve_token` (``SPECTATOR_URL``,
 ``SPECTATOR_TOKEN``) and the default timeout. No I/O happens here.
 
+An ensemble checkpoint's answers carry the members' spread: ``reward_std`` per step (and
+``return_std`` per trajectory from ``POST /v1/rewards``), read into the results' fields of
+those names; they are None for a single model, whose answers have no such fields.
+
 Observations travel as JSON numbers. A float32 observation is sent as the exact decimal of
 its float32 value and the server answers float32 rewards as their shortest round-trip
 decimals, so values read back into float32 are the server's bit for bit.
@@ -49,6 +53,7 @@ __all__ = [
     "parse_cell",
     "parse_model_version",
     "parse_scored",
+    "parse_std",
     "parse_step",
     "resolve_token",
     "resolve_url",
@@ -128,7 +133,8 @@ def as_rows(values: Any, n: int) -> F32:
 
 @dataclass(frozen=True)
 class ModelInfo:
-    """One served model, as ``GET /v1/models`` lists it."""
+    """One served model, as ``GET /v1/models`` lists it; ``members`` is K for an ensemble
+    checkpoint (whose answers carry ``reward_std``) and 1 for a single model."""
 
     name: str
     task: str
@@ -139,6 +145,7 @@ class ModelInfo:
     obs_names: tuple[str, ...]
     hidden_size: int
     metrics: dict[str, Any] = field(default_factory=dict)
+    members: int = 1
 
     @classmethod
     def from_json(cls, data: dict[str, Any]) -> ModelInfo:
@@ -152,6 +159,7 @@ class ModelInfo:
             obs_names=tuple(str(n) for n in data["obs_names"]),
             hidden_size=int(data["hidden_size"]),
             metrics=dict(data.get("metrics") or {}),
+            members=int(data.get("members", 1)),
         )
 
 
@@ -163,6 +171,8 @@ class ModelVersion:
         h0: the learnt initial hidden state (H,), float32: the hidden part of the first
             observation of every episode.
         details: everything the server said about this version.
+        members: K for an ensemble checkpoint, 1 for a single model (and from a server
+            older than the API's ``members`` field).
     """
 
     name: str
@@ -173,6 +183,7 @@ class ModelVersion:
     h0: F32
     details: dict[str, Any] = field(default_factory=dict, repr=False)
     c0: F32 | None = None
+    members: int = 1
 
     def initial_state(self, observe: Observe) -> F32:
         """What the first observation of an episode appends: h0, or h0 and c0."""
@@ -196,6 +207,7 @@ def parse_model_version(data: dict[str, Any], version: int | None) -> ModelVersi
         h0=np.asarray(chosen["h0"], dtype=np.float32).reshape(int(chosen["hidden_size"])),
         details=dict(chosen),
         c0=parse_cell(chosen.get("c0"), int(chosen["hidden_size"])),
+        members=int(chosen.get("members", 1)),
     )
 
 
@@ -244,6 +256,8 @@ class StepResult:
             already landed) or the client rebuilt the session by replaying the episode.
         cell: the LSTM cell state c after the last step (H,); None from a server older
             than the API's ``cell`` field.
+        reward_std: an ensemble's members' std of each reward (n,), float32; None for a
+            single model.
     """
 
     rewards: F32
@@ -251,6 +265,7 @@ class StepResult:
     t: int
     replayed: bool = False
     cell: F32 | None = None
+    reward_std: F32 | None = None
 
     @property
     def reward(self) -> float:
@@ -272,7 +287,15 @@ def parse_step(data: dict[str, Any], t: int, n: int, replayed: bool = False) -> 
     if next_t != t + n:
         raise ValueError(f"the server answered t = {next_t} for {n} steps sent at t = {t}")
     cell = parse_cell(data.get("cell"), hidden.shape[1])
-    return StepResult(rewards, hidden, next_t, replayed, cell)
+    return StepResult(rewards, hidden, next_t, replayed, cell, parse_std(data, n))
+
+
+def parse_std(data: dict[str, Any], n: int) -> F32 | None:
+    """An answer's ``reward_std`` as float32 (n,); None where it has none (a single model)."""
+    value = data.get("reward_std")
+    if value is None:
+        return None
+    return np.asarray(value, dtype=np.float32).reshape(n)
 
 
 @dataclass(frozen=True)
@@ -283,6 +306,10 @@ class ScoredTrajectories:
         rewards: per trajectory, its rewards (T_i,).
         returns: one predicted return per trajectory (B,).
         hidden: per trajectory, h after each step (T_i, H).
+        reward_std: an ensemble's: per trajectory, the members' std of each reward (T_i,);
+            None for a single model.
+        return_std: an ensemble's: the members' std of each return (B,); None for a single
+            model.
     """
 
     model: str
@@ -290,6 +317,8 @@ class ScoredTrajectories:
     rewards: list[F32]
     returns: F32
     hidden: list[F32]
+    reward_std: list[F32] | None = None
+    return_std: F32 | None = None
 
 
 def parse_scored(data: dict[str, Any], lengths: Sequence[int]) -> ScoredTrajectories:
@@ -298,33 +327,54 @@ def parse_scored(data: dict[str, Any], lengths: Sequence[int]) -> ScoredTrajecto
         for r, n in zip(data["rewards"], lengths, strict=True)
     ]
     hidden = [as_rows(h, n) for h, n in zip(data["hidden"], lengths, strict=True)]
+    reward_std = None
+    if data.get("reward_std") is not None:
+        reward_std = [
+            np.asarray(s, dtype=np.float32).reshape(n)
+            for s, n in zip(data["reward_std"], lengths, strict=True)
+        ]
+    return_std = None
+    if data.get("return_std") is not None:
+        return_std = np.asarray(data["return_std"], dtype=np.float32).reshape(len(lengths))
     return ScoredTrajectories(
         model=str(data["model"]),
         version=int(data["version"]),
         rewards=rewards,
         returns=np.asarray(data["returns"], dtype=np.float32),
         hidden=hidden,
+        reward_std=reward_std,
+        return_std=return_std,
     )
 
 
 class VectorStepResult:
-    """The answer to one ``POST /v1/steps``: rewards (B,), hidden states (B, H) and cell
-    states (B, H); ``cell`` is None from a server older than the API's ``cell`` field."""
+    """The answer to one ``POST /v1/steps``: rewards (B,), hidden states (B, H), cell
+    states (B, H) and, for an ensemble, the members' std of each reward (B,); ``cell`` is
+    None from a server older than the API's ``cell`` field, ``reward_std`` for a single
+    model."""
 
-    __slots__ = ("cell", "hidden", "rewards")
+    __slots__ = ("cell", "hidden", "reward_std", "rewards")
 
-    def __init__(self, rewards: F32, hidden: F32, cell: F32 | None = None) -> None:
+    def __init__(
+        self, rewards: F32, hidden: F32, cell: F32 | None = None, reward_std: F32 | None = None
+    ) -> None:
         self.rewards = rewards
         self.hidden = hidden
         self.cell = cell
+        self.reward_std = reward_std
 
     @classmethod
     def from_steps(cls, steps: list[StepResult], hidden_size: int) -> VectorStepResult:
-        """Joins B one-step answers, one per session; ``cell`` is None if any lacks it."""
+        """Joins B one-step answers, one per session; ``cell`` (``reward_std``) is None if
+        any lacks it."""
         shape = (len(steps), hidden_size)
         rewards = np.array([s.rewards[0] for s in steps], np.float32)
         hidden = np.array([s.hidden[0] for s in steps], np.float32).reshape(shape)
+        stds = [s.reward_std for s in steps]
+        reward_std = None
+        if steps and all(s is not None for s in stds):
+            reward_std = np.array([s[0] for s in stds if s is not None], np.float32)
         cells = [s.cell for s in steps]
         if any(c is None for c in cells):
-            return cls(rewards, hidden, None)
-        return cls(rewards, hidden, np.array(cells, np.float32).reshape(shape))
+            return cls(rewards, hidden, None, reward_std)
+        return cls(rewards, hidden, np.array(cells, np.float32).reshape(shape), reward_std)

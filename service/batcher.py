@@ -5,7 +5,9 @@ Holds :class:`MicroBatcher`. A request that steps one session by one observation
 version schedules a flush after ``window_s`` (0: at the next turn of the event loop, i.e.
 after every request whose bytes arrived in the same poll), a full batch flushes at once.
 The flush stacks the rows (B, D), makes one :meth:`ServedModel.step` call, and resolves
-each request's future with its row of the result.
+each request's future with its row of the result. For an ensemble the call is
+:meth:`ServedModel.step_with_std`, and each row carries its reward's std too
+(:meth:`MicroBatcher.step_with_std`); a single model's call is the plain step.
 
 Whether this pays is measured, not assumed: on this machine a numpy step of 64 sessions
 costs about 1.3× one session (``benchmarks/service.py`` prints both), but the HTTP
@@ -26,13 +28,15 @@ from spectator.service.served_model import F32, ServedModel
 __all__ = ["MicroBatcher"]
 
 _Result = tuple[F32, F32, F32, F32]
+#: rewards, reward_std (None for a single model), h, c, prev.
+_StdResult = tuple[F32, F32 | None, F32, F32, F32]
 
 
 @dataclass
 class _Pending:
     model: ServedModel
     rows: list[tuple[F32, F32, F32, F32]] = field(default_factory=list)
-    futures: list[asyncio.Future[_Result]] = field(default_factory=list)
+    futures: list[asyncio.Future[_StdResult]] = field(default_factory=list)
     timer: asyncio.Handle | asyncio.TimerHandle | None = None
 
 
@@ -52,6 +56,19 @@ class MicroBatcher:
 
     async def step(self, model: ServedModel, x: F32, h: F32, c: F32, prev: F32) -> _Result:
         """x (1, D), h/c (1, H), prev (1,) → rewards (1,), h, c, prev (this session's row)."""
+        r, _, h, c, prev = await self._enqueue(model, x, h, c, prev)
+        return r, h, c, prev
+
+    async def step_with_std(
+        self, model: ServedModel, x: F32, h: F32, c: F32, prev: F32
+    ) -> _StdResult:
+        """:meth:`step`, with the reward's std (1,) after the rewards: an ensemble's, None
+        for a single model."""
+        return await self._enqueue(model, x, h, c, prev)
+
+    def _enqueue(
+        self, model: ServedModel, x: F32, h: F32, c: F32, prev: F32
+    ) -> asyncio.Future[_StdResult]:
         loop = asyncio.get_running_loop()
         key = id(model)
         pending = self._pending.get(key)
@@ -61,12 +78,12 @@ class MicroBatcher:
                 pending.timer = loop.call_later(self.window_s, self._flush, key)
             else:
                 pending.timer = loop.call_soon(self._flush, key)
-        future: asyncio.Future[_Result] = loop.create_future()
+        future: asyncio.Future[_StdResult] = loop.create_future()
         pending.rows.append((x, h, c, prev))
         pending.futures.append(future)
         if len(pending.rows) >= self.max_batch:
             self._flush(key)
-        return await future
+        return future
 
     def _flush(self, key: int) -> None:
         pending = self._pending.pop(key, None)
@@ -78,15 +95,30 @@ class MicroBatcher:
         if self.on_batch is not None:
             self.on_batch(size)
         try:
+            model = pending.model
             if size == 1:
-                results = [pending.model.step(*pending.rows[0])]
+                xs, hs, cs, ps = pending.rows[0]
             else:
                 xs, hs, cs, ps = (
                     np.concatenate(parts) for parts in zip(*pending.rows, strict=True)
                 )
-                r, h, c, p = pending.model.step(xs, hs, cs, ps)  # B,D → B
+            std: F32 | None = None
+            if model.ensemble:
+                r, std, h, c, p = model.step_with_std(xs, hs, cs, ps)  # B,D → B
+            else:
+                r, h, c, p = model.step(xs, hs, cs, ps)  # B,D → B
+            if size == 1:
+                results: list[_StdResult] = [(r, std, h, c, p)]
+            else:
                 results = [
-                    (r[i : i + 1], h[i : i + 1], c[i : i + 1], p[i : i + 1]) for i in range(size)
+                    (
+                        r[i : i + 1],
+                        None if std is None else std[i : i + 1],
+                        h[i : i + 1],
+                        c[i : i + 1],
+                        p[i : i + 1],
+                    )
+                    for i in range(size)
                 ]
         except Exception as exc:  # resolve every waiter, never strand one
             for future in pending.futures:

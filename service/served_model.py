@@ -7,6 +7,12 @@ request steps, numpy's call is cheaper than torch's (docs/benchmarks.md, "Model 
 ``benchmarks/model_step.py``). Both compute the same maths, so a streamed episode equals its
 scored trajectory to float32 rounding (tested).
 
+An ensemble checkpoint (:class:`spectator.models.EnsembleRewardModel`, K members) is served
+the same way, its reward the members' mean; :attr:`ServedModel.ensemble` is set and the
+``*_with_std`` paths (the stepper's ``step_with_std``, the model's ``predict_with_std``)
+add the members' std of each reward (and of each return, scoring). A single model's paths
+are the ones it always had: only an ensemble pays for the std (one more reduction a step).
+
 It also turns JSON observations into a float32 array (n, D), with errors that say which
 observation is wrong and what the model observes, and refuses the answers of an observation
 the model cannot score: finite float32 inputs as large as 3e38 overflow the maths to ±inf
@@ -23,12 +29,20 @@ import re
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
 
-from spectator.models import Checkpoint, MILRewardModel, NumpyStepper, Prediction
+from spectator.models import (
+    Checkpoint,
+    EnsembleNumpyStepper,
+    EnsemblePrediction,
+    EnsembleRewardModel,
+    MILRewardModel,
+    NumpyStepper,
+    Prediction,
+)
 from spectator.service.offload import CHUNK_ROWS, pace
 from spectator.service.problem import ProblemError
 
@@ -38,6 +52,7 @@ F32 = NDArray[np.float32]
 NAME_PATTERN = re.compile(r"[a-z0-9][a-z0-9_\-]{0,78}-(isnn|emb|ins|csc)")
 _REF = re.compile(r"(?P<name>[^@]{1,200})(?:@(?P<version>[^@]{1,20}))?")
 _ASCII_DIGITS = re.compile(r"[0-9]+")  # not \d, which matches every script's digits
+_P = TypeVar("_P", Prediction, EnsemblePrediction)
 
 
 def parse_model_ref(ref: str, version: int | None = None) -> tuple[str, int | None]:
@@ -72,18 +87,26 @@ def parse_model_ref(ref: str, version: int | None = None) -> tuple[str, int | No
 
 @dataclass(frozen=True, eq=False)
 class ServedModel:
-    """A loaded model version, ready to stream and score."""
+    """A loaded model version, ready to stream and score.
+
+    ``members`` is K for an ensemble checkpoint and 1 for a single model; ``ensemble`` says
+    which it is (a one-member ensemble is still one: its answers carry a std, 0)."""
 
     checkpoint: Checkpoint
     stepper: NumpyStepper = field(repr=False)
     h0: F32 = field(repr=False)
     c0: F32 = field(repr=False)
+    members: int = 1
+    ensemble: bool = False
 
     @classmethod
     def from_checkpoint(cls, checkpoint: Checkpoint) -> ServedModel:
         stepper = NumpyStepper.from_model(checkpoint.model)
         h, c, _ = stepper.initial_state(1)
-        return cls(checkpoint, stepper, h[0].copy(), c[0].copy())
+        model = checkpoint.model
+        ensemble = isinstance(model, EnsembleRewardModel)
+        members = len(model.members) if isinstance(model, EnsembleRewardModel) else 1
+        return cls(checkpoint, stepper, h[0].copy(), c[0].copy(), members, ensemble)
 
     # -- identity ----------------------------------------------------------------------------
     @property
@@ -134,6 +157,7 @@ class ServedModel:
             "obs_dim": cfg.obs_dim,
             "obs_names": list(cfg.obs_names),
             "hidden_size": self.hidden_size,
+            "members": self.members,
             "h0": self.h0.tolist(),
             "c0": self.c0.tolist(),
             "label_scale": cfg.label_scale,
@@ -243,8 +267,24 @@ class ServedModel:
         """B sessions, one step: x (B, D), h/c (B, H), prev (B,) → rewards (B,) and the state."""
         return self.stepper.step(x, h, c, prev)
 
-    def step_many(self, x: F32, h: F32, c: F32, prev: F32) -> tuple[F32, F32, F32, F32, F32]:
-        """One session, n consecutive steps: x (n, D) → rewards (n,), hidden (n, H), h, c, prev."""
+    def step_with_std(
+        self, x: F32, h: F32, c: F32, prev: F32
+    ) -> tuple[F32, F32 | None, F32, F32, F32]:
+        """:meth:`step`, and for an ensemble the members' std of each reward (B,): rewards,
+        reward_std (None for a single model), h, c, prev."""
+        if self.ensemble:
+            assert isinstance(self.stepper, EnsembleNumpyStepper)
+            return self.stepper.step_with_std(x, h, c, prev)
+        r, h, c, prev = self.stepper.step(x, h, c, prev)
+        return r, None, h, c, prev
+
+    def step_many(
+        self, x: F32, h: F32, c: F32, prev: F32
+    ) -> tuple[F32, F32 | None, F32, F32, F32, F32]:
+        """One session, n consecutive steps: x (n, D) → rewards (n,), reward_std (n,) (an
+        ensemble's; None for a single model), hidden (n, H), h, c, prev."""
+        if self.ensemble:
+            return self._step_many_with_std(x, h, c, prev)
         n = x.shape[0]
         rewards = np.empty(n, np.float32)
         hidden = np.empty((n, self.hidden_size), np.float32)
@@ -253,17 +293,49 @@ class ServedModel:
             r, h, c, prev = self.stepper.step(x[i : i + 1], h, c, prev)  # 1,D → 1
             rewards[i] = r[0]
             hidden[i] = h[0]
-        return rewards, hidden, h, c, prev
+        return rewards, None, hidden, h, c, prev
 
-    def score(self, trajectories: Sequence[F32], padded_cells: int = 65_536) -> list[Prediction]:
-        """Whole trajectories (T_i, D) → one :class:`spectator.models.Prediction` each.
+    def _step_many_with_std(
+        self, x: F32, h: F32, c: F32, prev: F32
+    ) -> tuple[F32, F32, F32, F32, F32, F32]:
+        stepper = self.stepper
+        assert isinstance(stepper, EnsembleNumpyStepper)
+        n = x.shape[0]
+        rewards = np.empty(n, np.float32)
+        std = np.empty(n, np.float32)
+        hidden = np.empty((n, self.hidden_size), np.float32)
+        for i in range(n):
+            pace()
+            r, s, h, c, prev = stepper.step_with_std(x[i : i + 1], h, c, prev)
+            rewards[i] = r[0]
+            std[i] = s[0]
+            hidden[i] = h[0]
+        return rewards, std, hidden, h, c, prev
+
+    def score(
+        self, trajectories: Sequence[F32], padded_cells: int = 65_536
+    ) -> list[Prediction] | list[EnsemblePrediction]:
+        """Whole trajectories (T_i, D) → one :class:`spectator.models.Prediction` each (an
+        :class:`spectator.models.EnsemblePrediction`, with ``return_std`` and ``reward_std``,
+        for an ensemble).
 
         Trajectories are sorted by length and forwarded in padded batches of at most
         ``padded_cells`` (bags × longest length), so one long trajectory among many short
         ones cannot blow the padding up to (count × longest).
         """
+        model = self.model
+        if isinstance(model, EnsembleRewardModel):
+            return self._in_chunks(trajectories, padded_cells, model.predict_with_std)
+        return self._in_chunks(trajectories, padded_cells, model.predict)
+
+    @staticmethod
+    def _in_chunks(
+        trajectories: Sequence[F32],
+        padded_cells: int,
+        predict: Callable[[list[F32]], list[_P]],
+    ) -> list[_P]:
         order = sorted(range(len(trajectories)), key=lambda i: len(trajectories[i]))
-        out: list[Prediction | None] = [None] * len(order)
+        out: list[_P | None] = [None] * len(order)
         start = 0
         while start < len(order):
             pace()
@@ -274,9 +346,7 @@ class ServedModel:
             ):
                 stop += 1
             chunk = order[start:stop]
-            for i, p in zip(
-                chunk, self.model.predict([trajectories[i] for i in chunk]), strict=True
-            ):
+            for i, p in zip(chunk, predict([trajectories[i] for i in chunk]), strict=True):
                 out[i] = p
             start = stop
         return [p for p in out if p is not None]

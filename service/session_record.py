@@ -3,7 +3,8 @@
 A record is the streaming state (h, c, prev: 2H + 1 float32, 20 bytes for H = 2), the next
 step index ``t``, the running return, timestamps, and enough about the last request to
 answer its retry with the very same bytes: the start index, a digest of its observations,
-and its answer (rewards and hidden, packed float32). A retry is recognised by index *and*
+and its answer (rewards and hidden, packed float32, and for an ensemble's session the
+members' reward std of each step: ``answer_std``). A retry is recognised by index *and*
 observations, so a different observation at an index already taken is a conflict, not
 a replay.
 
@@ -46,6 +47,9 @@ F32 = NDArray[np.float32]
 _HEADER = struct.Struct("<BBHHIqqIddd8s")
 _FORMAT = 1
 _RECORD_FLAG = 1
+#: The stored answer carries a reward std per step (an ensemble's session); a record
+#: packed before the flag existed has it clear, and reads as before.
+_STD_FLAG = 2
 
 #: What a session holds beyond its packed record and its recorded observations, as the byte
 #: budget counts it: the store's bookkeeping (in memory, the record's Python objects and its
@@ -58,7 +62,8 @@ SESSION_OVERHEAD_BYTES = 650
 
 @dataclass(slots=True)
 class SessionRecord:
-    """One session. ``state`` and ``last_answer`` are packed float32 (see the pack helpers)."""
+    """One session. ``state`` and ``last_answer`` are packed float32 (see the pack helpers);
+    ``answer_std``: ``last_answer`` holds the members' reward std of each step too."""
 
     session_id: str
     model: str
@@ -73,6 +78,7 @@ class SessionRecord:
     last_t: int = -1
     last_digest: bytes = b""
     last_answer: bytes = b""
+    answer_std: bool = False
 
     @property
     def ref(self) -> str:
@@ -95,13 +101,15 @@ class SessionRecord:
 @dataclass(frozen=True, slots=True)
 class StepAnswer:
     """What a steps request answers: rewards (n,), hidden (n, H) after each step, the cell
-    state c (H,) after the last step, and the next ``t``."""
+    state c (H,) after the last step, the next ``t``, and for an ensemble's session the
+    members' std of each reward (n,) (None for a single model)."""
 
     rewards: F32
     hidden: F32
     cell: F32
     t: int
     replayed: bool = False
+    reward_std: F32 | None = None
 
 
 def pack_state(h: F32, c: F32, prev: F32) -> bytes:
@@ -121,15 +129,22 @@ def unpack_state(state: bytes, hidden_size: int) -> tuple[F32, F32, F32]:
     return flat[None, :hs], flat[None, hs : 2 * hs], flat[2 * hs :]
 
 
-def pack_answer(rewards: F32, hidden: F32) -> bytes:
-    """rewards (n,), hidden (n, H) → bytes."""
-    return np.asarray(rewards, np.float32).tobytes() + np.asarray(hidden, np.float32).tobytes()
+def pack_answer(rewards: F32, hidden: F32, reward_std: F32 | None = None) -> bytes:
+    """rewards (n,), hidden (n, H) and, for an ensemble, reward_std (n,) → bytes."""
+    packed = np.asarray(rewards, np.float32).tobytes() + np.asarray(hidden, np.float32).tobytes()
+    if reward_std is None:
+        return packed
+    return packed + np.asarray(reward_std, np.float32).tobytes()
 
 
-def unpack_answer(answer: bytes, hidden_size: int) -> tuple[F32, F32]:
+def unpack_answer(
+    answer: bytes, hidden_size: int, with_std: bool = False
+) -> tuple[F32, F32, F32 | None]:
+    """:func:`pack_answer`'s bytes → rewards (n,), hidden (n, H), reward_std (n,) or None."""
     flat = np.frombuffer(answer, np.float32)
-    n = flat.size // (1 + hidden_size)
-    return flat[:n], flat[n:].reshape(n, hidden_size)
+    n = flat.size // (1 + hidden_size + int(with_std))
+    hidden = flat[n : n * (1 + hidden_size)].reshape(n, hidden_size)
+    return flat[:n], hidden, flat[n * (1 + hidden_size) :] if with_std else None
 
 
 def digest(x: F32) -> bytes:
@@ -148,17 +163,19 @@ def footprint(rec: SessionRecord, recorded: int = 0) -> int:
     """The bytes a session counts against the byte budget: ``rec`` packed, ``recorded`` bytes
     of recorded observations, and :data:`SESSION_OVERHEAD_BYTES`. The stored answer (the last
     request's rewards and hidden states, kept for retries) is in the record, so a session
-    that steps 1,024 observations a request counts 4 · 1,024 · (1 + H) bytes for it."""
+    that steps 1,024 observations a request counts 4 · 1,024 · (1 + H) bytes for it
+    (4 · 1,024 · (2 + H) for an ensemble's, whose answer holds each reward's std too)."""
     return SESSION_OVERHEAD_BYTES + packed_size(rec) + recorded
 
 
 def pack(rec: SessionRecord) -> bytes:
     name = rec.model.encode()
     hs = rec.hidden_size
-    last_n = len(rec.last_answer) // (4 * (1 + hs)) if rec.last_answer else 0
+    row = 4 * (1 + hs + int(rec.answer_std))
+    last_n = len(rec.last_answer) // row if rec.last_answer else 0
     header = _HEADER.pack(
         _FORMAT,
-        _RECORD_FLAG if rec.record else 0,
+        (_RECORD_FLAG if rec.record else 0) | (_STD_FLAG if rec.answer_std else 0),
         hs,
         len(name),
         rec.version,
@@ -185,7 +202,8 @@ def unpack(session_id: str, blob: bytes) -> SessionRecord:
     state_len = 4 * (2 * hs + 1)
     state = blob[at : at + state_len]
     at += state_len
-    answer = blob[at : at + 4 * last_n * (1 + hs)]
+    answer_std = bool(flags & _STD_FLAG)
+    answer = blob[at : at + 4 * last_n * (1 + hs + int(answer_std))]
     return SessionRecord(
         session_id=session_id,
         model=model,
@@ -200,4 +218,5 @@ def unpack(session_id: str, blob: bytes) -> SessionRecord:
         last_t=last_t,
         last_digest=dig if last_t >= 0 else b"",
         last_answer=answer,
+        answer_std=answer_std,
     )

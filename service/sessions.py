@@ -4,7 +4,8 @@ Step indices make retries safe (docs/guide/service.md, ``POST /v1/sessions/{id}/
 session's ``t`` is its next step index:
 
 - a request at ``t`` advances the session by its n observations and answers rewards and
-  hidden states for each (``t`` becomes ``t + n``);
+  hidden states for each (``t`` becomes ``t + n``), and for an ensemble's session the
+  members' std of each reward;
 - a request at the *previous* request's index, with the same observations (compared by a
   digest), is a retry: it gets the stored answer again, byte for byte, and changes nothing;
 - anything else is a 409 that names the index the server expects.
@@ -262,9 +263,9 @@ class SessionService:
                     expected_t=rec.t,
                 )
             self.metrics.replays.inc()
-            rewards, hidden = unpack_answer(rec.last_answer, rec.hidden_size)
+            rewards, hidden, std = unpack_answer(rec.last_answer, rec.hidden_size, rec.answer_std)
             # The record's state is the one the last request left: its c is the retry's.
-            return StepAnswer(rewards, hidden, rec.cell().copy(), rec.t, replayed=True)
+            return StepAnswer(rewards, hidden, rec.cell().copy(), rec.t, True, std)
         retry = f"; t = {rec.last_t} repeats the last request" if rec.last_t >= 0 else ""
         raise ProblemError(
             "step-out-of-order",
@@ -275,9 +276,17 @@ class SessionService:
         )
 
     def advanced(
-        self, rec: SessionRecord, n: int, dig: bytes, reward_sum: float, state: bytes, answer: bytes
+        self,
+        rec: SessionRecord,
+        n: int,
+        dig: bytes,
+        reward_sum: float,
+        state: bytes,
+        answer: bytes,
+        answer_std: bool = False,
     ) -> SessionRecord:
-        """``rec`` after n more steps: packed state and answer, Σ rewards of the n steps."""
+        """``rec`` after n more steps: packed state and answer, Σ rewards of the n steps;
+        ``answer_std``: the answer holds each reward's std too (an ensemble's)."""
         return SessionRecord(
             session_id=rec.session_id,
             model=rec.model,
@@ -292,6 +301,7 @@ class SessionService:
             last_t=rec.t,
             last_digest=dig,
             last_answer=answer,
+            answer_std=answer_std,
         )
 
     def _check_steps(self, n: int) -> None:
@@ -323,16 +333,24 @@ class SessionService:
             if answer is not None:
                 return answer
             h, c, prev = rec.arrays()
+            std: F32 | None = None  # the members' std of each reward: an ensemble's only
             if x.shape[0] == 1 and self.batcher is not None:
-                rewards, h, c, prev = await self.batcher.step(served, x, h, c, prev)
+                if served.ensemble:
+                    rewards, std, h, c, prev = await self.batcher.step_with_std(
+                        served, x, h, c, prev
+                    )
+                else:
+                    rewards, h, c, prev = await self.batcher.step(served, x, h, c, prev)
                 hidden = h
             elif x.shape[0] > _INLINE_STEPS:
                 # ~40 µs a step: a long request off the event loop (the store stays on it)
-                rewards, hidden, h, c, prev = await in_thread(served.step_many, x, h, c, prev)
+                rewards, std, hidden, h, c, prev = await in_thread(served.step_many, x, h, c, prev)
             else:
-                rewards, hidden, h, c, prev = served.step_many(x, h, c, prev)
-            if not served.all_finite(rewards, hidden, h, c, prev):
-                finite = served.finite_rows(rewards, hidden)
+                rewards, std, hidden, h, c, prev = served.step_many(x, h, c, prev)
+            if not served.all_finite(rewards, hidden, h, c, prev) or (
+                std is not None and not served.all_finite(std)
+            ):
+                finite = served.finite_rows(rewards, hidden, *(() if std is None else (std,)))
                 first = int(np.argmin(finite)) if not finite.all() else x.shape[0] - 1
                 raise served.out_of_range(f"observations[{first}]")
             new = self.advanced(
@@ -341,12 +359,13 @@ class SessionService:
                 dig,
                 float(rewards.sum(dtype=np.float64)),
                 pack_state(h[0], c[0], prev[0]),
-                pack_answer(rewards, hidden),
+                pack_answer(rewards, hidden, std),
+                std is not None,
             )
             if await self._advance(new, rec.t, x):
                 self.metrics.child(self.metrics.steps, rec.model).inc(x.shape[0])
                 log.debug("session %s stepped t=%d..%d", session_id, rec.t, new.t - 1)
-                return StepAnswer(rewards, hidden, c[0], new.t)
+                return StepAnswer(rewards, hidden, c[0], new.t, reward_std=std)
         raise ProblemError(
             "session-busy",
             f"session {session_id} kept changing while this request ran (concurrent requests "

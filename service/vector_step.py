@@ -3,9 +3,10 @@
 Holds :class:`VectorStep`. A vector environment sends one request per vector step with an
 item per environment. The items are read from the store in one round trip, grouped by
 model version, stepped in one (B, D) call per group, and written back in one round trip of
-per-session check-and-sets. Each item fails alone: a bad observation (or one the model cannot
-score), an unknown session or an out-of-order index becomes that item's problem, and the
-others are answered.
+per-session check-and-sets (an ensemble's group steps with the members' std of each
+reward, which its items answer and store). Each item fails alone: a bad observation (or
+one the model cannot score), an unknown session or an out-of-order index becomes that
+item's problem, and the others are answered.
 
 Items the fast path cannot take (the same session twice in one request, or a session that
 another request moved between the read and the write) are then stepped one by one through
@@ -38,7 +39,8 @@ __all__ = ["SessionSteps", "VectorStep"]
 
 _Item = tuple[str, int, Sequence[float]]
 #: What a group's preparation leaves for the store's write: the advancing items (index,
-#: record, observation, digest), their new records and recorded observations, rewards, h, c.
+#: record, observation, digest), their new records and recorded observations, rewards, h, c
+#: and the rewards' std (an ensemble's; None for a single model).
 _Prepared = tuple[
     list[tuple[int, SessionRecord, F32, bytes]],
     list[SessionRecord],
@@ -46,6 +48,7 @@ _Prepared = tuple[
     F32,
     F32,
     F32,
+    F32 | None,
 ]
 #: Items of one model version prepared on the event loop; more go to the large-request
 #: thread (spectator.service.offload).
@@ -75,7 +78,14 @@ class SessionSteps(Protocol):
     def replay_or_check(self, rec: SessionRecord, t: int, dig: bytes) -> StepAnswer | None: ...
 
     def advanced(
-        self, rec: SessionRecord, n: int, dig: bytes, reward_sum: float, state: bytes, answer: bytes
+        self,
+        rec: SessionRecord,
+        n: int,
+        dig: bytes,
+        reward_sum: float,
+        state: bytes,
+        answer: bytes,
+        answer_std: bool = False,
     ) -> SessionRecord: ...
 
     def recordable(self, record: bool, t: int, x: F32) -> bytes | None: ...
@@ -198,7 +208,7 @@ class VectorStep:
             prepared = self._prepare(group)
         if prepared is None:
             return
-        advancing, new, observations, rewards, h, c = prepared
+        advancing, new, observations, rewards, h, c, std = prepared
         metrics = self.sessions.metrics
         try:
             done = await self.sessions.store.advance_many(
@@ -211,7 +221,13 @@ class VectorStep:
             if isinstance(ok, SessionMissingError):
                 self.results[i] = self.sessions.missing(ok)
             elif ok:
-                self.results[i] = StepAnswer(rewards[k : k + 1], h[k : k + 1], c[k], new[k].t)
+                self.results[i] = StepAnswer(
+                    rewards[k : k + 1],
+                    h[k : k + 1],
+                    c[k],
+                    new[k].t,
+                    reward_std=None if std is None else std[k : k + 1],
+                )
                 stepped += 1
             else:
                 self.later.append(i)
@@ -240,29 +256,42 @@ class VectorStep:
         x = np.concatenate([a[2] for a in advancing])  # B,D
         state = np.stack([np.frombuffer(a[1].state, np.float32) for a in advancing])  # B,2H+1
         h, c, prev = state[:, :hs], state[:, hs : 2 * hs], state[:, 2 * hs]
-        rewards, h, c, prev = group.served.step(x, h, c, prev)  # B,D → B
-        if not group.served.all_finite(rewards, h, c, prev):
-            finite = group.served.finite_rows(rewards, h, c, prev)
+        served = group.served
+        std: F32 | None = None  # the members' std of each reward: an ensemble's only
+        checked: tuple[F32, ...]
+        if served.ensemble:
+            rewards, std, h, c, prev = served.step_with_std(x, h, c, prev)  # B,D → B
+            assert std is not None
+            checked = (rewards, h, c, prev, std)
+        else:
+            rewards, h, c, prev = served.step(x, h, c, prev)  # B,D → B
+            checked = (rewards, h, c, prev)
+        if not served.all_finite(*checked):
+            finite = served.finite_rows(*checked)
             for row in np.flatnonzero(~finite):
                 item = advancing[int(row)][0]
-                self.results[item] = group.served.out_of_range(f"items[{item}].observation")
+                self.results[item] = served.out_of_range(f"items[{item}].observation")
             advancing = [a for a, ok in zip(advancing, finite, strict=True) if ok]
             rewards, h, c, prev = rewards[finite], h[finite], c[finite], prev[finite]
+            std = None if std is None else std[finite]
             if not advancing:
                 return None
         metrics = self.sessions.metrics
         metrics.child(metrics.batch_size, "vector").observe(len(advancing))
         states = np.concatenate([h, c, prev[:, None]], axis=1)  # B,2H+1: packed state rows
-        answers = np.concatenate([rewards[:, None], h], axis=1)  # B,1+H: packed answer rows
+        # B,1+H (B,2+H with the std): packed answer rows, as pack_answer packs one step
+        columns = [rewards[:, None], h] if std is None else [rewards[:, None], h, std[:, None]]
+        answers = np.concatenate(columns, axis=1)
         reward_list = rewards.tolist()
+        with_std = std is not None
         new = [
             self.sessions.advanced(
-                rec, 1, dig, reward_list[k], states[k].tobytes(), answers[k].tobytes()
+                rec, 1, dig, reward_list[k], states[k].tobytes(), answers[k].tobytes(), with_std
             )
             for k, (_, rec, _, dig) in enumerate(advancing)
         ]
         observations = [self.sessions.recordable(a[1].record, a[1].t, a[2]) for a in advancing]
-        return advancing, new, observations, rewards, h, c
+        return advancing, new, observations, rewards, h, c, std
 
     def _lost(self, i: int) -> ProblemError:
         return ProblemError("internal-error", f"items[{i}] was not processed")

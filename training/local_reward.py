@@ -8,6 +8,8 @@ state the action was taken in, and the observation is ``[s_{t+1} ; h_t]`` (the s
 ``spectator.tasks.OracleReward`` pays the oracle's reward). Over whole episodes it gives the rewards
 and observations a server gives for the same checkpoint, to float32 rounding (tested). It needs
 torch; for users without a server, and as the baseline the client's throughput is measured against.
+An ensemble checkpoint steps with ``step_with_std``, so that ``info["spectator"].reward_std`` is
+the members' std of each reward, as the served wrapper reports it.
 """
 
 from __future__ import annotations
@@ -17,10 +19,11 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+import torch
 
 from spectator.client.reward_wrapper import RewardModelWrapper
 from spectator.client.wire import F32, Observe, observed_state
-from spectator.models import Checkpoint, StepState, load_checkpoint
+from spectator.models import Checkpoint, EnsembleRewardModel, StepState, load_checkpoint
 
 __all__ = ["LocalReward"]
 
@@ -28,7 +31,8 @@ __all__ = ["LocalReward"]
 class LocalReward(RewardModelWrapper):
     """Replaces the reward with a checkpoint's and appends its hidden state h, in-process.
 
-    ``info["spectator"]`` is a :class:`spectator.client.SpectatorInfo` with ``session_id=None``.
+    ``info["spectator"]`` is a :class:`spectator.client.SpectatorInfo` with ``session_id=None``
+    (and, for an ensemble checkpoint, the members' std of the step's reward in ``reward_std``).
 
     Args:
         env: an environment of the model's task (observes what the model observes).
@@ -66,17 +70,30 @@ class LocalReward(RewardModelWrapper):
         self._model = model
         self._state: StepState | None = None
         self._last: tuple[float, F32] = (0.0, self.h0)
+        self._last_std: float | None = None
 
     def _begin(self) -> None:
         self._state = None  # predict_step starts from the learnt (h0, c0)
 
     def _send(self, state: F32) -> None:
-        rewards, _, self._state = self._model.predict_step(state[None, :], self._state)  # 1,D
+        model = self._model
+        if isinstance(model, EnsembleRewardModel):
+            x = torch.from_numpy(np.asarray(state[None, :], dtype=np.float32))  # 1,D
+            with torch.inference_mode():
+                start = self._state if self._state is not None else model.initial_state(1)
+                mean, std, self._state = model.step_with_std(x, start)
+            rewards = mean.numpy()
+            self._last_std = float(std[0])
+        else:
+            rewards, _, self._state = model.predict_step(state[None, :], self._state)  # 1,D
         appended = observed_state(_row(self._state.h), _row(self._state.c), self.observe)
         self._last = (float(rewards[0]), appended)
 
     def _receive(self) -> tuple[float, F32]:
         return self._last
+
+    def _reward_std(self) -> float | None:
+        return self._last_std
 
     def _end(self) -> None:
         self._state = None

@@ -18,6 +18,7 @@ from spectator.service.labels.label_schemas import LabelInfo, TaskLabelInfo
 
 __all__ = [
     "CreateSession",
+    "EnsembleStepResponse",
     "EpisodeBatchAnswer",
     "LabelBatchAnswer",
     "ModelDetail",
@@ -73,6 +74,9 @@ class StepRequest(_Body):
 
 
 class StepResponse(BaseModel):
+    """The answer of a session on a single model (an ensemble's adds ``reward_std``:
+    :class:`EnsembleStepResponse`)."""
+
     rewards: list[float] = Field(description="One reward per observation (n,).")
     hidden: list[list[float]] = Field(description="h after each step (n, H).")
     cell: list[float] = Field(
@@ -82,6 +86,19 @@ class StepResponse(BaseModel):
         )
     )
     t: int = Field(description="The next step index: the request's t + n.")
+
+
+class EnsembleStepResponse(StepResponse):
+    """The answer of a session on an ensemble checkpoint (served as ``<task>-ens-<arch>``,
+    ``members`` K in ``GET /v1/models``): ``StepResponse`` and ``reward_std``. A single
+    model's answer has no ``reward_std`` (absent, not null)."""
+
+    reward_std: list[float] = Field(
+        description=(
+            "The members' sample std (ddof 1; 0 for one member) of each reward (n,): the "
+            "spread around `rewards`, which are the members' mean."
+        ),
+    )
 
 
 class VectorItem(_Body):
@@ -100,6 +117,13 @@ class VectorItemResult(BaseModel):
     hidden: list[float] | None = None
     cell: list[float] | None = None
     t: int | None = None
+    reward_std: float | None = Field(
+        default=None,
+        description=(
+            "A session on an ensemble only (absent for a single model and for a failed item): "
+            "the members' std of this reward."
+        ),
+    )
     error: dict[str, Any] | None = Field(
         default=None, description="A problem object, if this item failed."
     )
@@ -141,6 +165,20 @@ class RewardsResponse(BaseModel):
     rewards: list[list[float]]
     returns: list[float]
     hidden: list[list[list[float]]]
+    reward_std: list[list[float]] | None = Field(
+        default=None,
+        description=(
+            "An ensemble only (absent for a single model): per trajectory, the members' std "
+            "(ddof 1; 0 for one member) of each reward (T_i,)."
+        ),
+    )
+    return_std: list[float] | None = Field(
+        default=None,
+        description=(
+            "An ensemble only (absent for a single model): per trajectory, the members' std of "
+            "its predicted return."
+        ),
+    )
 
 
 class ModelSummary(BaseModel):
@@ -152,6 +190,12 @@ class ModelSummary(BaseModel):
     obs_dim: int
     obs_names: list[str]
     hidden_size: int
+    members: int = Field(
+        description=(
+            "K, the members of an ensemble checkpoint (whose answers carry `reward_std`, and "
+            "`return_std` in /v1/rewards), or 1 for a single model."
+        )
+    )
     metrics: dict[str, Any]
 
 
@@ -163,7 +207,13 @@ class ModelList(BaseModel):
 class ModelDetail(BaseModel):
     name: str
     latest: int
-    versions: list[dict[str, Any]]
+    versions: list[dict[str, Any]] = Field(
+        description=(
+            "Each version's details: version, task, arch, preset, obs_dim, obs_names, "
+            "hidden_size, members (K for an ensemble, 1 for a single model), h0, c0, "
+            "label_scale, normaliser, parameters, metrics, seed, created_at, content_hash."
+        )
+    )
 
 
 class ReloadReport(BaseModel):

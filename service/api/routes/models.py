@@ -30,6 +30,7 @@ def _summary(name: str, versions: dict[int, ServedModel]) -> dict[str, Any]:
         "obs_dim": info["obs_dim"],
         "obs_names": info["obs_names"],
         "hidden_size": info["hidden_size"],
+        "members": info["members"],
         "metrics": info["metrics"],
     }
 

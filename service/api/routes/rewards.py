@@ -5,12 +5,16 @@ torch model; the results equal streaming the same observations through a session
 float32 rounding; tested). A body over ``SPECTATOR_LARGE_BODY_BYTES``, or a forward of many
 steps, runs in the large-request thread (:mod:`spectator.service.offload`): parsing,
 observation checks, the forward and serialising, so that the event loop keeps answering
-steps meanwhile; only the model lookup stays on the loop.
+steps meanwhile; only the model lookup stays on the loop. An ensemble's answer adds the
+members' std of each reward (``reward_std``) and of each return (``return_std``), from the
+same forward (``predict_with_std``).
 """
 
 from __future__ import annotations
 
 import re
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 import torch
@@ -18,6 +22,7 @@ from fastapi import APIRouter, Request
 from pydantic import ConfigDict, TypeAdapter, ValidationError
 from starlette.responses import Response
 
+from spectator.models import EnsemblePrediction, Prediction
 from spectator.service.api.body import body_doc, parse_json, read_body
 from spectator.service.api.deps import ResolverDep, SettingsDep
 from spectator.service.api.responses import json_response
@@ -150,21 +155,27 @@ def _scored(
         else np.zeros((0, served.obs_dim), np.float32)
         for i, t in enumerate(body.trajectories)
     ]
-    predictions = served.score(arrays)
+    predictions: Sequence[Prediction | EnsemblePrediction] = served.score(arrays)
     for i, p in enumerate(predictions):
         pace()
-        finite = served.finite_rows(p.rewards, p.hidden)
+        rows: tuple[F32, ...] = (p.rewards, p.hidden)
+        returns: tuple[F32, ...] = (p.returns,)
+        if isinstance(p, EnsemblePrediction):  # the members' spread must be finite too
+            rows, returns = (*rows, p.reward_std), (*returns, p.return_std)
+        finite = served.finite_rows(*rows)
         if not finite.all():
             raise served.out_of_range(f"trajectories[{i}][{int(np.argmin(finite))}]")
-        if not np.isfinite(p.returns):
+        if not all(np.isfinite(r) for r in returns):
             raise served.out_of_range(f"trajectories[{i}]")
-    return json_response(
-        {
-            "model": served.name,
-            "version": served.version,
-            "rewards": [np.ascontiguousarray(p.rewards) for p in predictions],
-            "returns": [np.float32(p.returns) for p in predictions],
-            "hidden": [np.ascontiguousarray(p.hidden) for p in predictions],
-        },
-        chunked=in_worker,
-    )
+    content: dict[str, Any] = {
+        "model": served.name,
+        "version": served.version,
+        "rewards": [np.ascontiguousarray(p.rewards) for p in predictions],
+        "returns": [np.float32(p.returns) for p in predictions],
+        "hidden": [np.ascontiguousarray(p.hidden) for p in predictions],
+    }
+    if served.ensemble:  # the members' spread; absent for a single model
+        spread = [p for p in predictions if isinstance(p, EnsemblePrediction)]
+        content["reward_std"] = [np.ascontiguousarray(p.reward_std) for p in spread]
+        content["return_std"] = [np.float32(p.return_std) for p in spread]
+    return json_response(content, chunked=in_worker)

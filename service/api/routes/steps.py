@@ -22,6 +22,7 @@ from spectator.service.api.deps import check_client_token, state_of
 from spectator.service.api.direct_route import DirectRoute
 from spectator.service.api.responses import json_response
 from spectator.service.api.schemas import (
+    EnsembleStepResponse,
     Problem,
     StepRequest,
     StepResponse,
@@ -40,12 +41,13 @@ router = APIRouter(prefix="/v1", tags=["sessions"], route_class=DirectRoute)
 
 @router.post(
     "/sessions/{session_id}/steps",
-    response_model=StepResponse,
+    response_model=StepResponse | EnsembleStepResponse,
     summary="Reward one or more consecutive steps starting at index t",
     description=(
         "Advances the session by the observations sent, if `t` is its next index. A repeat "
         "of the last request (same `t`, same observations) returns the same answer without "
-        "advancing; any other `t` is a 409 whose `expected_t` is the next index."
+        "advancing; any other `t` is a 409 whose `expected_t` is the next index. A session "
+        "on an ensemble also gets `reward_std`, the members' std of each reward."
     ),
     openapi_extra=body_doc(StepRequest),
     responses={
@@ -68,6 +70,8 @@ async def step_session(session_id: str, request: Request) -> Response:
         "cell": answer.cell,
         "t": answer.t,
     }
+    if answer.reward_std is not None:  # an ensemble's session; absent for a single model
+        content["reward_std"] = answer.reward_std
     headers = {"X-Spectator-Replayed": "1"} if answer.replayed else None
     if large:
         return await in_thread(json_response, content, headers=headers, chunked=True)
@@ -117,13 +121,14 @@ def _vector_answer(
             metrics.child(metrics.errors, result.slug).inc()
             out.append({"session_id": item.session_id, "error": result.body()})
         else:
-            out.append(
-                {
-                    "session_id": item.session_id,
-                    "reward": result.rewards[0],
-                    "hidden": result.hidden[0],
-                    "cell": result.cell,
-                    "t": result.t,
-                }
-            )
+            answer = {
+                "session_id": item.session_id,
+                "reward": result.rewards[0],
+                "hidden": result.hidden[0],
+                "cell": result.cell,
+                "t": result.t,
+            }
+            if result.reward_std is not None:  # an ensemble's session
+                answer["reward_std"] = result.reward_std[0]
+            out.append(answer)
     return json_response({"items": out, "errors": errors})
