@@ -46,9 +46,11 @@ from spectator.training.runs import write_json
 __all__ = [
     "DEFAULT_EPISODES",
     "FINAL_EPISODES",
+    "HIDDEN_CHOICES",
     "LEARNT_REWARDS",
     "REWARD_SOURCES",
     "FinishedRunConflictError",
+    "FirstMemberHidden",
     "RLRunSpec",
     "RunFinishedError",
     "default_checkpoint",
@@ -66,6 +68,10 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 Via = Literal["local", "http"]
+#: What an ensemble's reward source appends: every member's h (``all``, the service's layout)
+#: or member 0's alone (``first``).
+Hidden = Literal["all", "first"]
+HIDDEN_CHOICES: tuple[str, ...] = ("all", "first")
 LEARNT_REWARDS: tuple[str, ...] = ("csc", "ins", "emb", "isnn")
 REWARD_SOURCES: tuple[str, ...] = ("oracle", "oracle-no-hidden", *LEARNT_REWARDS)
 #: Early et al. 2022, appendix F: 400 episodes on the 2D tasks, 800 on Lunar Lander.
@@ -128,6 +134,9 @@ class RLRunSpec:
         observe: what a learnt reward appends: ``"h"`` (as the paper), ``"hc"`` (h and the
             LSTM cell state c) or ``"htc"`` (h and tanh(c)); ignored by the oracle sources.
         checkpoint: the checkpoint for ``via="local"`` (default: the shipped one).
+        hidden: for an ensemble checkpoint (``via="local"``), ``"all"`` appends every
+            member's h side by side (K·H numbers, as served) and ``"first"`` member 0's h
+            alone (H numbers); the reward is the members' mean either way.
         swap: an ablation (``experiments.rl.ablation``): ``"oracle-state"`` or
             ``"oracle-reward"`` replaces that half of the learnt source by the oracle's
             (``via="local"`` only); ``None`` runs the source as it is.
@@ -146,6 +155,7 @@ class RLRunSpec:
     observe: Observe = "h"
     checkpoint: Path | None = None
     swap: Swap | None = None
+    hidden: Hidden = "all"
     dqn: DQNSettings = field(default_factory=DQNSettings)
     sac: SACSettings = field(default_factory=SACSettings)
 
@@ -168,6 +178,10 @@ class RLRunSpec:
                 raise ValueError(f"unknown swap {self.swap!r}: choose one of {', '.join(SWAPS)}")
             if not self.learnt or self.via != "local":
                 raise ValueError("a swap ablates a learnt reward run in-process (via='local')")
+        if self.hidden not in HIDDEN_CHOICES:
+            raise ValueError(f"hidden must be 'all' or 'first', got {self.hidden!r}")
+        if self.hidden == "first" and (not self.learnt or self.via != "local"):
+            raise ValueError("hidden='first' picks one member of a learnt ensemble in-process")
         if self.episodes is not None and self.episodes < 1:
             raise ValueError(f"episodes must be at least 1, got {self.episodes}")
 
@@ -190,18 +204,38 @@ class RLRunSpec:
 
     @property
     def directory(self) -> Path:
-        source = source_name(self.reward, self.via, self.observe, self.swap)
+        source = source_name(self.reward, self.via, self.observe, self.swap, self.hidden)
         return run_dir(self.out, self.task, source, self.seed)
 
 
-def source_name(reward: str, via: str, observe: str = "h", swap: str | None = None) -> str:
+def source_name(
+    reward: str, via: str, observe: str = "h", swap: str | None = None, hidden: str = "all"
+) -> str:
     """The run-directory name of a reward source: ``oracle``, ``csc-http``, ``ins-local``,
     ``csc-hc-http`` (h and c appended), ``csc-htc-http`` (h and tanh(c)), an ablation
-    ``csc-htc-local-oracle-reward``…"""
+    ``csc-htc-local-oracle-reward``, an ensemble's member 0's h alone ``csc-local-first``…"""
     if reward not in LEARNT_REWARDS:
         return reward
     name = f"{reward}-{via}" if observe == "h" else f"{reward}-{observe}-{via}"
+    if hidden != "all":
+        name = f"{name}-{hidden}"
     return name if swap is None else f"{name}-{swap}"
+
+
+class FirstMemberHidden(gym.ObservationWrapper[Any, Any, Any]):
+    """Keeps the state and member 0's appended h of an ensemble's ``[s ; h_0 … h_K−1]``."""
+
+    def __init__(self, env: gym.Env[Any, Any], obs_dim: int, member_hidden: int) -> None:
+        super().__init__(env)
+        self.keep = obs_dim + member_hidden
+        space = env.observation_space
+        assert isinstance(space, gym.spaces.Box)
+        self.observation_space = gym.spaces.Box(
+            space.low[: self.keep], space.high[: self.keep], dtype=space.dtype
+        )
+
+    def observation(self, observation: Any) -> Any:
+        return observation[: self.keep]
 
 
 def run_dir(out: Path, task: str, source: str, seed: int) -> Path:
@@ -272,7 +306,18 @@ def make_reward_env(spec: RLRunSpec) -> gym.Env[Any, Any]:
         from spectator.training.local_reward import LocalReward
 
         checkpoint = spec.checkpoint or default_checkpoint(spec.task, spec.reward)
-        learnt = LocalReward(env, checkpoint, observe=spec.observe)
+        learnt: gym.Env[Any, Any] = LocalReward(env, checkpoint, observe=spec.observe)
+        if spec.hidden == "first":
+            from spectator.models import EnsembleRewardModel
+
+            model = learnt.checkpoint.model  # type: ignore[attr-defined]
+            if not isinstance(model, EnsembleRewardModel) or spec.observe != "h":
+                raise ValueError(
+                    f"hidden='first' needs an ensemble checkpoint and observe='h'; {checkpoint} "
+                    f"is a {type(model).__name__}"
+                )
+            obs_dim = len(get_task(spec.task).obs_names)
+            learnt = FirstMemberHidden(learnt, obs_dim, model.member_hidden_size)
         if spec.swap is None:
             return learnt
         oracle = make_oracle(spec.task)
@@ -316,6 +361,8 @@ def _describe_reward(spec: RLRunSpec, env: gym.Env[Any, Any]) -> dict[str, Any]:
     from spectator.training.local_reward import LocalReward
 
     described: dict[str, Any] = {"reward": spec.reward, "via": spec.via, "observe": spec.observe}
+    while isinstance(env, gym.Wrapper) and not isinstance(env, RemoteReward | LocalReward):
+        env = env.env  # the learnt source under FirstMemberHidden
     if isinstance(env, RemoteReward):
         served = env.client.model(env.model_name, version=env.model_version)
         described.update(url=env.client.base_url, content_hash=served.details.get("content_hash"))
@@ -397,7 +444,8 @@ def run_experiment(
     steps = episodes[-1].env_steps if episodes else 0
     summary = {
         "task": spec.task,
-        "source": source_name(spec.reward, spec.via, spec.observe, spec.swap),
+        "source": source_name(spec.reward, spec.via, spec.observe, spec.swap, spec.hidden),
+        "hidden": spec.hidden,
         "seed": spec.seed,
         "episodes": len(episodes),
         "env_steps": steps,

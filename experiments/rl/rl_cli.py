@@ -16,6 +16,7 @@ import typer
 from experiments.rl.agents import DQNSettings, SACSettings
 from experiments.rl.experiment import (
     FINAL_EPISODES,
+    HIDDEN_CHOICES,
     LEARNT_REWARDS,
     REWARD_SOURCES,
     FinishedRunConflictError,
@@ -105,9 +106,20 @@ def run_rl(
     out: Path,
     progress: bool,
     normalize_obs: bool = False,
+    hidden: str = "all",
 ) -> list[dict[str, Any]]:
     """Runs (or skips, if finished) seeds ``first_seed … first_seed + seeds − 1``."""
     _validate(task, reward, via, observe, checkpoint)
+    if hidden not in HIDDEN_CHOICES:
+        raise RLUsageError(f"--hidden must be all or first, got {hidden!r}")
+    if hidden == "first" and (via != "local" or reward not in LEARNT_REWARDS):
+        raise RLUsageError("--hidden first picks one member of a learnt ensemble: --via local")
+    if hidden == "first":
+        from spectator.models import EnsembleRewardModel, load_checkpoint
+
+        path = checkpoint or default_checkpoint(task, reward)
+        if not isinstance(load_checkpoint(path).model, EnsembleRewardModel):
+            raise RLUsageError(f"--hidden first needs an ensemble checkpoint; {path} is one model")
     # Options that both agents' settings share.
     shared: dict[str, Any] = {"normalize_obs": normalize_obs}
     if train_freq is not None:
@@ -126,6 +138,7 @@ def run_rl(
             model=model,
             observe=check_observe(observe),
             checkpoint=checkpoint,
+            hidden=hidden,  # type: ignore[arg-type]  # validated above
             dqn=dqn,
             sac=sac,
         )

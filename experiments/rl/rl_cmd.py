@@ -70,6 +70,13 @@ def rl(
             )
         ),
     ] = False,
+    hidden: Annotated[
+        str,
+        typer.Option(
+            help="With an ensemble --checkpoint (--via local): append every member's h (all, "
+            "as served) or member 0's alone (first); runs of 'first' go to <source>-first."
+        ),
+    ] = "all",
     out: Annotated[Path, typer.Option(help="Runs go to OUT/<task>/<source>/sNN/.")] = Path(
         "runs/rl"
     ),
@@ -99,6 +106,7 @@ def rl(
             first_seed=first_seed,
             train_freq=train_freq,
             normalize_obs=normalize_obs,
+            hidden=hidden,
             out=out,
             progress=not quiet,
         )

@@ -464,3 +464,54 @@ def test_the_models_table_finds_each_runs_checkpoint_by_its_hash(
     shipped.with_suffix(".json").write_text('{"test_reward_mse": 0.25, "run": "runs/key/csc/r03"}')
     table = models_table(runs, [other.parent.parent, shipped.parent.parent])
     assert "| key-csc v3's weights (its run's own file) | " in table and "runs/key/csc/r03" in table
+
+
+def _ensemble_checkpoint(tmp_path: Path, members: int) -> Path:
+    from spectator.models import EnsembleRewardModel, ModelConfig, build_model, save_checkpoint
+
+    config = ModelConfig.from_preset("csc", "nav2d", obs_dim=2, obs_names=("x", "y"))
+    built = []
+    for seed in range(members):
+        torch.manual_seed(seed)
+        built.append(build_model(config))
+    path = tmp_path / "key-ens-csc" / "v1.safetensors"
+    model = EnsembleRewardModel(built) if members > 1 else built[0]
+    save_checkpoint(model, path, task="key")
+    return path
+
+
+def test_an_ensembles_first_member_hidden_keeps_the_state_and_member_0s_h(
+    tmp_path: Path,
+) -> None:
+    from spectator.models import EnsembleRewardModel, load_checkpoint
+
+    path = _ensemble_checkpoint(tmp_path, 3)
+    ensemble = load_checkpoint(path).model
+    assert isinstance(ensemble, EnsembleRewardModel)
+    every = make_reward_env(RLRunSpec("key", "csc", 0, tmp_path, checkpoint=path))
+    first = make_reward_env(RLRunSpec("key", "csc", 0, tmp_path, checkpoint=path, hidden="first"))
+    H = ensemble.member_hidden_size
+    assert every.observation_space.shape == (2 + 3 * H,)
+    assert first.observation_space.shape == (2 + H,)
+    a, _ = every.reset(seed=1)
+    b, _ = first.reset(seed=1)
+    np.testing.assert_array_equal(b, a[: 2 + H])
+    for action in (1, 2, 4, 4, 0):
+        a, ra, *_ = every.step(action)
+        b, rb, *_ = first.step(action)
+        assert ra == rb  # the members' mean reward either way
+        np.testing.assert_array_equal(b, a[: 2 + H])
+    spec = RLRunSpec("key", "csc", 2, tmp_path, checkpoint=path, hidden="first")
+    assert spec.directory == tmp_path / "key" / "csc-local-first" / "s02"
+
+
+def test_first_member_hidden_needs_an_ensemble_in_process(tmp_path: Path) -> None:
+    single = _ensemble_checkpoint(tmp_path, 1)
+    with pytest.raises(RLUsageError, match="needs an ensemble checkpoint"):
+        run_rl(task="key", reward="csc", via="local", url=None, model=None, checkpoint=single,
+               episodes=1, seeds=1, first_seed=0, train_freq=None, out=tmp_path,
+               progress=False, hidden="first")  # fmt: skip
+    with pytest.raises(ValueError, match="in-process"):
+        RLRunSpec("key", "csc", 0, tmp_path, via="http", hidden="first")
+    with pytest.raises(ValueError, match="hidden"):
+        RLRunSpec("key", "csc", 0, tmp_path, hidden="middle")  # type: ignore[arg-type]
