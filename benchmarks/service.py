@@ -70,12 +70,12 @@ class Server:
                 time.sleep(0.1)
         raise RuntimeError(f"{kind} server did not start")
 
-    def sessions(self, n: int) -> list[str]:
+    def sessions(self, n: int, model: str = "key-csc") -> list[str]:
         if self.kind == "bare":
             return [f"s{i}" for i in range(n)]
         with httpx.Client(base_url=self.url) as client:
             return [
-                client.post("/v1/sessions", json={"model": "key-csc"}).json()["session_id"]
+                client.post("/v1/sessions", json={"model": model}).json()["session_id"]
                 for _ in range(n)
             ]
 
@@ -126,10 +126,16 @@ def _vector_body(sids: list[str]) -> str:
 
 
 def _vector_load(
-    server: Server, conns: int, envs: int, processes: int, duration: float
+    server: Server,
+    conns: int,
+    envs: int,
+    processes: int,
+    duration: float,
+    model: str = "key-csc",
 ) -> LoadResult:
-    """``conns`` connections, each stepping its own ``envs`` sessions per request."""
-    groups = [server.sessions(envs) for _ in range(conns)]
+    """``conns`` connections, each stepping its own ``envs`` sessions (of ``model``) per
+    request."""
+    groups = [server.sessions(envs, model) for _ in range(conns)]
     bodies = [_vector_body(g) for g in groups]
     # RequestSpec fills {sid} with the whole body: one "session id" per connection.
     return load(server.spec(vector=True), bodies, processes=processes, duration=duration, cpu=1)
