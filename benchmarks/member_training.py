@@ -22,8 +22,10 @@ from pathlib import Path
 
 import torch
 
+from torch import nn
+
 from benchmarks.report import machine_line, markdown_table, write_section
-from spectator.models import build_model
+from spectator.models import ModelConfig, build_model
 from spectator.tasks.registry import get_task
 from spectator.training.datasets import split_indices
 from spectator.training.member_training import member_configs, train_members
@@ -32,6 +34,43 @@ from spectator.training.recipes import recipe_for
 from spectator.training.runs import _model_config, dataset_bags
 
 TARGET = 2.5  # ten members together, at most this many times one member alone
+
+
+def _macs_per_step(config: ModelConfig) -> int:
+    """Multiply-adds of one forward step of one member: its Linear layers and LSTM."""
+    model = build_model(config)
+    macs = sum(m.in_features * m.out_features for m in model.modules() if isinstance(m, nn.Linear))
+    if model.uses_lstm:
+        w_ih, w_hh, _, _ = model.lstm_weights()
+        macs += w_ih.numel() + w_hh.numel()
+    return macs
+
+
+def _gemm_flops_per_s(k: int, rows: int, width: int) -> float:
+    """This machine's batched-product rate (FLOP/s, one thread) at a members' layer shape:
+    (k, rows, width) × (k, width, width // 2), forward and both backward products."""
+    x = torch.randn(k, rows, width, requires_grad=True)
+    w = torch.randn(k, width, width // 2, requires_grad=True)
+    for _ in range(3):
+        torch.bmm(x, w).sum().backward()
+    n, start = 20, time.perf_counter()
+    for _ in range(n):
+        torch.bmm(x, w).sum().backward()
+    seconds = (time.perf_counter() - start) / n
+    return 3 * 2 * k * rows * width * (width // 2) / seconds
+
+
+def _floor(task: str, recipe: TrainConfig, k: int) -> tuple[float, float]:
+    """(GFLOP an epoch of k members, the seconds that arithmetic takes at the measured rate):
+    forward + backward (3 products a layer) over the training steps, forward over validation."""
+    bags, _ = dataset_bags(Path(f"data/{task}.npz"))
+    train_idx, val_idx, _ = split_indices(len(bags), seed=0)
+    train, val = bags.subset(train_idx), bags.subset(val_idx)
+    config = _model_config("csc", get_task(task), train)
+    steps = 3 * int(train.lengths.sum()) + int(val.lengths.sum())
+    flops = 2.0 * _macs_per_step(config) * steps * k
+    rows = recipe.batch_size * int(train.observations.shape[1])
+    return flops / 1e9, flops / _gemm_flops_per_s(k, rows, config.encoder[0])
 
 
 def _alone(task: str, recipe: TrainConfig, epochs: int) -> float:
@@ -65,11 +104,16 @@ def main() -> None:
     parser.add_argument("--task", default="key")
     parser.add_argument("--members", type=int, nargs="+", default=[1, 5, 10])
     parser.add_argument("--epochs", type=int, default=3)
+    parser.add_argument("--floor-only", action="store_true", help="print the floor only")
     parser.add_argument("--out", type=Path, default=Path("docs/benchmarks.md"))
     args = parser.parse_args()
     torch.set_num_threads(1)
     load = os.getloadavg()
     recipe = replace(recipe_for(args.task, "csc"), max_epochs=args.epochs, patience=10**6)
+    if args.floor_only:
+        gflop, floor = _floor(args.task, recipe, 10)
+        print(f"ten members: {gflop:.0f} GFLOP an epoch, {floor:.2f} s at the measured rate")
+        return
     first = _alone(args.task, recipe, args.epochs)
     together = {k: _together(args.task, recipe, args.epochs, k) for k in args.members}
     last = _alone(args.task, recipe, args.epochs)
@@ -81,9 +125,15 @@ def main() -> None:
     verdict = ""
     if 10 in together:
         ratio = together[10] / alone
+        gflop, floor = _floor(args.task, recipe, 10)
         verdict = (
             f"\nTen members together: {ratio:.2f}× one alone (target ≤ {TARGET}×: "
-            f"{'met' if ratio <= TARGET else 'missed'}).\n"
+            f"{'met' if ratio <= TARGET else 'missed'}).\n\n"
+            f"The arithmetic alone sets a floor: ten members' forward and backward products "
+            f"are {gflop:.0f} GFLOP an epoch, {floor:.2f} s at this machine's measured "
+            f"batched-product rate at their largest layer's shape (one thread, float32), "
+            f"that is {floor / alone:.2f}× one member's whole epoch (whose own time is "
+            "mostly per-step overhead, not arithmetic).\n"
         )
     body = (
         f"## Members trained together (`python -m benchmarks.member_training --task {args.task}`)"

@@ -28,7 +28,13 @@ from spectator.models import (
 )
 from spectator.training.shipping import shipped_versions
 
-__all__ = ["ShippedEnsemble", "ensemble_from_runs", "repeat_folders", "ship_ensemble"]
+__all__ = [
+    "ShippedEnsemble",
+    "ensemble_from_runs",
+    "repeat_folders",
+    "shared_split_metrics",
+    "ship_ensemble",
+]
 
 #: What each member's record keeps of its run's ``metrics.json``.
 _MEMBER_FIELDS = (
@@ -112,6 +118,37 @@ def _member_record(folder: Path, checkpoint: Checkpoint) -> dict[str, Any]:
     return record
 
 
+def shared_split_metrics(
+    ensemble: EnsembleRewardModel, checkpoints: Sequence[Checkpoint]
+) -> dict[str, float]:
+    """The ensemble's own ``val_`` and ``test_`` return and reward MSE (its mean's, as
+    served), where every member was trained on one split (the same ``split_seed``, dataset
+    file and no label noise) of a dataset file that is still there; else nothing."""
+    from spectator.training.datasets import split_indices
+    from spectator.training.metrics import evaluate_bags
+    from spectator.training.runs import dataset_bags
+
+    trainings = [c.metadata.get("training", {}) for c in checkpoints]
+    keys = {(t.get("dataset"), t.get("split_seed"), t.get("label_noise") or 0.0) for t in trainings}
+    if len(keys) != 1:
+        return {}
+    [(dataset, split, noise)] = keys
+    if not isinstance(dataset, str) or not isinstance(split, int) or noise:
+        return {}
+    path = Path(dataset)
+    if not path.is_file():
+        return {}
+    bags, _ = dataset_bags(path)
+    _, val_idx, test_idx = split_indices(len(bags), seed=split)
+    out: dict[str, float] = {}
+    for part, idx in (("val", val_idx), ("test", test_idx)):
+        figures = evaluate_bags(ensemble, bags.subset(idx))
+        out[f"{part}_return_mse"] = figures.return_mse
+        if figures.reward_mse is not None:
+            out[f"{part}_reward_mse"] = figures.reward_mse
+    return out
+
+
 def ship_ensemble(
     folders: Sequence[Path], dest: Path, *, variant: str = ENSEMBLE_VARIANT
 ) -> ShippedEnsemble:
@@ -124,8 +161,10 @@ def ship_ensemble(
 
     The metadata records each member's run, weights hash and metrics (``member_metrics``),
     the members' training recipes, and, as ``metrics``, the mean over members of each of
-    their own figures (``members_mean_<figure>``; each member's test split is its own, so
-    this is not the ensemble's test figure).
+    their own figures (``members_mean_<figure>``; where each member's test split is its own,
+    this is not the ensemble's test figure) and, where the members share one split of one
+    dataset that is still there (``spectator train --split-seed``), the ensemble's own
+    figures on it (:func:`shared_split_metrics`).
     """
     checkpoints = _load_runs(folders)
     ensemble = EnsembleRewardModel([c.model for c in checkpoints])
@@ -145,6 +184,7 @@ def ship_ensemble(
         for k in figures
         if all(isinstance(r.get(k), (int, float)) for r in records)
     }
+    metrics.update(shared_split_metrics(ensemble, checkpoints))
     version = max(current, default=0) + 1
     target = folder / f"v{version}.safetensors"
     metadata = save_checkpoint(

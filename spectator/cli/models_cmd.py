@@ -106,7 +106,9 @@ def ensemble(
 
     The ensemble's reward is its members' mean; each member keeps its own normaliser (the
     repeats' splits differ). Each member's run, weights hash and metrics go into the
-    metadata. The latest version holding the same members already is left as it is.
+    metadata, and, for members trained on one split (spectator train --split-seed), the
+    ensemble's own validation and test figures on it. The latest version holding the same
+    members already is left as it is.
     """
     from spectator.models import CheckpointError
     from spectator.training.ensembles import repeat_folders, ship_ensemble
@@ -138,10 +140,15 @@ def ensemble(
             f"members already ({members})"
         )
         return
-    figures = "; ".join(
-        f"{k.removeprefix('members_mean_')} {v:.4g}" for k, v in shipped.metadata["metrics"].items()
+    metrics = shipped.metadata["metrics"]
+    means = "; ".join(
+        f"{k.removeprefix('members_mean_')} {v:.4g}"
+        for k, v in metrics.items()
+        if k.startswith("members_mean_")
     )
+    own = "; ".join(f"{k} {v:.4g}" for k, v in metrics.items() if not k.startswith("members_"))
     typer.echo(
         f"wrote {shipped.name} v{shipped.version} → {shipped.path} "
-        f"({len(folders)} members: {members}; members' mean {figures or 'figures unknown'})"
+        f"({len(folders)} members: {members}; members' mean {means or 'figures unknown'})"
+        + (f"; the ensemble on their shared split: {own}" if own else "")
     )

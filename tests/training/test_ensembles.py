@@ -98,3 +98,33 @@ def test_the_cli_writes_an_ensemble(tmp_path: Path) -> None:
     assert missing.exit_code == 1 and "no model.safetensors" in missing.output
     bad = runner.invoke(app, [*args, "--repeats", "0 1"])
     assert bad.exit_code == 2 and "separated by commas" in bad.output
+
+
+def test_members_on_one_split_record_the_ensembles_own_figures(tmp_path: Path) -> None:
+    from spectator.training.datasets import generate_dataset, save_dataset, split_indices
+    from spectator.training.metrics import evaluate_bags
+    from spectator.training.runs import dataset_bags
+
+    data = tmp_path / "push_switch.npz"
+    save_dataset(generate_dataset("push_switch", 120, seed=2), data)
+    base = ["train", "--task", "push_switch", "--model", "csc", "--data", str(data),
+            "--max-epochs", "2", "--quiet", "--repeats", "3"]  # fmt: skip
+    for out, extra in (("shared", ["--split-seed", "1"]), ("own", [])):
+        result = runner.invoke(app, [*base, "--out", str(tmp_path / out), *extra])
+        assert result.exit_code == 0, result.output
+    shipped = ship_ensemble(
+        repeat_folders(tmp_path / "shared" / "push_switch" / "csc"), tmp_path / "models"
+    )
+    bags, _ = dataset_bags(data)
+    _, val_idx, test_idx = split_indices(len(bags), seed=1)
+    ensemble = load_checkpoint(shipped.path).model
+    test = evaluate_bags(ensemble, bags.subset(test_idx))
+    metrics = shipped.metadata["metrics"]
+    assert metrics["test_return_mse"] == pytest.approx(test.return_mse, rel=1e-6)
+    assert metrics["test_reward_mse"] == pytest.approx(test.reward_mse, rel=1e-6)
+    val = evaluate_bags(ensemble, bags.subset(val_idx))
+    assert metrics["val_return_mse"] == pytest.approx(val.return_mse, rel=1e-6)
+    # Each member on its own split: no test split is the ensemble's, so no figure of its own.
+    own = ship_ensemble(repeat_folders(tmp_path / "own" / "push_switch" / "csc"), tmp_path / "m2")
+    assert "test_return_mse" not in own.metadata["metrics"]
+    assert "members_mean_test_return_mse" in own.metadata["metrics"]
