@@ -64,6 +64,7 @@ __all__ = [
     "create_session",
     "create_task",
     "episode_items",
+    "episode_ref",
     "is_problem",
     "label",
     "label_batch",
@@ -76,10 +77,17 @@ __all__ = [
     "model_path",
     "models",
     "post_items",
+    "prefer",
+    "prefer_many",
+    "preference_items",
+    "rate",
+    "rate_many",
+    "rating_items",
     "ready",
     "replay",
     "rewards",
     "run",
+    "set_scale",
     "split_ref",
     "step",
     "task",
@@ -578,3 +586,172 @@ def label_batch(items: Sequence[Mapping[str, Any]]) -> Plan[dict[str, Any]]:
     ``{"items": [result or problem, ...], "errors": n}`` over all of them."""
     results = yield from post_items("/v1/labels", "labels", label_items(items))
     return {"items": results, "errors": sum(1 for r in results if is_problem(r))}
+
+
+# -- preferences, ratings and rating scales ----------------------------------------------------
+#: An episode a preference or a rating refers to: a stored episode's id, or its observations.
+Episode = str | ArrayLike
+
+
+def episode_ref(episode: Episode) -> str | list[list[float]]:
+    """A stored episode's id as it is, or an episode's observations (T, D) as JSON rows.
+
+    Example:
+        >>> episode_ref("run7-ep3"), episode_ref([[0.5, 1]])
+        ('run7-ep3', [[0.5, 1.0]])
+    """
+    if isinstance(episode, str):
+        return episode
+    rows: list[list[float]] = as_trajectory(episode).tolist()
+    return rows
+
+
+def _rating(value: Any) -> str | int:
+    if isinstance(value, str):
+        return value
+    if isinstance(value, bool) or not isinstance(value, int | np.integer):
+        raise TypeError(f"rating: a level's name or index, got {value!r}")
+    return int(value)
+
+
+def preference_items(
+    task: str, items: Sequence[Mapping[str, Any] | Sequence[Any]], source: str | None = None
+) -> list[dict[str, Any]]:
+    """The items of ``POST /v1/preferences {"preferences": [...]}``: each a dict ``{a, b,
+    preferred, source?, preference_id?, task?}`` or a tuple ``(a, b, preferred)``; ``a`` and
+    ``b`` episode ids or observations. A ``preference_id`` is made up where none is given,
+    so that a resent batch stores each preference once.
+
+    Example:
+        >>> [item] = preference_items("pick", [("e1", "e2", "a")])
+        >>> {k: v for k, v in item.items() if k != "preference_id"}
+        {'task': 'pick', 'a': 'e1', 'b': 'e2', 'preferred': 'a'}
+    """
+    out = []
+    for i, item in enumerate(items):
+        if isinstance(item, Mapping):
+            fields = dict(item)
+            unknown = set(fields) - {"task", "a", "b", "preferred", "source", "preference_id"}
+            if unknown or not {"a", "b", "preferred"} <= set(fields):
+                raise ValueError(
+                    f"preference {i}: expected {{a, b, preferred, source?, preference_id?}}, "
+                    f"got keys {sorted(fields)}"
+                )
+        elif isinstance(item, Sequence) and not isinstance(item, str) and len(item) == 3:
+            fields = dict(zip(("a", "b", "preferred"), item, strict=True))
+        else:
+            raise TypeError(f"preference {i}: expected a dict or (a, b, preferred), got {item!r}")
+        body: dict[str, Any] = {
+            "task": str(fields.get("task") or task),
+            "a": episode_ref(fields["a"]),
+            "b": episode_ref(fields["b"]),
+            "preferred": str(fields["preferred"]),
+        }
+        chosen = fields.get("source") or source
+        if chosen is not None:
+            body["source"] = str(chosen)
+        preference_id = fields.get("preference_id")
+        body["preference_id"] = str(preference_id) if preference_id else uuid.uuid4().hex
+        out.append(body)
+    return out
+
+
+def prefer(
+    task: str,
+    a: Episode,
+    b: Episode,
+    preferred: str,
+    source: str | None = None,
+    preference_id: str | None = None,
+) -> Plan[dict[str, Any]]:
+    """Stores a preference between episodes ``a`` and ``b`` of ``task`` (``POST
+    /v1/preferences``); a ``preference_id`` is made up when none is given, so a resend
+    cannot store it twice."""
+    fields = {"a": a, "b": b, "preferred": preferred, "source": source}
+    (body,) = preference_items(task, [fields | {"preference_id": preference_id}])
+    answer: dict[str, Any] = yield ("POST", "/v1/preferences", body)
+    return answer
+
+
+def prefer_many(
+    task: str, items: Sequence[Mapping[str, Any] | Sequence[Any]], source: str | None = None
+) -> Plan[dict[str, Any]]:
+    """Preferences in batch calls (``POST /v1/preferences {"preferences": [...]}``,
+    :func:`preference_items`): ``{"items": [result or problem, ...], "errors": n}``."""
+    results = yield from post_items(
+        "/v1/preferences", "preferences", preference_items(task, items, source)
+    )
+    return {"items": results, "errors": sum(1 for r in results if is_problem(r))}
+
+
+def rating_items(
+    task: str, items: Sequence[Mapping[str, Any] | Sequence[Any]], source: str | None = None
+) -> list[dict[str, Any]]:
+    """The items of ``POST /v1/ratings {"ratings": [...]}``: each a dict ``{episode, rating,
+    source?, task?}`` (or ``{episode_id | observations, rating, …}``) or a tuple
+    ``(episode, rating)``; ``episode`` an episode id or observations, ``rating`` a level's
+    name or index.
+
+    Example:
+        >>> rating_items("pick", [("e1", "good"), ([[0.5]], 0)])
+        [{'task': 'pick', 'episode_id': 'e1', 'rating': 'good'},
+         {'task': 'pick', 'observations': [[0.5]], 'rating': 0}]
+    """
+    out = []
+    for i, item in enumerate(items):
+        if isinstance(item, Mapping):
+            fields = dict(item)
+            allowed = {"task", "episode", "episode_id", "observations", "rating", "source"}
+            unknown = set(fields) - allowed
+            if unknown or "rating" not in fields:
+                raise ValueError(
+                    f"rating {i}: expected {{episode, rating, source?}}, got keys {sorted(fields)}"
+                )
+        elif isinstance(item, Sequence) and not isinstance(item, str) and len(item) == 2:
+            fields = {"episode": item[0], "rating": item[1]}
+        else:
+            raise TypeError(f"rating {i}: expected a dict or (episode, rating), got {item!r}")
+        body: dict[str, Any] = {"task": str(fields.get("task") or task)}
+        if "episode" in fields:
+            ref = episode_ref(fields["episode"])
+            body["episode_id" if isinstance(ref, str) else "observations"] = ref
+        if fields.get("episode_id") is not None:
+            body["episode_id"] = str(fields["episode_id"])
+        if fields.get("observations") is not None:
+            body["observations"] = as_trajectory(fields["observations"]).tolist()
+        body["rating"] = _rating(fields["rating"])
+        chosen = fields.get("source") or source
+        if chosen is not None:
+            body["source"] = str(chosen)
+        out.append(body)
+    return out
+
+
+def rate(
+    task: str, episode: Episode, rating: str | int, source: str | None = None
+) -> Plan[dict[str, Any]]:
+    """Rates ``episode`` of ``task`` on the task's scale (``POST /v1/ratings``); an episode
+    sent as observations is stored under an id made from its content, so a resend stores
+    it once."""
+    (body,) = rating_items(task, [{"episode": episode, "rating": rating, "source": source}])
+    answer: dict[str, Any] = yield ("POST", "/v1/ratings", body)
+    return answer
+
+
+def rate_many(
+    task: str, items: Sequence[Mapping[str, Any] | Sequence[Any]], source: str | None = None
+) -> Plan[dict[str, Any]]:
+    """Ratings in batch calls (``POST /v1/ratings {"ratings": [...]}``, :func:`rating_items`):
+    ``{"items": [result or problem, ...], "errors": n}``."""
+    results = yield from post_items("/v1/ratings", "ratings", rating_items(task, items, source))
+    return {"items": results, "errors": sum(1 for r in results if is_problem(r))}
+
+
+def set_scale(task: str, scale: Sequence[str]) -> Plan[dict[str, Any]]:
+    """Sets ``task``'s rating scale, worst level first (``PUT /v1/tasks/{name}/scale``);
+    the same scale again is not an error."""
+    if isinstance(scale, str):
+        raise TypeError("scale: a sequence of level names, worst first, not one string")
+    body = {"scale": [str(level) for level in scale]}
+    answer: dict[str, Any] = yield ("PUT", task_path(task) + "/scale", body)
+    return answer

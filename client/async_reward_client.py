@@ -309,6 +309,54 @@ class AsyncRewardClient:
         """
         return await self.run(api_calls.label_batch(items))
 
+    async def prefer(
+        self,
+        task: str,
+        a: api_calls.Episode,
+        b: api_calls.Episode,
+        preferred: str,
+        *,
+        source: str | None = None,
+        preference_id: str | None = None,
+    ) -> dict[str, Any]:
+        """:meth:`RewardClient.prefer`, awaited."""
+        return await self.run(api_calls.prefer(task, a, b, preferred, source, preference_id))
+
+    async def prefer_many(
+        self,
+        task: str,
+        preferences: Sequence[Mapping[str, Any] | Sequence[Any]],
+        *,
+        source: str | None = None,
+    ) -> dict[str, Any]:
+        """:meth:`RewardClient.prefer_many`, awaited."""
+        return await self.run(api_calls.prefer_many(task, preferences, source))
+
+    async def rate(
+        self,
+        task: str,
+        episode: api_calls.Episode,
+        rating: str | int,
+        *,
+        source: str | None = None,
+    ) -> dict[str, Any]:
+        """:meth:`RewardClient.rate`, awaited."""
+        return await self.run(api_calls.rate(task, episode, rating, source))
+
+    async def rate_many(
+        self,
+        task: str,
+        ratings: Sequence[Mapping[str, Any] | Sequence[Any]],
+        *,
+        source: str | None = None,
+    ) -> dict[str, Any]:
+        """:meth:`RewardClient.rate_many`, awaited."""
+        return await self.run(api_calls.rate_many(task, ratings, source))
+
+    async def set_scale(self, task: str, scale: Sequence[str]) -> dict[str, Any]:
+        """:meth:`RewardClient.set_scale`, awaited."""
+        return await self.run(api_calls.set_scale(task, scale))
+
 
 class AsyncSession(SessionView):
     """One episode streamed through the server; made by :meth:`AsyncRewardClient.session`."""

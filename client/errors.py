@@ -17,14 +17,17 @@ Exceptions::
         │   ├── NotFound            404: no such endpoint, task or stored episode (.type says)
         │   │   ├── ModelNotFound       unknown model or model version
         │   │   └── SessionNotFound     unknown session (closed, or lost by a restarted server)
-        │   ├── Conflict            409: task-conflict, the name holds another spec (or built-in)
+        │   ├── Conflict            409: task-conflict, the name holds another spec (or built-in);
+        │   │                           scale-conflict, the task's scale has other levels
         │   │   ├── SessionConflict     step index out of order (.expected_t), step conflict
-        │   │   └── LabelConflict       episode_id stored or labelled with other content;
-        │   │                           session not recorded
+        │   │   └── LabelConflict       episode_id stored, labelled or rated with other content,
+        │   │                           preference_id with another preference; session not
+        │   │                           recorded
         │   ├── SessionExpired      410: the session was idle past the server's TTL
         │   ├── ModelVersionRetired 410: the session's model version is no longer served
         │   ├── PayloadTooLarge     413: body over the server's limit
-        │   ├── ValidationError     422: wrong observation length, NaN/inf, too many steps
+        │   ├── ValidationError     422: wrong observation length, NaN/inf, too many steps;
+        │   │                           a rating off the scale, a == b, an episode of another task
         │   └── RateLimited         429: session limit reached (.retry_after)
         └── ServerError             5xx
             └── ServiceUnavailable  503: models still loading, session store down (.retry_after)
@@ -155,7 +158,8 @@ class SessionNotFound(NotFound):
 
 class Conflict(RequestError):  # noqa: N818
     """409: the request conflicts with what the server holds, e.g. ``task-conflict``: the
-    task name is taken by another spec or by a built-in task."""
+    task name is taken by another spec or by a built-in task; ``scale-conflict``: the task's
+    rating scale is set to other levels."""
 
 
 class SessionConflict(Conflict):
@@ -172,8 +176,9 @@ class SessionConflict(Conflict):
 
 
 class LabelConflict(Conflict):
-    """409: the ``episode_id`` is stored (``episode-conflict``) or labelled
-    (``label-conflict``) with other content, or the session to label was not created with
+    """409: the ``episode_id`` is stored (``episode-conflict``), labelled (``label-conflict``)
+    or rated (``rating-conflict``) with other content, the ``preference_id`` holds another
+    preference (``preference-conflict``), or the session to label was not created with
     ``record=True``."""
 
 
@@ -237,6 +242,9 @@ _BY_TYPE: dict[str, type[APIError]] = {
     "episode-not-found": NotFound,
     "task-conflict": Conflict,
     "episode-conflict": LabelConflict,
+    "preference-conflict": LabelConflict,
+    "rating-conflict": LabelConflict,
+    "scale-conflict": Conflict,
     "step-out-of-order": SessionConflict,
     "step-conflict": SessionConflict,
     "session-busy": SessionConflict,
@@ -258,6 +266,9 @@ _BY_TYPE: dict[str, type[APIError]] = {
     "too-many-trajectories": ValidationError,
     "label-too-long": ValidationError,
     "return-not-finite": ValidationError,
+    "episode-task-mismatch": ValidationError,
+    "self-comparison": ValidationError,
+    "rating-out-of-scale": ValidationError,
     "session-limit": RateLimited,
     "models-loading": ServiceUnavailable,
     "store-unavailable": ServiceUnavailable,

@@ -470,6 +470,129 @@ class RewardClient:
         """
         return self.run(api_calls.label_batch(items))
 
+    # -- preferences, ratings and rating scales ------------------------------------------------
+    def prefer(
+        self,
+        task: str,
+        a: api_calls.Episode,
+        b: api_calls.Episode,
+        preferred: str,
+        *,
+        source: str | None = None,
+        preference_id: str | None = None,
+    ) -> dict[str, Any]:
+        """Stores a pairwise preference between two episodes of ``task`` (``POST
+        /v1/preferences``).
+
+        Args:
+            task: the task of both episodes.
+            a: a stored episode's id, or an episode's observations (T, D), stored with the
+                preference under an id made from its content (``obs-…``: a resend stores it
+                once).
+            b: the other episode, likewise (never the same as ``a``).
+            preferred: ``"a"`` (a is better), ``"b"`` or ``"tie"``.
+            source: who judged it (the server's default ``api`` when None).
+            preference_id: its idempotency key; one is made up when none is given, so a
+                resend cannot store it twice.
+
+        Returns:
+            ``{preference_id, task, a, b, preferred, source, created_at, duplicate}`` (``a``
+            and ``b`` the episode ids, made up for inline episodes).
+
+        Raises:
+            NotFound: no such task, or an episode id that is not stored
+                (``episode-not-found``).
+            ValidationError: ``a`` and ``b`` are the same episode (``self-comparison``), an
+                episode of another task (``episode-task-mismatch``), bad observations.
+            LabelConflict: ``preference_id`` is stored with other content
+                (``preference-conflict``).
+        """
+        return self.run(api_calls.prefer(task, a, b, preferred, source, preference_id))
+
+    def prefer_many(
+        self,
+        task: str,
+        preferences: Sequence[Mapping[str, Any] | Sequence[Any]],
+        *,
+        source: str | None = None,
+    ) -> dict[str, Any]:
+        """Many preferences of ``task`` in batch calls (``POST /v1/preferences
+        {"preferences": [...]}``, at most 1000 a call).
+
+        Args:
+            task: the task (an item's own ``task`` wins).
+            preferences: tuples ``(a, b, preferred)`` or dicts ``{a, b, preferred, source?,
+                preference_id?}``; ``a`` and ``b`` as in :meth:`prefer`.
+            source: who judged them (an item's own ``source`` wins).
+
+        Returns:
+            ``{"items": [result or problem object, ...], "errors": n}``: per preference, its
+            answer or the problem that kept it from being stored (returned, not raised).
+        """
+        return self.run(api_calls.prefer_many(task, preferences, source))
+
+    def rate(
+        self,
+        task: str,
+        episode: api_calls.Episode,
+        rating: str | int,
+        *,
+        source: str | None = None,
+    ) -> dict[str, Any]:
+        """Rates an episode of ``task`` on the task's scale (``POST /v1/ratings``).
+
+        Args:
+            task: the episode's task.
+            episode: a stored episode's id, or its observations (T, D), stored with the
+                rating under an id made from its content.
+            rating: a level of the task's scale by name (``"good"``) or index (0 = worst).
+            source: who rated it.
+
+        Returns:
+            ``{episode_id, task, rating, index, source, steps, created_at, duplicate}``.
+
+        Raises:
+            ValidationError: a rating off the scale (``rating-out-of-scale``; ``problem
+                ["scale"]`` lists the levels), an episode of another task.
+            NotFound: no such task, or an episode id that is not stored.
+            LabelConflict: the episode is rated otherwise already (``rating-conflict``).
+        """
+        return self.run(api_calls.rate(task, episode, rating, source))
+
+    def rate_many(
+        self,
+        task: str,
+        ratings: Sequence[Mapping[str, Any] | Sequence[Any]],
+        *,
+        source: str | None = None,
+    ) -> dict[str, Any]:
+        """Many ratings of ``task`` in batch calls (``POST /v1/ratings {"ratings": [...]}``).
+
+        Args:
+            task: the task (an item's own ``task`` wins).
+            ratings: tuples ``(episode, rating)`` or dicts ``{episode, rating, source?}``.
+            source: who rated them (an item's own ``source`` wins).
+
+        Returns:
+            ``{"items": [result or problem object, ...], "errors": n}``.
+        """
+        return self.run(api_calls.rate_many(task, ratings, source))
+
+    def set_scale(self, task: str, scale: Sequence[str]) -> dict[str, Any]:
+        """Sets ``task``'s rating scale, worst level first (``PUT /v1/tasks/{name}/scale``;
+        the admin token where tokens are configured). Without one a task rates on
+        ``bad, neutral, good``; a scale is set once, before the task's first rating.
+
+        Returns:
+            ``{task, scale, created_at, duplicate}`` (the same scale again is not an error).
+
+        Raises:
+            Conflict: the scale is set to other levels already (``scale-conflict``).
+            NotFound: no such task.
+            ValidationError: fewer than 2 levels, or a level twice.
+        """
+        return self.run(api_calls.set_scale(task, scale))
+
 
 def connect(
     model: str,

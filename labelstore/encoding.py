@@ -5,7 +5,8 @@ Observations are stored as T·D float32, little-endian, row-major (4·T·D bytes
 sha256 of what makes two submissions the same label (model, source, T, D, return,
 observations); the service stores it with each row, so a retry is recognised by it and a
 reader can verify every row it reads. :func:`episode_digest` is the same for a stored
-episode (task, T, D, observations).
+episode (task, T, D, observations), :func:`preference_digest` for a pairwise preference
+(task, the two episode ids, the answer, source).
 """
 
 from __future__ import annotations
@@ -16,7 +17,13 @@ import struct
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["content_digest", "decode_observations", "encode_observations", "episode_digest"]
+__all__ = [
+    "content_digest",
+    "decode_observations",
+    "encode_observations",
+    "episode_digest",
+    "preference_digest",
+]
 
 _DIGEST_PREFIX = b"spectator-label-v1\0"
 _DIGEST_HEADER = struct.Struct("<IId")  # T, D, return
@@ -38,6 +45,15 @@ def episode_digest(task: str, observations: NDArray[np.float32]) -> str:
     h = hashlib.sha256(b"spectator-episode-v1\0" + task.encode() + b"\0")
     h.update(struct.pack("<II", x.shape[0], x.shape[1]))
     h.update(x.tobytes())
+    return h.hexdigest()
+
+
+def preference_digest(task: str, a: str, b: str, preferred: str, source: str) -> str:
+    """sha256 (hex) of a pairwise preference: its task, episode ids a and b (in that order),
+    the answer (``a``, ``b`` or ``tie``) and who gave it."""
+    fields = (task, a, b, preferred, source)
+    h = hashlib.sha256(b"spectator-preference-v1\0")
+    h.update(b"".join(f.encode() + b"\0" for f in fields))
     return h.hexdigest()
 
 

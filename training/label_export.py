@@ -1,7 +1,8 @@
 """Labels out of the label store: reading them by URL, counting them, exporting a dataset.
 
 Holds :func:`label_store_url`, :func:`read_labels` (→ :class:`LabelSet`), :func:`label_stats`,
-:func:`labels_to_dataset`, :func:`export_labels`, :func:`task_of` and :class:`LabelReadError`.
+:func:`task_label_stats`, :func:`labels_to_dataset`, :func:`export_labels`,
+:func:`export_task_labels` (→ :class:`TaskExport`), :func:`task_of` and :class:`LabelReadError`.
 
 The service writes labels; training reads them with SQLAlchemy directly, by URL, since neither
 package imports the other. Both use the one declaration of the database in
@@ -13,11 +14,15 @@ conventions, recorded in its metadata (``"labels": true``, ``"rewards_known": fa
 per-step rewards are unknown, so each bag's return is credited to its last step (which keeps
 ``returns == rewards.sum(1)``, as :func:`~spectator.training.datasets.load_dataset` checks:
 never use those rewards as ground truth), the oracle's hidden state is absent (H = 0), and the
-outcome class is ``-1`` (unknown).
+outcome class is ``-1`` (unknown). That dataset holds return labels only; a task's labels of
+every kind (returns, ratings, preferences, its scale) are exported as JSONL by
+:func:`export_task_labels`, in the format ``spectator labels import`` reads
+(:mod:`spectator.training.label_import`), so an export imports into another store as it was.
 """
 
 from __future__ import annotations
 
+import json
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -31,15 +36,24 @@ from sqlalchemy import Engine, Row, func, inspect, select
 from sqlalchemy.exc import SQLAlchemyError
 
 from spectator.labelstore import (
+    DEFAULT_SCALE,
     DEFAULT_URL,
     EPISODES,
     LABEL_TABLE,
     LABELS,
+    PREFERENCES,
+    RATINGS,
     RETURNS,
+    TASK_SCALES,
+    CorruptLabelError,
     LabelDatabaseMissingError,
     content_digest,
     decode_observations,
+    episode_digest,
     make_reader_engine,
+    parse_scale,
+    read_task_labels,
+    read_task_preferences,
     redact_url,
 )
 from spectator.training.datasets import Dataset, save_dataset
@@ -47,7 +61,9 @@ from spectator.training.datasets import Dataset, save_dataset
 __all__ = [
     "LabelReadError",
     "LabelSet",
+    "TaskExport",
     "export_labels",
+    "export_task_labels",
     "label_stats",
     "label_store_url",
     "labels_to_dataset",
@@ -187,13 +203,18 @@ def label_stats(url: str) -> list[dict[str, Any]]:
 
 
 def task_label_stats(url: str) -> list[dict[str, Any]]:
-    """Per task of the task form (``POST /v1/episodes``, ``POST /v1/labels`` with ``task``):
-    ``[{task, episodes, labelled, unlabelled, steps, sources: {source: labels}}]``, sorted."""
+    """Per task of the task form (``POST /v1/episodes``, ``POST /v1/labels`` with ``task``,
+    ``POST /v1/preferences``, ``POST /v1/ratings``): ``[{task, episodes, labelled,
+    unlabelled, steps, sources: {source: return labels}, preferences, preference_sources,
+    ratings, rating_sources, scale, rating_levels: {level: ratings}}]``, sorted by task.
+    ``labelled`` counts the episodes with a return; ``scale`` is the task's rating scale
+    (the default while none is stored), ``rating_levels`` in its order."""
     engine = _engine(url)
     try:
         tables = inspect(engine)
         if not (tables.has_table(EPISODES.name) and tables.has_table(RETURNS.name)):
             return []
+        newer = {t.name for t in (PREFERENCES, RATINGS, TASK_SCALES) if tables.has_table(t.name)}
         labelled = select(RETURNS.c.episode_id).distinct().subquery()
         episodes = (
             select(
@@ -208,9 +229,22 @@ def task_label_stats(url: str) -> list[dict[str, Any]]:
         sources = select(RETURNS.c.task, RETURNS.c.source, func.count()).group_by(
             RETURNS.c.task, RETURNS.c.source
         )
+        preferences = select(PREFERENCES.c.task, PREFERENCES.c.source, func.count()).group_by(
+            PREFERENCES.c.task, PREFERENCES.c.source
+        )
+        ratings = select(RATINGS.c.task, RATINGS.c.source, RATINGS.c.rating, func.count()).group_by(
+            RATINGS.c.task, RATINGS.c.source, RATINGS.c.rating
+        )
         with engine.connect() as conn:
             per_task = conn.execute(episodes).all()
             per_source = conn.execute(sources).all()
+            per_judge = conn.execute(preferences).all() if PREFERENCES.name in newer else []
+            per_rating = conn.execute(ratings).all() if RATINGS.name in newer else []
+            scales = (
+                dict(conn.execute(select(TASK_SCALES.c.task, TASK_SCALES.c.scale)).all())
+                if TASK_SCALES.name in newer
+                else {}
+            )
     except SQLAlchemyError as exc:
         raise LabelReadError(f"cannot read labels from {redact_url(url)}: {exc}") from None
     finally:
@@ -218,17 +252,38 @@ def task_label_stats(url: str) -> list[dict[str, Any]]:
     by_source: dict[str, dict[str, int]] = {}
     for task, source, n in per_source:
         by_source.setdefault(str(task), {})[str(source)] = int(n)
-    return [
-        {
-            "task": str(task),
-            "episodes": int(n),
-            "labelled": int(done),
-            "unlabelled": int(n) - int(done),
-            "steps": int(steps),
-            "sources": dict(sorted(by_source.get(str(task), {}).items())),
-        }
-        for task, n, steps, done in sorted(per_task, key=lambda r: str(r[0]))
-    ]
+    judges: dict[str, dict[str, int]] = {}
+    for task, source, n in per_judge:
+        judges.setdefault(str(task), {})[str(source)] = int(n)
+    raters: dict[str, dict[str, int]] = {}
+    levels: dict[str, dict[int, int]] = {}
+    for task, source, level, n in per_rating:
+        mine = raters.setdefault(str(task), {})
+        mine[str(source)] = mine.get(str(source), 0) + int(n)
+        counted = levels.setdefault(str(task), {})
+        counted[int(level)] = counted.get(int(level), 0) + int(n)
+    out = []
+    for task, n, steps, done in sorted(per_task, key=lambda r: str(r[0])):
+        name = str(task)
+        scale = parse_scale(scales[name]) if name in scales else DEFAULT_SCALE
+        counted = levels.get(name, {})
+        out.append(
+            {
+                "task": name,
+                "episodes": int(n),
+                "labelled": int(done),
+                "unlabelled": int(n) - int(done),
+                "steps": int(steps),
+                "sources": dict(sorted(by_source.get(name, {}).items())),
+                "preferences": sum(judges.get(name, {}).values()),
+                "preference_sources": dict(sorted(judges.get(name, {}).items())),
+                "ratings": sum(counted.values()),
+                "rating_sources": dict(sorted(raters.get(name, {}).items())),
+                "scale": list(scale),
+                "rating_levels": {v: counted.get(i, 0) for i, v in enumerate(scale)},
+            }
+        )
+    return out
 
 
 # -- exporting -------------------------------------------------------------------------------
@@ -294,3 +349,153 @@ def export_labels(
     labels = read_labels(url, model, sources=sources)
     dataset = labels_to_dataset(labels, obs_names=obs_names, store=url)
     return save_dataset(dataset, out), labels
+
+
+# -- a task's labels of every kind, as JSONL -------------------------------------------------
+@dataclass(frozen=True)
+class TaskExport:
+    """What :func:`export_task_labels` wrote."""
+
+    task: str
+    episodes: int
+    returns: int
+    ratings: int
+    preferences: int
+    scale: tuple[str, ...] | None  # the stored scale, written as the file's first line
+
+    def describe(self) -> str:
+        scale = f", scale {', '.join(self.scale)}" if self.scale is not None else ""
+        return (
+            f"{self.episodes} episodes of task {self.task!r} with {self.returns} return labels, "
+            f"{self.ratings} ratings and {self.preferences} preferences{scale}"
+        )
+
+
+def _task_lines(
+    engine: Engine, task: str, sources: Sequence[str]
+) -> tuple[list[dict[str, Any]], TaskExport]:
+    """The JSONL lines of ``task``'s labels (module docstring of label_import)."""
+    wanted = set(sources)
+
+    def keep(source: str) -> bool:
+        return not wanted or source in wanted
+
+    with engine.connect() as conn:
+        names = set(inspect(conn).get_table_names())
+        if EPISODES.name not in names:
+            episode_rows: list[Any] = []
+        else:
+            episode_rows = list(
+                conn.execute(
+                    select(EPISODES).where(EPISODES.c.task == task).order_by(EPISODES.c.id)
+                )
+            )
+        returns = {}
+        if RETURNS.name in names:
+            for r in conn.execute(select(RETURNS).where(RETURNS.c.task == task)):
+                returns[r.episode_id] = r
+        ratings = {}
+        if RATINGS.name in names:
+            for r in conn.execute(select(RATINGS).where(RATINGS.c.task == task)):
+                ratings[r.episode_id] = r
+        text = None
+        if TASK_SCALES.name in names:
+            text = conn.execute(
+                select(TASK_SCALES.c.scale).where(TASK_SCALES.c.task == task)
+            ).scalar_one_or_none()
+    scale = None if text is None else parse_scale(text)
+    levels = scale if scale is not None else DEFAULT_SCALE
+    lines: list[dict[str, Any]] = []
+    if scale is not None:
+        lines.append({"kind": "scale", "scale": list(scale)})
+    n_returns = n_ratings = 0
+    stored_ids = set()
+    for row in episode_rows:
+        x = decode_observations(bytes(row.observations), row.steps, row.obs_dim)
+        if episode_digest(task, x) != row.digest:
+            raise LabelReadError(f"episode {row.episode_id} fails its content digest")
+        stored_ids.add(row.episode_id)
+        line: dict[str, Any] = {
+            "episode_id": row.episode_id,
+            "observations": x.tolist(),
+            "source": row.source,
+        }
+        ret = returns.get(row.episode_id)
+        if ret is not None and keep(ret.source):
+            line["return"] = float(ret.return_value)
+            if ret.source != row.source:
+                line["return_source"] = ret.source
+            n_returns += 1
+        rated = ratings.get(row.episode_id)
+        if rated is not None and keep(rated.source):
+            index = int(rated.rating)
+            line["rating"] = levels[index] if index < len(levels) else index
+            if rated.source != row.source:
+                line["rating_source"] = rated.source
+            n_ratings += 1
+        lines.append(line)
+    n_episodes = len(episode_rows)
+    # Model-form labels of the task's models that are no stored episode's: as episodes with
+    # their return (read_task_labels reads both forms, each episode once).
+    for label in read_task_labels(engine, task):
+        if label.episode_id in stored_ids or not keep(label.source):
+            continue
+        lines.append(
+            {
+                "episode_id": label.episode_id,
+                "observations": label.observations.tolist(),
+                "source": label.source,
+                "return": float(label.return_value),
+            }
+        )
+        n_episodes += 1
+        n_returns += 1
+    n_preferences = 0
+    for p in read_task_preferences(engine, task):
+        if not keep(p.source):
+            continue
+        lines.append(
+            {
+                "kind": "preference",
+                "preference_id": p.preference_id,
+                "a": p.a,
+                "b": p.b,
+                "preferred": p.preferred,
+                "source": p.source,
+            }
+        )
+        n_preferences += 1
+    return lines, TaskExport(task, n_episodes, n_returns, n_ratings, n_preferences, scale)
+
+
+def export_task_labels(
+    url: str, task: str, out: Path, *, sources: Sequence[str] = ()
+) -> tuple[Path, TaskExport]:
+    """Writes ``task``'s stored episodes and labels of every kind in the store at ``url`` to
+    the JSONL file ``out`` (``spectator labels import`` reads it back): the stored scale
+    first, then every stored episode (with its return and rating, if any), then the
+    model-form labels of the task's models as episodes with their return, then the
+    preferences. ``sources``: only labels from these (every episode is written).
+
+    Raises:
+        LabelReadError: the store cannot be read, a row fails its digest, or the task has
+            nothing stored.
+    """
+    engine = _engine(url)
+    try:
+        lines, summary = _task_lines(engine, task, sources)
+    except SQLAlchemyError as exc:
+        raise LabelReadError(f"cannot read labels from {redact_url(url)}: {exc}") from None
+    except CorruptLabelError as exc:
+        raise LabelReadError(str(exc)) from None
+    finally:
+        engine.dispose()
+    if summary.episodes == 0:
+        raise LabelReadError(f"task {task!r} has no stored episodes or labels in {redact_url(url)}")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    partial = out.with_name(out.name + ".partial")
+    with partial.open("w", encoding="utf-8") as f:
+        for line in lines:
+            f.write(json.dumps(line, ensure_ascii=False, separators=(",", ":")) + "\n")
+    partial.replace(out)
+    return out, summary

@@ -44,6 +44,8 @@ from spectator.service.api.routes import (
     health,
     labels,
     models,
+    preferences,
+    ratings,
     rewards,
     sessions,
     steps,
@@ -52,6 +54,8 @@ from spectator.service.api.routes import (
 from spectator.service.api.state import AppState
 from spectator.service.labels.episode_intake import EpisodeService
 from spectator.service.labels.episode_store import EpisodeStore
+from spectator.service.labels.feedback_intake import FeedbackService
+from spectator.service.labels.feedback_store import FeedbackStore
 from spectator.service.labels.label_intake import LabelService
 from spectator.service.labels.label_store import LabelStore
 from spectator.service.labels.task_intake import TaskService
@@ -192,10 +196,14 @@ def create_app(
         settings, label_store, state.resolver, state.sessions, state.metrics
     )
     episode_store = EpisodeStore(label_store)
-    task_service = TaskService(TaskStore(label_store), episode_store, state.registry)
+    feedback_store = FeedbackStore(label_store)
+    task_service = TaskService(
+        TaskStore(label_store), episode_store, state.registry, feedback_store
+    )
     episode_service = EpisodeService(
         settings, task_service, episode_store, label_service, state.metrics
     )
+    feedback_service = FeedbackService(task_service, episode_service, feedback_store, state.metrics)
     # A record: true session becomes a stored episode when it is deleted or expires.
     state.sessions.on_ended = episode_service.store_sessions
     app = FastAPI(
@@ -208,6 +216,7 @@ def create_app(
     app.state.labels = label_service
     app.state.tasks = task_service
     app.state.episodes = episode_service
+    app.state.feedback = feedback_service
     install_error_handlers(app, state.metrics)
     data_auth = [ClientAuth] if settings.api_tokens and settings.auth_scope == "all" else []
     # Per-step routes first: routes are matched in order, and each miss costs a few µs.
@@ -217,7 +226,7 @@ def create_app(
         app.include_router(module.router, dependencies=data_auth)
     # Label, task and episode writes need a token whenever tokens are set; each route
     # declares its own check.
-    for module in (labels, tasks, episodes):
+    for module in (labels, tasks, episodes, preferences, ratings):
         app.include_router(module.router)
     app.include_router(admin.router)
     app.include_router(health.router)

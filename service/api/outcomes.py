@@ -1,5 +1,7 @@
 """The answers of stored labels and episodes: :func:`label_info`, :func:`outcome_body` and
-:func:`batch_answer`, shared by ``POST /v1/labels`` and ``POST /v1/episodes``.
+:func:`batch_answer`, shared by ``POST /v1/labels``, ``POST /v1/episodes``,
+``POST /v1/preferences`` and ``POST /v1/ratings``; :func:`scale_info` for
+``PUT /v1/tasks/{name}/scale``.
 
 A write that stored a row answers 201; a repeat of a stored row answers 200 with
 ``duplicate: true``. A batch answers 200 with ``{"items": […], "errors": n}``: each item is
@@ -14,10 +16,17 @@ from typing import Any
 from spectator.service.api.responses import rfc3339
 from spectator.service.labels.episode_intake import Outcome
 from spectator.service.labels.episode_store import EpisodeWritten, ReturnWritten, Written
+from spectator.service.labels.feedback_intake import FeedbackOutcome
+from spectator.service.labels.feedback_store import (
+    FeedbackWritten,
+    PreferenceWritten,
+    RatingWritten,
+    StoredScale,
+)
 from spectator.service.labels.label_store import StoredLabel
 from spectator.service.problem import ProblemError
 
-__all__ = ["batch_answer", "label_info", "location", "outcome_body"]
+__all__ = ["batch_answer", "label_info", "location", "outcome_body", "scale_info"]
 
 
 def label_info(label: StoredLabel, duplicate: bool) -> dict[str, Any]:
@@ -36,9 +45,44 @@ def label_info(label: StoredLabel, duplicate: bool) -> dict[str, Any]:
     }
 
 
-def outcome_body(written: Written) -> dict[str, Any]:
-    """``EpisodeInfo``, ``TaskLabelInfo`` or ``LabelInfo``, as the write was."""
+def scale_info(scale: StoredScale, duplicate: bool) -> dict[str, Any]:
+    """A task's rating scale (``ScaleInfo``)."""
+    return {
+        "task": scale.task,
+        "scale": list(scale.scale),
+        "created_at": rfc3339(scale.created_at),
+        "duplicate": duplicate,
+    }
+
+
+def outcome_body(written: Written | FeedbackWritten) -> dict[str, Any]:
+    """``EpisodeInfo``, ``TaskLabelInfo``, ``LabelInfo``, ``PreferenceInfo`` or ``RatingInfo``,
+    as the write was."""
     duplicate = not written.created
+    if isinstance(written, PreferenceWritten):
+        p = written.preference
+        return {
+            "preference_id": p.preference_id,
+            "task": p.task,
+            "a": p.a,
+            "b": p.b,
+            "preferred": p.preferred,
+            "source": p.source,
+            "created_at": rfc3339(p.created_at),
+            "duplicate": duplicate,
+        }
+    if isinstance(written, RatingWritten):
+        rated = written.rating
+        return {
+            "episode_id": rated.episode_id,
+            "task": rated.task,
+            "rating": rated.level,
+            "index": rated.rating,
+            "source": rated.source,
+            "steps": written.episode.steps,
+            "created_at": rfc3339(rated.created_at),
+            "duplicate": duplicate,
+        }
     if isinstance(written, EpisodeWritten):
         e = written.episode
         return {
@@ -71,7 +115,7 @@ def location(written: Written) -> dict[str, str] | None:
     return {"Location": f"/v1/labels/{written.label.episode_id}"}
 
 
-def batch_answer(outcomes: Sequence[Outcome]) -> dict[str, Any]:
+def batch_answer(outcomes: Sequence[Outcome | FeedbackOutcome]) -> dict[str, Any]:
     """``{"items": […], "errors": n}``."""
     items = [o.body() if isinstance(o, ProblemError) else outcome_body(o) for o in outcomes]
     errors = sum(isinstance(o, ProblemError) for o in outcomes)

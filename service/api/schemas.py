@@ -14,6 +14,7 @@ from typing import Any
 from pydantic import BaseModel, ConfigDict, Field
 
 from spectator.service.labels.episode_schemas import EpisodeInfo
+from spectator.service.labels.feedback_schemas import PreferenceInfo, RatingInfo
 from spectator.service.labels.label_schemas import LabelInfo, TaskLabelInfo
 
 __all__ = [
@@ -24,7 +25,9 @@ __all__ = [
     "ModelDetail",
     "ModelList",
     "ModelSummary",
+    "PreferenceBatchAnswer",
     "Problem",
+    "RatingBatchAnswer",
     "ReloadReport",
     "RewardsRequest",
     "RewardsResponse",
@@ -245,6 +248,20 @@ class EpisodeBatchAnswer(BaseModel):
 
 class LabelBatchAnswer(BaseModel):
     items: list[LabelInfo | TaskLabelInfo | Problem] = Field(
+        description="Per item, in request order: its answer, or its problem."
+    )
+    errors: int = Field(description="How many items are problems.")
+
+
+class PreferenceBatchAnswer(BaseModel):
+    items: list[PreferenceInfo | Problem] = Field(
+        description="Per item, in request order: its answer, or its problem."
+    )
+    errors: int = Field(description="How many items are problems.")
+
+
+class RatingBatchAnswer(BaseModel):
+    items: list[RatingInfo | Problem] = Field(
         description="Per item, in request order: its answer, or its problem."
     )
     errors: int = Field(description="How many items are problems.")

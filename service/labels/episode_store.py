@@ -25,7 +25,7 @@ Exceptions (answers of items, or raised by the reads):
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 from sqlalchemy import Connection, func, select
@@ -167,10 +167,12 @@ Written = EpisodeWritten | ReturnWritten | LabelWritten
 
 @dataclass(frozen=True)
 class TaskCounts:
-    """A task's stored episodes, and its return labels in either form (each once)."""
+    """A task's stored episodes, and its return labels in either form (each once), also by
+    source."""
 
     episodes: int = 0
     labels: int = 0
+    label_sources: dict[str, int] = field(default_factory=dict)
 
 
 class EpisodeConflictError(LabelStoreError):
@@ -414,7 +416,8 @@ class EpisodeStore:
         return None if row is None else _episode(row)
 
     def counts(self, task: str | None = None) -> dict[str, TaskCounts]:
-        """Episodes and return labels per task (only ``task``'s when given).
+        """Episodes and return labels per task (only ``task``'s when given), labels also by
+        source.
 
         Labels count as :func:`spectator.labelstore.read_task_labels` reads them: the
         returns of the task's episodes, plus the model-form labels of its models
@@ -422,11 +425,13 @@ class EpisodeStore:
         """
         self.labels.ensure_schema()
         episodes = select(EPISODES.c.task, func.count()).group_by(EPISODES.c.task)
-        returns = select(RETURNS.c.task, func.count()).group_by(RETURNS.c.task)
+        returns = select(RETURNS.c.task, RETURNS.c.source, func.count()).group_by(
+            RETURNS.c.task, RETURNS.c.source
+        )
         labels = (
-            select(LABELS.c.model, RETURNS.c.task, func.count())
+            select(LABELS.c.model, LABELS.c.source, RETURNS.c.task, func.count())
             .select_from(LABELS.outerjoin(RETURNS, RETURNS.c.episode_id == LABELS.c.episode_id))
-            .group_by(LABELS.c.model, RETURNS.c.task)
+            .group_by(LABELS.c.model, LABELS.c.source, RETURNS.c.task)
         )
         if task is not None:
             episodes = episodes.where(EPISODES.c.task == task)
@@ -440,13 +445,24 @@ class EpisodeStore:
         except SQLAlchemyError as exc:
             raise self.labels.unavailable(exc) from None
         n_episodes = {str(t): int(n) for t, n in episode_rows}
-        n_labels = {str(t): int(n) for t, n in return_rows}
-        for model, labelled_task, n in label_rows:
+        by_source: dict[str, dict[str, int]] = {}
+
+        def add(owner: str, source: str, n: int) -> None:
+            sources = by_source.setdefault(owner, {})
+            sources[source] = sources.get(source, 0) + n
+
+        for t, source, n in return_rows:
+            add(str(t), str(source), int(n))
+        for model, source, labelled_task, n in label_rows:
             owner = model_task(str(model))
             if labelled_task == owner or (task is not None and owner != task):
                 continue  # counted as its episode's label, or another task's model
-            n_labels[owner] = n_labels.get(owner, 0) + int(n)
+            add(owner, str(source), int(n))
         return {
-            t: TaskCounts(n_episodes.get(t, 0), n_labels.get(t, 0))
-            for t in sorted(set(n_episodes) | set(n_labels))
+            t: TaskCounts(
+                n_episodes.get(t, 0),
+                sum(by_source.get(t, {}).values()),
+                dict(sorted(by_source.get(t, {}).items())),
+            )
+            for t in sorted(set(n_episodes) | set(by_source))
         }

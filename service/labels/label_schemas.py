@@ -148,7 +148,8 @@ class ModelLabelStats(BaseModel):
 class TaskLabelCounts(BaseModel):
     episodes: int = Field(description="Stored episodes of the task (labelled or not).")
     labels: dict[str, int] = Field(
-        description="Return labels of the task in either form, each once (as GET /v1/tasks/{name})."
+        description="The task's labels by kind (return, preference, rating), returns in either "
+        "form each once, as GET /v1/tasks/{name} counts them."
     )
 
 
@@ -157,7 +158,8 @@ class LabelStats(BaseModel):
     models: dict[str, ModelLabelStats]
     tasks: dict[str, TaskLabelCounts] = Field(
         default_factory=dict,
-        description="Per task: its episodes and return labels (task and episode forms too).",
+        description="Per task: its episodes and labels by kind (returns of the task and "
+        "episode forms too, preferences, ratings).",
     )
     store: str = Field(description="sqlite or postgresql.")
 

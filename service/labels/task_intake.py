@@ -1,4 +1,5 @@
-"""Tasks: :class:`TaskService` knows the built-in tasks and stores user tasks.
+"""Tasks: :class:`TaskService` knows the built-in tasks and stores user tasks, and counts
+their episodes and labels of every kind (returns, preferences, ratings by level).
 
 Built-in tasks are ``spectator.tasks.registry.TASKS`` (D = the number of their feature
 names) and are never stored; a user task is created by ``POST /v1/tasks`` and can never take
@@ -12,8 +13,9 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
-from spectator.labelstore import model_task
+from spectator.labelstore import DEFAULT_SCALE, model_task
 from spectator.service.labels.episode_store import EpisodeStore, TaskCounts
+from spectator.service.labels.feedback_store import FeedbackCounts, FeedbackStore
 from spectator.service.labels.store_call import in_thread
 from spectator.service.labels.task_schemas import TaskRequest
 from spectator.service.labels.task_store import (
@@ -44,10 +46,17 @@ def describe(spec: TaskDef) -> str:
 class TaskService:
     """Task specs (built-in and stored), their counts and models; raises :class:`ProblemError`."""
 
-    def __init__(self, store: TaskStore, episodes: EpisodeStore, registry: ModelRegistry) -> None:
+    def __init__(
+        self,
+        store: TaskStore,
+        episodes: EpisodeStore,
+        registry: ModelRegistry,
+        feedback: FeedbackStore | None = None,
+    ) -> None:
         self.store = store
         self.episodes = episodes
         self.registry = registry
+        self.feedback = feedback if feedback is not None else FeedbackStore(episodes.labels)
         self._known: dict[str, TaskDef] = {}
 
     # -- specs ----------------------------------------------------------------------------------
@@ -108,9 +117,23 @@ class TaskService:
             models.setdefault(model_task(name), []).append(name)
         return models
 
+    @staticmethod
+    def _labels(counts: TaskCounts, feedback: FeedbackCounts) -> dict[str, int]:
+        return {
+            "return": counts.labels,
+            "preference": feedback.preferences,
+            "rating": feedback.ratings,
+        }
+
     def _info(
-        self, spec: TaskDef, counts: TaskCounts, models: Mapping[str, list[str]]
+        self,
+        spec: TaskDef,
+        counts: TaskCounts,
+        feedback: FeedbackCounts,
+        models: Mapping[str, list[str]],
     ) -> dict[str, Any]:
+        scale = feedback.scale if feedback.scale is not None else DEFAULT_SCALE
+        ratings = {level: feedback.rating_levels.get(i, 0) for i, level in enumerate(scale)}
         return {
             "name": spec.name,
             "obs_dim": spec.obs_dim,
@@ -118,28 +141,58 @@ class TaskService:
             "description": spec.description,
             "builtin": spec.name in BUILTIN_TASKS,
             "episodes": counts.episodes,
-            "labels": {"return": counts.labels},
+            "labels": self._labels(counts, feedback),
+            "by_source": {
+                "return": dict(counts.label_sources),
+                "preference": dict(feedback.preference_sources),
+                "rating": dict(feedback.rating_sources),
+            },
+            "scale": list(scale),
+            "ratings": ratings,
             "models": list(models.get(spec.name, [])),
         }
+
+    async def _counts(
+        self, task: str | None
+    ) -> tuple[dict[str, TaskCounts], dict[str, FeedbackCounts]]:
+        counts: dict[str, TaskCounts] = await in_thread(self.episodes.counts, task)
+        feedback: dict[str, FeedbackCounts] = await in_thread(self.feedback.counts, task)
+        return counts, feedback
 
     async def info(self, name: str, spec: TaskDef | None = None) -> dict[str, Any]:
         """``GET /v1/tasks/{name}``."""
         spec = spec if spec is not None else await self.spec(name)
-        counts: dict[str, TaskCounts] = await in_thread(self.episodes.counts, name)
-        return self._info(spec, counts.get(name, TaskCounts()), self._models())
+        counts, feedback = await self._counts(name)
+        return self._info(
+            spec,
+            counts.get(name, TaskCounts()),
+            feedback.get(name, FeedbackCounts()),
+            self._models(),
+        )
 
     async def counts(self, task: str | None = None) -> dict[str, dict[str, Any]]:
-        """``GET /v1/labels/stats``' ``tasks``: episodes and return labels per task."""
-        counts: dict[str, TaskCounts] = await in_thread(self.episodes.counts, task)
+        """``GET /v1/labels/stats``' ``tasks``: episodes and labels by kind per task."""
+        counts, feedback = await self._counts(task)
+        judged = {n for n, f in feedback.items() if f.preferences or f.ratings}
         return {
-            name: {"episodes": c.episodes, "labels": {"return": c.labels}}
-            for name, c in counts.items()
+            name: {
+                "episodes": counts.get(name, TaskCounts()).episodes,
+                "labels": self._labels(
+                    counts.get(name, TaskCounts()), feedback.get(name, FeedbackCounts())
+                ),
+            }
+            for name in sorted(set(counts) | judged)
         }
 
     async def all(self) -> list[dict[str, Any]]:
         """``GET /v1/tasks``: built-in tasks first (in the library's order), then by name."""
         stored: list[StoredTask] = await in_thread(self.store.all)
-        counts: dict[str, TaskCounts] = await in_thread(self.episodes.counts)
+        counts, feedback = await self._counts(None)
         models = self._models()
         specs = [*BUILTIN_TASKS.values(), *(t.spec for t in stored)]
-        return [self._info(s, counts.get(s.name, TaskCounts()), models) for s in specs]
+        return [
+            self._info(
+                s, counts.get(s.name, TaskCounts()), feedback.get(s.name, FeedbackCounts()), models
+            )
+            for s in specs
+        ]

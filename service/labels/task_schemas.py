@@ -4,7 +4,14 @@ from __future__ import annotations
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-__all__ = ["TASK_NAME_PATTERN", "TaskInfo", "TaskLabelCounts", "TaskList", "TaskRequest"]
+__all__ = [
+    "TASK_NAME_PATTERN",
+    "TaskInfo",
+    "TaskLabelCounts",
+    "TaskLabelSources",
+    "TaskList",
+    "TaskRequest",
+]
 
 TASK_NAME_PATTERN = r"^[a-z][a-z0-9_]{0,63}$"
 MAX_OBS_DIM = 4096
@@ -43,10 +50,22 @@ class TaskRequest(BaseModel):
 
 
 class TaskLabelCounts(BaseModel):
+    model_config = ConfigDict(populate_by_name=True)
+
     return_: int = Field(
         alias="return",
         description="Return labels: of stored episodes, and model-form labels of its models.",
     )
+    preference: int = Field(description="Pairwise preferences between its stored episodes.")
+    rating: int = Field(description="Ratings of its stored episodes (one per episode).")
+
+
+class TaskLabelSources(BaseModel):
+    model_config = ConfigDict(populate_by_name=True)
+
+    return_: dict[str, int] = Field(alias="return", description="Return labels per source.")
+    preference: dict[str, int] = Field(description="Preferences per source.")
+    rating: dict[str, int] = Field(description="Ratings per source.")
 
 
 class TaskInfo(BaseModel):
@@ -59,6 +78,12 @@ class TaskInfo(BaseModel):
     builtin: bool = Field(description="One of the library's tasks (never stored).")
     episodes: int = Field(description="Stored episodes of the task, labelled or not.")
     labels: TaskLabelCounts = Field(description="Labels by kind.")
+    by_source: TaskLabelSources = Field(description="Labels by kind and source.")
+    scale: list[str] = Field(
+        description="The rating scale, worst first (bad, neutral, good unless set: "
+        "PUT /v1/tasks/{name}/scale)."
+    )
+    ratings: dict[str, int] = Field(description="Ratings per level of the scale, in its order.")
     models: list[str] = Field(description="Served models of the task (<task>-<arch>).")
 
 

@@ -184,8 +184,11 @@ def show(
         ("description", str(task.get("description") or "-")),
         ("episodes", str(task.get("episodes", 0))),
         ("labels", _labels(task)),
-        ("models", ", ".join(task.get("models") or []) or "-"),
     ]
+    ratings = task.get("ratings")
+    if isinstance(ratings, dict) and any(ratings.values()):  # per level, worst first
+        rows.append(("ratings", ", ".join(f"{level} {n}" for level, n in ratings.items())))
+    rows.append(("models", ", ".join(task.get("models") or []) or "-"))
     width = max(len(k) for k, _ in rows)
     for key, value in rows:
         typer.echo(f"{key:<{width}}  {value}")

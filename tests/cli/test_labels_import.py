@@ -123,7 +123,9 @@ def test_jsonl_with_and_without_returns_and_ids(tmp_path: Path, label_url: str) 
     assert as_json["models"] == []
     assert as_json["tasks"] == [
         {"task": "counting", "episodes": 4, "labelled": 3, "unlabelled": 1, "steps": 7,
-         "sources": {"import": 3}}
+         "sources": {"import": 3}, "preferences": 0, "preference_sources": {}, "ratings": 0,
+         "rating_sources": {}, "scale": ["bad", "neutral", "good"],
+         "rating_levels": {"bad": 0, "neutral": 0, "good": 0}}
     ]  # fmt: skip
 
     conflict = tmp_path / "conflict.jsonl"

@@ -218,6 +218,19 @@ def test_show(server: TaskServer) -> None:
     assert "observation  2\n" in bare.output and "models       -" in bare.output
 
 
+def test_show_gives_the_ratings_per_level(
+    server: TaskServer, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setitem(KEY, "labels", {"return": 3, "preference": 5, "rating": 3})
+    monkeypatch.setitem(KEY, "ratings", {"bad": 1, "neutral": 0, "good": 2})
+    result = runner.invoke(app, ["tasks", "show", "key"])
+    assert result.exit_code == 0, result.output
+    rows = dict(line.split(None, 1) for line in result.output.strip().splitlines())
+    assert rows["labels"] == "preference 5, rating 3, return 3"
+    assert rows["ratings"] == "bad 1, neutral 0, good 2"
+    assert list(rows)[-2:] == ["ratings", "models"]
+
+
 def test_an_unknown_task_exits_2(server: TaskServer) -> None:
     result = runner.invoke(app, ["tasks", "show", "nosuch"])
     assert result.exit_code == 2

@@ -20,7 +20,15 @@ from spectator.labelstore import METADATA, make_engine
 from spectator.labelstore import engine as engine_module
 from spectator.labelstore.engine import create_schema
 
-TABLES = {"spectator_labels", "spectator_tasks", "spectator_episodes", "spectator_returns"}
+TABLES = {
+    "spectator_labels",
+    "spectator_tasks",
+    "spectator_episodes",
+    "spectator_returns",
+    "spectator_preferences",
+    "spectator_ratings",
+    "spectator_task_scales",
+}
 
 
 def test_engines_creating_one_fresh_schema_at_once_all_succeed(tmp_path: Path) -> None:

@@ -106,10 +106,10 @@ def test_an_episode_is_stored_once_and_other_content_conflicts(
     stats = client.get("/v1/labels/stats").json()  # the task form is counted there too
     assert stats["total"] == 0 and stats["tasks"]["cart"] == {
         "episodes": 2,
-        "labels": {"return": 0},
+        "labels": {"return": 0, "preference": 0, "rating": 0},
     }
     assert client.get("/v1/labels/stats", params={"model": "cart-csc"}).json()["tasks"] == {
-        "cart": {"episodes": 2, "labels": {"return": 0}}
+        "cart": {"episodes": 2, "labels": {"return": 0, "preference": 0, "rating": 0}}
     }
     metrics = client.get("/metrics").text  # new rows only, not the repeat
     assert 'spectator_episodes_stored_total{source="ppo",task="cart"} 1.0' in metrics
@@ -388,7 +388,7 @@ def test_a_recorded_session_is_labelled_by_its_id_after_delete(
     engine.dispose()
     assert [(t.episode_id, t.return_value, t.source) for t in labels] == [(sid, 4.0, "rater")]
     task = client.get("/v1/tasks/key").json()
-    assert task["episodes"] == 1 and task["labels"] == {"return": 1}
+    assert task["episodes"] == 1 and task["labels"] == {"return": 1, "preference": 0, "rating": 0}
 
 
 def test_only_recorded_sessions_with_steps_become_episodes(

@@ -341,7 +341,7 @@ def test_task_form_labels_store_the_episode_and_its_return_once(
         (generated.json()["episode_id"], 1.5, "api"),
     ]
     task = client.get("/v1/tasks/cart").json()
-    assert task["episodes"] == 2 and task["labels"] == {"return": 2}
+    assert task["episodes"] == 2 and task["labels"] == {"return": 2, "preference": 0, "rating": 0}
     # The model form's stats are the model form's: nothing of the task form is in them.
     assert client.get("/v1/labels/stats").json()["total"] == 0
     metrics = client.get("/metrics").text
@@ -398,7 +398,7 @@ def test_bad_task_and_episode_labels_are_problems_and_store_nothing(
     assert answer.headers["content-type"] == "application/problem+json"
     assert answer.json()["type"] == f"urn:spectator:problem:{slug}"
     task = client.get("/v1/tasks/cart").json()
-    assert task["episodes"] == 0 and task["labels"] == {"return": 0}
+    assert task["episodes"] == 0 and task["labels"] == {"return": 0, "preference": 0, "rating": 0}
 
 
 def test_non_finite_returns_of_the_new_forms_are_422(
@@ -424,7 +424,7 @@ def test_non_finite_returns_of_the_new_forms_are_422(
     assert answer.json()["errors"] == 1
     assert answer.json()["items"][0]["type"].endswith(":return-not-finite")
     task = client.get("/v1/tasks/cart").json()
-    assert task["episodes"] == 1 and task["labels"] == {"return": 0}
+    assert task["episodes"] == 1 and task["labels"] == {"return": 0, "preference": 0, "rating": 0}
 
 
 def test_the_task_form_names_both_feature_counts(make_client: AppFactory, tmp_path: Path) -> None:
@@ -486,7 +486,11 @@ def test_a_label_batch_with_one_bad_item_stores_the_others_once(
         assert retried["items"][i] == items[i] | {"duplicate": True}
     assert _task_labels(label_url, "cart") == [("b-1", 1.5, "api"), ("u-1", 0.25, "api")]
     assert client.get("/v1/labels/stats").json()["total"] == 1
-    assert client.get("/v1/tasks/cart").json()["labels"] == {"return": 2}
+    assert client.get("/v1/tasks/cart").json()["labels"] == {
+        "return": 2,
+        "preference": 0,
+        "rating": 0,
+    }
     changed = client.post("/v1/labels", json={"labels": [_task_label("b-1", ret=9.0)]}).json()
     assert changed["errors"] == 1 and changed["items"][0]["type"].endswith(":label-conflict")
     model_conflict = client.post("/v1/labels", json={"labels": [_body("m-1", ret=9.0)]}).json()
@@ -505,5 +509,9 @@ def test_new_label_forms_need_a_token_when_tokens_are_set(
         {"labels": [_task_label()]},
     ):
         assert client.post("/v1/labels", json=body).status_code == 401
-    assert client.get("/v1/tasks/cart").json()["labels"] == {"return": 0}
+    assert client.get("/v1/tasks/cart").json()["labels"] == {
+        "return": 0,
+        "preference": 0,
+        "rating": 0,
+    }
     assert client.post("/v1/labels", json=_task_label(), headers=auth).status_code == 201

@@ -195,6 +195,19 @@ def _unicode_calls() -> st.SearchStrategy[tuple[str, str, Any]]:
         {"task": _NAME, "observations": st.just(_OBS)},
         optional={"episode_id": _ID, "source": _UNICODE},
     )
+    preference = st.fixed_dictionaries(
+        {
+            "task": _NAME,
+            "a": _ID | st.just(_OBS),
+            "b": _ID | st.just(_OBS),
+            "preferred": st.sampled_from(["a", "b", "tie"]),
+        },
+        optional={"preference_id": _ID, "source": _UNICODE},
+    )
+    rating = st.fixed_dictionaries(
+        {"task": _NAME, "rating": _UNICODE | st.integers(-2, 5)},
+        optional={"episode_id": _ID, "observations": st.just(_OBS), "source": _UNICODE},
+    )
     task = st.fixed_dictionaries(
         {"name": _NAME, "obs_dim": st.just(2)},
         optional={"obs_names": st.lists(_UNICODE, max_size=2), "description": _UNICODE},
@@ -231,6 +244,15 @@ def _unicode_calls() -> st.SearchStrategy[tuple[str, str, Any]]:
         st.builds(lambda n: ("GET", f"/v1/tasks/{_path(n)}", None), _NAME),
         st.builds(lambda b: ("POST", "/v1/episodes", b), episode),
         st.builds(lambda b: ("POST", "/v1/episodes", {"episodes": [b]}), episode),
+        st.builds(lambda b: ("POST", "/v1/preferences", b), preference),
+        st.builds(lambda b: ("POST", "/v1/preferences", {"preferences": [b]}), preference),
+        st.builds(lambda b: ("POST", "/v1/ratings", b), rating),
+        st.builds(lambda b: ("POST", "/v1/ratings", {"ratings": [b]}), rating),
+        st.builds(
+            lambda n, s: ("PUT", f"/v1/tasks/{_path(n)}/scale", {"scale": [s, "x"]}),
+            _NAME,
+            _UNICODE,
+        ),
     )
 
 

@@ -20,7 +20,15 @@ from spectator.models import save_checkpoint
 
 TOKEN = "s3cret-token-0123456789"
 OPEN = {"/healthz", "/readyz", "/metrics"}  # for load balancers and scrapers
-ADMIN = {"/v1/admin/reload", "/v1/labels", "/v1/sessions/{session_id}/label", "/v1/episodes"}
+ADMIN = {
+    "/v1/admin/reload",
+    "/v1/labels",
+    "/v1/sessions/{session_id}/label",
+    "/v1/episodes",
+    "/v1/preferences",
+    "/v1/ratings",
+    "/v1/tasks/{name}/scale",
+}
 # Paths whose reads are data calls but whose writes need a token.
 ADMIN_WRITES = {("post", "/v1/tasks")}
 

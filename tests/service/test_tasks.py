@@ -28,7 +28,10 @@ def test_a_task_is_created_once_and_never_changes(make_client: AppFactory, label
         "description": "cart-pole",
         "builtin": False,
         "episodes": 0,
-        "labels": {"return": 0},
+        "labels": {"return": 0, "preference": 0, "rating": 0},
+        "by_source": {"return": {}, "preference": {}, "rating": {}},
+        "scale": ["bad", "neutral", "good"],
+        "ratings": {"bad": 0, "neutral": 0, "good": 0},
         "models": [],
     }
     again = client.post("/v1/tasks", json=CART | {"description": "cart-pole"})
@@ -133,9 +136,21 @@ def test_the_listing_puts_built_in_tasks_first_and_counts_each_label_once(
     assert names == [*TASKS, "alpha", "zeta"]
     by_name = {t["name"]: t for t in tasks}
     assert [t["builtin"] for t in tasks] == [True] * len(TASKS) + [False, False]
-    assert by_name["alpha"]["episodes"] == 3 and by_name["alpha"]["labels"] == {"return": 2}
-    assert by_name["zeta"]["episodes"] == 0 and by_name["zeta"]["labels"] == {"return": 0}
-    assert by_name["key"]["episodes"] == 1 and by_name["key"]["labels"] == {"return": 2}
+    assert by_name["alpha"]["episodes"] == 3 and by_name["alpha"]["labels"] == {
+        "return": 2,
+        "preference": 0,
+        "rating": 0,
+    }
+    assert by_name["zeta"]["episodes"] == 0 and by_name["zeta"]["labels"] == {
+        "return": 0,
+        "preference": 0,
+        "rating": 0,
+    }
+    assert by_name["key"]["episodes"] == 1 and by_name["key"]["labels"] == {
+        "return": 2,
+        "preference": 0,
+        "rating": 0,
+    }
     assert by_name["key"]["models"] == ["key-csc"]
     assert by_name["key"]["obs_names"] == ["x", "y"] and by_name["key"]["obs_dim"] == 2
     assert by_name["lunar_lander"]["obs_dim"] == 8 and by_name["lunar_lander"]["models"] == []
