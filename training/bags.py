@@ -1,7 +1,10 @@
 """Padded bags in memory, and batches that waste little on padding.
 
 Holds :class:`Bags` (observations (N, T, D), lengths (N,), returns (N,), optional true
-per-step rewards (N, T)) and :func:`length_bucketed_batches`. Lunar Lander episodes run from
+per-step rewards (N, T), optional ``has_return`` mask (N,)) and :func:`length_bucketed_batches`.
+A bag without a return label (one that only a preference or a rating refers to, or a bag of
+another split that a validation or test pair borrows) has ``has_return`` false and a NaN
+return: the return loss and the return MSE skip it. Lunar Lander episodes run from
 a few dozen to 500 steps; sorting each shuffled chunk by length before cutting it into
 batches, and trimming every batch to its longest bag, keeps the LSTM from stepping through
 padding.
@@ -21,12 +24,17 @@ __all__ = ["Bags", "length_bucketed_batches"]
 
 @dataclass(frozen=True)
 class Bags:
-    """A set of bags; ``rewards`` (the oracle's, for evaluation only) may be absent."""
+    """A set of bags; ``rewards`` (the oracle's, for evaluation only) may be absent.
+
+    ``has_return`` (N,) marks the bags whose return is a label (``None``: every bag's); the
+    others' ``returns`` entries are NaN and never used.
+    """
 
     observations: NDArray[np.float32]  # N,T,D
     lengths: NDArray[np.int64]  # N
     returns: NDArray[np.float32]  # N
     rewards: NDArray[np.float32] | None = None  # N,T
+    has_return: NDArray[np.bool_] | None = None  # N
 
     def __post_init__(self) -> None:
         n = len(self.observations)
@@ -36,6 +44,8 @@ class Bags:
             raise ValueError("lengths and returns need one entry per bag")
         if n and (self.lengths.min() < 1 or self.lengths.max() > self.observations.shape[1]):
             raise ValueError("every bag length must be between 1 and the padded length T")
+        if self.has_return is not None and self.has_return.shape != (n,):
+            raise ValueError("has_return needs one entry per bag")
 
     def __len__(self) -> int:
         return len(self.observations)
@@ -46,7 +56,19 @@ class Bags:
             self.lengths[index],
             self.returns[index],
             None if self.rewards is None else self.rewards[index],
+            None if self.has_return is None else self.has_return[index],
         )
+
+    @property
+    def all_returns(self) -> bool:
+        """Whether every bag's return is a label."""
+        return self.has_return is None or bool(self.has_return.all())
+
+    def return_index(self) -> NDArray[np.int64]:
+        """The indices of the bags whose return is a label, in order."""
+        if self.has_return is None:
+            return np.arange(len(self), dtype=np.int64)
+        return np.flatnonzero(self.has_return).astype(np.int64)
 
     def valid_steps(self) -> NDArray[np.float32]:
         """Every observation inside its bag's length, (Σ lengths, D): for fitting normalisers."""

@@ -1,4 +1,4 @@
-"""Training from a task's stored return labels: which task, which split, which model size.
+"""Training from a task's stored labels: which task, which split, which model size.
 
 Holds :func:`load_label_data` (→ :class:`LabelData`), :func:`find_task` (→ :class:`LabelTask`),
 :func:`split_of`, :func:`split_labels`, :func:`model_sizes`, :func:`label_model_config`,
@@ -9,14 +9,31 @@ Holds :func:`load_label_data` (→ :class:`LabelData`), :func:`find_task` (→ :
 (``EPISODES`` with a ``RETURNS`` row) and the model-form labels of its models (``LABELS``,
 ``<task>-<arch>``), each ``episode_id`` once, every row checked against its digest.
 
+**Preferences and ratings** (:func:`spectator.labelstore.read_task_preferences`,
+:func:`~spectator.labelstore.read_task_ratings`, on the scale of
+:func:`~spectator.labelstore.read_task_scale`) are read too (``kinds`` chooses which kinds),
+with the observations of the episodes they refer to that have no return label
+(:func:`~spectator.labelstore.read_task_episodes`): such an episode becomes a bag without a
+return (``Bags.has_return`` false), which the return loss and the return MSE skip. They train
+as :mod:`spectator.training.label_forms` says (Bradley–Terry, cumulative-link).
+
 **The split** is fixed by each label's ``episode_id`` alone (:func:`split_of`): the first 8
 bytes of ``sha256(episode_id)`` read as a big-endian integer u in [0, 2⁶⁴) put it in the
 training split when u < 0.8 · 2⁶⁴, in validation when u < 0.9 · 2⁶⁴, in the test split
 otherwise (80/10/10 in expectation). Adding labels never moves an existing episode to another
 split, so the test split only grows: a model trained today is never scored on an episode an
 earlier model trained on, and ``spectator retrain`` gates a user task on that test split. Every
-repeat of a run uses this one split (repeats differ by their seed only). Training needs at
-least :data:`MIN_LABELS` labels and one in each split.
+repeat of a run uses this one split (repeats differ by their seed only). A rating follows its
+episode. A preference (:func:`pair_split`, :data:`PAIR_SPLIT_RULE`) is used for training only
+when both its episodes are in the training split, for validation when both are in training
+or validation and at least one in validation, and for the test split otherwise (one of them
+is a test episode), so a test episode never influences training, nor a validation episode the
+gradient. A split's bags are its own labelled episodes (those with a return first, in the
+order stored, then those with only ratings or pairs) and then the episodes of other splits
+that its pairs compare (*borrowed*: no return there, so the return MSE of a split is over its
+own episodes only). Training needs at least :data:`MIN_LABELS` labels of all kinds together
+(a return, a preference and a rating count one each; a store with only preferences trains)
+and one label of some kind in each split.
 
 **The task** is a built-in one (``spectator.tasks``: its preset, normaliser and label scale,
 as for its generated data), else a row of the store's ``TASKS`` table (``obs_dim``,
@@ -40,8 +57,8 @@ from __future__ import annotations
 
 import hashlib
 import json
-from collections.abc import Sequence
-from dataclasses import dataclass
+from collections.abc import Collection, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
@@ -50,12 +67,19 @@ from sqlalchemy import Engine, inspect, select
 from sqlalchemy.exc import SQLAlchemyError
 
 from spectator.labelstore import (
+    DEFAULT_SCALE,
     TASKS,
     CorruptLabelError,
     LabelDatabaseMissingError,
     TaskLabel,
+    TaskPreference,
+    TaskRating,
     make_reader_engine,
+    read_task_episodes,
     read_task_labels,
+    read_task_preferences,
+    read_task_ratings,
+    read_task_scale,
     redact_url,
 )
 from spectator.models import ModelConfig, fit_minmax, fit_zscore
@@ -63,9 +87,18 @@ from spectator.models.config import Architecture
 from spectator.tasks.registry import TASK_NAMES
 from spectator.tasks.registry import TASKS as BUILTIN_TASKS
 from spectator.training.bags import Bags
+from spectator.training.label_forms import (
+    OUTCOME_TARGETS,
+    FormLabels,
+    LabelForms,
+    Preferences,
+    Ratings,
+)
 
 __all__ = [
+    "LABEL_KINDS",
     "MIN_LABELS",
+    "PAIR_SPLIT_RULE",
     "SPLIT_RULE",
     "LabelData",
     "LabelTask",
@@ -77,15 +110,20 @@ __all__ = [
     "labels_fingerprint",
     "load_label_data",
     "model_sizes",
+    "pair_split",
     "split_labels",
     "split_of",
     "task_labels_to_bags",
 ]
 
-#: The fewest labels a task trains from (and retrains from).
+#: The fewest labels a task trains from (and retrains from): of all kinds together.
 MIN_LABELS = 10
 #: How the split is made, as recorded in metrics, checkpoints and retrain reports.
 SPLIT_RULE = "sha256(episode_id) 80/10/10"
+#: How a preference's split follows its episodes' (:func:`pair_split`).
+PAIR_SPLIT_RULE = "train if both train; val if both in train+val, one val; else test"
+#: The label kinds a store holds, as ``load_label_data``'s ``kinds`` names them.
+LABEL_KINDS: tuple[str, ...] = ("return", "preference", "rating")
 SplitName = Literal["train", "val", "test"]
 _TRAIN_BELOW = int(0.8 * 2**64)
 _VAL_BELOW = int(0.9 * 2**64)
@@ -102,6 +140,14 @@ def split_of(episode_id: str) -> SplitName:
     if u < _TRAIN_BELOW:
         return "train"
     return "val" if u < _VAL_BELOW else "test"
+
+
+def pair_split(a: str, b: str) -> SplitName:
+    """The split of a preference between episodes ``a`` and ``b`` (module docstring)."""
+    sides = {split_of(a), split_of(b)}
+    if sides == {"train"}:
+        return "train"
+    return "val" if sides <= {"train", "val"} else "test"
 
 
 def split_labels(labels: Sequence[TaskLabel]) -> dict[SplitName, list[TaskLabel]]:
@@ -165,9 +211,14 @@ def _stored_task(engine: Engine, name: str) -> LabelTask | None:
     return LabelTask(name, obs_dim, names, "TASKS")
 
 
-def find_task(engine: Engine | None, name: str, labels: Sequence[TaskLabel] = ()) -> LabelTask:
+def find_task(
+    engine: Engine | None,
+    name: str,
+    labels: Sequence[TaskLabel] = (),
+    episodes: Sequence[np.ndarray] = (),
+) -> LabelTask:
     """The task ``name``: built-in, else its ``TASKS`` row in ``engine``'s store, else the D of
-    its ``labels`` (module docstring).
+    its ``labels`` (or of its other labelled ``episodes``' observations; module docstring).
 
     Raises:
         LabelTrainingError: none of the three.
@@ -186,8 +237,9 @@ def find_task(engine: Engine | None, name: str, labels: Sequence[TaskLabel] = ()
     stored = None if engine is None else _stored_task(engine, name)
     if stored is not None:
         return stored
-    if labels:
-        obs_dim = int(labels[0].observations.shape[1])
+    if labels or episodes:
+        first = labels[0].observations if labels else episodes[0]
+        obs_dim = int(first.shape[1])
         return LabelTask(name, obs_dim, _names(obs_dim), "labels")
     raise LabelTrainingError(
         f"unknown task {name!r}: it is not built-in ({', '.join(TASK_NAMES)}), not defined in "
@@ -271,9 +323,37 @@ def labels_fingerprint(labels: Sequence[TaskLabel]) -> str:
     return h.hexdigest()
 
 
+def forms_fingerprint(
+    returns_fingerprint: str,
+    preferences: Sequence[TaskPreference],
+    ratings: Sequence[TaskRating],
+    scale: Sequence[str],
+    episodes: dict[str, np.ndarray],
+) -> str:
+    """sha256 (hex) of a label set with preferences or ratings: the returns' fingerprint, the
+    pairs, the ratings, the scale and the observations of the episodes without a return, each
+    in a fixed order (a label set of returns only keeps :func:`labels_fingerprint`)."""
+    h = hashlib.sha256(b"spectator-label-forms-v1\0" + returns_fingerprint.encode() + b"\0")
+    for p in sorted(preferences, key=lambda p: p.preference_id):
+        h.update("\0".join((p.preference_id, p.a, p.b, p.preferred)).encode() + b"\1")
+    for r in sorted(ratings, key=lambda r: (r.episode_id, r.rating, r.source)):
+        h.update(f"{r.episode_id}\0{r.rating}".encode() + b"\2")
+    h.update(json.dumps(list(scale)).encode() + b"\3")
+    for episode_id in sorted(episodes):
+        x = np.ascontiguousarray(episodes[episode_id], dtype="<f4")
+        h.update(episode_id.encode() + b"\0")
+        h.update(np.array(x.shape, "<u4").tobytes() + hashlib.sha256(x.tobytes()).digest())
+    return h.hexdigest()
+
+
 @dataclass(frozen=True)
 class LabelData:
-    """A task's labels, split, as bags; what one training from labels uses."""
+    """A task's labels, split, as bags; what one training from labels uses.
+
+    ``labels`` and ``splits`` are the return labels; ``preferences`` and ``ratings`` the other
+    kinds (``pair_splits``, ``rating_splits`` by split), ``forms`` them over the splits'
+    bags (``None`` without either), ``scale`` the task's rating scale.
+    """
 
     task: LabelTask
     store: str  # the label store's URL, password redacted
@@ -283,33 +363,76 @@ class LabelData:
     val: Bags
     test: Bags
     fingerprint: str
+    preferences: list[TaskPreference] = field(default_factory=list)
+    ratings: list[TaskRating] = field(default_factory=list)
+    pair_splits: dict[SplitName, list[TaskPreference]] = field(default_factory=dict)
+    rating_splits: dict[SplitName, list[TaskRating]] = field(default_factory=dict)
+    scale: tuple[str, ...] = DEFAULT_SCALE
+    forms: LabelForms | None = None
 
     def sizes(self) -> dict[str, int]:
-        return {name: len(part) for name, part in self.splits.items()}
+        """Bags per split (with label forms: the split's own episodes and those it borrows)."""
+        return {"train": len(self.train), "val": len(self.val), "test": len(self.test)}
+
+    def kinds(self) -> dict[str, int]:
+        """Labels of each kind: ``{"return": n, "preference": n, "rating": n}``."""
+        return {
+            "return": len(self.labels),
+            "preference": len(self.preferences),
+            "rating": len(self.ratings),
+        }
+
+    def kind_splits(self) -> dict[str, dict[str, int]]:
+        """Labels of each kind by split."""
+        names: tuple[SplitName, ...] = ("train", "val", "test")
+        return {
+            "return": {n: len(self.splits.get(n, [])) for n in names},
+            "preference": {n: len(self.pair_splits.get(n, [])) for n in names},
+            "rating": {n: len(self.rating_splits.get(n, [])) for n in names},
+        }
 
     def sources(self) -> dict[str, int]:
         counts: dict[str, int] = {}
-        for label in self.labels:
+        every: list[TaskLabel | TaskPreference | TaskRating] = [
+            *self.labels,
+            *self.preferences,
+            *self.ratings,
+        ]
+        for label in every:
             counts[label.source] = counts.get(label.source, 0) + 1
         return dict(sorted(counts.items()))
 
     def record(self) -> dict[str, Any]:
         """What a run or a retrain records about its data."""
-        return {
+        record: dict[str, Any] = {
             "label_store": self.store,
-            "labels": len(self.labels),
+            "labels": sum(self.kinds().values()),
             "label_sources": self.sources(),
             "labels_fingerprint": self.fingerprint,
             "split": SPLIT_RULE,
             "bags": self.sizes(),
             "task_origin": self.task.origin,
         }
+        if self.forms is not None:
+            record["labels_by_kind"] = self.kinds()
+            record["labels_by_split"] = self.kind_splits()
+            record["pair_split"] = PAIR_SPLIT_RULE
+            record["rating_scale"] = list(self.scale)
+        return record
 
     def describe(self) -> str:
         sizes = self.sizes()
+        if self.forms is None:
+            return (
+                f"{len(self.labels)} labels in {self.store}: {sizes['train']} train / "
+                f"{sizes['val']} validation / {sizes['test']} test (by {SPLIT_RULE})"
+            )
+        kinds = self.kinds()
         return (
-            f"{len(self.labels)} labels in {self.store}: {sizes['train']} train / "
-            f"{sizes['val']} validation / {sizes['test']} test (by {SPLIT_RULE})"
+            f"{kinds['return']} returns, {kinds['preference']} preferences, "
+            f"{kinds['rating']} ratings ({sum(kinds.values())} labels) in {self.store}: "
+            f"bags {sizes['train']} train / {sizes['val']} validation / {sizes['test']} test "
+            f"(by {SPLIT_RULE}; pairs: {PAIR_SPLIT_RULE})"
         )
 
 
@@ -317,7 +440,19 @@ def _first_line(exc: BaseException) -> str:
     return str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
 
 
-def _read(url: str, task: str) -> tuple[list[TaskLabel], LabelTask]:
+@dataclass(frozen=True)
+class _Stored:
+    """What the store holds of a task (before filtering by source)."""
+
+    labels: list[TaskLabel]
+    preferences: list[TaskPreference]
+    ratings: list[TaskRating]
+    scale: tuple[str, ...]
+    episodes: dict[str, np.ndarray]  # observations of referenced episodes without a return
+    task: LabelTask
+
+
+def _read(url: str, task: str, kinds: Collection[str] = LABEL_KINDS) -> _Stored:
     try:
         engine = make_reader_engine(url)
     except LabelDatabaseMissingError:
@@ -326,8 +461,15 @@ def _read(url: str, task: str) -> tuple[list[TaskLabel], LabelTask]:
             "label (SPECTATOR_LABEL_STORE), or pass --labels URL"
         ) from None
     try:
-        labels = read_task_labels(engine, task)
-        found = find_task(engine, task, labels)
+        labels = read_task_labels(engine, task) if "return" in kinds else []
+        preferences = read_task_preferences(engine, task) if "preference" in kinds else []
+        ratings = read_task_ratings(engine, task) if "rating" in kinds else []
+        scale = read_task_scale(engine, task) if ratings else DEFAULT_SCALE
+        have = {label.episode_id for label in labels}
+        wanted = {e for p in preferences for e in (p.a, p.b)} | {r.episode_id for r in ratings}
+        missing = sorted(wanted - have)
+        episodes = read_task_episodes(engine, task, missing) if missing else {}
+        found = find_task(engine, task, labels, list(episodes.values()))
     except CorruptLabelError as exc:
         raise LabelTrainingError(f"{redact_url(url)}: {exc}") from None
     except SQLAlchemyError as exc:
@@ -336,54 +478,176 @@ def _read(url: str, task: str) -> tuple[list[TaskLabel], LabelTask]:
         ) from None
     finally:
         engine.dispose()
-    return labels, found
+    return _Stored(labels, preferences, ratings, tuple(scale), episodes, found)
 
 
-def load_label_data(url: str, task: str, *, sources: Sequence[str] = ()) -> LabelData:
-    """Task ``task``'s labels in the store at ``url`` (only ``sources``, when given), split.
+def _split_bags(own: Sequence[TaskLabel], others: Sequence[np.ndarray], obs_dim: int) -> Bags:
+    """A split's bags: its return-labelled episodes ``own``, then ``others`` (no return)."""
+    if not others:
+        return task_labels_to_bags(own, obs_dim)
+    xs = [label.observations for label in own] + list(others)
+    lengths = np.array([len(x) for x in xs], np.int64)
+    padded = np.zeros((len(xs), int(lengths.max()), obs_dim), np.float32)  # N,T,D
+    for i, x in enumerate(xs):
+        padded[i, : len(x)] = x
+    returns = np.full(len(xs), np.nan, np.float32)
+    returns[: len(own)] = [label.return_value for label in own]
+    has_return = np.zeros(len(xs), bool)
+    has_return[: len(own)] = True
+    return Bags(padded, lengths, returns, has_return=has_return)
+
+
+def _assemble(
+    stored: _Stored,
+    labels: list[TaskLabel],
+    preferences: list[TaskPreference],
+    ratings: list[TaskRating],
+) -> tuple[dict[SplitName, Bags], LabelForms | None, dict[str, Any]]:
+    """Each split's bags and, with preferences or ratings, the forms over them."""
+    obs_dim = stored.task.obs_dim
+    splits = split_labels(labels)
+    pair_parts: dict[SplitName, list[TaskPreference]] = {"train": [], "val": [], "test": []}
+    for p in preferences:
+        pair_parts[pair_split(p.a, p.b)].append(p)
+    rating_parts: dict[SplitName, list[TaskRating]] = {"train": [], "val": [], "test": []}
+    for r in ratings:
+        rating_parts[split_of(r.episode_id)].append(r)
+    observations = {label.episode_id: label.observations for label in labels}
+    observations.update(stored.episodes)
+    bags: dict[SplitName, Bags] = {}
+    parts: dict[SplitName, FormLabels] = {}
+    for name in ("train", "val", "test"):
+        index = {label.episode_id: i for i, label in enumerate(splits[name])}
+        own_extra: list[str] = []
+        borrowed: list[str] = []
+        referenced = [r.episode_id for r in rating_parts[name]]
+        referenced += [e for p in pair_parts[name] for e in (p.a, p.b)]
+        for episode_id in referenced:
+            if episode_id in index or episode_id in own_extra or episode_id in borrowed:
+                continue
+            (own_extra if split_of(episode_id) == name else borrowed).append(episode_id)
+        extra = own_extra + borrowed
+        for i, episode_id in enumerate(extra, start=len(index)):
+            index[episode_id] = i
+        bags[name] = _split_bags(splits[name], [observations[e] for e in extra], obs_dim)
+        pairs = pair_parts[name]
+        parts[name] = FormLabels(
+            Preferences.of(
+                [index[p.a] for p in pairs],
+                [index[p.b] for p in pairs],
+                [OUTCOME_TARGETS[p.preferred] for p in pairs],
+            ),
+            Ratings.of(
+                [index[r.episode_id] for r in rating_parts[name]],
+                [r.rating for r in rating_parts[name]],
+            ),
+        )
+    forms = None
+    if preferences or ratings:
+        forms = LabelForms(parts["train"], parts["val"], parts["test"], len(stored.scale))
+    return bags, forms, {"splits": splits, "pairs": pair_parts, "ratings": rating_parts}
+
+
+def load_label_data(
+    url: str,
+    task: str,
+    *,
+    sources: Sequence[str] = (),
+    kinds: Collection[str] = LABEL_KINDS,
+) -> LabelData:
+    """Task ``task``'s labels in the store at ``url`` (only ``sources``, when given; only the
+    ``kinds`` of :data:`LABEL_KINDS` given), split (module docstring).
 
     Raises:
-        LabelTrainingError: no database, an unknown task, no labels, labels of another D,
-            fewer than :data:`MIN_LABELS`, or a split left empty.
+        LabelTrainingError: no database, an unknown task, no labels, labels of another D, a
+            preference or rating of an episode not stored, a rating off the task's scale,
+            fewer than :data:`MIN_LABELS` labels of all kinds, or a split left without labels.
     """
-    labels, found = _read(url, task)
-    store = redact_url(url)
+    unknown = set(kinds) - set(LABEL_KINDS)
+    if unknown:
+        raise ValueError(f"unknown label kinds {sorted(unknown)}: choose from {LABEL_KINDS}")
+    stored = _read(url, task, kinds)
+    found, store = stored.task, redact_url(url)
+    labels, preferences, ratings = stored.labels, stored.preferences, stored.ratings
     if sources:
-        labels = [label for label in labels if label.source in set(sources)]
-    if not labels:
+        chosen = set(sources)
+        labels = [label for label in labels if label.source in chosen]
+        preferences = [p for p in preferences if p.source in chosen]
+        ratings = [r for r in ratings if r.source in chosen]
+    total = len(labels) + len(preferences) + len(ratings)
+    if not total:
         which = f" from {', '.join(sources)}" if sources else ""
         raise LabelTrainingError(
-            f"no return labels{which} of task {task!r} in {store}: label episodes first "
-            "(POST /v1/labels, or spectator labels import)"
+            f"no return labels{which} of task {task!r} in {store}, nor preferences or "
+            "ratings: label episodes first (POST /v1/labels, /v1/preferences or /v1/ratings, "
+            "or spectator labels import)"
         )
-    wrong = [label for label in labels if label.observations.shape[1] != found.obs_dim]
+    have = {label.episode_id for label in labels} | set(stored.episodes)
+    for p in preferences:
+        lost = next((e for e in (p.a, p.b) if e not in have), None)
+        if lost is not None:
+            raise LabelTrainingError(
+                f"preference {p.preference_id!r} of task {task!r} compares episode {lost!r}, "
+                f"which is not a stored episode of the task in {store}"
+            )
+    for r in ratings:
+        if r.episode_id not in have:
+            raise LabelTrainingError(
+                f"a rating of task {task!r} rates episode {r.episode_id!r}, which is not a "
+                f"stored episode of the task in {store}"
+            )
+        if not 0 <= r.rating < len(stored.scale):
+            raise LabelTrainingError(
+                f"episode {r.episode_id!r} is rated {r.rating}, off the task's scale "
+                f"{list(stored.scale)} (levels 0..{len(stored.scale) - 1})"
+            )
+    observed = [label.observations for label in labels] + list(stored.episodes.values())
+    wrong = [x for x in observed if x.shape[1] != found.obs_dim]
     if wrong:
         raise LabelTrainingError(
-            f"{len(wrong)} of the {len(labels)} labels of task {task!r} observe "
-            f"{wrong[0].observations.shape[1]} features; the task observes {found.obs_dim}"
+            f"{len(wrong)} of the {len(observed)} labels of task {task!r} observe "
+            f"{wrong[0].shape[1]} features; the task observes {found.obs_dim}"
         )
-    if len(labels) < MIN_LABELS:
+    if total < MIN_LABELS:
         raise LabelTrainingError(
-            f"{len(labels)} labels of task {task!r} in {store}; training needs at least "
-            f"{MIN_LABELS} (split {SPLIT_RULE}): add labels first"
+            f"{total} labels of task {task!r} in {store}; training needs at least "
+            f"{MIN_LABELS} (returns, preferences and ratings together; split {SPLIT_RULE}): "
+            "add labels first"
         )
-    splits = split_labels(labels)
-    empty = [_SPLIT_WORDS[name] for name, part in splits.items() if not part]
+    bags, forms, parts = _assemble(stored, labels, preferences, ratings)
+    splits = parts["splits"]
+    per_split = {
+        name: len(splits[name]) + len(parts["pairs"][name]) + len(parts["ratings"][name])
+        for name in ("train", "val", "test")
+    }
+    empty = [_SPLIT_WORDS[name] for name, n in per_split.items() if not n]
     if empty:
-        shown = " / ".join(f"{len(part)} {_SPLIT_WORDS[name]}" for name, part in splits.items())
+        shown = " / ".join(f"{n} {_SPLIT_WORDS[name]}" for name, n in per_split.items())
+        rule = SPLIT_RULE if forms is None else f"{SPLIT_RULE}; pairs: {PAIR_SPLIT_RULE}"
         raise LabelTrainingError(
-            f"the {len(labels)} labels of task {task!r} split {shown} (by {SPLIT_RULE}); "
+            f"the {total} labels of task {task!r} split {shown} (by {rule}); "
             f"the {' and '.join(empty)} split needs at least one: add labels"
         )
+    fingerprint = labels_fingerprint(labels)
+    if forms is not None:
+        used = {e for p in preferences for e in (p.a, p.b)} | {r.episode_id for r in ratings}
+        episodes = {e: x for e, x in stored.episodes.items() if e in used}
+        fingerprint = forms_fingerprint(fingerprint, preferences, ratings, stored.scale, episodes)
     return LabelData(
         task=found,
         store=store,
         labels=labels,
         splits=splits,
-        train=task_labels_to_bags(splits["train"], found.obs_dim),
-        val=task_labels_to_bags(splits["val"], found.obs_dim),
-        test=task_labels_to_bags(splits["test"], found.obs_dim),
-        fingerprint=labels_fingerprint(labels),
+        train=bags["train"],
+        val=bags["val"],
+        test=bags["test"],
+        fingerprint=fingerprint,
+        preferences=preferences,
+        ratings=ratings,
+        pair_splits=parts["pairs"],
+        rating_splits=parts["ratings"],
+        scale=stored.scale,
+        forms=forms,
     )
 
 

@@ -24,6 +24,13 @@ train_model` would give it alone with the same seed (batch order from
 ``encoder_active`` calibration): the results agree to float rounding (tests hold them
 together). Members that stopped are dropped from the stacked step, so the step gets cheaper
 as they finish.
+
+With label forms (``forms``: each member's :class:`~spectator.training.label_forms.LabelForms`)
+each member's steps are those :func:`train_model` would take (return batch, then the step's
+preference and rating bags, forwarded as a second stacked batch); each member's form
+parameters (BT temperature, ordinal thresholds and scale) are stacked beside its weights,
+as ``forms.<name>``, clipped with them and stepped by Adam without weight decay, as
+``train_model`` does. Members must then all use the same kinds of labels.
 """
 
 from __future__ import annotations
@@ -41,9 +48,17 @@ from torch.func import functional_call
 
 from spectator.models import MILRewardModel
 from spectator.models.mil_reward_model import FastDropout
-from spectator.training.bags import Bags, length_bucketed_batches
+from spectator.training.bags import Bags
+from spectator.training.label_forms import FormHead, FormStep, FormTraining, LabelForms
 from spectator.training.metrics import evaluate_bags
-from spectator.training.mil_training import EpochLog, TrainConfig, TrainResult, _lr_at
+from spectator.training.mil_training import (
+    EpochLog,
+    TrainConfig,
+    TrainResult,
+    _check_labels,
+    _lr_at,
+    return_batches,
+)
 from spectator.training.relu_init import calibrate_encoder
 
 __all__ = ["BLOCK_DIAGONAL_MAX", "MemberEpoch", "member_configs", "train_members"]
@@ -52,7 +67,9 @@ __all__ = ["BLOCK_DIAGONAL_MAX", "MemberEpoch", "member_configs", "train_members
 BLOCK_DIAGONAL_MAX = 64
 
 _SHARED_FIELDS = ("lr", "batch_size", "max_epochs", "patience", "weight_decay", "min_lr_ratio",
-                  "grad_clip", "encoder_active", "threads")  # fmt: skip
+                  "grad_clip", "encoder_active", "threads", "preference_weight", "rating_weight",
+                  "preference_temperature", "rating_temperature", "anchor_weight")  # fmt: skip
+_FORMS = "forms."  # the prefix of the form parameters in the stack
 _BETAS, _EPS = (0.9, 0.999), 1e-8  # torch.optim.Adam's defaults, as train_model uses
 
 
@@ -79,10 +96,14 @@ def _layers(seq: nn.Sequential) -> list[tuple[str, FastDropout | None]]:
 
 
 class _Stack:
-    """The members' parameters stacked on a leading axis, with per-member Adam state."""
+    """The members' parameters stacked on a leading axis, with per-member Adam state; with
+    ``heads``, each member's form parameters too (``forms.<name>``, no weight decay)."""
 
-    def __init__(self, models: Sequence[MILRewardModel]) -> None:
+    def __init__(
+        self, models: Sequence[MILRewardModel], heads: Sequence[FormHead] | None = None
+    ) -> None:
         self.models = list(models)
+        self.heads = list(heads or [])
         first = self.models[0]
         self.names = [n for n, _ in first.named_parameters()]
         for m in self.models[1:]:
@@ -97,6 +118,17 @@ class _Stack:
             .requires_grad_(True)
             for n in self.names
         }
+        if self.heads:
+            names = [n for n, _ in self.heads[0].named_parameters()]
+            for h in self.heads[1:]:
+                if [n for n, _ in h.named_parameters()] != names:
+                    raise ValueError("members trained on label forms must share their kinds")
+            for n in names:
+                self.params[_FORMS + n] = (
+                    torch.stack([dict(h.named_parameters())[n].detach() for h in self.heads])
+                    .clone()
+                    .requires_grad_(True)
+                )
         self.exp_avg = {n: torch.zeros_like(p) for n, p in self.params.items()}
         self.exp_avg_sq = {n: torch.zeros_like(p) for n, p in self.params.items()}
         self.steps = np.zeros(len(self.models), np.int64)
@@ -109,6 +141,22 @@ class _Stack:
         with torch.no_grad():
             for n, p in self.models[k].named_parameters():
                 p.copy_(self.params[n][k])
+            if self.heads:
+                for n, p in self.heads[k].named_parameters():
+                    p.copy_(self.params[_FORMS + n][k])
+
+    def head_tensors(self, k: int) -> dict[str, Tensor]:
+        """Member k's form tensors: its buffers, and its slices of the stacked parameters."""
+        head = self.heads[k]
+        own = {n: self.params[_FORMS + n][k] for n, _ in head.named_parameters()}
+        return {**dict(head.named_buffers()), **own}
+
+    def zero_missing_grads(self) -> None:
+        """A zero gradient for the form parameters where a step left them none (as
+        :meth:`FormTraining.zero_missing_grads` does for ``train_model``)."""
+        for n, p in self.params.items():
+            if n.startswith(_FORMS) and p.grad is None:
+                p.grad = torch.zeros_like(p)
 
     @torch.no_grad()
     def step(self, active: np.ndarray, config: TrainConfig, lr: float) -> None:
@@ -141,7 +189,7 @@ class _Stack:
                 )
             if config.grad_clip is not None:
                 grad = grad.mul_(coef.view(shape))
-            if config.weight_decay:
+            if config.weight_decay and not n.startswith(_FORMS):
                 grad = grad.add(param, alpha=config.weight_decay)
             m.mul_(beta1).add_(grad, alpha=1 - beta1)
             v.mul_(beta2).addcmul_(grad, grad, value=1 - beta2)
@@ -294,6 +342,7 @@ def train_members(
     vals: Sequence[Bags],
     configs: Sequence[TrainConfig],
     *,
+    forms: Sequence[LabelForms | None] | None = None,
     on_epoch: Callable[[MemberEpoch], None] | None = None,
 ) -> list[TrainResult]:
     """Trains every member in place, together; each ends holding its best validation epoch.
@@ -304,6 +353,8 @@ def train_members(
         trains, vals: each member's training and validation bags (the same objects for a
             shared split).
         configs: each member's recipe; all fields but ``seed`` (and ``restarts``) must agree.
+        forms: each member's preferences and ratings over its bags (as ``train_model``'s
+            ``forms``); all or none of the members must have training labels of a kind.
         on_epoch: called after each epoch of each member still training.
 
     Returns:
@@ -313,6 +364,8 @@ def train_members(
     _check(models, configs)
     if not (len(trains) == len(vals) == len(models)):
         raise ValueError("need training and validation bags for every member")
+    if forms is not None and len(forms) != len(models):
+        raise ValueError("need the label forms of every member (None for one without)")
     config = configs[0]
     torch.set_num_threads(config.threads)
     K = len(models)
@@ -323,9 +376,18 @@ def train_members(
             sample = train.valid_steps()
             pick = rng.choice(len(sample), size=min(len(sample), 50_000), replace=False)
             calibrate_encoder(model, torch.from_numpy(sample[np.sort(pick)]), config.encoder_active)
-    stack = _Stack(models)
-    forward = _Forward(stack)
     scales = torch.tensor([float(m.config.label_scale) for m in models])
+    plans = [
+        FormTraining.make(c, t, None if forms is None else forms[k], float(scales[k]))
+        for k, (c, t) in enumerate(zip(configs, trains, strict=True))
+    ]
+    if len({p is None for p in plans}) > 1:
+        raise ValueError("either every member or none has preferences or ratings to train on")
+    for k in range(K):
+        _check_labels(trains[k], vals[k], None if forms is None else forms[k], plans[k])
+    with_forms = [p for p in plans if p is not None]
+    stack = _Stack(models, [p.head for p in with_forms] or None)
+    forward = _Forward(stack)
     results = [TrainResult(-1, math.inf, 0, 0.0) for _ in range(K)]
     best = [stack.member_state(k) for k in range(K)]
     training = np.ones(K, bool)
@@ -337,41 +399,80 @@ def train_members(
         lr = _lr_at(config, epoch)
         members = np.flatnonzero(training)
         orders = {
-            k: list(length_bucketed_batches(trains[k].lengths, config.batch_size, rngs[k]))
-            for k in members.tolist()
+            k: return_batches(trains[k], config.batch_size, rngs[k]) for k in members.tolist()
         }
+        form_steps: dict[int, list[FormStep]] = {}
+        for k in members.tolist():
+            plan = plans[k]
+            if plan is not None:
+                form_steps[k] = plan.steps(len(orders[k]), config.batch_size)
+        lengths_of = {k: len(form_steps.get(k, orders[k])) for k in members.tolist()}
         totals, counts = np.zeros(K), np.zeros(K)
-        for i in range(max(len(o) for o in orders.values())):
-            active = np.array([k for k in members if i < len(orders[int(k)])], np.int64)
-            batches, targets, sizes = [], [], []
-            for k in active.tolist():
-                x, lengths, y = trains[k].batch(orders[k][i])
-                batches.append((x, lengths))
-                targets.append(y)
-                sizes.append(len(y))
-            pred = forward.returns(active, batches, [gens[k] for k in active.tolist()])
-            y = torch.zeros_like(pred)
-            valid = torch.zeros_like(pred, dtype=torch.bool)
-            for j, yk in enumerate(targets):
-                y[j, : len(yk)] = yk
-                valid[j, : len(yk)] = True
-            n = torch.tensor(sizes, dtype=torch.float32)
-            err = ((pred - y) / scales[torch.from_numpy(active)][:, None]) ** 2
-            losses = (err * valid).sum(1) / n  # each member's mean over its own bags
-            losses.sum().backward()  # type: ignore[no-untyped-call]
-            stack.step(active, config, lr)
-            totals[active] += losses.detach().numpy() * np.array(sizes)
-            counts[active] += sizes
+        for i in range(max(lengths_of.values())):
+            stepping = np.array([k for k in members if i < lengths_of[int(k)]], np.int64)
+            losses: dict[int, Tensor] = {}
+            sizes = dict.fromkeys(stepping.tolist(), 0)
+            with_returns = np.array([k for k in stepping if i < len(orders[int(k)])], np.int64)
+            if len(with_returns):
+                batches, targets = [], []
+                for k in with_returns.tolist():
+                    x, lengths, y = trains[k].batch(orders[k][i])
+                    batches.append((x, lengths))
+                    targets.append(y)
+                    sizes[k] += len(y)
+                pred = forward.returns(with_returns, batches, [gens[k] for k in with_returns])
+                y = torch.zeros_like(pred)
+                valid = torch.zeros_like(pred, dtype=torch.bool)
+                for j, yk in enumerate(targets):
+                    y[j, : len(yk)] = yk
+                    valid[j, : len(yk)] = True
+                n = torch.tensor([len(t) for t in targets], dtype=torch.float32)
+                err = ((pred - y) / scales[torch.from_numpy(with_returns)][:, None]) ** 2
+                member_losses = (err * valid).sum(1) / n  # each member's mean over its own bags
+                for j, k in enumerate(with_returns.tolist()):
+                    losses[k] = member_losses[j]
+            with_labels = np.array(
+                [k for k in stepping if k in form_steps and len(form_steps[int(k)][i])], np.int64
+            )
+            if len(with_labels):
+                steps = [form_steps[k][i] for k in with_labels.tolist()]
+                batches = []
+                for k, step in zip(with_labels.tolist(), steps, strict=True):
+                    x, lengths, _ = trains[k].batch(step.bags)
+                    batches.append((x, lengths))
+                pred = forward.returns(with_labels, batches, [gens[k] for k in with_labels])
+                for j, (k, step) in enumerate(zip(with_labels.tolist(), steps, strict=True)):
+                    plan = plans[k]
+                    assert plan is not None
+                    scaled = pred[j, : len(step.bags)] / scales[k]
+                    term = plan.step_loss(scaled, step, stack.head_tensors(k))
+                    assert term is not None
+                    losses[k] = term if k not in losses else losses[k] + term
+                    sizes[k] += len(step)
+            total = torch.stack([losses[k] for k in stepping.tolist()]).sum()
+            total.backward()  # type: ignore[no-untyped-call]
+            if with_forms:
+                stack.zero_missing_grads()
+            stack.step(stepping, config, lr)
+            for k in stepping.tolist():
+                totals[k] += float(losses[k].detach()) * sizes[k]
+                counts[k] += sizes[k]
         seconds = time.perf_counter() - t0
         for k in members.tolist():
             stack.write_back(k)
             val_mse = evaluate_bags(models[k], vals[k]).return_mse
-            log = EpochLog(epoch, totals[k] / max(counts[k], 1), val_mse, seconds)
+            plan = plans[k]
+            val_loss = val_mse if plan is None else plan.val_loss(models[k], vals[k], val_mse)
+            log = EpochLog(
+                epoch, totals[k] / max(counts[k], 1), val_mse, seconds,
+                math.nan if plan is None else val_loss,
+            )  # fmt: skip
             result = results[k]
             result.history.append(log)
             result.epochs_run = epoch + 1
-            if val_mse < result.best_val_return_mse:
-                result.best_val_return_mse, result.best_epoch = val_mse, epoch
+            if val_loss < result.best_val_loss:
+                result.best_val_loss, result.best_val_return_mse = val_loss, val_mse
+                result.best_epoch = epoch
                 best[k] = stack.member_state(k)
             if on_epoch is not None:
                 on_epoch(MemberEpoch(k, log, result))
@@ -383,6 +484,11 @@ def train_members(
         with torch.no_grad():
             for name, param in model.named_parameters():
                 param.copy_(best[k][name])
+            plan = plans[k]
+            if plan is not None:
+                for name, param in plan.head.named_parameters():
+                    param.copy_(best[k][_FORMS + name])
+                results[k].label_forms = plan.state(model, trains[k])
         model.eval()
         if training[k]:
             results[k].seconds = elapsed

@@ -1,9 +1,15 @@
 """Batched MIL training: padded bags, bag-return MSE, Adam, early stopping.
 
-Holds :class:`TrainConfig`, :class:`TrainResult` and :func:`train_model`. The only supervision
-is each bag's return (no per-step reward ever reaches the model). The loss is the MSE of
-predicted against labelled returns in label-scaled units (Lunar Lander ÷100, Early et al. 2022,
-appendix E.4). Early stopping watches the validation return MSE and restores the best epoch.
+Holds :class:`TrainConfig`, :class:`TrainResult` and :func:`train_model`. The supervision is
+at the level of bags (no per-step reward ever reaches the model): each bag's return, and,
+given :class:`~spectator.training.label_forms.LabelForms`, pairwise preferences and ordinal
+ratings of bags. The return loss is the MSE of predicted against labelled returns in
+label-scaled units (Lunar Lander ÷100, Early et al. 2022, appendix E.4), over the bags that
+have a return; the other forms add their weighted losses (Bradley–Terry, cumulative-link;
+batching, scale and anchoring in :mod:`spectator.training.label_forms`). Early stopping
+watches the validation loss (:attr:`EpochLog.val_loss`): the validation return MSE alone
+without other forms, else that (where the validation bags have returns) plus the weighted
+form losses of the validation labels; it restores the best epoch, the form parameters too.
 """
 
 from __future__ import annotations
@@ -20,10 +26,11 @@ import torch
 
 from spectator.models import MILRewardModel
 from spectator.training.bags import Bags, length_bucketed_batches
+from spectator.training.label_forms import FormTraining, LabelForms
 from spectator.training.metrics import evaluate_bags
 from spectator.training.relu_init import calibrate_encoder
 
-__all__ = ["EpochLog", "TrainConfig", "TrainResult", "train_model"]
+__all__ = ["EpochLog", "TrainConfig", "TrainResult", "return_batches", "train_model"]
 
 
 @dataclass(frozen=True)
@@ -44,6 +51,16 @@ class TrainConfig:
     # Independent starts per run (spectator.training.runs.train_run): each trains from its own
     # initialisation and the one with the lowest validation return MSE is kept.
     restarts: int = 1
+    # Label forms (spectator.training.label_forms): weights of the Bradley–Terry and ordinal
+    # losses beside the return MSE (1.0: benchmarks/label_form_weights.py), their
+    # temperatures (None: learnt where a kind earlier in returns > preferences > ratings sets
+    # the scale, else 1) and the weight of the mean-return anchor of a model without returns
+    # (0: off, measured in spectator.training.label_forms).
+    preference_weight: float = 1.0
+    rating_weight: float = 1.0
+    preference_temperature: float | None = None
+    rating_temperature: float | None = None
+    anchor_weight: float = 0.0
     seed: int = 0
     threads: int = 1
 
@@ -55,17 +72,31 @@ class TrainConfig:
 class EpochLog:
     epoch: int
     train_loss: float
-    val_return_mse: float
+    val_return_mse: float  # NaN when no validation bag has a return
     seconds: float
+    val_loss: float = math.nan  # the early-stopping criterion; NaN: val_return_mse
+
+    @property
+    def criterion(self) -> float:
+        return self.val_return_mse if math.isnan(self.val_loss) else self.val_loss
 
 
 @dataclass
 class TrainResult:
     best_epoch: int
-    best_val_return_mse: float
+    best_val_return_mse: float  # at the best epoch (by the criterion); NaN without val returns
     epochs_run: int
     seconds: float
     history: list[EpochLog] = field(default_factory=list)
+    #: The best epoch's validation loss (the criterion; inf: none yet).
+    best_val_loss: float = math.inf
+    #: The form losses' learnt parameters and weights at the best epoch, when trained on forms.
+    label_forms: dict[str, Any] | None = None
+
+    @property
+    def criterion(self) -> float:
+        """What chooses between starts: the best validation loss."""
+        return self.best_val_loss if math.isfinite(self.best_val_loss) else self.best_val_return_mse
 
 
 def _lr_at(config: TrainConfig, epoch: int) -> float:
@@ -78,17 +109,34 @@ def _lr_at(config: TrainConfig, epoch: int) -> float:
     return config.lr * ratio
 
 
+def return_batches(train: Bags, batch_size: int, rng: np.random.Generator) -> list[np.ndarray]:
+    """One epoch's return batches: length-bucketed over the bags that have a return (all of
+    them, as before label forms, when every bag has one)."""
+    if train.has_return is None:
+        return list(length_bucketed_batches(train.lengths, batch_size, rng))
+    have = train.return_index()
+    if not len(have):
+        return []
+    return [have[b] for b in length_bucketed_batches(train.lengths[have], batch_size, rng)]
+
+
 def train_model(
     model: MILRewardModel,
     train: Bags,
     val: Bags,
     config: TrainConfig,
     *,
+    forms: LabelForms | None = None,
     on_epoch: Callable[[EpochLog, TrainResult], None] | None = None,
 ) -> TrainResult:
     """Trains ``model`` in place and leaves it holding the best validation epoch's weights.
 
     ``model`` must already carry the training split's normaliser and the task's label scale.
+    ``forms`` holds preferences and ratings over ``train``'s and ``val``'s bags (module
+    docstring); their learnt parameters end in ``TrainResult.label_forms``.
+
+    Raises:
+        ValueError: no label at all in ``train`` or none in ``val`` (with ``forms``).
     """
     torch.manual_seed(config.seed)
     torch.set_num_threads(config.threads)
@@ -97,10 +145,17 @@ def train_model(
         sample = train.valid_steps()
         pick = rng.choice(len(sample), size=min(len(sample), 50_000), replace=False)
         calibrate_encoder(model, torch.from_numpy(sample[np.sort(pick)]), config.encoder_active)
-    optimiser = torch.optim.Adam(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     scale = model.config.label_scale
+    plan = FormTraining.make(config, train, forms, float(scale))
+    _check_labels(train, val, forms, plan)
+    groups: list[dict[str, Any]] = [{"params": list(model.parameters())}]
+    if plan is not None:
+        groups.append({"params": list(plan.head.parameters()), "weight_decay": 0.0})
+    optimiser = torch.optim.Adam(groups, lr=config.lr, weight_decay=config.weight_decay)
+    clipped = [p for group in groups for p in group["params"]]
     result = TrainResult(best_epoch=-1, best_val_return_mse=math.inf, epochs_run=0, seconds=0.0)
     best_state = copy.deepcopy(model.state_dict())
+    best_head = None if plan is None else copy.deepcopy(plan.head.state_dict())
     start = time.perf_counter()
     for epoch in range(config.max_epochs):
         t0 = time.perf_counter()
@@ -108,30 +163,75 @@ def train_model(
             group["lr"] = _lr_at(config, epoch)
         model.train()
         total, count = 0.0, 0
-        for index in length_bucketed_batches(train.lengths, config.batch_size, rng):
-            x, lengths, y = train.batch(index)
-            out = model(x, lengths)
-            loss = torch.mean(((out.returns - y) / scale) ** 2)
+        batches = return_batches(train, config.batch_size, rng)
+        steps = None if plan is None else plan.steps(len(batches), config.batch_size)
+        for i in range(len(batches) if steps is None else len(steps)):
+            loss: torch.Tensor | None = None
+            n = 0
+            if i < len(batches):
+                x, lengths, y = train.batch(batches[i])
+                out = model(x, lengths)
+                loss = torch.mean(((out.returns - y) / scale) ** 2)
+                n += len(batches[i])
+            if steps is not None and plan is not None and len(steps[i]):
+                x, lengths, _ = train.batch(steps[i].bags)
+                form_loss = plan.step_loss(model(x, lengths).returns / scale, steps[i])
+                assert form_loss is not None
+                loss = form_loss if loss is None else loss + form_loss
+                n += len(steps[i])
+            assert loss is not None  # every step has a label (label_forms)
             optimiser.zero_grad(set_to_none=True)
             loss.backward()  # type: ignore[no-untyped-call]
+            if plan is not None:
+                plan.zero_missing_grads()
             if config.grad_clip is not None:
-                torch.nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip)
+                torch.nn.utils.clip_grad_norm_(clipped, config.grad_clip)
             optimiser.step()
-            total += float(loss.detach()) * len(index)
-            count += len(index)
+            total += float(loss.detach()) * n
+            count += n
         val_mse = evaluate_bags(model, val).return_mse
-        log = EpochLog(epoch, total / max(count, 1), val_mse, time.perf_counter() - t0)
+        val_loss = val_mse if plan is None else plan.val_loss(model, val, val_mse)
+        log = EpochLog(
+            epoch, total / max(count, 1), val_mse, time.perf_counter() - t0,
+            math.nan if plan is None else val_loss,
+        )  # fmt: skip
         result.history.append(log)
         result.epochs_run = epoch + 1
-        if val_mse < result.best_val_return_mse:
+        if val_loss < result.best_val_loss:
+            result.best_val_loss = val_loss
             result.best_val_return_mse = val_mse
             result.best_epoch = epoch
             best_state = copy.deepcopy(model.state_dict())
+            if plan is not None:
+                best_head = copy.deepcopy(plan.head.state_dict())
         if on_epoch is not None:
             on_epoch(log, result)
         if not math.isfinite(log.train_loss) or epoch - result.best_epoch >= config.patience:
             break
     model.load_state_dict(best_state)
     model.eval()
+    if plan is not None and best_head is not None:
+        plan.head.load_state_dict(best_head)
+        result.label_forms = plan.state(model, train)
     result.seconds = time.perf_counter() - start
     return result
+
+
+def _check_labels(
+    train: Bags, val: Bags, forms: LabelForms | None, plan: FormTraining | None
+) -> None:
+    """Raises ValueError when ``train`` has no label or (with forms) ``val`` has none."""
+    if plan is None:
+        if not train.all_returns and not len(train.return_index()):
+            raise ValueError("the training bags have no label: no return, preference or rating")
+        return
+    assert forms is not None
+    forms.val.check(len(val), forms.levels, "validation labels")
+    kinds = (plan.head.uses_preferences and len(forms.val.preferences)) or (
+        plan.head.uses_ratings and len(forms.val.ratings)
+    )
+    if not kinds and not len(val.return_index()):
+        raise ValueError(
+            "the validation split has no label of a kind trained on, so early stopping has "
+            "nothing to watch"
+        )

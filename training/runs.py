@@ -7,20 +7,31 @@ Holds :class:`RunSpec`, :class:`RunData`, :func:`run_dir`, :func:`run_status` an
 of each episode's id, the same for every repeat, and with its model's configuration. A recipe
 with ``restarts`` > 1 trains that many independent starts per run (start j with seed
 ``seed + k + j ·`` :data:`RESTART_SEED_STRIDE`, on the same split) and keeps the one with the
-lowest validation return MSE. Its directory holds ``model.safetensors`` (metrics in the
-metadata), ``metrics.json`` (written last, atomically, after every start) and ``history.json``
-(loss per epoch of the kept start).
+lowest validation loss (the validation return MSE, or with label forms the early-stopping
+criterion of :mod:`spectator.training.mil_training`). Its directory holds
+``model.safetensors`` (metrics in the metadata), ``metrics.json`` (written last, atomically,
+after every start) and ``history.json`` (loss per epoch of the kept start).
 
 A run is finished when its ``metrics.json`` records as many starts as the recipe asks
 (:func:`run_status`), so reruns skip it. A run with fewer (interrupted between starts, or
 trained before its recipe asked for more) is *extended*: the missing starts train and the
 best of all is kept; start 0 of a multi-start run is the one-start run, so none is wasted.
 A finished run trained under another recipe (other than in ``restarts``) is left alone.
+
+A run from stored labels may also hold preferences and ratings (:attr:`RunData.forms`): they
+train beside the returns, the checkpoint's ``training.label_forms`` records their learnt
+parameters, and ``metrics.json`` adds, per split, the scale-free fit of the per-step rewards
+where true rewards are known (``*_reward_spearman``, ``*_reward_pearson``,
+``*_reward_affine_mse``: :func:`~spectator.training.metrics.evaluate_fit`), the rank correlation
+of predicted with labelled returns (``*_return_spearman``) and the held-out pairwise accuracy
+(``*_pair_accuracy``) and rating accuracy (``*_rating_accuracy``); a figure without labels
+to score it is ``null``.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import os
 import tempfile
 from collections.abc import Callable
@@ -45,8 +56,9 @@ from spectator.models.config import Architecture
 from spectator.tasks.registry import TaskSpec, get_task
 from spectator.training.bags import Bags
 from spectator.training.datasets import code_revision, load_dataset, split_indices
+from spectator.training.label_forms import FormHead, LabelForms, evaluate_forms
 from spectator.training.member_training import MemberEpoch, train_members
-from spectator.training.metrics import evaluate_bags
+from spectator.training.metrics import evaluate_bags, evaluate_fit
 from spectator.training.mil_training import EpochLog, TrainConfig, TrainResult, train_model
 
 __all__ = [
@@ -94,6 +106,7 @@ class RunData:
         model_config: the model to build.
         dataset: what the checkpoint records as its dataset (the label store's URL).
         record: metrics.json's ``data`` (label counts, split rule, fingerprint).
+        forms: preferences and ratings over the splits' bags, if any.
     """
 
     train: Bags
@@ -102,6 +115,7 @@ class RunData:
     model_config: ModelConfig
     dataset: str
     record: dict[str, Any]
+    forms: LabelForms | None = None
 
 
 def run_dir(out: Path, task: str, arch: str, repeat: int, label_noise: float = 0.0) -> Path:
@@ -133,6 +147,11 @@ class RunStatus:
         return self.other_recipe is not None or self.starts_done >= self.starts_wanted
 
 
+def _finite(value: float | None) -> float | None:
+    """``value``, or ``None`` for NaN (a return MSE without return labels) and infinities."""
+    return value if value is not None and math.isfinite(value) else None
+
+
 def _recorded_starts(metrics: dict[str, Any]) -> list[dict[str, Any]]:
     """The starts a run's ``metrics.json`` records (a one-start run lists none itself)."""
     if "starts" in metrics:
@@ -141,6 +160,7 @@ def _recorded_starts(metrics: dict[str, Any]) -> list[dict[str, Any]]:
         {
             "seed": metrics["seed"],
             "best_val_return_mse": metrics["val_return_mse"],
+            "best_val_loss": metrics.get("val_loss", metrics["val_return_mse"]),
             "best_epoch": metrics["best_epoch"],
             "epochs_run": metrics["epochs_run"],
             "seconds": metrics["train_seconds"],
@@ -263,6 +283,7 @@ def train_run(
             kept,
             starts,
             on_epoch,
+            run.forms,
         )
         metrics = _save_run(run, kept, starts)
     return metrics
@@ -284,6 +305,7 @@ class _Run:
     split_seed: int | None = None  # None: the labels' hash split
     dataset: str = ""
     data_record: dict[str, Any] | None = None
+    forms: LabelForms | None = None
 
 
 def _split_run(spec: RunSpec, bags: Bags) -> tuple[Bags, Bags, Bags]:
@@ -296,11 +318,20 @@ def _with_noise(spec: RunSpec, train: Bags, val: Bags, test: Bags) -> tuple[Bags
     """The splits with ``spec.label_noise`` applied to the training and validation labels."""
     if spec.label_noise > 0:
         # Training and validation labels are noisy (all a user would have); the test split
-        # is scored against the oracle's true rewards and returns.
+        # is scored against the oracle's true rewards and returns. Only returns are permuted
+        # (among the bags that have one).
         noise_rng = np.random.default_rng([spec.repeat, 1_000_003])
-        train = replace(train, returns=permute_labels(train.returns, spec.label_noise, noise_rng))
-        val = replace(val, returns=permute_labels(val.returns, spec.label_noise, noise_rng))
+        train, val = (_permuted(b, spec.label_noise, noise_rng) for b in (train, val))
     return train, val, test
+
+
+def _permuted(bags: Bags, fraction: float, rng: np.random.Generator) -> Bags:
+    if bags.has_return is None:
+        return replace(bags, returns=permute_labels(bags.returns, fraction, rng))
+    have = bags.return_index()
+    returns = bags.returns.copy()
+    returns[have] = permute_labels(bags.returns[have], fraction, rng)
+    return replace(bags, returns=returns)
 
 
 def _model_config(arch: Architecture, task: TaskSpec, train: Bags) -> ModelConfig:
@@ -352,6 +383,7 @@ def _prepare_label_run(spec: RunSpec, folder: Path, data: RunData) -> _Run:
         split_seed=None,
         dataset=data.dataset,
         data_record=data.record,
+        forms=data.forms,
     )
 
 
@@ -359,16 +391,16 @@ def _run_metrics(run: _Run, kept: _Start, starts: list[dict[str, Any]]) -> dict[
     """``metrics.json`` of a run whose kept start is ``kept`` (of ``starts``)."""
     spec, (model, train_config, result) = run.spec, kept
     val_m, test_m = evaluate_bags(model, run.val), evaluate_bags(model, run.test)
-    metrics = {
+    metrics: dict[str, Any] = {
         "task": spec.task,
         "arch": spec.arch,
         "repeat": spec.repeat,
         "seed": train_config.seed,
         "split_seed": run.split_seed,
         "label_noise": spec.label_noise,
-        "val_return_mse": val_m.return_mse,
+        "val_return_mse": _finite(val_m.return_mse),
         "val_reward_mse": val_m.reward_mse,
-        "test_return_mse": test_m.return_mse,
+        "test_return_mse": _finite(test_m.return_mse),
         "test_reward_mse": test_m.reward_mse,
         "best_epoch": result.best_epoch,
         "epochs_run": result.epochs_run,
@@ -377,11 +409,46 @@ def _run_metrics(run: _Run, kept: _Start, starts: list[dict[str, Any]]) -> dict[
         "bags": {"train": len(run.train), "val": len(run.val), "test": len(run.test)},
         "code_revision": run.code_revision,
     }
+    if run.forms is not None:
+        metrics.update(_form_metrics(run, model, result))
     if run.data_record is not None:
         metrics["data"] = run.data_record
     if len(starts) > 1:
         metrics["starts"] = starts  # the kept one is the start whose seed is metrics' "seed"
     return metrics
+
+
+def _form_metrics(run: _Run, model: MILRewardModel, result: TrainResult) -> dict[str, Any]:
+    """The figures of a run with label forms (module docstring), by split."""
+    assert run.forms is not None
+    head = None
+    if result.label_forms is not None and "rating_thresholds" in result.label_forms:
+        head = _head_of(result.label_forms)
+    out: dict[str, Any] = {"val_loss": _finite(result.best_val_loss)}
+    for name, bags, labels in (
+        ("val", run.val, run.forms.val),
+        ("test", run.test, run.forms.test),
+    ):
+        fit = evaluate_fit(model, bags)
+        scored = evaluate_forms(model, bags, labels, head)
+        out[f"{name}_reward_spearman"] = fit.reward_spearman
+        out[f"{name}_reward_pearson"] = fit.reward_pearson
+        out[f"{name}_reward_affine_mse"] = fit.reward_affine_mse
+        out[f"{name}_return_spearman"] = fit.return_spearman
+        out[f"{name}_pair_accuracy"] = scored["pair_accuracy"]
+        out[f"{name}_rating_accuracy"] = scored["rating_accuracy"]
+    out["label_forms"] = result.label_forms
+    return out
+
+
+def _head_of(state: dict[str, Any]) -> FormHead:
+    """A rating head holding the thresholds and scale a run's ``label_forms`` records."""
+    return FormHead(
+        levels=int(state["rating_levels"]),
+        preferences=False,
+        thresholds=state["rating_thresholds"],
+        rating_scale=float(state["rating_scale"]),
+    )
 
 
 def _save_run(
@@ -405,14 +472,16 @@ def _save_run(
             "dataset_config": run.data_meta.get("config"),
             "split_seed": run.split_seed,
             **({} if run.data_record is None else {"data": run.data_record}),
+            **({} if result.label_forms is None else {"label_forms": result.label_forms}),
             "label_noise": spec.label_noise,
             "code_revision": run.code_revision,
         },
         seed=train_config.seed,
-        metrics={k: v for k, v in metrics.items() if k.endswith("_mse")},
+        metrics={k: v for k, v in metrics.items() if k.endswith(("_mse", "_loss"))},
     )
     history = [
-        {"epoch": h.epoch, "train_loss": h.train_loss, "val_return_mse": h.val_return_mse}
+        {"epoch": h.epoch, "train_loss": h.train_loss, "val_return_mse": _finite(h.val_return_mse)}
+        | ({} if math.isnan(h.val_loss) else {"val_loss": _finite(h.val_loss)})
         for h in result.history
     ]
     write_json(run.folder / "history.json", history)
@@ -431,19 +500,32 @@ _Start = tuple[MILRewardModel, TrainConfig, TrainResult]
 def _read_run(folder: Path, recipe: TrainConfig) -> tuple[_Start, list[dict[str, Any]]]:
     """The kept start of an unfinished run (model, its config, result) and its start records."""
     metrics = json.loads((folder / "metrics.json").read_text())
-    model = load_checkpoint(folder / "model.safetensors").model
+    checkpoint = load_checkpoint(folder / "model.safetensors")
+    model = checkpoint.model
+
+    def number(value: float | None) -> float:
+        return math.nan if value is None else float(value)
+
     history = [
-        EpochLog(h["epoch"], h["train_loss"], h["val_return_mse"], 0.0)
+        EpochLog(
+            h["epoch"],
+            h["train_loss"],
+            number(h["val_return_mse"]),
+            0.0,
+            number(h.get("val_loss")),
+        )
         for h in json.loads((folder / "history.json").read_text())
     ]
     starts = _recorded_starts(metrics)
     kept = next(s for s in starts if s["seed"] == metrics["seed"])
     result = TrainResult(
         best_epoch=kept["best_epoch"],
-        best_val_return_mse=kept["best_val_return_mse"],
+        best_val_return_mse=number(kept["best_val_return_mse"]),
         epochs_run=kept["epochs_run"],
         seconds=kept["seconds"],
         history=history,
+        best_val_loss=number(kept.get("best_val_loss", kept["best_val_return_mse"])),
+        label_forms=checkpoint.metadata.get("training", {}).get("label_forms"),
     )
     return (model, replace(recipe, seed=metrics["seed"]), result), starts
 
@@ -455,12 +537,13 @@ def _start_record(
     scored = evaluate_bags(model, test)
     return {
         "seed": seed,
-        "best_val_return_mse": result.best_val_return_mse,
+        "best_val_return_mse": _finite(result.best_val_return_mse),
+        "best_val_loss": _finite(result.best_val_loss),
         "best_epoch": result.best_epoch,
         "epochs_run": result.epochs_run,
         "seconds": round(result.seconds, 2),
         # Reported, never used to choose: start 0 alone is the one-start run's figure.
-        "test_return_mse": scored.return_mse,
+        "test_return_mse": _finite(scored.return_mse),
         "test_reward_mse": scored.reward_mse,
     }
 
@@ -476,6 +559,7 @@ def _train_start(
     kept: _Start | None,
     starts: list[dict[str, Any]],
     on_epoch: Callable[[EpochLog, TrainResult], None] | None,
+    forms: LabelForms | None = None,
 ) -> _Start:
     """Trains start ``k`` of a run (seed ``seed + k ·`` :data:`RESTART_SEED_STRIDE`).
 
@@ -486,9 +570,9 @@ def _train_start(
     torch.manual_seed(start_seed)
     model = build_model(config)
     start_config = replace(recipe, seed=start_seed)
-    result = train_model(model, train, val, start_config, on_epoch=on_epoch)
+    result = train_model(model, train, val, start_config, forms=forms, on_epoch=on_epoch)
     starts.append(_start_record(model, start_seed, result, test))
-    if kept is None or result.best_val_return_mse < kept[2].best_val_return_mse:
+    if kept is None or result.criterion < kept[2].criterion:
         return model, start_config, result
     return kept
 
@@ -545,6 +629,7 @@ def train_runs(
             [runs[r].train for r, _, _ in members],
             [runs[r].val for r, _, _ in members],
             [c for _, _, c in members],
+            forms=[runs[r].forms for r, _, _ in members],
             on_epoch=on_epoch,
         )
         for r, run in enumerate(runs):
@@ -554,7 +639,7 @@ def train_runs(
                 if owner != r:
                     continue
                 starts.append(_start_record(model, config.seed, result, run.test))
-                if kept is None or result.best_val_return_mse < kept[2].best_val_return_mse:
+                if kept is None or result.criterion < kept[2].criterion:
                     kept = (model, config, result)
             assert kept is not None
             saved = _save_run(run, kept, starts, trained_with=len(members))

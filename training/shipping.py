@@ -49,10 +49,15 @@ def selection(runs: list[dict[str, Any]]) -> tuple[str, str]:
     fit the validation split best (``val_reward_mse``, against the task's oracle rewards,
     which every generated dataset carries) is shipped. Where a repeat lacks that figure (a
     dataset of submitted return labels has no per-step rewards) the return fit decides, as
-    the paper's selection does. Training never sees per-step rewards either way.
+    the paper's selection does. Training never sees per-step rewards either way. Runs
+    trained with preferences or ratings and without validation returns (``val_return_mse``
+    null) are chosen by their early-stopping criterion (``val_loss``).
     """
     if runs and all(r.get("val_reward_mse") is not None for r in runs):
         return "val_reward_mse", "lowest validation reward MSE"
+    without_returns = any(r.get("val_return_mse") is None for r in runs)
+    if runs and without_returns and all(r.get("val_loss") is not None for r in runs):
+        return "val_loss", "lowest validation loss (returns, preferences, ratings)"
     return "val_return_mse", "lowest validation return MSE"
 
 

@@ -5,7 +5,8 @@ label store, or known only from its labels) has no base dataset, so one retrain 
 ``<task>-<arch>`` is:
 
 1. the current checkpoint is the highest version of that name under the models directory;
-2. the task's labels, of either form (:func:`spectator.training.label_runs.load_label_data`),
+2. the task's return labels, of either form (:func:`spectator.training.label_runs.load_label_data`;
+   its preferences and ratings are not read: the gate is a return MSE),
    split by a hash of each ``episode_id`` (the split of ``spectator train --labels``: an
    episode never changes split as labels grow, so the test split only grows and no version
    was trained on it);
@@ -102,7 +103,8 @@ def _inputs(spec: RetrainSpec) -> tuple[str, str, Checkpoint | None, list[int], 
     _refuse_base_options(spec, task)
     current, versions = find_current(spec)
     try:
-        data = load_label_data(spec.labels, task, sources=spec.sources)
+        # The gate is a return MSE, so a retrain reads return labels only.
+        data = load_label_data(spec.labels, task, sources=spec.sources, kinds=("return",))
     except LabelTrainingError as exc:
         raise RetrainError(str(exc)) from None
     if current is not None and current.model.config.obs_dim != data.task.obs_dim:

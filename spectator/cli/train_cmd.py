@@ -12,10 +12,18 @@ __all__ = ["pending", "train"]
 
 ARCH_HELP = "isnn (Instance Space NN), emb (Embedding Space LSTM), ins (Instance Space LSTM), csc"
 TRAIN_LABELS_HELP = (
-    "Train from the task's return labels in this label store (sqlite:///path.sqlite or "
-    "postgresql://user@host/db), of either form (POST /v1/labels for a model or a task, "
-    "spectator labels import), instead of a dataset file. Split train/val/test 80/10/10 by "
-    "sha256(episode_id), so an episode never changes split as labels grow; at least 10 labels."
+    "Train from the task's labels in this label store (sqlite:///path.sqlite or "
+    "postgresql://user@host/db) instead of a dataset file: every kind it holds, returns (POST "
+    "/v1/labels for a model or a task, spectator labels import), pairwise preferences (POST "
+    "/v1/preferences: Bradley-Terry loss) and ratings (POST /v1/ratings: ordinal loss). Split "
+    "train/val/test 80/10/10 by sha256(episode_id), so an episode never changes split as "
+    "labels grow; a preference trains only when both episodes are training ones, validates "
+    "when both are train/val and one is val, else is a test pair; at least 10 labels of all "
+    "kinds together."
+)
+WEIGHT_HELP = (
+    "With --labels: the weight of the {kind} loss beside the return MSE (each the mean over "
+    "its labels in a step). Default 1.0 (a toy measurement: benchmarks/label_form_weights.py)."
 )
 PRESET_HELP = (
     "With --labels: size the model as this preset (toy, nav2d, lunar) instead of the task's "
@@ -106,6 +114,13 @@ def train(
             "by episode id).",
         ),
     ] = None,
+    preference_weight: Annotated[
+        float | None,
+        typer.Option(min=0.0, help=WEIGHT_HELP.format(kind="preferences' Bradley-Terry")),
+    ] = None,
+    rating_weight: Annotated[
+        float | None, typer.Option(min=0.0, help=WEIGHT_HELP.format(kind="ratings' ordinal"))
+    ] = None,
     threads: Annotated[int, typer.Option(min=1, help="torch threads (1 per job is best).")] = 1,
     one_by_one: Annotated[
         bool,
@@ -129,7 +144,11 @@ def train(
     Data: a dataset file (--data, or data/<task>.npz from `spectator data generate`), or the
     task's stored labels (--labels URL): the task is a built-in one or a user task (its
     TASKS row; without one, the labels' D). A run from labels that were since added to is
-    trained again. A user task's model is sized from D (see --preset), z-scored on the
+    trained again. Preferences and ratings in the store train too (a store with only
+    preferences trains: the model's return differences are then log-odds, and the
+    checkpoint records their mean over the training bags; see training/label_forms.py);
+    the first line counts the labels of each kind.
+    A user task's model is sized from D (see --preset), z-scored on the
     training split, label scale 1; its recipe (training/recipes.py) takes 200 epochs at
     most, stops early after 30 without a better validation return MSE, with a batch size of
     the power of two nearest train bags / 50, within 8..128.
@@ -156,6 +175,8 @@ def train(
             "encoder_active": encoder_active,
             "restarts": restarts,
             "threads": threads,
+            "preference_weight": preference_weight,
+            "rating_weight": rating_weight,
         },
         label_noise=label_noise,
         progress=not quiet,

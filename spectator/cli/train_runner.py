@@ -101,12 +101,24 @@ def _label_source(
         f"{task} ({found.task.describe()}): {found.describe()}; model {arch} {shape} "
         f"({config.preset})"
     )
-    data = RunData(found.train, found.val, found.test, config, found.store, found.record())
+    data = RunData(
+        found.train, found.val, found.test, config, found.store, found.record(), found.forms
+    )
     return data, line
 
 
 def _figure(value: float | None) -> str:
     return "–" if value is None else f"{value:.4g}"
+
+
+def _form_figures(metrics: dict[str, Any]) -> str:
+    """The held-out figures of a run trained with preferences or ratings ('' without)."""
+    if "label_forms" not in metrics:
+        return ""
+    return (
+        f", pair accuracy {_figure(metrics.get('test_pair_accuracy'))}, rating accuracy "
+        f"{_figure(metrics.get('test_rating_accuracy'))}"
+    )
 
 
 def run_training(
@@ -136,6 +148,10 @@ def run_training(
         raise _fail("pass --data FILE or --labels URL, not both")
     if preset is not None and labels is None:
         raise _fail("--preset sizes a model trained from labels: pass --labels URL")
+    weights = [k for k in ("preference_weight", "rating_weight") if overrides.get(k) is not None]
+    if weights and labels is None:
+        flags = ", ".join("--" + k.replace("_", "-") for k in weights)
+        raise _fail(f"{flags} weigh preferences and ratings from a label store: pass --labels URL")
     if split_seed is not None and labels is not None:
         raise _fail("--split-seed chooses a dataset's split; stored labels split by episode id")
     if preset is not None and preset not in PRESETS:
@@ -222,7 +238,7 @@ def _train_together(
 
     def on_epoch(event: MemberEpoch) -> None:
         bar.update(1)
-        bar.set_postfix(best=f"{event.result.best_val_return_mse:.4g}@{event.result.best_epoch}")
+        bar.set_postfix(best=f"{event.result.criterion:.4g}@{event.result.best_epoch}")
 
     metrics_list = train_runs(specs, bags=bags, data_meta=meta, data=data, on_epoch=on_epoch)
     bar.close()
@@ -233,7 +249,7 @@ def _train_together(
                 f"{spec.task}-{spec.arch} r{spec.repeat:02d}: best epoch {metrics['best_epoch']} "
                 f"of {metrics['epochs_run']} (batch {config.batch_size}); test return MSE "
                 f"{_figure(metrics['test_return_mse'])}, reward MSE "
-                f"{_figure(metrics['test_reward_mse'])} → {folder}"
+                f"{_figure(metrics['test_reward_mse'])}{_form_figures(metrics)} → {folder}"
             )
         metrics["_dir"] = str(folder)
     return metrics_list
@@ -287,8 +303,8 @@ def _train_one(
         bar.update(1)
         bar.set_postfix(
             train=f"{log.train_loss:.4g}",
-            val=f"{log.val_return_mse:.4g}",
-            best=f"{result.best_val_return_mse:.4g}@{result.best_epoch}",
+            val=f"{log.criterion:.4g}",
+            best=f"{result.criterion:.4g}@{result.best_epoch}",
         )
 
     metrics = train_run(spec, bags=bags, data_meta=meta, data=data, on_epoch=on_epoch)
@@ -297,7 +313,7 @@ def _train_one(
         f"{name}: best epoch {metrics['best_epoch']} of {metrics['epochs_run']} in "
         f"{metrics['train_seconds']:.0f} s (batch {config.batch_size}); test return MSE "
         f"{_figure(metrics['test_return_mse'])}, reward MSE "
-        f"{_figure(metrics['test_reward_mse'])} → {folder}"
+        f"{_figure(metrics['test_reward_mse'])}{_form_figures(metrics)} → {folder}"
     )
     return metrics
 
