@@ -21,7 +21,6 @@ from dataclasses import replace
 from pathlib import Path
 
 import torch
-
 from torch import nn
 
 from benchmarks.report import machine_line, markdown_table, write_section
