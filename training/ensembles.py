@@ -30,6 +30,7 @@ from spectator.training.shipping import shipped_versions
 
 __all__ = [
     "ShippedEnsemble",
+    "best_by_validation",
     "ensemble_from_runs",
     "repeat_folders",
     "shared_split_metrics",
@@ -68,6 +69,26 @@ def repeat_folders(runs: Path, repeats: Sequence[int] | None = None) -> list[Pat
     if repeats is not None:
         return [runs / f"r{int(k):02d}" for k in repeats]
     return sorted(p.parent for p in runs.glob("r[0-9]*/model.safetensors"))
+
+
+def best_by_validation(folders: Sequence[Path], n: int) -> list[Path]:
+    """The ``n`` runs of ``folders`` with the lowest validation return MSE (each run's
+    ``metrics.json``), in their given order."""
+    if n > len(folders):
+        raise ValueError(f"asked for the best {n} of {len(folders)} runs")
+    scores = []
+    for folder in folders:
+        metrics_file = folder / "metrics.json"
+        value = (
+            json.loads(metrics_file.read_text()).get("val_return_mse")
+            if metrics_file.exists()
+            else None
+        )
+        if not isinstance(value, (int, float)):
+            raise ValueError(f"{folder} records no validation return MSE to choose by")
+        scores.append(float(value))
+    keep = set(sorted(range(len(folders)), key=lambda i: scores[i])[:n])
+    return [f for i, f in enumerate(folders) if i in keep]
 
 
 def _load_runs(folders: Sequence[Path]) -> list[Checkpoint]:

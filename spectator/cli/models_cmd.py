@@ -101,6 +101,15 @@ def ensemble(
         ),
     ] = None,
     variant: Annotated[str, typer.Option(help="Served as <task>-<variant>-<arch>.")] = "ens",
+    best: Annotated[
+        int | None,
+        typer.Option(
+            min=1,
+            help="Take the N of those runs with the lowest validation return MSE (their "
+            "metrics.json), in repeat order: a start that stalled on a plateau is left out by "
+            "its validation figure alone, as a run's restarts are.",
+        ),
+    ] = None,
 ) -> None:
     """Write the runs as one ensemble checkpoint: the next version of <task>-ens-<arch>.
 
@@ -111,7 +120,7 @@ def ensemble(
     members already is left as it is.
     """
     from spectator.models import CheckpointError
-    from spectator.training.ensembles import repeat_folders, ship_ensemble
+    from spectator.training.ensembles import best_by_validation, repeat_folders, ship_ensemble
 
     chosen = None
     if repeats is not None:
@@ -128,6 +137,12 @@ def ensemble(
     if not folders:
         typer.secho(f"error: no run with weights under {runs}/rNN/", fg=typer.colors.RED, err=True)
         raise typer.Exit(1)
+    if best is not None:
+        try:
+            folders = best_by_validation(folders, best)
+        except ValueError as exc:
+            typer.secho(f"error: {exc}", fg=typer.colors.RED, err=True)
+            raise typer.Exit(1) from None
     try:
         shipped = ship_ensemble(folders, out, variant=variant)
     except (CheckpointError, FileNotFoundError, ValueError) as exc:

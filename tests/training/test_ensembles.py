@@ -128,3 +128,20 @@ def test_members_on_one_split_record_the_ensembles_own_figures(tmp_path: Path) -
     own = ship_ensemble(repeat_folders(tmp_path / "own" / "push_switch" / "csc"), tmp_path / "m2")
     assert "test_return_mse" not in own.metadata["metrics"]
     assert "members_mean_test_return_mse" in own.metadata["metrics"]
+
+
+def test_best_takes_the_runs_with_the_lowest_validation_return_mse(tmp_path: Path) -> None:
+    from spectator.training.ensembles import best_by_validation
+
+    runs = _fake_runs(tmp_path, repeats=4)  # val_return_mse 0.1, 0.2, 0.3, 0.4
+    write_json(runs / "r00" / "metrics.json", {"val_return_mse": 0.9, "repeat": 0})
+    assert best_by_validation(repeat_folders(runs), 2) == [runs / "r01", runs / "r02"]
+    with pytest.raises(ValueError, match="best 5 of 4"):
+        best_by_validation(repeat_folders(runs), 5)
+    dest = tmp_path / "models"
+    result = runner.invoke(
+        app, ["models", "ensemble", "--runs", str(runs), "--out", str(dest), "--best", "3"]
+    )
+    assert result.exit_code == 0, result.output
+    shipped = load_checkpoint(dest / "key-ens-csc" / "v1.safetensors")
+    assert [m["repeat"] for m in shipped.metadata["member_metrics"]] == [1, 2, 3]
