@@ -25,12 +25,11 @@ from __future__ import annotations
 import logging
 import uuid
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
 from prometheus_client import Counter
-from pydantic import BaseModel, ValidationError
 
 from spectator.labelstore import encode_observations, episode_digest, model_task
 from spectator.service.labels.episode_schemas import EpisodeRequest
@@ -51,6 +50,11 @@ from spectator.service.labels.episode_store import (
     Write,
     Written,
 )
+from spectator.service.labels.intake_base import (
+    BatchIntake,
+    episode_conflict_problem,
+    episode_missing_problem,
+)
 from spectator.service.labels.label_intake import LabelService
 from spectator.service.labels.label_schemas import (
     EpisodeLabelRequest,
@@ -58,16 +62,15 @@ from spectator.service.labels.label_schemas import (
     TaskLabelRequest,
 )
 from spectator.service.labels.label_store import LabelConflictError, LabelStoreError
-from spectator.service.labels.store_call import in_thread
 from spectator.service.labels.task_intake import TaskService
 from spectator.service.labels.task_store import TaskDef
 from spectator.service.metrics import Metrics
-from spectator.service.problem import ProblemError, problem_from_errors
+from spectator.service.problem import ProblemError
 from spectator.service.served_model import F32
 from spectator.service.session_record import SessionRecord
 from spectator.service.settings import Settings
 
-__all__ = ["EpisodeService", "Outcome", "label_form"]
+__all__ = ["EpisodeService", "Outcome", "label_form", "new_episode"]
 
 log = logging.getLogger(__name__)
 
@@ -94,16 +97,38 @@ def label_form(body: dict[str, Any]) -> type[LabelRequest | TaskLabelRequest | E
     return LabelRequest
 
 
-def _parse(model: type[BaseModel], item: Any) -> BaseModel | ProblemError:
-    """One batch item as ``model`` (strict, as a whole body is), or its 422."""
-    try:
-        return model.model_validate(item)
-    except ValidationError as exc:
-        return problem_from_errors(exc.errors(include_url=False))
+def new_episode(
+    spec: TaskDef,
+    x: F32,
+    episode_id: str | None,
+    source: str,
+    session_id: str | None = None,
+    make_id: Callable[[str], str] | None = None,
+) -> NewEpisode:
+    """The episode ``x`` of ``spec``, ready to store: under ``episode_id``, else under
+    ``make_id(digest)``, else a random id."""
+    # -0.0 is stored (and digested) as 0.0, so a retry may send either; the digest
+    # itself is unchanged, so the rows stored before still verify.
+    x = x + np.float32(0.0)
+    digest = episode_digest(spec.name, x)
+    if not episode_id:
+        episode_id = make_id(digest) if make_id is not None else uuid.uuid4().hex
+    return NewEpisode(
+        episode_id=episode_id,
+        task=spec.name,
+        source=source,
+        steps=int(x.shape[0]),
+        obs_dim=int(x.shape[1]),
+        observations=encode_observations(x),
+        digest=digest,
+        session_id=session_id,
+    )
 
 
-class EpisodeService:
+class EpisodeService(BatchIntake[Write, Written]):
     """Validates episodes and task-form labels and writes them; raises :class:`ProblemError`."""
+
+    _answers = (ProblemError, EpisodeWritten, ReturnWritten, LabelWritten)
 
     def __init__(
         self,
@@ -114,7 +139,7 @@ class EpisodeService:
         metrics: Metrics,
     ) -> None:
         self.tasks = tasks
-        self.store = store
+        self.store: EpisodeStore = store
         self.labels = labels
         self.max_steps = settings.max_label_steps
         self._pending: deque[NewEpisode] = deque()
@@ -174,19 +199,7 @@ class EpisodeService:
     def _episode(
         spec: TaskDef, x: F32, episode_id: str | None, source: str, session_id: str | None = None
     ) -> NewEpisode:
-        # -0.0 is stored (and digested) as 0.0, so a retry may send either; the digest
-        # itself is unchanged, so the rows stored before still verify.
-        x = x + np.float32(0.0)
-        return NewEpisode(
-            episode_id=episode_id or uuid.uuid4().hex,
-            task=spec.name,
-            source=source,
-            steps=int(x.shape[0]),
-            obs_dim=int(x.shape[1]),
-            observations=encode_observations(x),
-            digest=episode_digest(spec.name, x),
-            session_id=session_id,
-        )
+        return new_episode(spec, x, episode_id, source, session_id)
 
     # -- items: checked into writes ---------------------------------------------------------------
     async def _prepare_episode(self, body: EpisodeRequest) -> Write:
@@ -213,12 +226,11 @@ class EpisodeService:
         if isinstance(error, EpisodeConflictError):
             e = error.existing
             origin = f" from session {e.session_id}" if e.session_id else ""
-            return ProblemError(
-                "episode-conflict",
-                f"episode_id {e.episode_id!r} is already stored{origin} with other content "
-                f"(task {e.task}, {e.steps} steps, source {e.source!r}); a retry must resend "
-                "exactly the same observations, and a new episode needs a new episode_id",
-                episode_id=e.episode_id,
+            return episode_conflict_problem(
+                e,
+                origin,
+                "a retry must resend exactly the same observations, and a new episode needs "
+                "a new episode_id",
             )
         if isinstance(error, ReturnConflictError):
             r = error.existing
@@ -229,12 +241,9 @@ class EpisodeService:
                 episode_id=r.episode_id,
             )
         if isinstance(error, EpisodeMissingError):
-            return ProblemError(
-                "episode-not-found",
-                f"no episode {error.episode_id!r} is stored: store it first (POST /v1/episodes, "
-                "or a record: true session, stored when it is deleted), or label it with its "
-                "observations (POST /v1/labels {task, observations, return})",
-                episode_id=error.episode_id,
+            return episode_missing_problem(
+                error.episode_id,
+                "label it with its observations (POST /v1/labels {task, observations, return})",
             )
         if isinstance(error, LabelConflictError):
             return self.labels.conflict(error.existing)
@@ -253,30 +262,6 @@ class EpisodeService:
             label = written.label
             self.labels.stored.labels(label.model, label.source).inc()
 
-    async def _write(self, plan: list[Outcome | Write]) -> list[Outcome]:
-        """Writes the plan's writes in one transaction; every item's outcome, in order."""
-        writes = [p for p in plan if not isinstance(p, ProblemError | Written)]
-        results: list[Written | LabelStoreError] = await in_thread(self.store.write, writes)
-        done = iter(results)
-        out: list[Outcome] = []
-        for p in plan:
-            if isinstance(p, ProblemError | Written):
-                out.append(p)
-                continue
-            result = next(done)
-            if isinstance(result, LabelStoreError):
-                out.append(self._problem(result))
-            else:
-                self._count(result)
-                out.append(result)
-        return out
-
-    async def _single(self, write: Write) -> Written:
-        (outcome,) = await self._write([write])
-        if isinstance(outcome, ProblemError):
-            raise outcome
-        return outcome
-
     # -- the calls ------------------------------------------------------------------------------
     async def add(self, body: EpisodeRequest) -> Written:
         """``POST /v1/episodes`` (one): the stored episode, or a raised problem."""
@@ -288,31 +273,11 @@ class EpisodeService:
 
     async def add_batch(self, items: Sequence[dict[str, Any]]) -> list[Outcome]:
         """``POST /v1/episodes {"episodes": […]}``: each item's outcome, in order."""
-        plan: list[Outcome | Write] = []
-        for item in items:
-            body = _parse(EpisodeRequest, item)
-            try:
-                if isinstance(body, ProblemError):
-                    raise body
-                assert isinstance(body, EpisodeRequest)
-                plan.append(await self._prepare_episode(body))
-            except ProblemError as problem:
-                plan.append(problem)
-        return await self._write(plan)
+        return await self._batch(items, lambda _: EpisodeRequest, self._prepare_episode)
 
     async def label_batch(self, items: Sequence[dict[str, Any]]) -> list[Outcome]:
         """``POST /v1/labels {"labels": […]}``: each item's outcome, in order."""
-        plan: list[Outcome | Write] = []
-        for item in items:
-            body = _parse(label_form(item), item)
-            try:
-                if isinstance(body, ProblemError):
-                    raise body
-                assert isinstance(body, LabelRequest | TaskLabelRequest | EpisodeLabelRequest)
-                plan.append(await self._prepare_label(body))
-            except ProblemError as problem:
-                plan.append(problem)
-        return await self._write(plan)
+        return await self._batch(items, label_form, self._prepare_label)
 
     # -- recorded sessions ----------------------------------------------------------------------
     async def _session_episode(self, rec: SessionRecord, raw: bytes) -> NewEpisode | None:

@@ -9,9 +9,9 @@ from pydantic import BaseModel, Field, RootModel
 from spectator.service.labels.label_schemas import (
     EPISODE_ID_DOC,
     EPISODE_ID_PATTERN,
-    MAX_BATCH,
     SOURCE_PATTERN,
     StrictBody,
+    batch_items,
 )
 from spectator.service.labels.task_schemas import TASK_NAME_PATTERN
 
@@ -34,12 +34,8 @@ class EpisodeRequest(StrictBody):
 
 
 class EpisodeBatchRequest(StrictBody):
-    episodes: list[dict[str, Any]] = Field(
-        min_length=1,
-        max_length=MAX_BATCH,
-        description="Episodes, each as the single form (EpisodeRequest), checked and stored "
-        "one by one: a bad item is answered by its problem and stores nothing, the others "
-        "are stored.",
+    episodes: list[dict[str, Any]] = batch_items(
+        "Episodes, each as the single form (EpisodeRequest)"
     )
 
 

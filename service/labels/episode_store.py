@@ -29,7 +29,6 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from sqlalchemy import Connection, func, select
-from sqlalchemy.exc import SQLAlchemyError
 
 from spectator.labelstore import EPISODES, LABELS, RETURNS, model_task
 from spectator.service.labels.label_store import (
@@ -40,9 +39,14 @@ from spectator.service.labels.label_store import (
     NewLabel,
     StoredLabel,
 )
+from spectator.service.labels.store_base import read, tally, write_each
 from spectator.service.labels.task_store import insert_new
 
+#: The columns of ``EPISODES`` but its observations.
+EPISODE_COLUMNS = [c for c in EPISODES.c if c.name != "observations"]
+
 __all__ = [
+    "EPISODE_COLUMNS",
     "AddEpisode",
     "AddLabel",
     "AddLabelledEpisode",
@@ -61,6 +65,10 @@ __all__ = [
     "TaskCounts",
     "Write",
     "Written",
+    "episode_values",
+    "find_episode",
+    "new_stored_episode",
+    "stored_episode",
 ]
 
 
@@ -199,7 +207,8 @@ class EpisodeMissingError(LabelStoreError):
         self.episode_id = episode_id
 
 
-def _episode(row: Any) -> StoredEpisode:
+def stored_episode(row: Any) -> StoredEpisode:
+    """An ``EPISODES`` row (read without its observations) as a :class:`StoredEpisode`."""
     return StoredEpisode(
         episode_id=row.episode_id,
         task=row.task,
@@ -210,6 +219,41 @@ def _episode(row: Any) -> StoredEpisode:
         session_id=row.session_id,
         created_at=float(row.created_at),
     )
+
+
+def episode_values(ep: NewEpisode, now: float) -> dict[str, Any]:
+    """The ``EPISODES`` row of ``ep``, stored at ``now``."""
+    return {
+        "episode_id": ep.episode_id,
+        "task": ep.task,
+        "source": ep.source,
+        "steps": ep.steps,
+        "obs_dim": ep.obs_dim,
+        "observations": ep.observations,
+        "digest": ep.digest,
+        "session_id": ep.session_id,
+        "created_at": now,
+    }
+
+
+def new_stored_episode(ep: NewEpisode, now: float) -> StoredEpisode:
+    """``ep`` as stored at ``now`` by this write."""
+    return StoredEpisode(
+        episode_id=ep.episode_id,
+        task=ep.task,
+        source=ep.source,
+        steps=ep.steps,
+        obs_dim=ep.obs_dim,
+        digest=ep.digest,
+        session_id=ep.session_id,
+        created_at=now,
+    )
+
+
+def find_episode(conn: Connection, episode_id: str) -> StoredEpisode | None:
+    """The stored episode ``episode_id`` (without its observations), or None."""
+    row = conn.execute(select(*EPISODE_COLUMNS).where(EPISODES.c.episode_id == episode_id)).first()
+    return None if row is None else stored_episode(row)
 
 
 def _return(row: Any) -> StoredReturn:
@@ -238,7 +282,6 @@ def _label(row: Any) -> StoredLabel:
     )
 
 
-_EPISODE_COLUMNS = [c for c in EPISODES.c if c.name != "observations"]
 _LABEL_COLUMNS = [c for c in LABELS.c if c.name != "observations"]
 
 
@@ -262,15 +305,7 @@ class EpisodeStore:
         Raises:
             LabelStoreUnavailableError: the database failed (nothing was stored).
         """
-        if not writes:
-            return []
-        self.labels.ensure_schema()
-        now = self.labels.clock()
-        try:
-            with self.labels.begin_write() as conn:
-                return [self._one(conn, w, now) for w in writes]
-        except SQLAlchemyError as exc:
-            raise self.labels.unavailable(exc) from None
+        return write_each(self.labels, writes, self._one)
 
     def _one(self, conn: Connection, w: Write, now: float) -> Written | LabelStoreError:
         if isinstance(w, AddEpisode):
@@ -281,47 +316,21 @@ class EpisodeStore:
                 return stored
             return self._add_return(conn, stored, w.ret, now)
         if isinstance(w, AddReturn):
-            row = conn.execute(
-                select(*_EPISODE_COLUMNS).where(EPISODES.c.episode_id == w.ret.episode_id)
-            ).first()
-            if row is None:
+            episode = find_episode(conn, w.ret.episode_id)
+            if episode is None:
                 return EpisodeMissingError(w.ret.episode_id)
-            return self._add_return(conn, EpisodeWritten(_episode(row), False), w.ret, now)
+            return self._add_return(conn, EpisodeWritten(episode, False), w.ret, now)
         return self._add_label(conn, w.label, now)
 
     @staticmethod
     def _add_episode(
         conn: Connection, ep: NewEpisode, now: float
     ) -> EpisodeWritten | EpisodeConflictError:
-        values = {
-            "episode_id": ep.episode_id,
-            "task": ep.task,
-            "source": ep.source,
-            "steps": ep.steps,
-            "obs_dim": ep.obs_dim,
-            "observations": ep.observations,
-            "digest": ep.digest,
-            "session_id": ep.session_id,
-            "created_at": now,
-        }
-        if insert_new(conn, EPISODES, values, "episode_id"):
-            new = StoredEpisode(
-                episode_id=ep.episode_id,
-                task=ep.task,
-                source=ep.source,
-                steps=ep.steps,
-                obs_dim=ep.obs_dim,
-                digest=ep.digest,
-                session_id=ep.session_id,
-                created_at=now,
-            )
-            return EpisodeWritten(new, True)
-        row = conn.execute(
-            select(*_EPISODE_COLUMNS).where(EPISODES.c.episode_id == ep.episode_id)
-        ).first()
-        if row is None:
+        if insert_new(conn, EPISODES, episode_values(ep, now), "episode_id"):
+            return EpisodeWritten(new_stored_episode(ep, now), True)
+        existing = find_episode(conn, ep.episode_id)
+        if existing is None:
             raise _VanishedRowError(f"episode {ep.episode_id}")
-        existing = _episode(row)
         if existing.digest != ep.digest or existing.task != ep.task:
             return EpisodeConflictError(existing)
         return EpisodeWritten(existing, False)
@@ -405,15 +414,7 @@ class EpisodeStore:
     # -- reads ----------------------------------------------------------------------------------
     def get(self, episode_id: str) -> StoredEpisode | None:
         """The stored episode with this id, or None."""
-        self.labels.ensure_schema()
-        try:
-            with self.labels.engine.connect() as conn:
-                row = conn.execute(
-                    select(*_EPISODE_COLUMNS).where(EPISODES.c.episode_id == episode_id)
-                ).first()
-        except SQLAlchemyError as exc:
-            raise self.labels.unavailable(exc) from None
-        return None if row is None else _episode(row)
+        return read(self.labels, lambda conn: find_episode(conn, episode_id))
 
     def counts(self, task: str | None = None) -> dict[str, TaskCounts]:
         """Episodes and return labels per task (only ``task``'s when given), labels also by
@@ -423,7 +424,6 @@ class EpisodeStore:
         returns of the task's episodes, plus the model-form labels of its models
         (``<task>-<arch>``) whose ``episode_id`` is not a labelled episode of the task.
         """
-        self.labels.ensure_schema()
         episodes = select(EPISODES.c.task, func.count()).group_by(EPISODES.c.task)
         returns = select(RETURNS.c.task, RETURNS.c.source, func.count()).group_by(
             RETURNS.c.task, RETURNS.c.source
@@ -437,19 +437,19 @@ class EpisodeStore:
             episodes = episodes.where(EPISODES.c.task == task)
             returns = returns.where(RETURNS.c.task == task)
             labels = labels.where(LABELS.c.model.startswith(f"{task}-", autoescape=True))
-        try:
-            with self.labels.engine.connect() as conn:
-                episode_rows = conn.execute(episodes).all()
-                return_rows = conn.execute(returns).all()
-                label_rows = conn.execute(labels).all()
-        except SQLAlchemyError as exc:
-            raise self.labels.unavailable(exc) from None
+        episode_rows, return_rows, label_rows = read(
+            self.labels,
+            lambda conn: (
+                conn.execute(episodes).all(),
+                conn.execute(returns).all(),
+                conn.execute(labels).all(),
+            ),
+        )
         n_episodes = {str(t): int(n) for t, n in episode_rows}
         by_source: dict[str, dict[str, int]] = {}
 
         def add(owner: str, source: str, n: int) -> None:
-            sources = by_source.setdefault(owner, {})
-            sources[source] = sources.get(source, 0) + n
+            tally(by_source.setdefault(owner, {}), source, n)
 
         for t, source, n in return_rows:
             add(str(t), str(source), int(n))

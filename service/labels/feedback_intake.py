@@ -22,18 +22,15 @@ from __future__ import annotations
 
 import uuid
 from collections.abc import Sequence
-from typing import Any, TypeVar
+from typing import Any
 
-import numpy as np
 from prometheus_client import Counter
-from pydantic import BaseModel, ValidationError
 
-from spectator.labelstore import DEFAULT_SCALE, encode_observations, episode_digest
-from spectator.service.labels.episode_intake import EpisodeService
+from spectator.labelstore import DEFAULT_SCALE
+from spectator.service.labels.episode_intake import EpisodeService, new_episode
 from spectator.service.labels.episode_store import (
     EpisodeConflictError,
     EpisodeMissingError,
-    NewEpisode,
 )
 from spectator.service.labels.feedback_schemas import (
     PreferenceRequest,
@@ -52,22 +49,26 @@ from spectator.service.labels.feedback_store import (
     PreferenceWritten,
     RatingConflictError,
     RatingScaleError,
+    RatingWritten,
     ScaleConflictError,
     StoredScale,
+)
+from spectator.service.labels.intake_base import (
+    BatchIntake,
+    episode_conflict_problem,
+    episode_missing_problem,
 )
 from spectator.service.labels.label_store import LabelStoreError
 from spectator.service.labels.store_call import in_thread
 from spectator.service.labels.task_intake import TaskService
 from spectator.service.labels.task_store import TaskDef
 from spectator.service.metrics import Metrics
-from spectator.service.problem import ProblemError, problem_from_errors
+from spectator.service.problem import ProblemError
 
 __all__ = ["FeedbackOutcome", "FeedbackService", "inline_episode_id"]
 
 #: What one item answers: what was written, or its problem.
 FeedbackOutcome = FeedbackWritten | ProblemError
-
-B = TypeVar("B", bound=BaseModel)
 
 
 def inline_episode_id(digest: str) -> str:
@@ -76,20 +77,14 @@ def inline_episode_id(digest: str) -> str:
     return "obs-" + digest[:32]
 
 
-def _parse(model: type[B], item: Any) -> B | ProblemError:
-    """One batch item as ``model`` (strict, as a whole body is), or its 422."""
-    try:
-        return model.model_validate(item)
-    except ValidationError as exc:
-        return problem_from_errors(exc.errors(include_url=False))
-
-
 def _levels(scale: Sequence[str]) -> str:
     return ", ".join(f"{i} {name!r}" for i, name in enumerate(scale))
 
 
-class FeedbackService:
+class FeedbackService(BatchIntake[FeedbackWrite, FeedbackWritten]):
     """Validates preferences, ratings and scales and writes them; raises :class:`ProblemError`."""
+
+    _answers = (ProblemError, PreferenceWritten, RatingWritten)
 
     def __init__(
         self,
@@ -100,7 +95,7 @@ class FeedbackService:
     ) -> None:
         self.tasks = tasks
         self.episodes = episodes
-        self.store = store
+        self.store: FeedbackStore = store
         self.preferences_stored = Counter(
             "spectator_preferences_stored",
             "Pairwise preferences stored (new rows; repeats are not counted).",
@@ -137,17 +132,7 @@ class FeedbackService:
             raise ProblemError(
                 problem.slug, detail, headers=problem.headers, **problem.extra
             ) from None
-        x = x + np.float32(0.0)  # -0.0 is stored (and digested) as 0.0, as for episodes
-        digest = episode_digest(spec.name, x)
-        new = NewEpisode(
-            episode_id=episode_id or inline_episode_id(digest),
-            task=spec.name,
-            source=source,
-            steps=int(x.shape[0]),
-            obs_dim=int(x.shape[1]),
-            observations=encode_observations(x),
-            digest=digest,
-        )
+        new = new_episode(spec, x, episode_id, source, make_id=inline_episode_id)
         return EpisodeRef(new.episode_id, new)
 
     async def _prepare_preference(self, body: PreferenceRequest) -> NewPreference:
@@ -174,12 +159,8 @@ class FeedbackService:
     @staticmethod
     def _problem(error: LabelStoreError) -> ProblemError:
         if isinstance(error, EpisodeMissingError):
-            return ProblemError(
-                "episode-not-found",
-                f"no episode {error.episode_id!r} is stored: store it first (POST /v1/episodes, "
-                "or a record: true session, stored when it is deleted), or send its "
-                "observations instead of its id",
-                episode_id=error.episode_id,
+            return episode_missing_problem(
+                error.episode_id, "send its observations instead of its id"
             )
         if isinstance(error, EpisodeTaskError):
             e = error.episode
@@ -192,13 +173,10 @@ class FeedbackService:
                 task=error.task,
             )
         if isinstance(error, EpisodeConflictError):
-            e = error.existing
-            return ProblemError(
-                "episode-conflict",
-                f"episode_id {e.episode_id!r} is already stored with other content (task "
-                f"{e.task}, {e.steps} steps, source {e.source!r}); send its id alone to refer "
-                "to it, or other observations under a new episode_id",
-                episode_id=e.episode_id,
+            return episode_conflict_problem(
+                error.existing,
+                "",
+                "send its id alone to refer to it, or other observations under a new episode_id",
             )
         if isinstance(error, PreferenceConflictError):
             p = error.existing
@@ -241,29 +219,6 @@ class FeedbackService:
             r = written.rating
             self.ratings_stored.labels(r.task, r.source).inc()
 
-    async def _write(self, plan: list[ProblemError | FeedbackWrite]) -> list[FeedbackOutcome]:
-        writes = [p for p in plan if not isinstance(p, ProblemError)]
-        results: list[FeedbackWritten | LabelStoreError] = await in_thread(self.store.write, writes)
-        done = iter(results)
-        out: list[FeedbackOutcome] = []
-        for p in plan:
-            if isinstance(p, ProblemError):
-                out.append(p)
-                continue
-            result = next(done)
-            if isinstance(result, LabelStoreError):
-                out.append(self._problem(result))
-            else:
-                self._count(result)
-                out.append(result)
-        return out
-
-    async def _single(self, write: FeedbackWrite) -> FeedbackWritten:
-        (outcome,) = await self._write([write])
-        if isinstance(outcome, ProblemError):
-            raise outcome
-        return outcome
-
     # -- the calls ------------------------------------------------------------------------------
     async def prefer(self, body: PreferenceRequest) -> FeedbackWritten:
         """``POST /v1/preferences`` (one): the stored preference, or a raised problem."""
@@ -275,29 +230,11 @@ class FeedbackService:
 
     async def prefer_batch(self, items: Sequence[dict[str, Any]]) -> list[FeedbackOutcome]:
         """``POST /v1/preferences {"preferences": […]}``: each item's outcome, in order."""
-        plan: list[ProblemError | FeedbackWrite] = []
-        for item in items:
-            body = _parse(PreferenceRequest, item)
-            try:
-                if isinstance(body, ProblemError):
-                    raise body
-                plan.append(await self._prepare_preference(body))
-            except ProblemError as problem:
-                plan.append(problem)
-        return await self._write(plan)
+        return await self._batch(items, lambda _: PreferenceRequest, self._prepare_preference)
 
     async def rate_batch(self, items: Sequence[dict[str, Any]]) -> list[FeedbackOutcome]:
         """``POST /v1/ratings {"ratings": […]}``: each item's outcome, in order."""
-        plan: list[ProblemError | FeedbackWrite] = []
-        for item in items:
-            body = _parse(RatingRequest, item)
-            try:
-                if isinstance(body, ProblemError):
-                    raise body
-                plan.append(await self._prepare_rating(body))
-            except ProblemError as problem:
-                plan.append(problem)
-        return await self._write(plan)
+        return await self._batch(items, lambda _: RatingRequest, self._prepare_rating)
 
     async def set_scale(self, task: str, body: ScaleRequest) -> tuple[StoredScale, bool]:
         """``PUT /v1/tasks/{name}/scale``: the task's scale and whether this request set it."""

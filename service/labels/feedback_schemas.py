@@ -10,10 +10,10 @@ from pydantic import BaseModel, ConfigDict, Field, RootModel, field_validator, m
 from spectator.service.labels.label_schemas import (
     EPISODE_ID_DOC,
     EPISODE_ID_PATTERN,
-    MAX_BATCH,
     SOURCE_DOC,
     SOURCE_PATTERN,
     StrictBody,
+    batch_items,
 )
 from spectator.service.labels.task_schemas import TASK_NAME_PATTERN
 
@@ -42,11 +42,6 @@ _EPISODE = (
     "T × D), stored with the preference under the id obs-<32 hex digits of its digest>, so a "
     "retry stores it once."
 )
-_PREFERENCE_ID = (
-    "Idempotency key (1-128 of letters, digits, '_', '.', ':', '-'): a retry with the same id "
-    "and content is stored once; the same id with other content is a 409. Omitted: the server "
-    "makes one up, and a resent request would be stored again."
-)
 
 
 class PreferenceRequest(StrictBody):
@@ -60,17 +55,13 @@ class PreferenceRequest(StrictBody):
     )
     source: str = Field(default="api", pattern=SOURCE_PATTERN, description=SOURCE_DOC)
     preference_id: str | None = Field(
-        default=None, pattern=EPISODE_ID_PATTERN, description=_PREFERENCE_ID
+        default=None, pattern=EPISODE_ID_PATTERN, description=EPISODE_ID_DOC
     )
 
 
 class PreferenceBatchRequest(StrictBody):
-    preferences: list[dict[str, Any]] = Field(
-        min_length=1,
-        max_length=MAX_BATCH,
-        description="Preferences, each as the single form (PreferenceRequest), checked and "
-        "stored one by one: a bad item is answered by its problem and stores nothing, the "
-        "others are stored.",
+    preferences: list[dict[str, Any]] = batch_items(
+        "Preferences, each as the single form (PreferenceRequest)"
     )
 
 
@@ -106,13 +97,7 @@ class RatingRequest(StrictBody):
 
 
 class RatingBatchRequest(StrictBody):
-    ratings: list[dict[str, Any]] = Field(
-        min_length=1,
-        max_length=MAX_BATCH,
-        description="Ratings, each as the single form (RatingRequest), checked and stored one "
-        "by one: a bad item is answered by its problem and stores nothing, the others are "
-        "stored.",
-    )
+    ratings: list[dict[str, Any]] = batch_items("Ratings, each as the single form (RatingRequest)")
 
 
 class RatingSubmission(RootModel[RatingRequest | RatingBatchRequest]):

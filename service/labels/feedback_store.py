@@ -36,7 +36,7 @@ from __future__ import annotations
 import json
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any, TypeVar
+from typing import Any
 
 from sqlalchemy import Connection, func, select
 from sqlalchemy.exc import SQLAlchemyError
@@ -55,12 +55,16 @@ from spectator.service.labels.episode_store import (
     EpisodeMissingError,
     NewEpisode,
     StoredEpisode,
+    episode_values,
+    find_episode,
+    new_stored_episode,
 )
 from spectator.service.labels.label_store import (
     LabelStore,
     LabelStoreError,
     LabelStoreUnavailableError,
 )
+from spectator.service.labels.store_base import read, tally, write_each
 from spectator.service.labels.task_store import insert_new
 
 __all__ = [
@@ -238,22 +242,6 @@ class _RaceError(LabelStoreUnavailableError):
         super().__init__(f"{what} was stored by another request at the same moment")
 
 
-_EPISODE_COLUMNS = [c for c in EPISODES.c if c.name != "observations"]
-
-
-def _episode(row: Any) -> StoredEpisode:
-    return StoredEpisode(
-        episode_id=row.episode_id,
-        task=row.task,
-        source=row.source,
-        steps=int(row.steps),
-        obs_dim=int(row.obs_dim),
-        digest=row.digest,
-        session_id=row.session_id,
-        created_at=float(row.created_at),
-    )
-
-
 def _preference(row: Any) -> StoredPreference:
     return StoredPreference(
         preference_id=row.preference_id,
@@ -267,28 +255,8 @@ def _preference(row: Any) -> StoredPreference:
     )
 
 
-def _new_stored(ep: NewEpisode, now: float) -> StoredEpisode:
-    return StoredEpisode(
-        episode_id=ep.episode_id,
-        task=ep.task,
-        source=ep.source,
-        steps=ep.steps,
-        obs_dim=ep.obs_dim,
-        digest=ep.digest,
-        session_id=ep.session_id,
-        created_at=now,
-    )
-
-
 def _scale_json(scale: Sequence[str]) -> str:
     return json.dumps(list(scale), ensure_ascii=False, separators=(",", ":"))
-
-
-K = TypeVar("K", str, int)
-
-
-def _add(counts: dict[K, int], key: K, n: int) -> None:
-    counts[key] = counts.get(key, 0) + n
 
 
 def level_index(rating: str | int, scale: tuple[str, ...]) -> int | None:
@@ -313,15 +281,7 @@ class FeedbackStore:
             LabelStoreUnavailableError: the database failed, or a race with another writer
                 (nothing was stored; a retry succeeds).
         """
-        if not writes:
-            return []
-        self.labels.ensure_schema()
-        now = self.labels.clock()
-        try:
-            with self.labels.begin_write() as conn:
-                return [self._one(conn, w, now) for w in writes]
-        except SQLAlchemyError as exc:
-            raise self.labels.unavailable(exc) from None
+        return write_each(self.labels, writes, self._one)
 
     def _one(
         self, conn: Connection, w: FeedbackWrite, now: float
@@ -335,12 +295,9 @@ class FeedbackStore:
         conn: Connection, ref: EpisodeRef, task: str
     ) -> StoredEpisode | NewEpisode | LabelStoreError:
         """The stored episode ``ref`` names, or the new one to store; or why it cannot be."""
-        row = conn.execute(
-            select(*_EPISODE_COLUMNS).where(EPISODES.c.episode_id == ref.episode_id)
-        ).first()
-        if row is None:
+        stored = find_episode(conn, ref.episode_id)
+        if stored is None:
             return ref.new if ref.new is not None else EpisodeMissingError(ref.episode_id)
-        stored = _episode(row)
         if ref.new is not None and (stored.digest != ref.new.digest or stored.task != task):
             return EpisodeConflictError(stored)
         if stored.task != task:
@@ -353,19 +310,8 @@ class FeedbackStore:
     ) -> tuple[StoredEpisode, bool]:
         """Stores ``ep``; the stored episode and whether this call stored it (an episode of the
         same content stored meanwhile by another writer is that one)."""
-        values = {
-            "episode_id": ep.episode_id,
-            "task": ep.task,
-            "source": ep.source,
-            "steps": ep.steps,
-            "obs_dim": ep.obs_dim,
-            "observations": ep.observations,
-            "digest": ep.digest,
-            "session_id": ep.session_id,
-            "created_at": now,
-        }
-        if insert_new(conn, EPISODES, values, "episode_id"):
-            return _new_stored(ep, now), True
+        if insert_new(conn, EPISODES, episode_values(ep, now), "episode_id"):
+            return new_stored_episode(ep, now), True
         found = cls._find(conn, EpisodeRef(ep.episode_id, ep), ep.task)
         if not isinstance(found, StoredEpisode):
             raise _RaceError(f"episode {ep.episode_id}")
@@ -520,17 +466,11 @@ class FeedbackStore:
     # -- reads ----------------------------------------------------------------------------------
     def scale(self, task: str) -> StoredScale | None:
         """``task``'s stored scale, or None (then the default applies)."""
-        self.labels.ensure_schema()
-        try:
-            with self.labels.engine.connect() as conn:
-                return self._scale_of(conn, task)
-        except SQLAlchemyError as exc:
-            raise self.labels.unavailable(exc) from None
+        return read(self.labels, lambda conn: self._scale_of(conn, task))
 
     def counts(self, task: str | None = None) -> dict[str, FeedbackCounts]:
         """Preferences and ratings per task (only ``task``'s when given), and the stored
         scales, for ``GET /v1/tasks``."""
-        self.labels.ensure_schema()
         preferences = select(PREFERENCES.c.task, PREFERENCES.c.source, func.count()).group_by(
             PREFERENCES.c.task, PREFERENCES.c.source
         )
@@ -542,21 +482,22 @@ class FeedbackStore:
             preferences = preferences.where(PREFERENCES.c.task == task)
             ratings = ratings.where(RATINGS.c.task == task)
             scales = scales.where(TASK_SCALES.c.task == task)
-        try:
-            with self.labels.engine.connect() as conn:
-                preference_rows = conn.execute(preferences).all()
-                rating_rows = conn.execute(ratings).all()
-                scale_rows = conn.execute(scales).all()
-        except SQLAlchemyError as exc:
-            raise self.labels.unavailable(exc) from None
+        preference_rows, rating_rows, scale_rows = read(
+            self.labels,
+            lambda conn: (
+                conn.execute(preferences).all(),
+                conn.execute(ratings).all(),
+                conn.execute(scales).all(),
+            ),
+        )
         judges: dict[str, dict[str, int]] = {}
         raters: dict[str, dict[str, int]] = {}
         levels: dict[str, dict[int, int]] = {}
         for name, source, n in preference_rows:
-            _add(judges.setdefault(str(name), {}), str(source), int(n))
+            tally(judges.setdefault(str(name), {}), str(source), int(n))
         for name, source, level, n in rating_rows:
-            _add(raters.setdefault(str(name), {}), str(source), int(n))
-            _add(levels.setdefault(str(name), {}), int(level), int(n))
+            tally(raters.setdefault(str(name), {}), str(source), int(n))
+            tally(levels.setdefault(str(name), {}), int(level), int(n))
         stored = {str(name): parse_scale(text) for name, text in scale_rows}
         return {
             name: FeedbackCounts(

@@ -30,6 +30,7 @@ __all__ = [
     "StrictBody",
     "TaskLabelInfo",
     "TaskLabelRequest",
+    "batch_items",
 ]
 
 EPISODE_ID_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.:\-]{0,127}$"
@@ -44,6 +45,17 @@ EPISODE_ID_DOC = _EPISODE_ID = (
     "server makes one up, and a resent request would be stored again."
 )
 SOURCE_DOC = _SOURCE = "Who labelled it (oracle, rater, survey…): 1-64 of letters, digits, '_.:-'."
+
+
+def batch_items(what: str) -> Any:
+    """The field of a batch's items (1 to :data:`MAX_BATCH` JSON objects); ``what``: the items
+    and their single form, as "Episodes, each as the single form (EpisodeRequest)"."""
+    return Field(
+        min_length=1,
+        max_length=MAX_BATCH,
+        description=f"{what}, checked and stored one by one: a bad item is answered by its "
+        "problem and stores nothing, the others are stored.",
+    )
 
 
 class StrictBody(BaseModel):
@@ -107,12 +119,9 @@ class EpisodeLabelRequest(StrictBody):
 
 
 class LabelBatchRequest(StrictBody):
-    labels: list[dict[str, Any]] = Field(
-        min_length=1,
-        max_length=MAX_BATCH,
-        description="Labels, each in one of the single forms (LabelRequest, TaskLabelRequest, "
-        "EpisodeLabelRequest), checked and stored one by one: a bad item is answered by its "
-        "problem and stores nothing, the others are stored.",
+    labels: list[dict[str, Any]] = batch_items(
+        "Labels, each in one of the single forms (LabelRequest, TaskLabelRequest, "
+        "EpisodeLabelRequest)"
     )
 
 
