@@ -12,7 +12,8 @@ Holds:
 - Tasks, stored episodes and labels by task: ``create_task``, ``tasks``, ``task``,
   ``add_episodes``, ``label_task``, ``label_episode``, ``label_batch`` on both clients, and
   :class:`EpisodeRecorder`, a gymnasium ``Wrapper`` that stores an environment's episodes
-  (labelled or not) as episodes of a task.
+  (labelled or not) as episodes of a task; ``queries``, the stored episodes (or pairs) most
+  worth labelling next (:class:`QueryResult`).
 - :class:`RemoteReward`: a gymnasium ``Wrapper`` that replaces the reward with a served
   model's and appends its hidden state to the observation (timing:
   :mod:`spectator.client.reward_wrapper`); :class:`VectorRemoteReward` for gymnasium vector envs.
@@ -67,8 +68,11 @@ from spectator.client.session import Session
 from spectator.client.vector_remote_reward import VectorRemoteReward
 from spectator.client.wire import (
     DEFAULT_URL,
+    EpisodeProposal,
     ModelInfo,
     ModelVersion,
+    PairProposal,
+    QueryResult,
     ScoredTrajectories,
     StepResult,
 )
@@ -81,6 +85,7 @@ __all__ = [
     "AsyncRewardClient",
     "AsyncSession",
     "Conflict",
+    "EpisodeProposal",
     "EpisodeRecorder",
     "KeepAliveTransport",
     "LabelConflict",
@@ -89,9 +94,11 @@ __all__ = [
     "ModelVersion",
     "ModelVersionRetired",
     "NotFound",
+    "PairProposal",
     "PayloadTooLarge",
     "PendingStep",
     "PendingVectorStep",
+    "QueryResult",
     "RateLimited",
     "RecordedEpisode",
     "RemoteReward",

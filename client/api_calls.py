@@ -21,7 +21,7 @@ import logging
 import uuid
 from collections.abc import Awaitable, Callable, Generator, Iterator, Mapping, Sequence
 from typing import Any, TypeVar
-from urllib.parse import quote
+from urllib.parse import quote, urlencode
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -39,6 +39,7 @@ from spectator.client.wire import (
     F32,
     ModelInfo,
     ModelVersion,
+    QueryResult,
     ScoredTrajectories,
     StepResult,
     VectorStepResult,
@@ -48,6 +49,7 @@ from spectator.client.wire import (
     dumps,
     parse_cell,
     parse_model_version,
+    parse_queries,
     parse_scored,
     parse_std,
 )
@@ -80,6 +82,7 @@ __all__ = [
     "prefer",
     "prefer_many",
     "preference_items",
+    "queries",
     "rate",
     "rate_many",
     "rating_items",
@@ -755,3 +758,32 @@ def set_scale(task: str, scale: Sequence[str]) -> Plan[dict[str, Any]]:
     body = {"scale": [str(level) for level in scale]}
     answer: dict[str, Any] = yield ("PUT", task_path(task) + "/scale", body)
     return answer
+
+
+# -- active queries ----------------------------------------------------------------------------
+def queries(
+    task: str,
+    kind: str = "return",
+    n: int = 10,
+    strategy: str = "disagreement",
+    model: str | None = None,
+    seed: int | None = None,
+) -> Plan[QueryResult]:
+    """The stored episodes (or pairs) of ``task`` most worth labelling next
+    (``GET /v1/queries``).
+
+    Example:
+        >>> answer = {"task": "key", "kind": "preference", "strategy": "random", "model": None,
+        ...     "version": None, "seed": 3, "candidates": 1, "unlabelled": 1,
+        ...     "items": [{"a": "e1", "b": "e2", "score": None}]}
+        >>> run(queries("key", "preference", 1, strategy="random"), lambda *call: answer).pairs
+        [('e1', 'e2')]
+    """
+    if isinstance(n, bool) or not isinstance(n, int | np.integer):
+        raise TypeError(f"n: the number of proposals, an integer, got {n!r}")
+    params: dict[str, Any] = {"task": task, "kind": kind, "n": int(n), "strategy": strategy}
+    if model is not None:
+        params["model"] = model
+    if seed is not None:
+        params["seed"] = int(seed)
+    return parse_queries((yield ("GET", "/v1/queries?" + urlencode(params), None)))

@@ -39,6 +39,7 @@ from spectator.client.wire import (
     JSON_HEADERS,
     ModelInfo,
     ModelVersion,
+    QueryResult,
     ScoredTrajectories,
     StepResult,
     VectorStepResult,
@@ -356,6 +357,19 @@ class AsyncRewardClient:
     async def set_scale(self, task: str, scale: Sequence[str]) -> dict[str, Any]:
         """:meth:`RewardClient.set_scale`, awaited."""
         return await self.run(api_calls.set_scale(task, scale))
+
+    async def queries(
+        self,
+        task: str,
+        kind: str = "return",
+        n: int = 10,
+        *,
+        strategy: str = "disagreement",
+        model: str | None = None,
+        seed: int | None = None,
+    ) -> QueryResult:
+        """:meth:`RewardClient.queries`, awaited."""
+        return await self.run(api_calls.queries(task, kind, n, strategy, model, seed))
 
 
 class AsyncSession(SessionView):

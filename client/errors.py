@@ -18,7 +18,8 @@ Exceptions::
         │   │   ├── ModelNotFound       unknown model or model version
         │   │   └── SessionNotFound     unknown session (closed, or lost by a restarted server)
         │   ├── Conflict            409: task-conflict, the name holds another spec (or built-in);
-        │   │                           scale-conflict, the task's scale has other levels
+        │   │                           scale-conflict, the task's scale has other levels;
+        │   │                           no-ensemble, a query by disagreement and no ensemble
         │   │   ├── SessionConflict     step index out of order (.expected_t), step conflict
         │   │   └── LabelConflict       episode_id stored, labelled or rated with other content,
         │   │                           preference_id with another preference; session not
@@ -27,7 +28,8 @@ Exceptions::
         │   ├── ModelVersionRetired 410: the session's model version is no longer served
         │   ├── PayloadTooLarge     413: body over the server's limit
         │   ├── ValidationError     422: wrong observation length, NaN/inf, too many steps;
-        │   │                           a rating off the scale, a == b, an episode of another task
+        │   │                           a rating off the scale, a == b, an episode of another task;
+        │   │                           a query's model that is not an ensemble of its task
         │   └── RateLimited         429: session limit reached (.retry_after)
         └── ServerError             5xx
             └── ServiceUnavailable  503: models still loading, session store down (.retry_after)
@@ -159,7 +161,8 @@ class SessionNotFound(NotFound):
 class Conflict(RequestError):  # noqa: N818
     """409: the request conflicts with what the server holds, e.g. ``task-conflict``: the
     task name is taken by another spec or by a built-in task; ``scale-conflict``: the task's
-    rating scale is set to other levels."""
+    rating scale is set to other levels; ``no-ensemble``: a query by disagreement for a task
+    the server serves no ensemble of."""
 
 
 class SessionConflict(Conflict):
@@ -245,6 +248,7 @@ _BY_TYPE: dict[str, type[APIError]] = {
     "preference-conflict": LabelConflict,
     "rating-conflict": LabelConflict,
     "scale-conflict": Conflict,
+    "no-ensemble": Conflict,
     "step-out-of-order": SessionConflict,
     "step-conflict": SessionConflict,
     "session-busy": SessionConflict,
@@ -269,6 +273,7 @@ _BY_TYPE: dict[str, type[APIError]] = {
     "episode-task-mismatch": ValidationError,
     "self-comparison": ValidationError,
     "rating-out-of-scale": ValidationError,
+    "not-an-ensemble": ValidationError,
     "session-limit": RateLimited,
     "models-loading": ServiceUnavailable,
     "store-unavailable": ServiceUnavailable,

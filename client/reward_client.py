@@ -50,6 +50,7 @@ from spectator.client.wire import (
     ModelInfo,
     ModelVersion,
     Observe,
+    QueryResult,
     ScoredTrajectories,
     client_headers,
     dumps,
@@ -592,6 +593,46 @@ class RewardClient:
             ValidationError: fewer than 2 levels, or a level twice.
         """
         return self.run(api_calls.set_scale(task, scale))
+
+    # -- active queries --------------------------------------------------------------------------
+    def queries(
+        self,
+        task: str,
+        kind: str = "return",
+        n: int = 10,
+        *,
+        strategy: str = "disagreement",
+        model: str | None = None,
+        seed: int | None = None,
+    ) -> QueryResult:
+        """The stored episodes of ``task`` (or pairs of them) most worth labelling next
+        (``GET /v1/queries``): by default those its served ensemble disagrees on most, kept
+        apart so that the n are not n near-copies.
+
+        Args:
+            task: the task.
+            kind: the label to ask for: ``"return"``, ``"rating"`` (episodes without one) or
+                ``"preference"`` (pairs not yet compared, no episode in two pairs).
+            n: how many proposals, 1 to 100.
+            strategy: ``"disagreement"`` (an ensemble's members' disagreement) or
+                ``"random"`` (uniform, no model; scores None).
+            model: the ensemble, ``<task>-ens-<arch>[@version]`` (default: the task's served
+                ensemble, CSC first).
+            seed: the seed of the draws (default: 0 for disagreement, a fresh one for
+                random, answered as ``seed``).
+
+        Returns:
+            A :class:`~spectator.client.wire.QueryResult`: ``items`` (``episode_ids`` or
+            ``pairs``), each with its score, and the ensemble that scored them.
+
+        Raises:
+            NotFound: no such task (or model).
+            Conflict: strategy ``"disagreement"`` and no ensemble of the task is served
+                (``no-ensemble``): serve one, or use strategy ``"random"``.
+            ValidationError: a bad kind, strategy, n or seed, or a model that is not an
+                ensemble of the task (``not-an-ensemble``).
+        """
+        return self.run(api_calls.queries(task, kind, n, strategy, model, seed))
 
 
 def connect(

@@ -37,9 +37,12 @@ __all__ = [
     "F32",
     "JSON_HEADERS",
     "OBSERVE_CHOICES",
+    "EpisodeProposal",
     "ModelInfo",
     "ModelVersion",
     "Observe",
+    "PairProposal",
+    "QueryResult",
     "ScoredTrajectories",
     "StepResult",
     "VectorStepResult",
@@ -52,6 +55,7 @@ __all__ = [
     "observed_state",
     "parse_cell",
     "parse_model_version",
+    "parse_queries",
     "parse_scored",
     "parse_std",
     "parse_step",
@@ -344,6 +348,95 @@ def parse_scored(data: dict[str, Any], lengths: Sequence[int]) -> ScoredTrajecto
         hidden=hidden,
         reward_std=reward_std,
         return_std=return_std,
+    )
+
+
+@dataclass(frozen=True)
+class EpisodeProposal:
+    """A stored episode to label (``GET /v1/queries``, kind return or rating); ``score``: the
+    ensemble members' std of its predicted return, None for strategy random."""
+
+    episode_id: str
+    score: float | None
+
+
+@dataclass(frozen=True)
+class PairProposal:
+    """Two stored episodes to compare (``GET /v1/queries``, kind preference); ``score``: the
+    members' std of the probability that a ≻ b, None for strategy random."""
+
+    a: str
+    b: str
+    score: float | None
+
+
+@dataclass(frozen=True)
+class QueryResult:
+    """``GET /v1/queries``: what to label next, the most worth it first.
+
+    Attributes:
+        items: :class:`EpisodeProposal` for kinds return and rating, :class:`PairProposal`
+            for preference (no episode in two pairs).
+        model, version: the ensemble that scored them (None for strategy random).
+        seed: the seed of the draws; the same seed repeats a random draw.
+        candidates: the episodes (pairs) considered; unlabelled: all those without a label
+            of the kind (pairs not yet compared).
+    """
+
+    task: str
+    kind: str
+    strategy: str
+    model: str | None
+    version: int | None
+    seed: int
+    candidates: int
+    unlabelled: int
+    items: tuple[EpisodeProposal, ...] | tuple[PairProposal, ...]
+
+    @property
+    def episode_ids(self) -> list[str]:
+        """The proposed episodes' ids, in order (kinds return and rating)."""
+        return [p.episode_id for p in self.items if isinstance(p, EpisodeProposal)]
+
+    @property
+    def pairs(self) -> list[tuple[str, str]]:
+        """The proposed pairs ``(a, b)``, in order (kind preference)."""
+        return [(p.a, p.b) for p in self.items if isinstance(p, PairProposal)]
+
+
+def _score(value: Any) -> float | None:
+    return None if value is None else float(value)
+
+
+def parse_queries(data: dict[str, Any]) -> QueryResult:
+    """A ``GET /v1/queries`` answer.
+
+    Example:
+        >>> parse_queries({"task": "key", "kind": "return", "strategy": "random", "model": None,
+        ...     "version": None, "seed": 7, "candidates": 3, "unlabelled": 3,
+        ...     "items": [{"episode_id": "e2", "score": None}]}).episode_ids
+        ['e2']
+    """
+    items: tuple[EpisodeProposal, ...] | tuple[PairProposal, ...]
+    if data["kind"] == "preference":
+        items = tuple(
+            PairProposal(str(i["a"]), str(i["b"]), _score(i.get("score"))) for i in data["items"]
+        )
+    else:
+        items = tuple(
+            EpisodeProposal(str(i["episode_id"]), _score(i.get("score"))) for i in data["items"]
+        )
+    version = data.get("version")
+    return QueryResult(
+        task=str(data["task"]),
+        kind=str(data["kind"]),
+        strategy=str(data["strategy"]),
+        model=None if data.get("model") is None else str(data["model"]),
+        version=None if version is None else int(version),
+        seed=int(data["seed"]),
+        candidates=int(data["candidates"]),
+        unlabelled=int(data["unlabelled"]),
+        items=items,
     )
 
 

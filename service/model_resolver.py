@@ -37,7 +37,8 @@ class ModelResolver:
         self.refresh_gap_s = refresh_gap_s
         self._last_refresh = 0.0
 
-    def _check_loaded(self) -> None:
+    def check_loaded(self) -> None:
+        """503 ``models-loading`` until the registry's first scan has finished."""
         if not self.registry.loaded:
             raise ProblemError(
                 "models-loading",
@@ -116,7 +117,7 @@ class ModelResolver:
 
     async def resolve(self, ref: str, version: int | None = None) -> ServedModel:
         """The version a new session or a scoring request should use."""
-        self._check_loaded()
+        self.check_loaded()
         name, pinned = parse_model_ref(ref, version)
         found = self._lookup(name, pinned)
         if isinstance(found, ProblemError) and await self._maybe_refresh():
@@ -140,7 +141,7 @@ class ModelResolver:
         """Exactly ``name@version``, for a session that began on it."""
         served = self.registry.get(name, version)
         if served is None:
-            self._check_loaded()
+            self.check_loaded()
             if await self._maybe_refresh():
                 served = self.registry.get(name, version)
         if served is not None and self.registry.is_pending(served):

@@ -32,6 +32,7 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 import numpy as np
+import torch
 from numpy.typing import NDArray
 
 from spectator.models import (
@@ -350,3 +351,52 @@ class ServedModel:
                 out[i] = p
             start = stop
         return [p for p in out if p is not None]
+
+    def member_views(
+        self, trajectories: Sequence[F32], padded_cells: int = 8192
+    ) -> tuple[F32, F32]:
+        """Every member's view of whole trajectories (T_i, D), for choosing what to label
+        (``GET /v1/queries``): each member's predicted return, (N, K), and the mean over each
+        trajectory's steps of each member's hidden state, (N, K·H), member k in columns
+        k·H … (k+1)·H − 1 as in ``hidden`` (K = 1 for a single model).
+
+        The std over the K columns of the returns (ddof 1) is what :meth:`score` answers as
+        ``return_std``. Trajectories are forwarded sorted by length in padded batches of at
+        most ``padded_cells`` cells (smaller batches than :meth:`score`'s: for five nav2d-size
+        CSC members on one thread, 2,000 episodes of 100 steps took 0.55-0.7 s in batches of
+        8,192 cells, 0.85-0.95 s in batches of 65,536), with :func:`pace` between members.
+        """
+        model = self.model
+        members = list(model.members) if isinstance(model, EnsembleRewardModel) else [model]
+        hidden_size = self.hidden_size // len(members)
+        n = len(trajectories)
+        returns = np.zeros((n, len(members)), np.float32)
+        hidden = np.zeros((n, len(members) * hidden_size), np.float32)
+        order = sorted(range(n), key=lambda i: len(trajectories[i]))
+        start = 0
+        while start < n:
+            stop = start + 1
+            while (
+                stop < n
+                and (stop + 1 - start) * max(len(trajectories[order[stop]]), 1) <= padded_cells
+            ):
+                stop += 1
+            chunk = order[start:stop]
+            longest = max(len(trajectories[chunk[-1]]), 1)  # sorted by length
+            padded = np.zeros((len(chunk), longest, self.obs_dim), np.float32)
+            lengths = np.zeros(len(chunk), np.int64)
+            for row, i in enumerate(chunk):
+                padded[row, : len(trajectories[i])] = trajectories[i]
+                lengths[row] = len(trajectories[i])
+            x, steps = torch.from_numpy(padded), torch.from_numpy(lengths)
+            divisor = np.maximum(lengths, 1).astype(np.float32)[:, None]
+            for k, member in enumerate(members):
+                pace()
+                with torch.inference_mode():  # served checkpoints are in eval mode
+                    out = member(x, steps)
+                returns[chunk, k] = out.returns.numpy()
+                if hidden_size:
+                    mean = out.hidden.sum(1).numpy() / divisor  # padding's hidden is zero
+                    hidden[chunk, k * hidden_size : (k + 1) * hidden_size] = mean
+            start = stop
+        return returns, hidden

@@ -105,6 +105,15 @@ class Settings(BaseSettings):
         le=1_000_000,
         description="Longest labelled trajectory, and the most steps a record: true session keeps.",
     )
+    query_candidates: int = Field(
+        default=2000,
+        ge=2,
+        le=100_000,
+        description=(
+            "Most stored episodes one GET /v1/queries scores (the most recent; also at most "
+            "max_scored_steps steps in all): its work is K forwards of these episodes."
+        ),
+    )
 
     # -- request limits ------------------------------------------------------------------------
     max_body_bytes: int = Field(

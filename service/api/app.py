@@ -45,6 +45,7 @@ from spectator.service.api.routes import (
     labels,
     models,
     preferences,
+    queries,
     ratings,
     rewards,
     sessions,
@@ -58,6 +59,8 @@ from spectator.service.labels.feedback_intake import FeedbackService
 from spectator.service.labels.feedback_store import FeedbackStore
 from spectator.service.labels.label_intake import LabelService
 from spectator.service.labels.label_store import LabelStore
+from spectator.service.labels.queries import QueryService
+from spectator.service.labels.query_store import QueryStore
 from spectator.service.labels.task_intake import TaskService
 from spectator.service.labels.task_store import TaskStore
 from spectator.service.session_store import StoreUnavailableError
@@ -204,6 +207,7 @@ def create_app(
         settings, task_service, episode_store, label_service, state.metrics
     )
     feedback_service = FeedbackService(task_service, episode_service, feedback_store, state.metrics)
+    query_service = QueryService(settings, task_service, QueryStore(label_store), state.resolver)
     # A record: true session becomes a stored episode when it is deleted or expires.
     state.sessions.on_ended = episode_service.store_sessions
     app = FastAPI(
@@ -217,6 +221,7 @@ def create_app(
     app.state.tasks = task_service
     app.state.episodes = episode_service
     app.state.feedback = feedback_service
+    app.state.queries = query_service
     install_error_handlers(app, state.metrics)
     data_auth = [ClientAuth] if settings.api_tokens and settings.auth_scope == "all" else []
     # Per-step routes first: routes are matched in order, and each miss costs a few µs.
@@ -226,7 +231,7 @@ def create_app(
         app.include_router(module.router, dependencies=data_auth)
     # Label, task and episode writes need a token whenever tokens are set; each route
     # declares its own check.
-    for module in (labels, tasks, episodes, preferences, ratings):
+    for module in (labels, tasks, episodes, preferences, ratings, queries):
         app.include_router(module.router)
     app.include_router(admin.router)
     app.include_router(health.router)

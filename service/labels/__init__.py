@@ -17,6 +17,10 @@ Holds:
   :class:`~spectator.service.labels.episode_intake.EpisodeService`: stored episodes of a task
   and their return labels (``POST /v1/episodes``, the task and episode forms of
   ``POST /v1/labels``, batches), and the episodes recorded sessions become when they end.
+- :class:`~spectator.service.labels.queries.QueryService` (with
+  :mod:`~spectator.service.labels.query_store` and
+  :mod:`~spectator.service.labels.query_select`): ``GET /v1/queries``, the stored episodes
+  (or pairs) most worth labelling next, by an ensemble's disagreement, kept apart.
 
 docs/guide/service.md describes the endpoints and docs/guide/retraining.md the whole loop.
 """

@@ -103,9 +103,10 @@ class Forwarder:
             early = self.before(seen)
             if early is not None:
                 return early
+        query = request.url.query.decode()
         response = self.app.request(
             request.method,
-            request.url.path,
+            request.url.path + (f"?{query}" if query else ""),  # GET /v1/queries' parameters
             content=request.content,
             headers={k: v for k, v in request.headers.items() if k.lower() != "host"},
         )
