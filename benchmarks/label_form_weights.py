@@ -37,7 +37,12 @@ import torch
 
 from spectator.models import ModelConfig, build_model, fit_zscore
 from spectator.training.bags import Bags
-from spectator.training.label_forms import FormLabels, LabelForms, Preferences, Ratings
+from spectator.training.label_forms import (
+    FormLabels,
+    LabelForms,
+    Ratings,
+    noiseless_preferences,
+)
 from spectator.training.metrics import evaluate_bags, evaluate_fit
 from spectator.training.mil_training import TrainConfig, train_model
 
@@ -55,13 +60,6 @@ def counting(n: int, seed: int, t_max: int = 12) -> Bags:
     return Bags(x, lengths.astype(np.int64), rewards.sum(1), rewards)
 
 
-def pairs(bags: Bags, n: int, rng: np.random.Generator) -> Preferences:
-    a, b = rng.integers(0, len(bags), n), rng.integers(0, len(bags), n)
-    a, b = a[a != b], b[a != b]
-    ra, rb = bags.returns[a], bags.returns[b]
-    return Preferences.of(a, b, np.where(ra > rb, 1.0, np.where(ra < rb, 0.0, 0.5)))
-
-
 def ratings(bags: Bags) -> Ratings:
     return Ratings.of(np.arange(len(bags)), np.digitize(bags.returns, [2.5, 6.5]))
 
@@ -70,7 +68,10 @@ def measure(kind: str, weight: float, seed: int) -> tuple[float, float, float]:
     train, val, test = counting(200, 10 + seed), counting(40, 20 + seed), counting(100, 30 + seed)
     rng = np.random.default_rng(seed)
     if kind == "preferences":
-        forms = LabelForms(FormLabels(pairs(train, 300, rng)), FormLabels(pairs(val, 60, rng)))
+        forms = LabelForms(
+            FormLabels(noiseless_preferences(train.returns, 300, rng)),
+            FormLabels(noiseless_preferences(val.returns, 60, rng)),
+        )
     else:
         forms = LabelForms(FormLabels(ratings=ratings(train)), FormLabels(ratings=ratings(val)))
     has = np.arange(len(train)) < 30

@@ -6,8 +6,9 @@ Run: ``python -m benchmarks.preference_only [--task key] [--pairs 2000] [--seed 
 
 The task's 5,000 random-policy bags, split 80/10/10 (split seed 0). The training bags lose
 their return labels; instead ``--pairs`` pairs of distinct training bags, drawn uniformly,
-are labelled by a noiseless labeller from the bags' true returns (a ≻ b when a's return is
-higher, a tie when they are equal), and an eighth as many validation pairs. The model (the
+are labelled by a noiseless labeller from the bags' true returns (``noiseless_preferences``:
+a ≻ b when a's return is higher, a tie when they are equal; pairs of a bag with itself
+dropped), and an eighth as many validation pairs. The model (the
 task's CSC preset and recipe, ``training/label_forms.py``'s Bradley–Terry loss with τ = 1)
 is scored on the test bags by ``evaluate_fit``: per-step Spearman and Pearson correlation of
 its rewards with the oracle's, and the per-step MSE after the best affine map. Issue 21's
@@ -30,21 +31,13 @@ from spectator.models import build_model
 from spectator.tasks.registry import get_task
 from spectator.training.bags import Bags
 from spectator.training.datasets import split_indices
-from spectator.training.label_forms import FormLabels, LabelForms, Preferences
+from spectator.training.label_forms import FormLabels, LabelForms, noiseless_preferences
 from spectator.training.metrics import evaluate_fit
 from spectator.training.mil_training import train_model
 from spectator.training.recipes import recipe_for
 from spectator.training.runs import _model_config, dataset_bags
 
 TARGET = 0.95
-
-
-def noiseless_pairs(returns: np.ndarray, n: int, rng: np.random.Generator) -> Preferences:
-    """``n`` pairs of distinct bags, the outcome from their true returns (ties ½)."""
-    a = rng.integers(0, len(returns), n)
-    b = (a + rng.integers(1, len(returns), n)) % len(returns)  # never a itself
-    outcome = np.where(returns[a] > returns[b], 1.0, np.where(returns[a] < returns[b], 0.0, 0.5))
-    return Preferences.of(a, b, outcome)
 
 
 def _unlabelled(bags: Bags) -> Bags:
@@ -66,8 +59,10 @@ def main() -> None:
     train, val, test = bags.subset(train_idx), bags.subset(val_idx), bags.subset(test_idx)
     rng = np.random.default_rng(args.seed)
     forms = LabelForms(
-        train=FormLabels(preferences=noiseless_pairs(train.returns, args.pairs, rng)),
-        val=FormLabels(preferences=noiseless_pairs(val.returns, max(args.pairs // 8, 1), rng)),
+        train=FormLabels(preferences=noiseless_preferences(train.returns, args.pairs, rng)),
+        val=FormLabels(
+            preferences=noiseless_preferences(val.returns, max(args.pairs // 8, 1), rng)
+        ),
     )
     config = _model_config("csc", get_task(args.task), train)
     torch.manual_seed(args.seed)

@@ -129,6 +129,7 @@ __all__ = [
     "Ratings",
     "bradley_terry_loss",
     "evaluate_forms",
+    "noiseless_preferences",
     "ordered_thresholds",
     "ordinal_log_likelihood",
     "ordinal_loss",
@@ -272,6 +273,16 @@ class LabelForms:
             "preference": {name: len(p.preferences) for name, p in parts.items()},
             "rating": {name: len(p.ratings) for name, p in parts.items()},
         }
+
+
+def noiseless_preferences(returns: NDArray[Any], n: int, rng: np.random.Generator) -> Preferences:
+    """A noiseless labeller's preferences: ``n`` pairs of bags drawn uniformly (a pair of a bag
+    with itself is dropped, so slightly fewer come back), each labelled by the bags' true
+    ``returns``: 1 when a's is higher, 0 when b's is, a tie (½) when they are equal."""
+    a, b = rng.integers(0, len(returns), n), rng.integers(0, len(returns), n)
+    a, b = a[a != b], b[a != b]
+    ra, rb = returns[a], returns[b]
+    return Preferences.of(a, b, np.where(ra > rb, 1.0, np.where(ra < rb, 0.0, 0.5)))
 
 
 # -- the losses ---------------------------------------------------------------------------

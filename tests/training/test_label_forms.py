@@ -19,6 +19,7 @@ import torch
 from sqlalchemy import insert
 from typer.testing import CliRunner
 
+from benchmarks.label_form_weights import counting
 from spectator.cli import app
 from spectator.labelstore import PREFERENCES, RATINGS, TASK_SCALES, preference_digest
 from spectator.models import ModelConfig, build_model, fit_zscore, load_checkpoint
@@ -31,6 +32,7 @@ from spectator.training.label_forms import (
     Preferences,
     Ratings,
     bradley_terry_loss,
+    noiseless_preferences,
     ordered_thresholds,
     ordinal_loss,
     ordinal_probabilities,
@@ -55,28 +57,6 @@ from spectator.training.mil_training import TrainConfig, train_model
 
 torch.set_num_threads(1)
 runner = CliRunner()
-
-
-def _counting(n: int, seed: int, t_max: int = 12) -> Bags:
-    """A counting task (non-Markovian): feature 0 is a flag (on with probability 0.2), feature
-    1 noise; the reward is 1 on every step after the first flag's."""
-    rng = np.random.default_rng(seed)
-    lengths = rng.integers(4, t_max + 1, n)
-    x = np.zeros((n, t_max, 2), np.float32)
-    rewards = np.zeros((n, t_max), np.float32)
-    for i, t in enumerate(lengths):
-        x[i, :t, 0] = rng.random(t) < 0.2
-        x[i, :t, 1] = rng.normal(size=t)
-        rewards[i, 1:t] = (np.cumsum(x[i, :t, 0]) > 0)[:-1]
-    return Bags(x, lengths.astype(np.int64), rewards.sum(1), rewards)
-
-
-def _noiseless_pairs(bags: Bags, n: int, rng: np.random.Generator) -> Preferences:
-    """``n`` random pairs labelled by their true returns (a tie when equal)."""
-    a, b = rng.integers(0, len(bags), n), rng.integers(0, len(bags), n)
-    a, b = a[a != b], b[a != b]
-    ra, rb = bags.returns[a], bags.returns[b]
-    return Preferences.of(a, b, np.where(ra > rb, 1.0, np.where(ra < rb, 0.0, 0.5)))
 
 
 def _without_returns(bags: Bags, keep: np.ndarray | None = None) -> Bags:
@@ -206,10 +186,11 @@ def test_the_scale_free_metrics() -> None:
 def test_preferences_alone_rank_held_out_bags() -> None:
     """Noiseless Bradley–Terry labels of a counting task, no return anywhere: the model ranks
     held-out bags by their true return, and its per-step rewards follow the true ones."""
-    train, val, test = _counting(150, 0), _counting(30, 1), _counting(50, 2)
+    train, val, test = counting(150, 0), counting(30, 1), counting(50, 2)
     rng = np.random.default_rng(0)
     forms = LabelForms(
-        FormLabels(_noiseless_pairs(train, 300, rng)), FormLabels(_noiseless_pairs(val, 80, rng))
+        FormLabels(noiseless_preferences(train.returns, 300, rng)),
+        FormLabels(noiseless_preferences(val.returns, 80, rng)),
     )
     model = _model("csc", "toy", train)
     before = evaluate_fit(model, test)
@@ -219,7 +200,7 @@ def test_preferences_alone_rank_held_out_bags() -> None:
     assert fit.return_spearman is not None and fit.return_spearman > 0.85, (before, fit)
     assert fit.reward_spearman is not None and fit.reward_spearman > 0.5, fit  # reported
     assert fit.reward_pearson is not None and fit.reward_affine_mse is not None
-    held_out = _noiseless_pairs(test, 200, np.random.default_rng(1))
+    held_out = noiseless_preferences(test.returns, 200, np.random.default_rng(1))
     accuracy = pair_accuracy(_predicted(model, test), held_out)
     assert accuracy is not None and accuracy > 0.85
     # The scale: τ fixed at 1 (no return labels); the val criterion is the BT loss alone.
@@ -243,12 +224,14 @@ def test_returns_preferences_and_ratings_train_together() -> None:
     """Returns on a third of the training bags, preferences and ratings on all: the return
     MSE falls, τ and the rating scale are learnt (returns set the scale), the thresholds stay
     ordered, and the bags without a return never enter the return loss."""
-    train, val = _counting(120, 3), _counting(30, 4)
+    train, val = counting(120, 3), counting(30, 4)
     rng = np.random.default_rng(2)
     level = np.digitize(train.returns, [2.5, 6.5])
     forms = LabelForms(
-        FormLabels(_noiseless_pairs(train, 200, rng), Ratings.of(np.arange(120), level)),
-        FormLabels(_noiseless_pairs(val, 40, rng)),
+        FormLabels(
+            noiseless_preferences(train.returns, 200, rng), Ratings.of(np.arange(120), level)
+        ),
+        FormLabels(noiseless_preferences(val.returns, 40, rng)),
     )
     keep = np.arange(120) % 3 == 0
     model = _model("csc", "toy", train)
@@ -279,15 +262,15 @@ def test_members_trained_together_equal_train_model_on_label_forms(
     """Two epochs of preferences only (nav2d: dropout in both forwards), of returns with
     preferences and ratings, and of returns with 3 pairs (steps without a pair, whose form
     parameters step on a zero gradient): each member as ``train_model`` trains it alone."""
-    train, val = _counting(40, 5), _counting(12, 6)
+    train, val = counting(40, 5), counting(12, 6)
     rng = np.random.default_rng(3)
     ratings = Ratings.of(np.arange(0, 40, 2), np.digitize(train.returns[::2], [2.5, 6.5]))
     forms = LabelForms(
         FormLabels(
-            _noiseless_pairs(train, 3 if kinds == "few pairs" else 50, rng),
+            noiseless_preferences(train.returns, 3 if kinds == "few pairs" else 50, rng),
             ratings if kinds == "all" else Ratings.empty(),
         ),
-        FormLabels(_noiseless_pairs(val, 20, rng)),
+        FormLabels(noiseless_preferences(val.returns, 20, rng)),
     )
     keep = {"preferences": None, "all": np.arange(40) % 4 == 0, "few pairs": np.ones(40, bool)}[
         kinds
@@ -320,8 +303,10 @@ def test_members_trained_together_equal_train_model_on_label_forms(
 
 
 def test_training_needs_labels_of_a_kind_it_can_watch() -> None:
-    train, val = _counting(20, 7), _counting(6, 8)
-    forms = LabelForms(FormLabels(_noiseless_pairs(train, 30, np.random.default_rng(0))))
+    train, val = counting(20, 7), counting(6, 8)
+    forms = LabelForms(
+        FormLabels(noiseless_preferences(train.returns, 30, np.random.default_rng(0)))
+    )
     model = _model("csc", "toy", train)
     config = TrainConfig(max_epochs=1)
     with pytest.raises(ValueError, match="validation split has no label"):
