@@ -58,6 +58,28 @@ def write_checkpoints(root: Path) -> Path:
     return root
 
 
+def nav2d_member(seed: int) -> Any:
+    """A nav2d-size CSC model with its own z-score normaliser and weights moved off their
+    initialisation (so that an ensemble of them disagrees), in eval mode."""
+    gen = np.random.default_rng(seed)
+    config = ModelConfig.from_preset(
+        "csc",
+        "nav2d",
+        obs_names=("x", "y"),
+        normaliser=NormaliserSpec(
+            "zscore",
+            tuple(gen.uniform(0.3, 0.7, 2).tolist()),
+            tuple(gen.uniform(0.2, 0.4, 2).tolist()),
+        ),
+    )
+    torch.manual_seed(seed)
+    model = build_model(config)
+    with torch.no_grad():
+        for p in model.parameters():
+            p.add_(torch.randn_like(p) * 0.3)
+    return model.eval()
+
+
 def problem(status: int, slug: str, detail: str = "what to do", **extra: Any) -> httpx.Response:
     """A problem+json response like the service's."""
     body = {

@@ -15,7 +15,7 @@ import httpx
 import numpy as np
 import pytest
 import torch
-from client_helpers import FAST_RETRIES, AppFactory, Forwarder
+from client_helpers import FAST_RETRIES, AppFactory, Forwarder, nav2d_member
 from gymnasium.vector import AutoresetMode, SyncVectorEnv
 from stable_baselines3.common.vec_env import DummyVecEnv
 
@@ -23,9 +23,6 @@ from spectator.client import RemoteReward, RewardClient, VectorRemoteReward
 from spectator.client.sb3 import VecRemoteReward
 from spectator.models import (
     EnsembleRewardModel,
-    ModelConfig,
-    NormaliserSpec,
-    build_model,
     load_checkpoint,
     save_checkpoint,
 )
@@ -37,33 +34,12 @@ K = 3
 TOL = {"atol": 1e-5, "rtol": 1e-5}
 
 
-def _member(seed: int) -> Any:
-    """A nav2d-size CSC observing [x, y], every parameter perturbed, its own normaliser."""
-    gen = np.random.default_rng(seed)
-    config = ModelConfig.from_preset(
-        "csc",
-        "nav2d",
-        obs_names=("x", "y"),
-        normaliser=NormaliserSpec(
-            "zscore",
-            tuple(gen.uniform(0.3, 0.7, 2).tolist()),
-            tuple(gen.uniform(0.2, 0.4, 2).tolist()),
-        ),
-    )
-    torch.manual_seed(seed)
-    model = build_model(config)
-    with torch.no_grad():
-        for p in model.parameters():
-            p.add_(torch.randn_like(p) * 0.3)
-    return model.eval()
-
-
 @pytest.fixture(scope="module")
 def ensemble_models(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """key-ens-csc (K members) and key-csc (one model), each v1."""
     root = tmp_path_factory.mktemp("ensemble-client-models")
-    save_checkpoint(_member(300), root / "key-csc" / "v1.safetensors", task="key")
-    ensemble = EnsembleRewardModel([_member(200 + k) for k in range(K)])
+    save_checkpoint(nav2d_member(300), root / "key-csc" / "v1.safetensors", task="key")
+    ensemble = EnsembleRewardModel([nav2d_member(200 + k) for k in range(K)])
     save_checkpoint(ensemble, root / "key-ens-csc" / "v1.safetensors", task="key")
     return root
 

@@ -11,8 +11,7 @@ from typing import Any
 import httpx
 import numpy as np
 import pytest
-import torch
-from client_helpers import FAST_RETRIES, AppFactory, Forwarder
+from client_helpers import FAST_RETRIES, AppFactory, Forwarder, nav2d_member
 
 from spectator.client import (
     AsyncRewardClient,
@@ -26,38 +25,17 @@ from spectator.client import (
 )
 from spectator.models import (
     EnsembleRewardModel,
-    ModelConfig,
-    NormaliserSpec,
-    build_model,
     load_checkpoint,
     save_checkpoint,
 )
 
 
-def _member(seed: int) -> Any:
-    gen = np.random.default_rng(seed)
-    config = ModelConfig.from_preset(
-        "csc",
-        "nav2d",
-        obs_names=("x", "y"),
-        normaliser=NormaliserSpec(
-            "zscore", tuple(gen.normal(0, 1, 2).tolist()), tuple(gen.uniform(0.5, 2, 2).tolist())
-        ),
-    )
-    torch.manual_seed(seed)
-    model = build_model(config)
-    with torch.no_grad():
-        for p in model.parameters():
-            p.add_(torch.randn_like(p) * 0.3)
-    return model.eval()
-
-
 @pytest.fixture(scope="module")
 def query_models(tmp_path_factory: pytest.TempPathFactory) -> Path:
     root = tmp_path_factory.mktemp("query-client-models")
-    ensemble = EnsembleRewardModel([_member(s) for s in range(3)])
+    ensemble = EnsembleRewardModel([nav2d_member(s) for s in range(3)])
     save_checkpoint(ensemble, root / "key-ens-csc" / "v1.safetensors", task="key")
-    save_checkpoint(_member(9), root / "key-csc" / "v1.safetensors", task="key")
+    save_checkpoint(nav2d_member(9), root / "key-csc" / "v1.safetensors", task="key")
     return root
 
 
