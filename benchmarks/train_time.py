@@ -1,7 +1,10 @@
 """Wall time to early stop for CSC models, from the sweep's own records and fresh runs.
 
-Run: ``python -m benchmarks.train_time [--runs runs] [--fresh TASK ...]`` after
-``experiments/scripts/train_all.sh``. Writes its section of docs/benchmarks.md. Each run records the
+Run: ``python -m benchmarks.train_time [--runs runs] [--fresh TASK ...] [--doc
+docs/benchmarks.md]`` after ``experiments/scripts/train_all.sh``. Prints its section, and with
+``--doc`` writes it into that page; a section written without ``--fresh`` keeps the page's
+fresh-runs table as it was (``--fresh TASK ...`` remeasures it: minutes per 2D task, about
+15 on Lunar Lander). Each run records the
 seconds ``train_model`` took (epochs until early stopping or the epoch limit, validation included).
 The sweep's runs shared the machine with whatever else ran then (sometimes a third job: their load
 average is not recorded), so ``--fresh TASK`` also trains one CSC model of TASK now, with the task's
@@ -38,6 +41,12 @@ def main() -> None:
         metavar="TASK",
         help="also train one model of each TASK now (seed 0, the recipe) and time it",
     )
+    parser.add_argument(
+        "--doc",
+        type=Path,
+        help="write the section into this page (docs/benchmarks.md); without --fresh, the "
+        "page's fresh-runs table is kept",
+    )
     args = parser.parse_args()
     rows = []
     for task_dir in sorted(p for p in args.runs.iterdir() if (p / args.arch).is_dir()):
@@ -66,14 +75,36 @@ def main() -> None:
         "target s",
     ]  # fmt: skip
     text = (
-        f"## Training time to early stop (`python -m benchmarks.train_time`)\n\n"
+        "## Training time to early stop (`python -m benchmarks.train_time --doc "
+        "docs/benchmarks.md`)\n\n"
         f"{machine_line()} {args.arch.upper()} runs of `experiments/scripts/train_all.sh`, "
         "two jobs at once with one torch thread each.\n\n" + markdown_table(header, rows)
     )
     if args.fresh:
         text += "\n\n" + fresh_runs(args.fresh, args.arch)
+    elif args.doc is not None:
+        kept = _kept_fresh_table(args.doc, args.arch)
+        if kept:
+            text += "\n\n" + kept
     print(text)
-    write_section("train_time", text)
+    if args.doc is not None:
+        write_section("train_time", text, args.doc)
+
+
+def _kept_fresh_table(doc: Path, arch: str) -> str | None:
+    """The fresh-runs table of the page's current section (from its heading to the section's
+    end), or None where the page has none."""
+    if not doc.is_file():
+        return None
+    page = doc.read_text(encoding="utf-8")
+    begin, end = "<!-- BEGIN train_time -->", "<!-- END train_time -->"
+    if begin not in page or end not in page:
+        return None
+    section = page[page.index(begin) + len(begin) : page.index(end)]
+    heading = f"Fresh {arch.upper()} runs (`--fresh"
+    if heading not in section:
+        return None
+    return section[section.index(heading) :].strip()
 
 
 def _against_target(task: str, seconds: float) -> str:
@@ -116,7 +147,8 @@ def fresh_runs(tasks: list[str], arch: str) -> str:
         "task", "s", "epochs", "s / epoch", "test reward MSE", "load average (1 min)", "target s",
     ]  # fmt: skip
     return (
-        f"Fresh {arch.upper()} runs (`--fresh`): seed 0, the task's recipe, one torch thread, "
+        f"Fresh {arch.upper()} runs (`--fresh {' '.join(tasks)}`): seed 0, the task's recipe, "
+        "one torch thread, "
         "while at most one other job ran:\n\n" + markdown_table(header, rows)
     )
 

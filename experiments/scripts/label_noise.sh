@@ -24,7 +24,7 @@ main() {
         exec 9> "runs/logs/$0-csc-noise$1-r$2.lock"
         flock -n 9 || { echo "running elsewhere: $0 noise $1 r$2"; exit 0; }
         [ -f "runs/$0/csc/noise$1/r0$2/metrics.json" ] && exit 0  # finished while we looked
-        spectator train --task "$0" --model csc --label-noise "$1" --first-repeat "$2" --quiet \
+        spectator train --task "$0" --model csc --label-noise "$1" --first-repeat "$2" --out runs --quiet \
             > "$log" 2>&1 && tail -n 1 "$log" || echo "FAILED $0 noise $1 r$2 (see $log)"
     '
 }

@@ -32,7 +32,7 @@ done
 # 1. the task, and labelled episodes of a simple policy
 spectator tasks show lake > /dev/null 2>&1 || spectator tasks create lake --obs-dim 2 \
     --obs-names row,col --description "FrozenLake-v1 4x4, not slippery: home pays once the key is fetched"
-if [ ! -f "$OUT/collect.log" ]; then
+if [ ! -f "$OUT/collect.log" ] || [ ! -f "$WORK/labels.sqlite" ]; then  # the labels are not in git
     python -m experiments.own_task.collect --episodes 1000 2>&1 | tail -1 | tee "$OUT/collect.log"
 fi
 

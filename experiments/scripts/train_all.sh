@@ -9,7 +9,7 @@
 # fewer starts than its recipe now asks trains only the missing ones). Datasets are
 # generated first if missing. Repeats: 10 for CSC and 5 for the others on the toy and 2D
 # tasks; 5 for CSC and 2 for the others on Lunar Lander.
-# Afterwards: spectator evaluate --ship models/checkpoints
+# Afterwards: spectator evaluate --runs runs --ship models/checkpoints
 set -euo pipefail
 # The whole script is one function, read before it runs: editing this file while a sweep
 # runs does not change (or break) the running sweep.
@@ -56,7 +56,7 @@ main() {
         exec 9> "runs/logs/$0-$1-r$2.lock"  # held until this run ends, by the trainer too
         flock -n 9 || { echo "running elsewhere: $0 $1 r$2"; exit 0; }
         [ -n "$(echo "$0 $1 $2" | spectator pending --out runs)" ] || exit 0  # finished while we looked
-        spectator train --task "$0" --model "$1" --repeats 1 --first-repeat "$2" --quiet > "$log" 2>&1 \
+        spectator train --task "$0" --model "$1" --repeats 1 --first-repeat "$2" --out runs --quiet > "$log" 2>&1 \
             && tail -n 1 "$log" || echo "FAILED $0 $1 r$2 (see $log)"
     '
 }

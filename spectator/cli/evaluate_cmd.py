@@ -22,9 +22,13 @@ def _mean_sem(runs: list[dict[str, Any]], key: str) -> str:
 
 
 def evaluate(
-    runs: Annotated[Path, typer.Option(help="Folder of runs written by `spectator train`.")] = Path(
-        "runs"
-    ),
+    runs: Annotated[
+        Path,
+        typer.Option(
+            help="Folder of runs written by `spectator train` (its default, data/runs; the "
+            "paper sweep's committed runs: --runs runs)."
+        ),
+    ] = Path("data/runs"),
     ship: Annotated[
         Path | None,
         typer.Option(

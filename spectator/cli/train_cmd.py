@@ -71,9 +71,13 @@ def train(
         str | None,
         typer.Option(envvar="SPECTATOR_TOKEN", help="Bearer token for --server's reload."),
     ] = None,
-    out: Annotated[Path, typer.Option(help="Where runs go: OUT/<task>/<arch>/rNN/.")] = Path(
-        "runs"
-    ),
+    out: Annotated[
+        Path,
+        typer.Option(
+            help="Where runs go: OUT/<task>/<arch>/rNN/ (default data/runs, git-ignored; the "
+            "paper sweep's committed runs are in runs/, --out runs)."
+        ),
+    ] = Path("data/runs"),
     lr: Annotated[float | None, typer.Option(help="Override the task recipe's lr.")] = None,
     batch_size: Annotated[int | None, typer.Option(help="Override the batch size.")] = None,
     max_epochs: Annotated[int | None, typer.Option(help="Override the epoch limit.")] = None,
@@ -189,9 +193,13 @@ def train(
 
 
 def pending(
-    out: Annotated[Path, typer.Option(help="Where runs go: OUT/<task>/<arch>/rNN/.")] = Path(
-        "runs"
-    ),
+    out: Annotated[
+        Path,
+        typer.Option(
+            help="Where runs go: OUT/<task>/<arch>/rNN/ (default data/runs, git-ignored; the "
+            "paper sweep's committed runs are in runs/, --out runs)."
+        ),
+    ] = Path("data/runs"),
 ) -> None:
     """Filter a sweep's queue to the runs that still need training (for scripts).
 
