@@ -75,6 +75,7 @@ PROBLEMS: dict[str, tuple[int, str]] = {
     "self-comparison": (422, "Preference between an episode and itself"),
     "rating-out-of-scale": (422, "Rating not on the task's scale"),
     "not-an-ensemble": (422, "Model is not an ensemble of the task"),
+    "no-probes": (422, "Model's task has no scripted probes"),
     "session-limit": (429, "Session limit reached"),
     "internal-error": (500, "Internal server error"),
     "models-loading": (503, "Models are still loading"),

@@ -1,7 +1,7 @@
 """``spectator probe``: what a reward model has learnt, as pictures (Early et al. 2022, appendix G).
 
 Holds :func:`reward_maps` and :func:`hidden_probes` (the arrays) and :func:`write_probes`
-(the PNGs). For each context prefix (:data:`spectator.training.probe_paths.CONTEXTS`) the model is
+(the PNGs). For each context prefix (:data:`spectator.tasks.probe_paths.CONTEXTS`) the model is
 streamed through the prefix, then asked for the next step's reward at every point of a grid
 over the plane; for each scripted probe trajectory the 2-d hidden state is drawn step by
 step beside the model's and the oracle's rewards.
@@ -16,8 +16,8 @@ import torch
 from numpy.typing import NDArray
 
 from spectator.models import MILRewardModel, load_checkpoint
+from spectator.tasks.probe_paths import CONTEXTS, PROBES
 from spectator.tasks.registry import make_oracle
-from spectator.training.probe_paths import CONTEXTS, PROBES
 
 __all__ = ["hidden_probes", "reward_maps", "write_probes"]
 

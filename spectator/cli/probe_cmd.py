@@ -13,7 +13,13 @@ __all__ = ["probe"]
 def probe(
     task: Annotated[str, typer.Option(help="timer, moving, key, charger or lunar_lander.")],
     checkpoint: Annotated[Path, typer.Option(help="A .safetensors checkpoint of that task.")],
-    out: Annotated[Path, typer.Option(help="Folder for the PNGs.")] = Path("docs/paper/probes"),
+    out: Annotated[
+        Path,
+        typer.Option(
+            help="Folder for the PNGs (default data/probes, git-ignored; the pages' pictures "
+            "of the shipped models are drawn with --out docs/paper/probes)."
+        ),
+    ] = Path("data/probes"),
 ) -> None:
     """Draw what a model learnt (Early et al. 2022, appendix G, figures A2–A5).
 
@@ -23,7 +29,7 @@ def probe(
     trajectories, with the model's and the oracle's rewards).
     """
     from spectator.models import CheckpointError
-    from spectator.training.probe_paths import PROBES
+    from spectator.tasks.probe_paths import PROBES
     from spectator.training.probing import write_probes
 
     if task not in PROBES:

@@ -28,6 +28,7 @@ ADMIN = {
     "/v1/preferences",
     "/v1/ratings",
     "/v1/tasks/{name}/scale",
+    "/ui/session",  # the login check of the page at /ui (docs/guide/ui.md)
 }
 # Paths whose reads are data calls but whose writes need a token.
 ADMIN_WRITES = {("post", "/v1/tasks")}

@@ -10,8 +10,8 @@ from typer.testing import CliRunner
 
 from spectator.cli import app
 from spectator.models import ModelConfig, build_model, save_checkpoint
+from spectator.tasks.probe_paths import PROBES, walk
 from spectator.tasks.registry import get_task
-from spectator.training.probe_paths import PROBES, walk
 from spectator.training.probing import GRID, hidden_probes, reward_maps
 
 runner = CliRunner()

@@ -5,6 +5,10 @@ Holds :func:`walk` (a noise-free path through waypoints, with waits), :data:`PRO
 :data:`CONTEXTS` (task → named prefixes after which the predicted reward is mapped over
 the plane). Positions follow the 2D simulator's 0.1 moves; Lunar Lander probes are built
 from hand-set state vectors (position, zero velocity, legs in contact on the pad).
+
+They are task knowledge (numpy only), shared by ``spectator probe`` (the PNGs of
+:mod:`spectator.training.probing`) and the service's live probe for the page at ``/ui``
+(:mod:`spectator.service.ui.probe`), which may not import the training package.
 """
 
 from __future__ import annotations
