@@ -8,6 +8,7 @@ from spectator import __version__
 from spectator.cli.data_cmd import app as data_app
 from spectator.cli.evaluate_cmd import evaluate
 from spectator.cli.labels_cmd import app as labels_app
+from spectator.cli.loop_cmd import loop
 from spectator.cli.models_cmd import app as models_app
 from spectator.cli.probe_cmd import probe
 from spectator.cli.retrain_cmd import retrain
@@ -37,6 +38,7 @@ app.command("pending")(pending)
 app.command("evaluate")(evaluate)
 app.command("probe")(probe)
 app.command("retrain")(retrain)
+app.command("loop")(loop)
 
 
 def _version_callback(value: bool) -> None:

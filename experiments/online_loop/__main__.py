@@ -1,0 +1,3 @@
+from experiments.online_loop.study import main
+
+raise SystemExit(main())
