@@ -1,5 +1,6 @@
 """The reward service under load, against a bare FastAPI endpoint (each section's report states
-its target) and with micro-batching on and off.
+its target) and with micro-batching on and off; the Redis store against the memory store, and
+two servers sharing one Redis.
 
 Run: ``python -m benchmarks.service`` (about two and a half minutes; ``--quick`` for a smoke run
 that prints and writes nothing). Needs Redis for section 5 (``SPECTATOR_REDIS_URL``, default
@@ -10,6 +11,13 @@ Every server is a real uvicorn process (one worker, uvloop + httptools) on 127.0
 to CPU 0 while the client processes run on CPU 1, so on a 2-core machine client and
 server do not take turns on one core. The model is a nav2d-size CSC (2→64→32→32, LSTM 2,
 head 34→16→1), the size the 2D tasks serve. Baselines run in the same invocation.
+
+Several workers sharing Redis: ``spectator serve --workers 2`` on the Redis store (both
+workers on CPU 0 with everything else; on this 2-core machine the figure is what sharing
+costs, not what more cores would give), and two single-worker servers on one Redis with
+each session's steps alternating between them, every step reaching the server that did not
+take the one before (the worst case for the record copies each worker keeps: every step
+reads the record and writes it, two round trips).
 """
 
 from __future__ import annotations
@@ -28,11 +36,13 @@ from pathlib import Path
 import httpx
 
 from benchmarks.report import write_section
-from benchmarks.service_load import LoadResult, RequestSpec, load, sequential
+from benchmarks.service_load import LoadResult, RequestSpec, load, read_response, sequential
 from benchmarks.service_profile import asgi_profile, session_memory
 from benchmarks.service_report import ms, report
 
 ROOT = Path(__file__).resolve().parents[1]
+WORKERS2 = "step, Redis store, 2 workers"
+SECOND = "second server on the same Redis"
 STEP_BODY = '{"t":{t},"observations":[[0.31,0.62]]}'
 
 
@@ -120,6 +130,35 @@ def _httpx_sequential(server: Server, n: int) -> list[float]:
     return out
 
 
+def _alternating(a: Server, b: Server, n: int, warmup: int = 200) -> LoadResult:
+    """One session's one-step requests, each to the other server than the one before."""
+    import asyncio
+
+    sid = a.sessions(1)[0]
+    specs = (a.spec(), b.spec())
+
+    async def run() -> LoadResult:
+        conns = [await asyncio.open_connection(s.host, s.port) for s in specs]
+        latencies: list[float] = []
+        errors = 0
+        t_start = time.perf_counter()
+        for t in range(warmup + n):
+            if t == warmup:
+                t_start = time.perf_counter()
+            reader, writer = conns[t % 2]
+            t0 = time.perf_counter()
+            writer.write(specs[t % 2].request(sid, t))
+            status, _ = await read_response(reader)
+            if t >= warmup:
+                latencies.append(time.perf_counter() - t0)
+                errors += status != 200
+        for _, writer in conns:
+            writer.close()
+        return LoadResult(n, time.perf_counter() - t_start, latencies, errors)
+
+    return asyncio.run(run())
+
+
 def _vector_body(sids: list[str]) -> str:
     items = ",".join(f'{{"session_id":"{s}","t":{{t}},"observation":[0.31,0.62]}}' for s in sids)
     return '{"items":[' + items + "]}"
@@ -190,8 +229,10 @@ def main() -> None:
         "step, memory store": {},
         "step, memory store, micro-batching": {"microbatch": "true"},
     }
+    redis_env = {"session_store": redis_url or "", "redis_prefix": prefix}
     if redis_url:
-        configs["step, Redis store"] = {"session_store": redis_url, "redis_prefix": prefix}
+        configs["step, Redis store"] = redis_env
+        configs[WORKERS2] = redis_env | {"workers": "2"}
     rounds = 1 if args.quick else 3
     seq_rounds = 2 if args.quick else 7
     rounds_p50: dict[str, list[float]] = {}
@@ -201,27 +242,40 @@ def main() -> None:
     conc: dict[str, LoadResult] = {}
     vector: dict[str, LoadResult] = {}
     servers: dict[str, Server] = {}
+    alternating: LoadResult | None = None
     try:
         for name, env in configs.items():
             servers[name] = Server(
                 "bare" if name.startswith("bare") else "spectator", models, **env
             )
+        if redis_url:
+            servers[SECOND] = Server("spectator", models, **redis_env)
         # Rounds interleave the servers, so a change in the machine's other load during the
         # run falls on every configuration alike; sequential rounds are short and many, so
         # that each round gives a paired on/off comparison.
-        seq_sids = {name: server.sessions(1)[0] for name, server in servers.items()}
-        seq_t = dict.fromkeys(servers, 0)
+        sequential_servers = {n: s for n, s in servers.items() if n not in (WORKERS2, SECOND)}
+        seq_sids = {name: server.sessions(1)[0] for name, server in sequential_servers.items()}
+        seq_t = dict.fromkeys(sequential_servers, 0)
         for r in range(seq_rounds):
             print(f"sequential round {r + 1}/{seq_rounds}", flush=True)
-            for name, server in servers.items():
+            for name, server in sequential_servers.items():
                 result = sequential(server.spec(), seq_sids[name], n=n_seq, start=seq_t[name])
                 seq_t[name] += n_seq + 200
                 _merge(seq, name, result)
                 rounds_p50.setdefault(name, []).append(ms(result.latencies, 50))
-        for name, server in servers.items():
+            if redis_url:
+                result = _alternating(servers["step, Redis store"], servers[SECOND], n_seq)
+                if alternating is None:
+                    alternating = result
+                else:
+                    alternating.latencies.extend(result.latencies)
+                    alternating.errors += result.errors
+        for name, server in sequential_servers.items():
             seq_httpx[name] = _httpx_sequential(server, n_seq)
         for r in range(rounds):
             for name, server in servers.items():
+                if name == SECOND:
+                    continue
                 print(f"load round {r + 1}/{rounds}: {name}", flush=True)
                 sids = server.sessions(64)
                 result = load(server.spec(), sids, processes=procs, duration=duration, cpu=1)
@@ -252,6 +306,7 @@ def main() -> None:
         load_before,
         ratios,
         gains,
+        alternating,
     )
     if args.quick:
         print("(--quick: docs/benchmarks.md left as it was)")

@@ -131,9 +131,13 @@ def load(
 ) -> LoadResult:
     """``len(sids)`` connections (one session each) over ``processes`` for ``duration`` s."""
     groups = [sids[i::processes] for i in range(processes)]
-    start = time.time() + 1.5 + 0.2 * processes  # after every process has started
     ctx = multiprocessing.get_context("spawn")
     with ProcessPoolExecutor(processes, mp_context=ctx) as pool:
+        # Every process started and its imports done before the clock starts: on a loaded
+        # machine a spawned process took longer than a fixed lead (the run measured nothing).
+        for ready in [pool.submit(time.sleep, 0.05) for _ in range(2 * processes)]:
+            ready.result()
+        start = time.time() + 0.5 + 0.1 * processes
         futures = [pool.submit(_client_process, spec, g, start, duration, cpu) for g in groups]
         parts = [f.result() for f in futures]
     latencies = [x for p in parts for x in p[2]]

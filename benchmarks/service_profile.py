@@ -3,8 +3,9 @@ what an idle session costs in memory.
 
 :func:`asgi_profile` calls the ASGI apps directly (no sockets, no uvicorn), so what it
 measures is the app's own work per request: the bare FastAPI endpoint, our step endpoint,
-and a cProfile of the latter split into layers (the framework, our session rules, the model
-maths, body parsing, the response).
+``POST /v1/steps`` with 64 environments, and a cProfile of the step endpoint split into
+layers (the ASGI entry and the fast path, our session rules, the model maths, body parsing,
+the response).
 
 :func:`session_memory` creates sessions in the in-memory store through the service and
 measures the Python heap they hold with tracemalloc, idle (fresh) and after one step (the
@@ -62,27 +63,31 @@ def _asgi_call(app: Any, path: str, body: bytes) -> _Call:
 
 
 def _layers(stats: pstats.Stats) -> list[tuple[str, float]]:
-    """Share of the profiled time in each layer of a step request."""
+    """Share of the profiled time in each layer of a step request (the fast path,
+    spectator.service.api.fast_steps, answers it)."""
     rows = stats.stats  # type: ignore[attr-defined]
     total = sum(row[2] for row in rows.values())
 
     def cum(path: str, name: str) -> float:
         return sum(r[3] for (f, _, fn), r in rows.items() if f.endswith(path) and fn == name)
 
+    def builtin(name: str) -> float:
+        return sum(r[3] for (f, _, fn), r in rows.items() if f == "~" and name in fn)
+
     maths = cum("models/numpy_step.py", "step")
     rules = cum("service/sessions.py", "step") - maths
-    body = cum("service/api/body.py", "read_json")
-    response = cum("service/api/responses.py", "json_response")
-    endpoint = cum("service/api/routes/steps.py", "step_session")
+    parse = builtin("validate_json")
+    response = builtin("orjson.dumps")
     return [
         (
-            "FastAPI/Starlette (routing, parameters, Request/Response), our 2 middlewares",
-            total - endpoint,
+            "ASGI entry (FastAPI's and Starlette's __call__, error middleware) and the fast "
+            "path's reading, checks, metrics and sending",
+            total - rules - maths - parse - response,
         ),
         ("session rules, record packing, store (spectator.service.sessions)", rules),
         ("model maths (models.NumpyStepper.step)", maths),
-        ("body parsing and validation (read_json)", body),
-        ("response (orjson, Response)", response),
+        ("body parsing and validation (pydantic)", parse),
+        ("response (orjson)", response),
     ]
 
 
@@ -106,14 +111,25 @@ def asgi_profile(models_dir: Path, n: int = 3000) -> dict[str, Any]:
             await _asgi_call(app, step_path, body)()
 
         bare_call = _asgi_call(bare, "/bare/x", b'{"t":0,"observations":[[0.31,0.62]]}')
+        envs = [(await state.sessions.create("key-csc", None, False)).session_id for _ in range(64)]
+        v_box = [0]
+
+        async def vector() -> None:
+            items = ",".join(
+                f'{{"session_id":"{s}","t":{v_box[0]},"observation":[0.31,0.62]}}' for s in envs
+            )
+            v_box[0] += 1
+            await _asgi_call(app, "/v1/steps", ('{"items":[' + items + "]}").encode())()
+
         out: dict[str, Any] = {}
-        for name, call in (("bare", bare_call), ("step", step)):
+        for name, call in (("bare", bare_call), ("step", step), ("vector", vector)):
             for _ in range(300):
                 await call()
+            count = n if name != "vector" else max(n // 20, 20)
             t0 = time.perf_counter()
-            for _ in range(n):
+            for _ in range(count):
                 await call()
-            out[name] = (time.perf_counter() - t0) / n * 1e6
+            out[name] = (time.perf_counter() - t0) / count * 1e6
         profiler = cProfile.Profile()
         profiler.enable()
         for _ in range(n):

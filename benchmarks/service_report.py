@@ -30,9 +30,11 @@ def report(
     load_before: str,
     ratios: list[float],
     gains: list[float],
+    alternating: LoadResult | None = None,
 ) -> str:
     bare = "bare FastAPI endpoint"
     p50_bare = ms(seq[bare].latencies, 50)
+    targets = _targets(seq, conc, vector)
     rows = []
     for name, r in seq.items():
         rows.append(
@@ -43,6 +45,17 @@ def report(
                 f"{ms(r.latencies, 50) / p50_bare:.2f}×",
                 f"{ms(seq_httpx[name], 50):.3f}",
                 f"{r.errors}",
+            ]
+        )
+    if alternating is not None:
+        rows.append(
+            [
+                "step, Redis store, two servers, each step to the other one",
+                f"{ms(alternating.latencies, 50):.3f}",
+                f"{ms(alternating.latencies, 99):.3f}",
+                f"{ms(alternating.latencies, 50) / p50_bare:.2f}×",
+                "",
+                f"{alternating.errors}",
             ]
         )
     seq_table = markdown_table(
@@ -100,16 +113,22 @@ def report(
     )
     return f"""## Reward service (`python -m benchmarks.service`)
 
+{targets}
+
 {machine_line()} Load average before the run: {load_before}; after: {load}
 (other work shares this machine). Servers: one uvicorn worker each, pinned to CPU 0;
 clients on CPU 1, all started together and measured in interleaved rounds, so drift in
 the machine's other load falls on every configuration alike. Model: nav2d-size CSC.
 "Micro-batching" is `SPECTATOR_MICROBATCH=true` with the default window (one event-loop
-turn).
+turn). "2 workers" is `spectator serve --workers 2` on the Redis store, both workers on
+CPU 0 (what sharing one Redis costs, not what more cores would give).
 
 **1. Sequential single-session steps** ({len(seq[bare].latencies)} requests on one
 keep-alive connection, raw asyncio client; the httpx column is what a Python agent using
-`httpx.Client` sees). Target: p50 ≤ 1.2× the bare endpoint.
+`httpx.Client` sees). Target: p50 ≤ 1.2× the bare endpoint. The last row steps one session
+through two single-worker servers on one Redis, each step to the other server: every step
+then reads the record and writes it (two round trips, where a worker that took the step
+before needs one).
 
 {seq_table}
 **2. 64 concurrent sessions** ({procs} client processes, 64 keep-alive connections, one
@@ -117,7 +136,7 @@ session each, {duration} s). Target: ≥ 0.7× the bare endpoint's throughput.
 
 {conc_table}
 **3. `POST /v1/steps` with 64 environments per request** (8 connections, {procs}
-processes, {duration} s). Target: ≥ 30,000 env-steps/s on one worker.
+processes, {duration} s). Target: ≥ 60,000 env-steps/s on one worker.
 
 {vec_table}
 **4. Memory per session, in-memory store** (tracemalloc over {memory["n"]:,.0f} sessions
@@ -126,11 +145,13 @@ created through the service): {memory["idle"]:,.0f} bytes idle (fresh),
 Target: ≤ 2 KiB.
 
 **5. Redis store against the in-memory store**: the "Redis store" rows above (same
-requests; Redis on 127.0.0.1, hiredis parser).
+requests; Redis on 127.0.0.1). Targets: p50 ≤ 1.5× the memory store's, throughput ≥ 0.6×
+its.
 
 **Where a step's server time goes** (in-process, the ASGI apps called directly, no
 sockets): bare endpoint {profile["bare"]:.0f} µs, our step endpoint {profile["step"]:.0f} µs
-per request. cProfile of the step endpoint, by layer:
+per request ({profile["step"] / profile["bare"]:.2f}×); `POST /v1/steps` with 64 environments
+{profile["vector"]:.0f} µs. cProfile of the step endpoint, by layer:
 
 {prof_table}
 **Micro-batching** (paired round by round): low-load p50 on/off
@@ -141,3 +162,29 @@ under that load {ms(conc[mb].latencies, 99):.1f} ms on against
 {ms(conc[mem].latencies, 99):.1f} ms off ({tail:+.0%}).
 Decision: {decision}.
 """
+
+
+def _targets(
+    seq: dict[str, LoadResult], conc: dict[str, LoadResult], vector: dict[str, LoadResult]
+) -> str:
+    """The issue's targets, each with its figure from this run and whether it was met."""
+    bare, mem, red = "bare FastAPI endpoint", "step, memory store", "step, Redis store"
+
+    def line(what: str, got: float, target: float, higher: bool, unit: str = "×") -> list[str]:
+        met = got >= target if higher else got <= target
+        sign = "≥" if higher else "≤"
+        shown = f"{got:,.0f}" if unit == "" else f"{got:.2f}{unit}"
+        goal = f"{target:,.0f}" if unit == "" else f"{target:g}{unit}"
+        verdict = "met" if met else f"missed by {abs(got / target - 1):.0%}"
+        return [what, f"{sign} {goal}", shown, verdict]
+
+    p50 = {name: ms(r.latencies, 50) for name, r in seq.items()}
+    rows = [
+        line("sequential step p50 / bare", p50[mem] / p50[bare], 1.2, False),
+        line("64 sessions' throughput / bare", conc[mem].rate / conc[bare].rate, 0.7, True),
+        line("`POST /v1/steps` × 64, env-steps/s", vector[mem].rate * 64, 60_000, True, ""),
+    ]
+    if red in seq:
+        rows.append(line("Redis p50 / memory p50", p50[red] / p50[mem], 1.5, False))
+        rows.append(line("Redis throughput / memory", conc[red].rate / conc[mem].rate, 0.6, True))
+    return "**Targets** (this run):\n\n" + markdown_table(["target", "goal", "measured", ""], rows)

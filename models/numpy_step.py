@@ -31,11 +31,6 @@ def _np(t: torch.Tensor) -> F32:
     return out
 
 
-def _sigmoid(x: F32) -> F32:
-    out: F32 = 0.5 * (np.tanh(0.5 * x) + 1.0)  # no overflow warnings, unlike 1 / (1 + e^-x)
-    return out
-
-
 @dataclass
 class NumpyStepper:
     """Weights copied out of a model; ``step`` mirrors ``MILRewardModel.step``.
@@ -98,31 +93,74 @@ class NumpyStepper:
             np.zeros(batch_size, np.float32),
         )
 
-    def step(self, x: F32, h: F32, c: F32, prev: F32) -> tuple[F32, F32, F32, F32]:
-        """x (B, D) → rewards (B,), h (B, H), c (B, H), prev (B,)."""
-        e = (np.asarray(x, np.float32) - self.shift) / self.scale
-        for w, b in self.encoder:
-            e = np.maximum(e @ w + b, 0.0)  # B,E
+    def __post_init__(self) -> None:
+        self._prepare()
+
+    def _prepare(self) -> None:
+        """What :meth:`step` reads on every call, worked out once: the LSTM's weights with
+        the input, forget and output gates' columns halved, and the affine map that turns
+        ``tanh`` of those gates into the sigmoids (see :func:`_gate_affine`)."""
+        self._lstm_halved: tuple[F32, F32, F32] | None = None
         if self.lstm is not None:
             w_ih, w_hh, bias = self.lstm
-            gates = e @ w_ih + h @ w_hh + bias  # B,4H in torch's order i, f, g, o
-            i, f, g, o = np.split(gates, 4, axis=-1)
-            c = _sigmoid(f) * c + _sigmoid(i) * np.tanh(g)
-            h = _sigmoid(o) * np.tanh(c)
-        z = {"e": e, "h": h}.get(self.head_mode)
-        if z is None:
-            z = np.concatenate((e, h), axis=-1)
+            half = _gate_affine(w_hh.shape[-2])[0]  # 0.5 on i, f, o; 1 on g
+            self._lstm_halved = (w_ih * half, w_hh * half, bias * half)
+        self._gate_scale, self._gate_shift = _gate_affine(self.h0.shape[-1])
+        self._last = len(self.head) - 1
+
+    def step(self, x: F32, h: F32, c: F32, prev: F32) -> tuple[F32, F32, F32, F32]:
+        """x (B, D) → rewards (B,), h (B, H), c (B, H), prev (B,).
+
+        Written for the one-session step the service makes on every request (B = 1) as
+        much as for batches: a few dozen numpy calls whatever B, each on a fresh array (no
+        buffers shared between calls, so threads can step one model at once). The
+        arithmetic is the plain step's, operation for operation: sigmoid(x) is
+        0.5 (tanh(x / 2) + 1), and halving the gate weights (exact, a power of two) gives
+        the same x / 2, so one ``tanh`` over all 4H gates serves the three sigmoids and g.
+        """
+        e = np.subtract(x, self.shift, dtype=np.float32)
+        e /= self.scale
+        for w, b in self.encoder:
+            e = e @ w
+            e += b
+            np.maximum(e, 0.0, out=e)  # B,E
+        if self._lstm_halved is not None:
+            w_ih, w_hh, bias = self._lstm_halved
+            H = w_hh.shape[0]
+            gates = e @ w_ih
+            gates += h @ w_hh
+            gates += bias
+            np.tanh(gates, out=gates)  # tanh(x / 2) on i, f, o; tanh(g)
+            gates *= self._gate_scale
+            gates += self._gate_shift  # sigmoid(i), sigmoid(f), tanh(g), sigmoid(o)
+            c = gates[:, H : 2 * H] * c
+            c += gates[:, :H] * gates[:, 2 * H : 3 * H]
+            h = np.tanh(c)
+            h *= gates[:, 3 * H :]
+        mode = self.head_mode
+        z = e if mode == "e" else h if mode == "h" else np.concatenate((e, h), axis=-1)
         for k, (w, b) in enumerate(self.head):
-            z = z @ w + b
-            if k < len(self.head) - 1:
-                z = np.maximum(z, 0.0)
+            z = z @ w
+            z += b
+            if k < self._last:
+                np.maximum(z, 0.0, out=z)
         out = z[:, 0]
         if self.leaky_slope is not None:
             out = np.where(out >= 0, out, out * self.leaky_slope)
-        out = (out * self.label_scale).astype(np.float32)
+        out = out * np.float32(self.label_scale)
         if self.cumulative:
             return out - prev, h, c, out
         return out, h, c, prev
+
+
+def _gate_affine(hidden: int) -> tuple[F32, F32]:
+    """(scale, shift) over an LSTM's 4H gates, in torch's order i, f, g, o: 0.5 and 0.5 on
+    i, f and o (``0.5 tanh(x / 2) + 0.5`` is sigmoid(x)), 1 and 0 on g (tanh(g) stays)."""
+    scale = np.full(4 * hidden, 0.5, np.float32)
+    shift = np.full(4 * hidden, 0.5, np.float32)
+    scale[2 * hidden : 3 * hidden] = 1.0
+    shift[2 * hidden : 3 * hidden] = 0.0
+    return scale, shift
 
 
 class EnsembleNumpyStepper(NumpyStepper):
@@ -167,6 +205,7 @@ class EnsembleNumpyStepper(NumpyStepper):
         self.cumulative = first.cumulative
         self.leaky_slope = first.leaky_slope
         self.label_scale = first.label_scale
+        self._prepare()
 
     @classmethod
     def from_ensemble(cls, model: EnsembleRewardModel) -> EnsembleNumpyStepper:
@@ -180,37 +219,56 @@ class EnsembleNumpyStepper(NumpyStepper):
     __eq__ = object.__eq__
     __hash__ = object.__hash__
 
+    def _prepare(self) -> None:
+        self._lstm_halved = None
+        if self.lstm is not None:
+            w_ih, w_hh, bias = self.lstm
+            half = _gate_affine(self.hidden)[0]
+            self._lstm_halved = (w_ih * half, w_hh * half, bias * half)
+        self._gate_scale, self._gate_shift = _gate_affine(self.hidden)
+        self._last = len(self.head) - 1
+
     def _head(self, z: F32) -> F32:
         for k, (w, b) in enumerate(self.head):
-            z = z @ w + b
-            if k < len(self.head) - 1:
-                z = np.maximum(z, 0.0)
+            z = z @ w
+            z += b
+            if k < self._last:
+                np.maximum(z, 0.0, out=z)
         out = z[..., 0]
         if self.leaky_slope is not None:
             out = np.where(out >= 0, out, out * self.leaky_slope)
-        result: F32 = (out * self.label_scale).astype(np.float32)
+        result: F32 = out * np.float32(self.label_scale)
         return result  # K,B
 
     def _members(self, x: F32, h: F32, c: F32) -> tuple[F32, F32, F32]:
-        """Each member's output (K, B) (C_t for the Embedding Space LSTM), h and c (B, K·H)."""
+        """Each member's output (K, B) (C_t for the Embedding Space LSTM), h and c (B, K·H);
+        the LSTM as :meth:`NumpyStepper.step` computes it, one batched product per layer."""
         B, K, H = x.shape[0], self.members, self.hidden
-        e = (np.asarray(x, np.float32)[None] - self.shift) / self.scale  # K,B,D
+        e = np.subtract(np.asarray(x, np.float32)[None], self.shift, dtype=np.float32)
+        e /= self.scale  # K,B,D
         for w, b in self.encoder:
-            e = np.maximum(e @ w + b, 0.0)  # K,B,E
+            e = e @ w
+            e += b
+            np.maximum(e, 0.0, out=e)  # K,B,E
         hk = np.zeros((K, B, 0), np.float32)
-        if self.lstm is not None:
-            w_ih, w_hh, bias = self.lstm
+        if self._lstm_halved is not None:
+            w_ih, w_hh, bias = self._lstm_halved
             hk = np.asarray(h, np.float32).reshape(B, K, H).transpose(1, 0, 2)  # K,B,H
             ck = np.asarray(c, np.float32).reshape(B, K, H).transpose(1, 0, 2)
-            gates = e @ w_ih + hk @ w_hh + bias  # K,B,4H in torch's order i, f, g, o
-            i, f, g, o = np.split(gates, 4, axis=-1)
-            ck = _sigmoid(f) * ck + _sigmoid(i) * np.tanh(g)
-            hk = _sigmoid(o) * np.tanh(ck)
+            gates = e @ w_ih
+            gates += hk @ w_hh
+            gates += bias  # K,B,4H in torch's order i, f, g, o, the i, f, o columns halved
+            np.tanh(gates, out=gates)
+            gates *= self._gate_scale
+            gates += self._gate_shift
+            ck = gates[..., H : 2 * H] * ck
+            ck += gates[..., :H] * gates[..., 2 * H : 3 * H]
+            hk = np.tanh(ck)
+            hk *= gates[..., 3 * H :]
             h = hk.transpose(1, 0, 2).reshape(B, K * H)
             c = ck.transpose(1, 0, 2).reshape(B, K * H)
-        z = {"e": e, "h": hk}.get(self.head_mode)
-        if z is None:
-            z = np.concatenate((e, hk), axis=-1)
+        mode = self.head_mode
+        z = e if mode == "e" else hk if mode == "h" else np.concatenate((e, hk), axis=-1)
         return self._head(z), h, c
 
     def step(self, x: F32, h: F32, c: F32, prev: F32) -> tuple[F32, F32, F32, F32]:
@@ -226,7 +284,7 @@ class EnsembleNumpyStepper(NumpyStepper):
         out, h_new, c_new = self._members(x, h, c)
         mean: F32 = out.mean(0)
         if not self.cumulative:
-            return mean, _member_std(out), h_new, c_new, prev
+            return mean, _member_std(out, mean), h_new, c_new, prev
         return mean - prev, _member_std(out - self._previous(h, c, prev)), h_new, c_new, mean
 
     def _previous(self, h: F32, c: F32, prev: F32) -> F32:
@@ -239,9 +297,16 @@ class EnsembleNumpyStepper(NumpyStepper):
         return out
 
 
-def _member_std(values: F32) -> F32:
-    """Std over the member axis (K, B) → (B,): ``ddof = 1``, 0 for one member."""
-    if values.shape[0] < 2:
+def _member_std(values: F32, mean: F32 | None = None) -> F32:
+    """Std over the member axis (K, B) → (B,): ``ddof = 1``, 0 for one member. The same
+    operations as ``values.std(axis=0, ddof=1)``, without its Python-level wrapper (a tenth
+    of a step at B = 1); ``mean``: ``values.mean(0)``, when the caller has it already."""
+    k = values.shape[0]
+    if k < 2:
         return np.zeros(values.shape[1:], np.float32)
-    out: F32 = values.std(axis=0, ddof=1).astype(np.float32)
+    d = values - (values.mean(0) if mean is None else mean)
+    d *= d
+    var = d.sum(axis=0)
+    var /= np.float32(k - 1)
+    out: F32 = np.sqrt(var, out=var)
     return out

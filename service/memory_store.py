@@ -105,6 +105,12 @@ class MemorySessionStore:
             return SessionMissingError(session_id, expired=True)
         return rec
 
+    def peek(self, session_id: str) -> SessionRecord | None:
+        rec = self._live.get(session_id)
+        if rec is None or rec.expires_at <= self.clock():
+            return None
+        return rec
+
     async def get(self, session_id: str) -> SessionRecord:
         found = self._lookup(session_id)
         if isinstance(found, SessionMissingError):
@@ -125,7 +131,11 @@ class MemorySessionStore:
         if current.t != expected_t:
             return False
         appended = len(observations) if observations and rec.record else 0
-        grown = footprint(rec) - footprint(current) + appended
+        if rec.model == current.model:  # always (a session keeps its model): the short sum
+            grown = len(rec.state) - len(current.state) + appended
+            grown += len(rec.last_answer) - len(current.last_answer)
+        else:
+            grown = footprint(rec) - footprint(current) + appended
         refused = self._budget_refuses(grown)
         if refused is not None:
             return refused

@@ -21,6 +21,19 @@ limit and writes; ``advance`` compares ``t`` and writes (the check-and-set that 
 workers race on one session safely); ``delete`` reads and removes. Scripts are sent by
 SHA (EVALSHA) and reloaded if the server forgot them (a restart or SCRIPT FLUSH).
 
+A step is one script call, not a read and a write: the store keeps a copy of the records
+this process last read or wrote (:meth:`RedisSessionStore.peek`, at most
+:data:`_COPIES` of them, the least recently used dropped first), and a step that advances
+the copy computes from it and sends only ``advance``, whose check-and-set on ``t`` is the
+confirmation (a session's record at a given ``t`` is the one write that advanced it
+there). A copy that another worker overtook fails the check (answer 0), is dropped, and the
+step reads and tries again; a session Redis expired or another worker deleted answers -1.
+A vector step whose items all advance their copies is likewise one ``advance_many`` call
+per model version in the request, without ``get_many``. Those scripts and the record reads
+go over :class:`~spectator.service.redis_wire.RedisWire` (one pipelined connection per
+worker, RESP written directly and parsed by hiredis: a third of redis-py's cost per call);
+everything else, and every call with TLS, goes through redis-py's pool.
+
 The byte budget is shared by every worker (one count in Redis) and kept by the same scripts:
 ``create`` and ``advance`` refuse a write that would take the count past the budget, after
 reclaiming the charges of sessions whose expiry has passed; ``delete`` gives a session's charge
@@ -36,7 +49,7 @@ from typing import Any
 
 import redis.asyncio as aioredis
 from redis.exceptions import ConnectionError as RedisConnectionError
-from redis.exceptions import NoScriptError, RedisError
+from redis.exceptions import NoScriptError, RedisError, ResponseError
 from redis.exceptions import TimeoutError as RedisTimeoutError
 
 from spectator.service.redis_scripts import (
@@ -48,6 +61,7 @@ from spectator.service.redis_scripts import (
     RECLAIM,
     RECORDED,
 )
+from spectator.service.redis_wire import RedisWire, WireReplyError, WireUnavailableError
 from spectator.service.session_record import SESSION_OVERHEAD_BYTES, SessionRecord, pack, unpack
 from spectator.service.session_store import (
     SessionBudgetError,
@@ -66,6 +80,8 @@ _POOL_WAIT_S = 5.0  # the longest a request waits for a free Redis connection
 _RECLAIM_BATCH = 1000  # expired charges taken back per RECLAIM call (one sweep loops)
 #: The budget when none is given: more than any Redis holds.
 _NO_BUDGET = 1 << 50
+#: Records this process keeps a copy of (:meth:`RedisSessionStore.peek`): about 0.5 KiB each.
+_COPIES = 16_384
 
 
 def _as_bytes(value: bytes | str) -> bytes:
@@ -92,8 +108,10 @@ class RedisSessionStore:
         expired_memory_s: float,
         max_bytes: int | None = None,
         clock: Callable[[], float] = time.time,
+        wire: RedisWire | None = None,
     ) -> None:
         self._redis = client
+        self._wire = wire  # the scripts and reads of a step; None: all through redis-py
         self.prefix = prefix
         self.ttl_ms = max(int(ttl_s * 1000), 1)
         self.max_sessions = max_sessions
@@ -113,6 +131,7 @@ class RedisSessionStore:
             "recorded": RECORDED,
         }
         self._shas: dict[str, str] = {}
+        self._copies: dict[str, SessionRecord] = {}  # least recently kept first
         self.version_pins = RedisVersionPins(client, prefix)  # P versions: name@version → hash
 
     @classmethod
@@ -132,6 +151,7 @@ class RedisSessionStore:
             socket_connect_timeout=2.0,
         )
         client = aioredis.Redis.from_pool(pool)
+        wire = RedisWire.from_url(settings.session_store, timeout_s=5.0, connect_timeout_s=2.0)
         return cls(
             client,
             prefix=settings.redis_prefix,
@@ -140,6 +160,7 @@ class RedisSessionStore:
             expired_memory_s=settings.expired_memory_s,
             max_bytes=settings.max_session_bytes,
             clock=clock,
+            wire=wire,
         )
 
     # -- keys and scripts ---------------------------------------------------------------------
@@ -161,12 +182,33 @@ class RedisSessionStore:
         try:
             if name not in self._shas:
                 await self._load_scripts()
+            if self._wire is not None:
+                return await self._wire_eval(name, keys, args)
             try:
                 return await self._redis.evalsha(self._shas[name], len(keys), *keys, *args)
             except NoScriptError:
                 await self._load_scripts()
                 return await self._redis.evalsha(self._shas[name], len(keys), *keys, *args)
-        except (RedisConnectionError, RedisTimeoutError) as exc:
+        except (RedisConnectionError, RedisTimeoutError, WireUnavailableError) as exc:
+            raise _unavailable(exc) from exc
+
+    async def _wire_eval(self, name: str, keys: list[str], args: list[Any]) -> Any:
+        assert self._wire is not None
+        for attempt in range(2):
+            try:
+                return await self._wire.call("EVALSHA", self._shas[name], len(keys), *keys, *args)
+            except WireReplyError as exc:
+                if attempt or not str(exc).startswith("NOSCRIPT"):
+                    raise ResponseError(str(exc)) from None
+                await self._load_scripts()  # the server forgot them (a restart, SCRIPT FLUSH)
+        raise AssertionError("unreachable")
+
+    async def _hget(self, key: str, field: str) -> Any:
+        try:
+            if self._wire is not None:
+                return await self._wire.call("HGET", key, field)
+            return await self._redis.hget(key, field)
+        except (RedisConnectionError, RedisTimeoutError, WireUnavailableError) as exc:
             raise _unavailable(exc) from exc
 
     async def _was_expired(self, session_id: str) -> bool:
@@ -174,6 +216,23 @@ class RedisSessionStore:
             return await self._redis.zscore(self._active, session_id) is not None
         except (RedisConnectionError, RedisTimeoutError) as exc:
             raise _unavailable(exc) from exc
+
+    # -- copies of records (peek) ------------------------------------------------------------
+    def _keep(self, rec: SessionRecord) -> None:
+        copies = self._copies
+        copies.pop(rec.session_id, None)
+        copies[rec.session_id] = rec
+        if len(copies) > _COPIES:
+            del copies[next(iter(copies))]
+
+    def _drop(self, session_id: str) -> None:
+        self._copies.pop(session_id, None)
+
+    def peek(self, session_id: str) -> SessionRecord | None:
+        rec = self._copies.get(session_id)
+        if rec is None or rec.expires_at <= self.clock():
+            return None
+        return rec
 
     # -- the protocol -----------------------------------------------------------------------
     async def _budget_error(self, oldest_ms: float | None = None) -> SessionBudgetError:
@@ -213,15 +272,16 @@ class RedisSessionStore:
             raise await self._budget_error(float(score))
         if int(status) < 0:
             raise RuntimeError(f"session id collision: {rec.session_id}")
+        self._keep(rec)
 
     async def get(self, session_id: str) -> SessionRecord:
-        try:
-            blob = await self._redis.hget(self._keys(session_id)[0], "rec")
-        except (RedisConnectionError, RedisTimeoutError) as exc:
-            raise _unavailable(exc) from exc
+        blob = await self._hget(self._keys(session_id)[0], "rec")
         if blob is None:
+            self._drop(session_id)
             raise SessionMissingError(session_id, expired=await self._was_expired(session_id))
-        return unpack(session_id, _as_bytes(blob))
+        rec = unpack(session_id, _as_bytes(blob))
+        self._keep(rec)
+        return rec
 
     async def get_many(
         self, session_ids: Sequence[str]
@@ -230,12 +290,16 @@ class RedisSessionStore:
             return []
         keys = [self._active, *(self._keys(s)[0] for s in session_ids)]
         replies = await self._eval("get_many", keys, list(session_ids))
-        return [
-            unpack(s, _as_bytes(r))
-            if isinstance(r, bytes | str)
-            else SessionMissingError(s, expired=int(r) == 0)
-            for s, r in zip(session_ids, replies, strict=True)
-        ]
+        out: list[SessionRecord | SessionMissingError] = []
+        for session_id, reply in zip(session_ids, replies, strict=True):
+            if isinstance(reply, bytes | str):
+                rec = unpack(session_id, _as_bytes(reply))
+                self._keep(rec)
+                out.append(rec)
+            else:
+                self._drop(session_id)
+                out.append(SessionMissingError(session_id, expired=int(reply) == 0))
+        return out
 
     def _advance_args(self, rec: SessionRecord, expected_t: int, obs: bytes | None) -> list[Any]:
         return [
@@ -253,14 +317,22 @@ class RedisSessionStore:
     ) -> bool:
         args = self._advance_args(rec, expected_t, observations)
         args += [self._byte_limit, SESSION_OVERHEAD_BYTES, self._now_ms()]
-        status = int(await self._eval("advance", self._all_keys(rec.session_id), args))
+        try:
+            status = int(await self._eval("advance", self._all_keys(rec.session_id), args))
+        except StoreUnavailableError:
+            self._drop(rec.session_id)  # whether it was written is not known
+            raise
+        if status == 1:
+            self._keep(rec)
+            return True
         if status == -2:
             raise await self._budget_error()
+        self._drop(rec.session_id)
         if status < 0:
             raise SessionMissingError(
                 rec.session_id, expired=await self._was_expired(rec.session_id)
             )
-        return status == 1
+        return False
 
     async def advance_many(
         self,
@@ -278,21 +350,34 @@ class RedisSessionStore:
             args += self._advance_args(rec, expected_t, obs)[:3]
             args += [int(rec.expires_at * 1000), rec.session_id]
             args.append(obs if obs and rec.record else b"")
-        replies = await self._eval("advance_many", keys, args)
+        try:
+            replies = await self._eval("advance_many", keys, args)
+        except StoreUnavailableError:
+            for rec in recs:
+                self._drop(rec.session_id)
+            raise
         out: list[bool | SessionMissingError] = []
         for rec, reply in zip(recs, replies, strict=True):
-            if int(reply) == -1:
+            status = int(reply)
+            if status == 1:
+                self._keep(rec)
+                out.append(True)
+            elif status == -1:
+                self._drop(rec.session_id)
                 expired = await self._was_expired(rec.session_id)
                 out.append(SessionMissingError(rec.session_id, expired=expired))
             else:
                 # -2 (the byte budget refused it) is False too: see the protocol.
-                out.append(int(reply) == 1)
+                if status == 0:
+                    self._drop(rec.session_id)
+                out.append(False)
         return out
 
     async def delete(self, session_id: str) -> SessionRecord:
         return (await self.take(session_id))[0]
 
     async def take(self, session_id: str) -> tuple[SessionRecord, bytes]:
+        self._drop(session_id)
         result = await self._eval("delete", self._all_keys(session_id), [session_id])
         if int(result[0]) != 1:
             raise SessionMissingError(session_id, expired=int(result[0]) == 0)
@@ -341,4 +426,7 @@ class RedisSessionStore:
             raise _unavailable(exc) from exc
 
     async def close(self) -> None:
+        self._copies.clear()
+        if self._wire is not None:
+            self._wire.close()
         await self._redis.aclose()

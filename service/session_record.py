@@ -98,7 +98,7 @@ class SessionRecord:
         return np.frombuffer(self.state, np.float32, hs, offset=4 * hs)
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class StepAnswer:
     """What a steps request answers: rewards (n,), hidden (n, H) after each step, the cell
     state c (H,) after the last step, the next ``t``, and for an ensemble's session the
@@ -151,6 +151,7 @@ def digest(x: F32) -> bytes:
     """8-byte digest of a request's observations (n, D) as float32; -0.0 counts as 0.0
     (they are the same number to the model, so a retry may send either)."""
     # Adding +0.0 turns -0.0 into 0.0 and leaves every other float32 as it is.
+    # (POST /v1/steps hashes each row of its (B, D) array the same way: vector_step.py.)
     return hashlib.blake2b((x + np.float32(0.0)).tobytes(), digest_size=8).digest()
 
 

@@ -19,7 +19,12 @@ the one the settings name. Both give the same guarantees:
   :func:`~spectator.service.session_record.footprint` bytes: its packed record, its recorded
   observations and a fixed overhead for the store's bookkeeping;
 - ``take`` removes a session and hands back what a ``record: true`` session recorded, in one
-  step, so the episode it becomes holds exactly the steps taken.
+  step, so the episode it becomes holds exactly the steps taken;
+- ``peek`` answers, without a round trip, the record as this process last saw it: the
+  memory store's own record, the Redis store's copy of what it last read or wrote. A step
+  that would advance that record computes from it and writes with ``advance``, whose
+  check-and-set on ``t`` confirms it (a session's record at a given ``t`` is the one write
+  that advanced it there, so a matching ``t`` is a matching record); anything else reads.
 
 The in-memory store also keeps what recorded sessions held when they expire, until
 ``ended`` is asked (the sweep stores them as episodes); Redis drops an expired session's
@@ -96,6 +101,12 @@ class SessionStore(Protocol):
 
     async def create(self, rec: SessionRecord) -> None:
         """Adds a new session; raises :class:`SessionLimitError` or :class:`SessionBudgetError`."""
+
+    def peek(self, session_id: str) -> SessionRecord | None:
+        """The record as this process last read or wrote it, if it still holds it and it has
+        not expired by its ``expires_at``; else None. Without a round trip, and possibly
+        overtaken (by another worker, with a shared store): only for a write whose
+        check-and-set on ``t`` confirms it (:meth:`advance`), never as an answer by itself."""
 
     async def get(self, session_id: str) -> SessionRecord:
         """The live record; raises :class:`SessionMissingError`."""

@@ -35,12 +35,11 @@ from spectator.service.metrics import Metrics
 from spectator.service.model_resolver import ModelResolver
 from spectator.service.offload import in_thread
 from spectator.service.problem import ProblemError
-from spectator.service.served_model import F32
+from spectator.service.served_model import F32, ServedModel
 from spectator.service.session_record import (
     SessionRecord,
     StepAnswer,
     digest,
-    pack_answer,
     pack_state,
     unpack_answer,
 )
@@ -319,58 +318,96 @@ class SessionService:
             )
 
     async def step(self, session_id: str, t: int, rows: Sequence[Sequence[float]]) -> StepAnswer:
-        """Steps one session through ``rows`` (n observations) starting at index ``t``."""
+        """Steps one session through ``rows`` (n observations) starting at index ``t``.
+
+        A first attempt takes the record from :meth:`SessionStore.peek` when the store holds
+        one that ``t`` advances (the Redis store's copy of what this process last wrote: the
+        step is then one script call, whose check-and-set on ``t`` confirms the copy). Should
+        that attempt end any other way than with an answer (the copy was overtaken, or
+        anything is refused), the request is decided from records read from the store, as if
+        there had been no copy: the same answer and the same errors, in the same order."""
         self._check_steps(len(rows))
-        x: F32 | None = None
-        dig = b""
-        for _ in range(_ATTEMPTS):
-            rec = await self._get(session_id)
-            served = await self.models.pinned(rec.model, rec.version)
-            if x is None:
-                x = served.observations(rows)
-                dig = digest(x)
-            answer = self.replay_or_check(rec, t, dig)
+        self.check_id(session_id)
+        parsed: list[tuple[F32, bytes]] = []  # the observations (n, D) and their digest
+        cached = self.store.peek(session_id)
+        if cached is not None and cached.t == t:
+            try:
+                answer = await self._attempt(cached, t, rows, parsed)
+            except ProblemError:
+                answer = None
             if answer is not None:
                 return answer
-            h, c, prev = rec.arrays()
-            std: F32 | None = None  # the members' std of each reward: an ensemble's only
-            if x.shape[0] == 1 and self.batcher is not None:
-                if served.ensemble:
-                    rewards, std, h, c, prev = await self.batcher.step_with_std(
-                        served, x, h, c, prev
-                    )
-                else:
-                    rewards, h, c, prev = await self.batcher.step(served, x, h, c, prev)
-                hidden = h
-            elif x.shape[0] > _INLINE_STEPS:
-                # ~40 µs a step: a long request off the event loop (the store stays on it)
-                rewards, std, hidden, h, c, prev = await in_thread(served.step_many, x, h, c, prev)
-            else:
-                rewards, std, hidden, h, c, prev = served.step_many(x, h, c, prev)
-            if not served.all_finite(rewards, hidden, h, c, prev) or (
-                std is not None and not served.all_finite(std)
-            ):
-                finite = served.finite_rows(rewards, hidden, *(() if std is None else (std,)))
-                first = int(np.argmin(finite)) if not finite.all() else x.shape[0] - 1
-                raise served.out_of_range(f"observations[{first}]")
-            new = self.advanced(
-                rec,
-                x.shape[0],
-                dig,
-                float(rewards.sum(dtype=np.float64)),
-                pack_state(h[0], c[0], prev[0]),
-                pack_answer(rewards, hidden, std),
-                std is not None,
-            )
-            if await self._advance(new, rec.t, x):
-                self.metrics.child(self.metrics.steps, rec.model).inc(x.shape[0])
-                log.debug("session %s stepped t=%d..%d", session_id, rec.t, new.t - 1)
-                return StepAnswer(rewards, hidden, c[0], new.t, reward_std=std)
+        for _ in range(_ATTEMPTS):
+            answer = await self._attempt(await self._get(session_id), t, rows, parsed)
+            if answer is not None:
+                return answer
         raise ProblemError(
             "session-busy",
             f"session {session_id} kept changing while this request ran (concurrent requests "
             "on one session); send one request at a time per session",
         )
+
+    async def _attempt(
+        self,
+        rec: SessionRecord,
+        t: int,
+        rows: Sequence[Sequence[float]],
+        parsed: list[tuple[F32, bytes]],
+    ) -> StepAnswer | None:
+        """One try at answering from ``rec``: the answer, or None when the check-and-set
+        found that the session had moved on. ``parsed`` keeps the checked observations
+        between tries (a session's model, so what they check against, never changes)."""
+        served = await self.models.pinned(rec.model, rec.version)
+        if not parsed:
+            x = served.observations(rows)
+            parsed.append((x, digest(x)))
+        x, dig = parsed[0]
+        answer = self.replay_or_check(rec, t, dig)
+        if answer is not None:
+            return answer
+        new, result = await self._stepped(served, rec, x, dig)
+        if not await self._advance(new, rec.t, x):
+            return None
+        self.metrics.child(self.metrics.steps, rec.model).inc(x.shape[0])
+        log.debug("session %s stepped t=%d..%d", rec.session_id, rec.t, new.t - 1)
+        return result
+
+    async def _stepped(
+        self, served: ServedModel, rec: SessionRecord, x: F32, dig: bytes
+    ) -> tuple[SessionRecord, StepAnswer]:
+        """``rec`` stepped through x (n, D): the record to write and the answer, or the 422
+        of an observation the model cannot score."""
+        n = x.shape[0]
+        h, c, prev = rec.arrays()
+        std: F32 | None = None  # the members' std of each reward: an ensemble's only
+        if n == 1 and self.batcher is not None:
+            if served.ensemble:
+                rewards, std, h, c, prev = await self.batcher.step_with_std(served, x, h, c, prev)
+            else:
+                rewards, h, c, prev = await self.batcher.step(served, x, h, c, prev)
+            hidden = h
+        elif n == 1:
+            rewards, std, h, c, prev = served.step_with_std(x, h, c, prev)
+            hidden = h
+        elif n > _INLINE_STEPS:
+            # ~40 µs a step: a long request off the event loop (the store stays on it)
+            rewards, std, hidden, h, c, prev = await in_thread(served.step_many, x, h, c, prev)
+        else:
+            rewards, std, hidden, h, c, prev = served.step_many(x, h, c, prev)
+        # The packed state (h, c, prev) and answer (rewards, hidden[, std]) as pack_state and
+        # pack_answer pack them; every value finite, or the request is refused (a float64
+        # sum of float32 values cannot overflow, and carries any NaN or inf through).
+        state = np.concatenate((h[0], c[0], prev[:1]))
+        parts = (rewards, hidden.ravel()) if std is None else (rewards, hidden.ravel(), std)
+        packed = np.concatenate(parts)
+        if not math.isfinite(float(state.sum(dtype=np.float64) + packed.sum(dtype=np.float64))):
+            checked = (rewards, hidden) if std is None else (rewards, hidden, std)
+            finite = served.finite_rows(*checked)
+            first = int(np.argmin(finite)) if not finite.all() else n - 1
+            raise served.out_of_range(f"observations[{first}]")
+        total = float(rewards[0]) if n == 1 else float(rewards.sum(dtype=np.float64))
+        new = self.advanced(rec, n, dig, total, state.tobytes(), packed.tobytes(), std is not None)
+        return new, StepAnswer(rewards, hidden, c[0], new.t, reward_std=std)
 
     async def step_vector(
         self, items: Sequence[tuple[str, int, Sequence[float]]]

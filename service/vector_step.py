@@ -12,6 +12,13 @@ Items the fast path cannot take (the same session twice in one request, or a ses
 another request moved between the read and the write) are then stepped one by one through
 the service's one-session step, in request order, so they see each other's effects.
 
+An item whose step index advances the record the store holds a copy of
+(:meth:`~spectator.service.session_store.SessionStore.peek`) is not read: the write's
+check-and-set on ``t`` confirms the copy. Such an item that the checks refuse, or whose
+copy was overtaken, is stepped again from the store's record (a second pass over those
+items, or the one-by-one step for an overtaken one), so that it gets the answer it would
+have had without the copy (a session Redis has expired is a 410 whatever its observation).
+
 A vector step sees the session service only through :class:`SessionSteps`: the members of
 :class:`~spectator.service.sessions.SessionService` (which makes one per request) it uses.
 """
@@ -19,6 +26,7 @@ A vector step sees the session service only through :class:`SessionSteps`: the m
 from __future__ import annotations
 
 from collections.abc import Sequence
+from hashlib import blake2b
 from typing import Protocol
 
 import numpy as np
@@ -28,7 +36,7 @@ from spectator.service.model_resolver import ModelResolver
 from spectator.service.offload import in_thread, pace
 from spectator.service.problem import ProblemError
 from spectator.service.served_model import F32, ServedModel
-from spectator.service.session_record import SessionRecord, StepAnswer, digest
+from spectator.service.session_record import SessionRecord, StepAnswer
 from spectator.service.session_store import (
     SessionMissingError,
     SessionStore,
@@ -120,6 +128,8 @@ class VectorStep:
         self.max_items = max_items
         self.results: list[StepAnswer | ProblemError | None] = [None] * len(items)
         self.later: list[int] = []
+        self.copied: set[int] = set()  # items stepped from the store's copy of the record
+        self.recheck: list[int] = []  # copied items refused: decided again from the store
 
     async def run(self) -> list[StepAnswer | ProblemError]:
         limit = self.max_items
@@ -130,11 +140,12 @@ class VectorStep:
                 "vector into several requests",
                 limit=limit,
             )
-        first = self._first_occurrences()
-        groups = await self._read_and_group(first)
-        for group in groups.values():
-            await self._step_group(group)
-        for i in self.later:
+        await self._step_items(self._first_occurrences(), copies=True)
+        if self.recheck:
+            again, self.recheck = sorted(self.recheck), []
+            self.copied.clear()
+            await self._step_items(again, copies=False)
+        for i in sorted(self.later):  # in request order: a session's items in turn
             session_id, t, row = self.items[i]
             try:
                 self.results[i] = await self.sessions.step(session_id, t, [row])
@@ -158,22 +169,56 @@ class VectorStep:
                 first.append(i)
         return first
 
-    async def _read_and_group(self, first: list[int]) -> dict[int, _Group]:
+    async def _step_items(self, first: list[int], *, copies: bool) -> None:
+        """Items ``first`` (one per session) read, grouped and stepped; ``copies``: from the
+        store's copies of their records where those advance."""
+        groups = await self._read_and_group(first, copies)
+        for group in groups.values():
+            await self._step_group(group)
+
+    def _refuse(self, i: int, problem: ProblemError) -> None:
+        """Item i's answer is ``problem``; or, if it was stepped from a copy, it is decided
+        again from the store's record (:meth:`run`'s second pass)."""
+        if i in self.copied:
+            self.recheck.append(i)
+        else:
+            self.results[i] = problem
+
+    async def _read_and_group(self, first: list[int], copies: bool) -> dict[int, _Group]:
         store = self.sessions.store
-        try:
-            recs = await store.get_many([self.items[i][0] for i in first])
-        except StoreUnavailableError as exc:
-            raise self.sessions.unavailable(exc) from None
+        recs: list[SessionRecord | SessionMissingError | None] = []
+        unread: list[int] = []  # positions in `first` of the items read from the store
+        for k, i in enumerate(first):
+            session_id, t, _ = self.items[i]
+            copy = store.peek(session_id) if copies else None
+            if copy is not None and copy.t == t:
+                self.copied.add(i)
+                recs.append(copy)
+            else:
+                unread.append(k)
+                recs.append(None)
+        if unread:
+            try:
+                read = await store.get_many([self.items[first[k]][0] for k in unread])
+            except StoreUnavailableError as exc:
+                raise self.sessions.unavailable(exc) from None
+            for k, got in zip(unread, read, strict=True):
+                recs[k] = got
         groups: dict[int, _Group] = {}
+        served_of: dict[tuple[str, int], ServedModel] = {}
         for i, rec in zip(first, recs, strict=True):
+            assert rec is not None
             if isinstance(rec, SessionMissingError):
                 self.results[i] = self.sessions.missing(rec)
                 continue
-            try:
-                served = await self.sessions.models.pinned(rec.model, rec.version)
-            except ProblemError as exc:
-                self.results[i] = exc
-                continue
+            served = served_of.get((rec.model, rec.version))
+            if served is None:
+                try:
+                    served = await self.sessions.models.pinned(rec.model, rec.version)
+                except ProblemError as exc:
+                    self._refuse(i, exc)
+                    continue
+                served_of[(rec.model, rec.version)] = served
             group = groups.get(id(served))
             if group is None:
                 group = groups[id(served)] = _Group(served)
@@ -196,7 +241,7 @@ class VectorStep:
             try:
                 checked.append((i, rec, served.observation(row, f"items[{i}].observation")))
             except ProblemError as exc:
-                self.results[i] = exc
+                self._refuse(i, exc)
         return checked
 
     async def _step_group(self, group: _Group) -> None:
@@ -231,16 +276,23 @@ class VectorStep:
                 stepped += 1
             else:
                 self.later.append(i)
-        self.later.sort()
         metrics.child(metrics.steps, group.served.name).inc(stepped)
 
     def _prepare(self, group: _Group) -> _Prepared | None:
         """The group's observations checked, retries answered and the advancing sessions
         stepped: what to write back, or None when nothing advances."""
         advancing: list[tuple[int, SessionRecord, F32, bytes]] = []
-        for i, rec, x in self._observations(group):
-            pace()
-            dig = digest(x)
+        observed = self._observations(group)
+        if not observed:
+            return None
+        # Every row's digest from one array: digest(x) of row k is the hash of its bytes.
+        every = np.concatenate([x for _, _, x in observed])  # B,D
+        rows = (every + np.float32(0.0)).tobytes()  # as digest(): -0.0 counts as 0.0
+        width = len(rows) // len(observed)
+        for k, (i, rec, x) in enumerate(observed):
+            if not k & 15:
+                pace()  # every 16 items: well within offload.PACE_S of work
+            dig = blake2b(rows[k * width : (k + 1) * width], digest_size=8).digest()
             try:
                 answer = self.sessions.replay_or_check(rec, self.items[i][1], dig)
             except ProblemError as exc:
@@ -253,8 +305,9 @@ class VectorStep:
         if not advancing:
             return None
         hs = group.served.hidden_size
-        x = np.concatenate([a[2] for a in advancing])  # B,D
-        state = np.stack([np.frombuffer(a[1].state, np.float32) for a in advancing])  # B,2H+1
+        x = every if len(advancing) == len(observed) else np.concatenate([a[2] for a in advancing])
+        state = np.frombuffer(b"".join([a[1].state for a in advancing]), np.float32)
+        state = state.reshape(len(advancing), -1)  # B,2H+1
         h, c, prev = state[:, :hs], state[:, hs : 2 * hs], state[:, 2 * hs]
         served = group.served
         std: F32 | None = None  # the members' std of each reward: an ensemble's only
@@ -270,7 +323,7 @@ class VectorStep:
             finite = served.finite_rows(*checked)
             for row in np.flatnonzero(~finite):
                 item = advancing[int(row)][0]
-                self.results[item] = served.out_of_range(f"items[{item}].observation")
+                self._refuse(item, served.out_of_range(f"items[{item}].observation"))
             advancing = [a for a, ok in zip(advancing, finite, strict=True) if ok]
             rewards, h, c, prev = rewards[finite], h[finite], c[finite], prev[finite]
             std = None if std is None else std[finite]

@@ -30,8 +30,9 @@ import torch
 from fastapi import FastAPI
 
 from spectator import __version__
-from spectator.service.api.deps import ClientAuth
+from spectator.service.api.deps import AdminAuth, ClientAuth
 from spectator.service.api.errors import install_error_handlers
+from spectator.service.api.fast_steps import FastSteps
 from spectator.service.api.middleware import (
     BodyLimitMiddleware,
     HeadMiddleware,
@@ -40,11 +41,13 @@ from spectator.service.api.middleware import (
 from spectator.service.api.openapi_doc import finish_openapi
 from spectator.service.api.routes import (
     admin,
+    browse,
     episodes,
     health,
     labels,
     models,
     preferences,
+    probes,
     queries,
     ratings,
     rewards,
@@ -54,6 +57,7 @@ from spectator.service.api.routes import (
 )
 from spectator.service.api.state import AppState
 from spectator.service.labels.episode_intake import EpisodeService
+from spectator.service.labels.episode_reads import EpisodeReads
 from spectator.service.labels.episode_store import EpisodeStore
 from spectator.service.labels.feedback_intake import FeedbackService
 from spectator.service.labels.feedback_store import FeedbackStore
@@ -65,6 +69,7 @@ from spectator.service.labels.task_intake import TaskService
 from spectator.service.labels.task_store import TaskStore
 from spectator.service.session_store import StoreUnavailableError
 from spectator.service.settings import Settings
+from spectator.service.ui.pages import page_router, session_router
 
 __all__ = ["create_app"]
 
@@ -222,19 +227,24 @@ def create_app(
     app.state.episodes = episode_service
     app.state.feedback = feedback_service
     app.state.queries = query_service
+    app.state.episode_reads = EpisodeReads(label_store)
     install_error_handlers(app, state.metrics)
     data_auth = [ClientAuth] if settings.api_tokens and settings.auth_scope == "all" else []
     # Per-step routes first: routes are matched in order, and each miss costs a few µs.
     # They check their token themselves (DirectRoute runs no dependencies).
     app.include_router(steps.router)
-    for module in (sessions, rewards, models):
+    for module in (sessions, rewards, models, probes):
         app.include_router(module.router, dependencies=data_auth)
     # Label, task and episode writes need a token whenever tokens are set; each route
     # declares its own check.
-    for module in (labels, tasks, episodes, preferences, ratings, queries):
+    for module in (labels, tasks, episodes, preferences, ratings, queries, browse):
         app.include_router(module.router)
     app.include_router(admin.router)
     app.include_router(health.router)
+    # The page for people (/ui): its login check needs a token whenever tokens are set; its
+    # files hold no data and are open (docs/guide/ui.md).
+    app.include_router(session_router(), dependencies=[AdminAuth])
+    app.include_router(page_router())
     _document_errors(app)
     app.add_middleware(
         BodyLimitMiddleware,
@@ -243,4 +253,6 @@ def create_app(
     )
     app.add_middleware(HeadMiddleware, router=app.router)
     app.add_middleware(MetricsMiddleware, metrics=state.metrics)
+    # Outermost: the per-step routes answered in front of the stack (fast_steps.py).
+    app.add_middleware(FastSteps, state=state)
     return app

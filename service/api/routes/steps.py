@@ -2,16 +2,20 @@
 consecutive steps, retry-safe by ``t``) and ``POST /v1/steps`` (one step for each
 environment of a vector, errors per item).
 
-They are the hot path, so they are :class:`spectator.service.api.direct_route.DirectRoute`s: each
-reads its own body and checks its own token, and FastAPI's per-request parameter solving
-is skipped (measured reason in that module). A body over ``SPECTATOR_LARGE_BODY_BYTES`` is
-parsed and its answer serialised in the large-request thread
-(:mod:`spectator.service.offload`); the session rules and the store run on the loop, as for
-any request (the model work of a many-step request goes to the thread there).
+They are the hot path: :class:`spectator.service.api.fast_steps.FastSteps` answers them in
+front of the app, and the routes here answer what it hands on (and document both). The
+answers' content is built by :func:`step_content` and :func:`vector_content`, on either
+path. The routes are :class:`spectator.service.api.direct_route.DirectRoute`s: each reads its
+own body and checks its own token, and FastAPI's per-request parameter solving is skipped. A
+body over ``SPECTATOR_LARGE_BODY_BYTES`` is parsed and its answer serialised in the
+large-request thread (:mod:`spectator.service.offload`); the session rules and the store run
+on the loop, as for any request (the model work of a many-step request goes to the thread
+there).
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 from fastapi import APIRouter, Request
@@ -29,12 +33,12 @@ from spectator.service.api.schemas import (
     VectorStepRequest,
     VectorStepResponse,
 )
-from spectator.service.api.state import AppState
+from spectator.service.metrics import Metrics
 from spectator.service.offload import in_thread, pace
 from spectator.service.problem import ProblemError
 from spectator.service.session_record import StepAnswer
 
-__all__ = ["router"]
+__all__ = ["router", "step_content", "vector_content"]
 
 router = APIRouter(prefix="/v1", tags=["sessions"], route_class=DirectRoute)
 
@@ -64,14 +68,7 @@ async def step_session(session_id: str, request: Request) -> Response:
     large = len(raw) > state.settings.large_body_bytes
     body = await in_thread(parse_json, raw, StepRequest) if large else parse_json(raw, StepRequest)
     answer = await state.sessions.step(session_id, body.t, body.observations)
-    content = {
-        "rewards": answer.rewards,
-        "hidden": answer.hidden,
-        "cell": answer.cell,
-        "t": answer.t,
-    }
-    if answer.reward_std is not None:  # an ensemble's session; absent for a single model
-        content["reward_std"] = answer.reward_std
+    content = step_content(answer)
     headers = {"X-Spectator-Replayed": "1"} if answer.replayed else None
     if large:
         return await in_thread(json_response, content, headers=headers, chunked=True)
@@ -103,26 +100,42 @@ async def step_vector(request: Request) -> Response:
     results = await state.sessions.step_vector(
         [(item.session_id, item.t, item.observation) for item in body.items]
     )
+    ids = [item.session_id for item in body.items]
     if large:
-        return await in_thread(_vector_answer, state, body, results)
-    return _vector_answer(state, body, results)
+        return await in_thread(_vector_answer, state.metrics, ids, results)
+    return _vector_answer(state.metrics, ids, results)
 
 
-def _vector_answer(
-    state: AppState, body: VectorStepRequest, results: list[StepAnswer | ProblemError]
-) -> Response:
+def step_content(answer: StepAnswer) -> dict[str, Any]:
+    """The JSON object a steps request answers."""
+    content: dict[str, Any] = {
+        "rewards": answer.rewards,
+        "hidden": answer.hidden,
+        "cell": answer.cell,
+        "t": answer.t,
+    }
+    if answer.reward_std is not None:  # an ensemble's session; absent for a single model
+        content["reward_std"] = answer.reward_std
+    return content
+
+
+def vector_content(
+    metrics: Metrics, session_ids: Sequence[str], results: Sequence[StepAnswer | ProblemError]
+) -> dict[str, Any]:
+    """The JSON object a vector step answers: an answer or a problem per item, in order
+    (each problem counted in ``spectator_errors_total``)."""
     out: list[dict[str, Any]] = []
     errors = 0
-    metrics = state.metrics
-    for item, result in zip(body.items, results, strict=True):
-        pace()
+    for k, (session_id, result) in enumerate(zip(session_ids, results, strict=True)):
+        if not k & 15:
+            pace()  # every 16 items: well within offload.PACE_S of work
         if isinstance(result, ProblemError):
             errors += 1
             metrics.child(metrics.errors, result.slug).inc()
-            out.append({"session_id": item.session_id, "error": result.body()})
+            out.append({"session_id": session_id, "error": result.body()})
         else:
             answer = {
-                "session_id": item.session_id,
+                "session_id": session_id,
                 "reward": result.rewards[0],
                 "hidden": result.hidden[0],
                 "cell": result.cell,
@@ -131,4 +144,10 @@ def _vector_answer(
             if result.reward_std is not None:  # an ensemble's session
                 answer["reward_std"] = result.reward_std[0]
             out.append(answer)
-    return json_response({"items": out, "errors": errors})
+    return {"items": out, "errors": errors}
+
+
+def _vector_answer(
+    metrics: Metrics, session_ids: Sequence[str], results: Sequence[StepAnswer | ProblemError]
+) -> Response:
+    return json_response(vector_content(metrics, session_ids, results))
