@@ -1,0 +1,49 @@
+"""``python -m experiments.label_efficiency run|report``: see the package's docstring."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from experiments.label_efficiency.study import BUDGETS, KINDS, OUT, STRATEGIES, TASKS, run
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(prog="python -m experiments.label_efficiency")
+    sub = parser.add_subparsers(dest="command", required=True)
+    one = sub.add_parser("run", help="one run of the study over its budgets (resumable)")
+    one.add_argument("--task", choices=TASKS, required=True)
+    one.add_argument("--kind", choices=KINDS, required=True)
+    one.add_argument("--strategy", choices=STRATEGIES, required=True)
+    one.add_argument("--seed", type=int, default=0)
+    one.add_argument("--budgets", type=int, nargs="+", default=list(BUDGETS))
+    one.add_argument("--out", type=Path, default=OUT)
+    one.add_argument("--data", type=Path, default=Path("data/le"))
+    one.add_argument(
+        "--save", type=int, nargs="*", default=[], help="budgets whose ensemble to save"
+    )
+    rep = sub.add_parser("report", help="write docs/guide/label-efficiency.md and its plots")
+    rep.add_argument("--runs", type=Path, default=OUT)
+    rep.add_argument("--docs", type=Path, default=Path("docs/guide"))
+    rep.add_argument("--readme", type=Path, help="also write its summary section there")
+    args = parser.parse_args()
+    if args.command == "run":
+        budgets = tuple(sorted(set(args.budgets)))
+        run(
+            args.task,
+            args.kind,
+            args.strategy,
+            args.seed,
+            budgets,
+            args.out,
+            args.data,
+            tuple(args.save),
+        )
+    else:
+        from experiments.label_efficiency.report import write_report
+
+        write_report(args.runs, args.docs, args.readme)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,412 @@
+"""The label-efficiency page: ``python -m experiments.label_efficiency report``.
+
+Reads ``runs/label_efficiency/<task>/<kind>-<strategy>-s<seed>.json`` (and, where it exists,
+the RL result ``runs/rl-label-efficiency``) and writes docs/guide/label-efficiency.md with one
+plot per label kind (``label-efficiency-<kind>.png``): the per-step fit against the number
+of labels, random against queried, the median over seeds with each seed's points.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import statistics
+from pathlib import Path
+from typing import Any
+
+from experiments.doc_sections import write_section
+from experiments.label_efficiency.study import BUDGETS, KINDS, MEMBERS, STRATEGIES, TASKS
+
+__all__ = ["load_runs", "return_target", "target_lines", "write_report"]
+
+RETURN_TARGET_BUDGET = 2000
+RETURN_TARGET_QUERIED = 400
+PREFERENCE_TARGET = 0.95
+RL_DIR = Path("runs/rl-label-efficiency")
+
+
+def load_runs(runs: Path) -> dict[tuple[str, str, str], dict[int, list[dict[str, Any]]]]:
+    """``{(task, kind, strategy): {labels: [the seeds' rows]}}``."""
+    out: dict[tuple[str, str, str], dict[int, list[dict[str, Any]]]] = {}
+    for path in sorted(runs.glob("*/*-s*.json")):
+        record = json.loads(path.read_text())
+        key = (record["task"], record["kind"], record["strategy"])
+        for row in record["rounds"]:
+            out.setdefault(key, {}).setdefault(row["labels"], []).append(
+                {**row, "seed": record["seed"]}
+            )
+    return out
+
+
+def _median(rows: list[dict[str, Any]], field: str) -> float | None:
+    values = [r[field] for r in rows if r.get(field) is not None and math.isfinite(r[field])]
+    return statistics.median(values) if values else None
+
+
+def _fmt(x: float | None, digits: int = 3) -> str:
+    return "–" if x is None else f"{x:.{digits}g}"
+
+
+def return_target(
+    data: dict[tuple[str, str, str], dict[int, list[dict[str, Any]]]], task: str, field: str
+) -> tuple[float | None, int | None, float | None]:
+    """Random's median ``field`` at 2,000 return labels, queried's at 400, and the fewest
+    queried labels whose fit is as good as random's at 2,000 on both figures (median reward
+    MSE no higher and median per-step Pearson no lower: a model that predicts the mean can
+    match a stalled model's MSE without learning anything)."""
+    random = data.get((task, "return", "random"), {})
+    queried = data.get((task, "return", "queried"), {})
+    ref = _median(random.get(RETURN_TARGET_BUDGET, []), field)
+    at_400 = _median(queried.get(RETURN_TARGET_QUERIED, []), field)
+    if ref is None:
+        return None, None, at_400
+    reach = None
+    ref_mse = _median(random.get(RETURN_TARGET_BUDGET, []), "reward_mse")
+    ref_r = _median(random.get(RETURN_TARGET_BUDGET, []), "reward_pearson")
+    for n in sorted(queried):
+        mse = _median(queried[n], "reward_mse")
+        r = _median(queried[n], "reward_pearson")
+        known = mse is not None and r is not None and ref_mse is not None and ref_r is not None
+        if known and mse <= ref_mse and r >= ref_r:  # type: ignore[operator]
+            reach = n
+            break
+    return ref, reach, at_400
+
+
+def _plot(
+    data: dict[tuple[str, str, str], dict[int, list[dict[str, Any]]]], kind: str, path: Path
+) -> bool:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fields = ["reward_pearson", "reward_mse"] if kind == "return" else ["reward_pearson"]
+    tasks = [t for t in TASKS if any((t, kind, s) in data for s in STRATEGIES)]
+    if not tasks:
+        return False
+    fig, axes = plt.subplots(
+        len(fields), len(tasks), figsize=(3.6 * len(tasks), 2.9 * len(fields)), squeeze=False
+    )
+    colours = {"random": "tab:grey", "queried": "tab:blue"}
+    for col, task in enumerate(tasks):
+        for row, field in enumerate(fields):
+            ax = axes[row][col]
+            for strategy in STRATEGIES:
+                runs = data.get((task, kind, strategy), {})
+                ns = sorted(runs)
+                if not ns:
+                    continue
+                med = [_median(runs[n], field) for n in ns]
+                ax.plot(ns, med, "-o", ms=3, color=colours[strategy], label=strategy)
+                for n in ns:
+                    ys = [r[field] for r in runs[n] if r.get(field) is not None]
+                    ax.scatter([n] * len(ys), ys, s=8, alpha=0.4, color=colours[strategy])
+            ax.set_xscale("log")
+            if field == "reward_mse":
+                ax.set_yscale("log")
+            ax.set_title(task if row == 0 else "", fontsize=10)
+            ax.set_xlabel(f"{kind} labels" if row == len(fields) - 1 else "")
+            ax.set_ylabel(
+                "per-step Pearson" if field == "reward_pearson" else "per-step reward MSE"
+            )
+            ax.grid(alpha=0.3)
+            if row == 0 and col == 0:
+                ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return True
+
+
+#: The agents beside the study's: (label, summary folder, what its reward model learnt from).
+RL_BASELINES = (
+    ("oracle reward and hidden state", Path("runs/rl/key/oracle"), "–"),
+    ("shipped CSC, h (http)", Path("runs/rl/key/csc-http"), "4,500 return labels"),
+    (
+        "shipped 5-member ensemble, every member's h",
+        Path("runs/rl-ensemble/key/csc-local"),
+        "4,500 return labels",
+    ),
+)
+
+
+def _rl_row(label: str, paths: list[Path], labels: str) -> str:
+    finals = [json.loads(p.read_text())["final_oracle_return"] for p in paths]
+    sem = statistics.stdev(finals) / len(finals) ** 0.5 if len(finals) > 1 else 0.0
+    return f"| {label} | {labels} | {len(finals)} | {statistics.fmean(finals):.1f} ± {sem:.1f} |"
+
+
+def _rl_section() -> str:
+    paths = sorted(RL_DIR.glob("*/key/*/s*/summary.json"))
+    if not paths:
+        return ""
+    groups: dict[str, list[Path]] = {}
+    for p in paths:
+        groups.setdefault(p.relative_to(RL_DIR).parts[0], []).append(p)
+    rows = [
+        _rl_row("this study's 3-member ensemble", runs,
+                f"{name.split('-')[-1]} {name.split('-')[0]} return labels")
+        for name, runs in sorted(groups.items())
+    ]  # fmt: skip
+    rows += [
+        _rl_row(label, sorted(folder.glob("s*/summary.json")), labels)
+        for label, folder, labels in RL_BASELINES
+        if any(folder.glob("s*/summary.json"))
+    ]
+    return (
+        "\n## An agent on a reward model from few labels\n\n"
+        "DoubleDQN on Key (the RL study's settings, docs/paper/rl.md; 40,000 env steps) on "
+        "the reward and hidden state of the ensemble this study trained from 400 queried "
+        "return labels (seed 0), in-process (`experiments/scripts/label_efficiency_rl.sh`), "
+        "beside the RL study's agents; final oracle return over each run's last 50 episodes, "
+        "mean ± SEM over seeds:\n\n"
+        "| agent's reward | learnt from | seeds | final oracle return |\n|---|---|---|---|\n"
+        + "\n".join(rows)
+        + "\n"
+    )
+
+
+def _compare(
+    runs_q: dict[int, list[dict[str, Any]]], runs_r: dict[int, list[dict[str, Any]]]
+) -> str:
+    """'ahead at 3 of 4 budgets (100: 0.30 against 0.20, …)' by median per-step Pearson, over
+    the budgets both ran after the first (whose labels the two share)."""
+    shared = sorted(set(runs_q) & set(runs_r))[1:]
+    ahead = [
+        n
+        for n in shared
+        if (_median(runs_q[n], "reward_pearson") or -1)
+        > (_median(runs_r[n], "reward_pearson") or -1)
+    ]
+    pairs = ", ".join(
+        f"{n:,}: {_fmt(_median(runs_q[n], 'reward_pearson'), 2)} against "
+        f"{_fmt(_median(runs_r[n], 'reward_pearson'), 2)}"
+        for n in shared
+    )
+    return f"ahead at {len(ahead)} of {len(shared)} budgets ({pairs})"
+
+
+#: Below this per-step Pearson a run has learnt next to nothing (the predict-the-mean plateau).
+STALLED = 0.3
+
+
+def reading_lines(data: dict[tuple[str, str, str], dict[int, list[dict[str, Any]]]]) -> list[str]:
+    """The page's reading of its figures, each number computed here."""
+    lines = ["## Reading", ""]
+    for task in TASKS:
+        q, r = data.get((task, "return", "queried"), {}), data.get((task, "return", "random"), {})
+        if q and r:
+            lines.append(
+                f"- **{task}, return labels**: queried labels, by median per-step Pearson, "
+                f"{_compare(q, r)}."
+            )
+    timer = [
+        row
+        for strategy in STRATEGIES
+        for n, rows in data.get(("timer", "return", strategy), {}).items()
+        if n >= 1000
+        for row in rows
+    ]
+    if timer:
+        stalled = sum((row["reward_pearson"] or 0.0) < STALLED for row in timer)
+        lines.append(
+            f"- **Timer's figures measure training more than labels**: {stalled} of "
+            f"{len(timer)} Timer runs at 1,000 labels or more ended with a per-step Pearson "
+            f"under {STALLED} (their ensembles predicting about the mean: the plateau Timer's "
+            "CSC recipe escapes only on some seeds, training/recipes.py), random and queried "
+            "alike, and a run that fitted at one budget can stall at the next. Which labels "
+            "were asked decides less there than whether the members escaped; its verdict in "
+            "the target table is not evidence for or against the queries."
+        )
+    for task in ("key", "charger"):
+        q = data.get((task, "preference", "queried"), {})
+        r = data.get((task, "preference", "random"), {})
+        if q and r:
+            lines.append(
+                f"- **{task}, preferences**: queried pairs, by median per-step Pearson, "
+                f"{_compare(q, r)}."
+            )
+    q, r = data.get(("key", "rating", "queried"), {}), data.get(("key", "rating", "random"), {})
+    if q and r:
+        lines.append(f"- **key, ratings**: queried ratings {_compare(q, r)}.")
+    gaps = [
+        abs(rows[0]["reward_pearson"] - rows[1]["reward_pearson"])
+        for runs in data.values()
+        for rows in runs.values()
+        if len(rows) == 2 and None not in (rows[0]["reward_pearson"], rows[1]["reward_pearson"])
+    ]
+    if gaps:
+        lines.append(
+            f"- **Seeds**: where two seeds ran the same task, kind, strategy and budget "
+            f"({len(gaps)} cases), their per-step Pearson differed by a median of "
+            f"{statistics.median(gaps):.2f} (largest {max(gaps):.2f}); most cells have one "
+            "seed, so a gap between the strategies smaller than that is not a finding."
+        )
+    lines.append("")
+    return lines
+
+
+def target_lines(data: dict[tuple[str, str, str], dict[int, list[dict[str, Any]]]]) -> list[str]:
+    """The two target tables (return labels: queried against random; preferences alone)
+    with their verdicts, as markdown lines (the page's and the README's)."""
+    lines = [
+        "Return labels: queried labels should reach the fit random labels reach at 2,000 "
+        "with at most 400 (5× fewer), on two of the three tasks. Medians over the seeds "
+        "run (n: random's at 2,000, queried's at 400):",
+        "",
+        "| task | figure | random at 2,000 | queried at 400 | fewest queried labels as good | "
+        "n | target |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    met_tasks = set()
+    for task in TASKS:
+        seeds = (
+            f"{len(data.get((task, 'return', 'random'), {}).get(RETURN_TARGET_BUDGET, []))}, "
+            f"{len(data.get((task, 'return', 'queried'), {}).get(RETURN_TARGET_QUERIED, []))}"
+        )
+        for field, name in (("reward_mse", "reward MSE"), ("reward_pearson", "Pearson")):
+            ref, reach, at_400 = return_target(data, task, field)
+            if ref is None:
+                lines.append(f"| {task} | {name} | – | {_fmt(at_400)} | – | {seeds} | not run |")
+                continue
+            ok = reach is not None and reach <= RETURN_TARGET_QUERIED
+            if ok and field == "reward_mse":
+                met_tasks.add(task)
+            shown = "not reached" if reach is None else f"{reach:,}"
+            lines.append(
+                f"| {task} | {name} | {_fmt(ref)} | {_fmt(at_400)} | {shown} | {seeds} | "
+                f"{'met' if ok else 'missed'} |"
+            )
+    lines += [
+        "",
+        "Within 400 queried labels, a fit as good as random's at 2,000 on both figures on "
+        f"{len(met_tasks)} of {len(TASKS)} tasks"
+        + (f" ({', '.join(sorted(met_tasks))})" if met_tasks else "")
+        + f": {'met' if len(met_tasks) >= 2 else 'missed'}.",
+        "",
+        f"Preferences alone: a per-step correlation of at least {PREFERENCE_TARGET} within "
+        "2,000 pairs on Key and Charger (the best median over the budgets up to 2,000):",
+        "",
+        "| task | strategy | best median Pearson | at pairs | n | target |",
+        "|---|---|---|---|---|---|",
+    ]
+    for task in ("key", "charger"):
+        for strategy in STRATEGIES:
+            runs_ = data.get((task, "preference", strategy), {})
+            best = max(
+                (
+                    (_median(rows, "reward_pearson") or -1.0, n, len(rows))
+                    for n, rows in runs_.items()
+                    if n <= 2000
+                ),
+                default=None,
+            )
+            if best is None:
+                lines.append(f"| {task} | {strategy} | – | – | 0 | not run |")
+                continue
+            ok = best[0] >= PREFERENCE_TARGET
+            lines.append(
+                f"| {task} | {strategy} | {best[0]:.3f} | {best[1]:,} | {best[2]} | "
+                f"{'met' if ok else 'missed'} |"
+            )
+    return lines
+
+
+def write_report(runs: Path, docs: Path, readme: Path | None = None) -> Path:
+    data = load_runs(runs)
+    docs.mkdir(parents=True, exist_ok=True)
+    plots = {k: _plot(data, k, docs / f"label-efficiency-{k}.png") for k in KINDS}
+    lines = [
+        "# How few labels? Queried against random, for each label kind",
+        "",
+        "<!-- Generated by `python -m experiments.label_efficiency report` from "
+        "runs/label_efficiency/: do not edit by hand. -->",
+        "",
+        "Issue 21's study: on Key, Charger and Timer, with noisy oracle labellers, the per-step "
+        "fit of a served reward model against the number of labels it learnt from, for "
+        "return labels, pairwise preferences and good / neutral / bad ratings, the labels "
+        "drawn at random or proposed by `GET /v1/queries`' strategy.",
+        "",
+        "Reproduce (resumable, two runs at a time, several hours of a 2-core machine for "
+        "the whole list):",
+        "",
+        "<!-- example: quick timeout=600",
+        "spectator data generate key -n 700 -s 21 -o /tmp/le-data/key.npz -q",
+        "python -m experiments.label_efficiency run --task key --kind return --strategy "
+        "queried --seed 0 --budgets 20 40 --data /tmp/le-data --out /tmp/le-runs",
+        "python -m experiments.label_efficiency report --runs /tmp/le-runs --docs /tmp/le-docs",
+        "-->",
+        "```bash",
+        "experiments/scripts/label_efficiency.sh       # the study's runs (resumable)",
+        "experiments/scripts/label_efficiency_rl.sh    # the RL result",
+        "python -m experiments.label_efficiency report --readme README.md",
+        "```",
+        "",
+        "## Set-up",
+        "",
+        "- **Data**: per task 6,000 random-policy bags (`spectator data generate <task> -n "
+        "6000 -s 21 -o data/le/<task>.npz`); 500 are the test bags, the other 5,500 the "
+        "pool of stored, unlabelled episodes that labels are asked about.",
+        "- **Labellers** (`experiments/label_efficiency/labellers.py`): returns with the "
+        "paper's label noise at 10 % (a tenth of the labels are another episode's return); "
+        "preferences from a Bradley–Terry labeller, P(a ≻ b) = σ((R_a − R_b)/β), β a tenth "
+        "of the pool's return std (ties when the returns are equal); ratings against the "
+        "pool's return tertiles, each threshold moved by Gaussian noise of a tenth of the "
+        "return std for each rating. The labellers' measured error rates are in the table.",
+        f"- **Model**: an ensemble of {MEMBERS} CSC members trained together on the labels "
+        "alone, at the task's CSC recipe with a user task's batch size for that many "
+        "training labels; every tenth label is a validation label (early stopping); "
+        "retrained from scratch at each budget. Scored as served: the members' mean "
+        "per-step reward on the test bags' steps against the oracle's.",
+        "- **Strategies**: *random*, the first n of a random order of the pool (of its "
+        "pairs); *queried*, the first budget random (the same labels), then at each budget "
+        "the next budget's new labels picked by `service/labels/query_select.py` (the "
+        "members' return std for an episode, their Bradley–Terry disagreement for a pair, "
+        "greedily with the diversity rule) from the model just trained.",
+        "- **Fit**: per-step Pearson correlation with the oracle's rewards for every kind "
+        "(preferences and ratings fix the reward only up to an increasing map, so their "
+        "models are judged by correlation); for return labels also the per-step reward MSE "
+        "(label-scaled), the paper's figure.",
+        "",
+        "## Targets",
+        "",
+    ]
+    lines += target_lines(data)
+    lines += ["", *reading_lines(data), "## Curves", ""]
+    for kind in KINDS:
+        if plots[kind]:
+            lines += [f"![{kind} labels](label-efficiency-{kind}.png)", ""]
+    lines += [
+        "## Every figure",
+        "",
+        "Medians over the seeds run (n); time is one run's training, one thread, "
+        "the machine shared.",
+        "",
+        "| task | kind | strategy | labels | n | per-step Pearson | per-step reward MSE | "
+        "MSE after the best affine map | label error | train s |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for task in TASKS:
+        for kind in KINDS:
+            for strategy in STRATEGIES:
+                for n, rows in sorted(data.get((task, kind, strategy), {}).items()):
+                    mse = _fmt(_median(rows, "reward_mse")) if kind == "return" else "–"
+                    err = _median(rows, "label_error")
+                    lines.append(
+                        f"| {task} | {kind} | {strategy} | {n:,} | {len(rows)} | "
+                        f"{_fmt(_median(rows, 'reward_pearson'))} | {mse} | "
+                        f"{_fmt(_median(rows, 'reward_affine_mse'))} | "
+                        f"{'–' if err is None else f'{err:.0%}'} | "
+                        f"{_fmt(_median(rows, 'seconds'), 3)} |"
+                    )
+    lines.append(_rl_section())
+    budgets = ", ".join(f"{b:,}" for b in BUDGETS)
+    lines += [f"Budgets on the ladder: {budgets}.", ""]
+    page = docs / "label-efficiency.md"
+    page.write_text("\n".join(lines))
+    if readme is not None:
+        command = "python -m experiments.label_efficiency report --readme README.md"
+        body = "\n".join([*target_lines(data), _rl_section().replace("\n## ", "\n### "), ""])
+        write_section(readme, "label-efficiency", f"{body}\nFrom `{command}`.\n")
+    return page

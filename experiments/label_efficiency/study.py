@@ -1,0 +1,379 @@
+"""One run of the label-efficiency study: a task, a label kind, a strategy, a seed.
+
+``python -m experiments.label_efficiency run --task key --kind return --strategy queried
+--seed 0`` trains a reward model at each budget of labels and scores its per-step fit on the
+test bags, writing ``runs/label_efficiency/<task>/<kind>-<strategy>-s<seed>.json`` after each
+budget (a finished budget is skipped when the run is started again).
+
+**Data.** ``data/le/<task>.npz``: 6,000 random-policy bags (``spectator data generate <task>
+-n 6000 -s 21 -o data/le/<task>.npz``), 500 of them (a permutation with seed 0) the test bags,
+the other 5,500 the pool of stored, unlabelled episodes the labels are asked about.
+
+**Labels.** The noisy oracle labellers of :mod:`experiments.label_efficiency.labellers`. A
+budget of n labels is n returns, n ratings or n pairwise preferences. Every tenth label in the
+order asked (the 10th, 20th, …) is a validation label, the rest training labels: the labels
+a user has are all the labels there are.
+
+**Model.** An ensemble of :data:`MEMBERS` CSC members trained together
+(:func:`~spectator.training.member_training.train_members`) on the labels alone, at the task's
+CSC recipe with the batch size of a user task for that many training episodes
+(:func:`~spectator.training.recipes.label_batch_size`), retrained from scratch at each budget
+(as ``spectator retrain`` does), scored as served: the mean of the members' per-step rewards.
+
+**Strategies.** *random*: the first n of a random order of the pool's episodes (of its
+untied-or-not distinct pairs for preferences), the same order at every budget. *queried*:
+the first budget's labels are random ones (the same as *random*'s); after each budget, the
+next budget's new labels are those ``GET /v1/queries`` would propose from the model just
+trained (``service/labels/query_select.py``: the members' return std for an episode, their
+Bradley–Terry disagreement for a pair, picked greedily with the diversity rule) among the
+pool's episodes not yet labelled (pairs not yet compared).
+
+**Fit.** On the test bags' steps, against the oracle's per-step rewards: Pearson and
+Spearman correlation, MSE after the best affine map (label-scaled) and the plain reward MSE
+(label-scaled; meaningful for return labels only, whose model serves the task's units).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+
+from experiments.label_efficiency.labellers import (
+    PreferenceLabeller,
+    RatingLabeller,
+    ReturnLabeller,
+)
+from spectator.models import EnsembleRewardModel, MILRewardModel, build_model, save_checkpoint
+from spectator.service.labels.query_select import (
+    candidate_pairs,
+    descriptors,
+    pair_scores,
+    pick_episodes,
+    pick_pairs,
+    random_pairs,
+    return_scores,
+)
+from spectator.tasks.registry import get_task
+from spectator.training.bags import Bags
+from spectator.training.label_forms import FormLabels, LabelForms, Preferences, Ratings
+from spectator.training.member_training import member_configs, train_members
+from spectator.training.metrics import (
+    affine_mse,
+    linear_correlation,
+    predict_bags,
+    rank_correlation,
+)
+from spectator.training.recipes import label_batch_size, recipe_for
+from spectator.training.runs import _model_config, dataset_bags
+
+__all__ = [
+    "BUDGETS",
+    "KINDS",
+    "MEMBERS",
+    "STRATEGIES",
+    "TASKS",
+    "load_pool",
+    "result_path",
+    "run",
+]
+
+TASKS = ("key", "charger", "timer")
+KINDS = ("return", "preference", "rating")
+STRATEGIES = ("random", "queried")
+BUDGETS = (50, 100, 200, 400, 1000, 2000)
+MEMBERS = 3
+TEST_BAGS = 500
+VAL_EVERY = 10
+OUT = Path("runs/label_efficiency")
+
+I64 = NDArray[np.int64]
+
+
+@dataclass(frozen=True)
+class Pool:
+    task: str
+    pool: Bags
+    test: Bags
+
+
+def load_pool(task: str, data: Path = Path("data/le"), test_bags: int = TEST_BAGS) -> Pool:
+    path = data / f"{task}.npz"
+    if not path.exists():
+        raise SystemExit(
+            f"{path} not found: make it with `spectator data generate {task} -n 6000 -s 21 "
+            f"-o {path}`"
+        )
+    bags, _ = dataset_bags(path)
+    order = np.random.default_rng(0).permutation(len(bags))
+    test, pool = np.sort(order[:test_bags]), np.sort(order[test_bags:])
+    return Pool(task, bags.subset(pool), bags.subset(test))
+
+
+def result_path(task: str, kind: str, strategy: str, seed: int, out: Path = OUT) -> Path:
+    return out / task / f"{kind}-{strategy}-s{seed}.json"
+
+
+def _split(n: int) -> tuple[I64, I64]:
+    """Positions of the training and validation labels among the first ``n`` asked."""
+    pos = np.arange(n)
+    val = (pos % VAL_EVERY) == VAL_EVERY - 1
+    return pos[~val], pos[val]
+
+
+def _with_returns(bags: Bags, returns: NDArray[np.float32] | None) -> Bags:
+    n = len(bags)
+    if returns is None:
+        return replace(bags, returns=np.full(n, np.nan, np.float32), has_return=np.zeros(n, bool))
+    return replace(bags, returns=returns.astype(np.float32), has_return=np.ones(n, bool))
+
+
+def _episode_split(
+    pool: Bags, episodes: I64, kind: str, labeller: Any
+) -> tuple[Bags, FormLabels | None]:
+    """Bags of ``episodes`` (pool indices) with their labels, as one split."""
+    bags = pool.subset(episodes)
+    if kind == "return":
+        return _with_returns(bags, labeller(episodes)), None
+    ratings: Ratings = labeller(episodes)
+    return _with_returns(bags, None), FormLabels(
+        ratings=Ratings.of(np.arange(len(episodes)), ratings.level)
+    )
+
+
+def _pair_split(
+    pool: Bags, pairs: I64, kind: str, labeller: PreferenceLabeller
+) -> tuple[Bags, FormLabels | None]:
+    """One split of preferences (``kind`` is ``"preference"``: the signature of
+    :func:`_episode_split`)."""
+    p = labeller(pairs[:, 0], pairs[:, 1])
+    episodes = np.unique(pairs)
+    bags = _with_returns(pool.subset(episodes), None)
+    local = Preferences(np.searchsorted(episodes, p.a), np.searchsorted(episodes, p.b), p.outcome)
+    return bags, FormLabels(preferences=local)
+
+
+def _train(
+    task: str,
+    train: Bags,
+    val: Bags,
+    forms: LabelForms | None,
+    seed: int,
+    labels: int,
+    max_epochs: int | None = None,
+) -> tuple[list[MILRewardModel], dict[str, Any]]:
+    config = _model_config("csc", get_task(task), train)
+    recipe = recipe_for(
+        task, "csc", batch_size=label_batch_size(labels), threads=1, max_epochs=max_epochs
+    )
+    seeds = [seed * 100 + k for k in range(MEMBERS)]
+    models = []
+    for s in seeds:
+        torch.manual_seed(s)
+        models.append(build_model(config))
+    start = time.perf_counter()
+    results = train_members(
+        models,
+        [train] * MEMBERS,
+        [val] * MEMBERS,
+        member_configs(recipe, seeds),
+        forms=None if forms is None else [forms] * MEMBERS,
+    )
+    info = {
+        "seconds": round(time.perf_counter() - start, 1),
+        "batch_size": recipe.batch_size,
+        "best_epochs": [r.best_epoch for r in results],
+        "epochs_run": [r.epochs_run for r in results],
+    }
+    return models, info
+
+
+def _fit(models: list[MILRewardModel], test: Bags) -> dict[str, float | None]:
+    scale = float(models[0].config.label_scale)
+    preds = [predict_bags(m, test) for m in models]
+    rewards = np.mean([r for _, r in preds], axis=0)
+    returns = np.mean([r for r, _ in preds], axis=0)
+    mask = np.arange(test.observations.shape[1])[None, :] < test.lengths[:, None]
+    assert test.rewards is not None
+    pred, true = rewards[mask] / scale, test.rewards[mask] / scale
+    member_std = np.std([r for r, _ in preds], axis=0, ddof=1) if len(preds) > 1 else None
+    return {
+        "reward_pearson": linear_correlation(pred, true),
+        "reward_spearman": rank_correlation(pred, true),
+        "reward_affine_mse": affine_mse(pred, true),
+        "reward_mse": float(np.mean((pred - true) ** 2)),
+        "return_mse": float(np.mean(((returns - test.returns) / scale) ** 2)),
+        "return_spearman": rank_correlation(returns, test.returns),
+        "mean_return_std": None if member_std is None else float(np.mean(member_std) / scale),
+    }
+
+
+def _views(
+    models: list[MILRewardModel], bags: Bags
+) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+    """Each member's predicted return (M, K) and mean hidden state (M, K·H) of ``bags``."""
+    n, k = len(bags), len(models)
+    h = models[0].hidden_size
+    returns = np.zeros((n, k), np.float32)
+    hidden = np.zeros((n, k * h), np.float32)
+    for j, model in enumerate(models):
+        model.eval()
+        with torch.inference_mode():
+            for start in range(0, n, 256):
+                index = np.arange(start, min(start + 256, n))
+                x, lengths, _ = bags.batch(index)
+                out = model(x, lengths)
+                returns[index, j] = out.returns.numpy()
+                mean = out.hidden.sum(1).numpy() / lengths.numpy()[:, None].astype(np.float32)
+                hidden[index, j * h : (j + 1) * h] = mean
+    return returns, hidden
+
+
+def _query_episodes(models: list[MILRewardModel], pool: Bags, labelled: I64, n: int) -> I64:
+    candidates = np.setdiff1d(np.arange(len(pool)), labelled)
+    returns, hidden = _views(models, pool.subset(candidates))
+    picks = pick_episodes(return_scores(returns), descriptors(returns, hidden), n)
+    return candidates[np.asarray(picks, np.int64)]
+
+
+def _query_pairs(models: list[MILRewardModel], pool: Bags, compared: I64, n: int, seed: int) -> I64:
+    returns, hidden = _views(models, pool)
+    rng = np.random.default_rng([seed, 22, len(compared)])
+    pairs = candidate_pairs(len(pool), compared, rng)
+    picks = pick_pairs(pairs, pair_scores(returns, pairs), descriptors(returns, hidden), n)
+    return pairs[np.asarray(picks, np.int64)]
+
+
+def _labeller(kind: str, pool: Bags, seed: int) -> Any:
+    returns = pool.returns
+    if kind == "return":
+        return ReturnLabeller(returns, seed)
+    if kind == "preference":
+        return PreferenceLabeller(returns, seed)
+    return RatingLabeller(returns, seed)
+
+
+def _random_order(kind: str, pool: Bags, seed: int, n: int) -> I64:
+    rng = np.random.default_rng([seed, 20])
+    if kind == "preference":
+        return np.asarray(random_pairs(len(pool), np.zeros((0, 2), np.int64), n, rng), np.int64)
+    return rng.permutation(len(pool))[:n].astype(np.int64)
+
+
+def _write(path: Path, record: dict[str, Any]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(record, indent=1) + "\n")
+    os.replace(tmp, path)
+
+
+def run(
+    task: str,
+    kind: str,
+    strategy: str,
+    seed: int,
+    budgets: tuple[int, ...] = BUDGETS,
+    out: Path = OUT,
+    data: Path = Path("data/le"),
+    save: tuple[int, ...] = (),
+    test_bags: int = TEST_BAGS,
+    max_epochs: int | None = None,
+) -> dict[str, Any]:
+    """Trains and scores every budget of one run not done yet; returns its record. The
+    ensembles of the budgets in ``save`` are written as served checkpoints, to
+    ``<out>/<task>/models/<kind>-<strategy>-s<seed>-n<budget>/model.safetensors``.
+    ``test_bags`` and ``max_epochs`` (the recipe's by default) cut a run down for tests."""
+    if kind not in KINDS or strategy not in STRATEGIES or task not in TASKS:
+        raise SystemExit(f"unknown task/kind/strategy {task!r}/{kind!r}/{strategy!r}")
+    torch.set_num_threads(1)
+    pool = load_pool(task, data, test_bags)
+    path = result_path(task, kind, strategy, seed, out)
+    record: dict[str, Any] = (
+        json.loads(path.read_text())
+        if path.exists()
+        else {
+            "task": task,
+            "kind": kind,
+            "strategy": strategy,
+            "seed": seed,
+            "members": MEMBERS,
+            "rounds": [],
+            "asked": [],
+        }
+    )
+    labeller = _labeller(kind, pool.pool, seed)
+    if kind == "preference":
+        record["labeller"] = {"beta": labeller.beta, "temperature": labeller.temperature}
+    elif kind == "rating":
+        record["labeller"] = {"thresholds": labeller.thresholds.tolist(), "noise": 0.1}
+    else:
+        record["labeller"] = {"flip": labeller.flip}
+    done = {r["labels"] for r in record["rounds"]}
+    order = _random_order(kind, pool.pool, seed, max(budgets))
+    if not record["asked"]:
+        record["asked"] = order[: budgets[0]].tolist()
+    for n in budgets:
+        if n in done and n not in save:
+            continue
+        if strategy == "random":
+            if n > len(order):
+                order = _random_order(kind, pool.pool, seed, n)
+            asked = order[:n]
+        else:
+            asked = np.asarray(record["asked"], np.int64)
+            if len(asked) < n:
+                raise SystemExit(f"{path}: {len(asked)} labels asked before budget {n}")
+            asked = asked[:n]
+        train_pos, val_pos = _split(n)
+        split = _pair_split if kind == "preference" else _episode_split
+        train, train_forms = split(pool.pool, asked[train_pos], kind, labeller)
+        val, val_forms = split(pool.pool, asked[val_pos], kind, labeller)
+        forms = (
+            None
+            if train_forms is None or val_forms is None
+            else LabelForms(train=train_forms, val=val_forms)
+        )
+        models, info = _train(task, train, val, forms, seed, len(train_pos), max_epochs)
+        fit = _fit(models, pool.test)
+        row = {"labels": n, **fit, **info}
+        if n in save:
+            folder = out / task / "models" / f"{kind}-{strategy}-s{seed}-n{n}"
+            save_checkpoint(
+                EnsembleRewardModel(models),
+                folder / "model.safetensors",
+                task=task,
+                variant="le",
+                training={"labels": n, "kind": kind, "strategy": strategy, "seed": seed},
+                metrics=fit,
+            )
+        if kind == "preference":
+            row["label_error"] = labeller.error_rate(asked[:, 0], asked[:, 1])
+        elif kind == "rating":
+            row["label_error"] = labeller.error_rate(asked)
+        ladder = sorted({*budgets, *BUDGETS})
+        later = [b for b in ladder if b > n]
+        if strategy == "queried" and later:  # the next rung's picks, even past this call's budgets
+            start = time.perf_counter()
+            new = later[0] - n
+            if kind == "preference":
+                picks = _query_pairs(models, pool.pool, asked, new, seed)
+            else:
+                picks = _query_episodes(models, pool.pool, asked, new)
+            record["asked"] = np.concatenate([asked, picks]).tolist()
+            row["query_seconds"] = round(time.perf_counter() - start, 1)
+        record["rounds"] = [r for r in record["rounds"] if r["labels"] != n] + [row]
+        record["rounds"].sort(key=lambda r: r["labels"])
+        _write(path, record)
+        print(
+            f"{task} {kind} {strategy} s{seed} n={n}: pearson {fit['reward_pearson']:.3f} "
+            f"reward mse {fit['reward_mse']:.4g} ({info['seconds']:.0f} s)",
+            flush=True,
+        )
+    return record

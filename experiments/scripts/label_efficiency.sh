@@ -1,0 +1,37 @@
+#!/usr/bin/env bash
+# The label-efficiency study of issue 21 (docs/guide/label-efficiency.md), two runs at a time
+# (one torch thread each), resumable: a finished budget of a run is skipped. Logs in
+# runs/logs/label_efficiency/. Then: python -m experiments.label_efficiency report
+#
+# Usage: experiments/scripts/label_efficiency.sh [JOBS_FILE]
+# JOBS_FILE: one run per line, "task kind strategy seed budgets..." (default: the study's own
+# list below, in the order it was run).
+set -euo pipefail
+cd "$(dirname "$0")/../.."
+for task in key charger timer; do
+    [ -f "data/le/$task.npz" ] || spectator data generate "$task" -n 6000 -s 21 -o "data/le/$task.npz" -q
+done
+mkdir -p runs/logs/label_efficiency
+R="50 100 200 400 1000 2000"  # random returns, queried preferences
+Q="50 100 200 400 1000"       # queried returns, random preferences
+S="50 100 200 400"            # ratings
+jobs() {
+    if [ $# -gt 0 ]; then cat "$1"; return; fi
+    for seed in 0 1; do
+        for task in key charger timer; do
+            echo "$task return queried $seed $Q"
+            echo "$task return random $seed $R"
+        done
+        for task in key charger; do
+            echo "$task preference queried $seed $R"
+            [ "$seed" = 1 ] || echo "$task preference random $seed $Q"
+        done
+    done
+    echo "key rating queried 0 $S"
+    echo "key rating random 0 $S"
+}
+jobs "$@" | xargs -P 2 -L 1 bash -c '
+    log="runs/logs/label_efficiency/$0-$1-$2-s$3.log"
+    python -m experiments.label_efficiency run --task "$0" --kind "$1" --strategy "$2" \
+        --seed "$3" --budgets "${@:4}" >> "$log" 2>&1 && echo "done: $0 $1 $2 s$3" \
+        || echo "FAILED: $0 $1 $2 s$3 (see $log)"'

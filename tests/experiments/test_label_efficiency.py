@@ -1,0 +1,127 @@
+"""The label-efficiency study (issue 21): its labellers, one tiny run of each strategy, resume,
+and the page it writes."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from experiments.label_efficiency.labellers import (
+    PreferenceLabeller,
+    RatingLabeller,
+    ReturnLabeller,
+)
+from experiments.label_efficiency.report import load_runs, return_target, write_report
+from experiments.label_efficiency.study import result_path, run
+
+
+def test_return_labeller_flips_about_its_fraction_and_answers_alike_in_any_order() -> None:
+    returns = np.arange(2000, dtype=np.float32)
+    label = ReturnLabeller(returns, seed=3, flip=0.1)
+    episodes = np.arange(2000)
+    y = label(episodes)
+    assert 0.07 < np.mean(y != returns) < 0.13
+    order = np.random.default_rng(0).permutation(2000)
+    np.testing.assert_array_equal(label(order), y[order])
+    assert np.array_equal(ReturnLabeller(returns, seed=3, flip=0.0)(episodes), returns)
+
+
+def test_preference_labeller_is_bradley_terry_and_symmetric() -> None:
+    rng = np.random.default_rng(1)
+    returns = rng.normal(0, 1, 3000).astype(np.float32)
+    returns[:10] = 0.5  # ties among the first ten
+    label = PreferenceLabeller(returns, seed=0, temperature=0.1)
+    a, b = rng.integers(0, 3000, 4000), rng.integers(0, 3000, 4000)
+    keep = a != b
+    a, b = a[keep], b[keep]
+    p = label(a, b)
+    # asked the other way round, the same judgement
+    np.testing.assert_array_equal(label(b, a).outcome, 1.0 - p.outcome)
+    tie = label(np.array([0]), np.array([1]))
+    assert tie.outcome[0] == 0.5
+    # the error rate of σ(gap/β): a noiseless labeller errs never, a hot one often
+    assert 0.01 < label.error_rate(a, b) < 0.15
+    assert PreferenceLabeller(returns, 0, temperature=1e-6).error_rate(a, b) == 0.0
+    assert PreferenceLabeller(returns, 0, temperature=10.0).error_rate(a, b) > 0.4
+
+
+def test_rating_labeller_uses_tertiles_with_noise() -> None:
+    returns = np.linspace(0, 1, 3001).astype(np.float32)
+    label = RatingLabeller(returns, seed=0, threshold_noise=0.1)
+    np.testing.assert_allclose(label.thresholds, [1 / 3, 2 / 3], atol=1e-3)
+    r = label(np.arange(3001))
+    assert set(np.unique(r.level)) == {0, 1, 2}
+    assert 0.02 < label.error_rate(np.arange(3001)) < 0.3
+    assert RatingLabeller(returns, 0, threshold_noise=0.0).error_rate(np.arange(3001)) == 0.0
+
+
+@pytest.fixture(scope="module")
+def tiny_pool(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    data = tmp_path_factory.mktemp("le-data")
+    subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "spectator.cli",
+            "data",
+            "generate",
+            "key",
+            "-n",
+            "260",
+            "-s",
+            "5",
+            "-o",
+            str(data / "key.npz"),
+            "-q",
+        ],
+        check=True,
+    )
+    return data
+
+
+@pytest.mark.parametrize("kind", ["return", "preference", "rating"])
+def test_a_queried_run_asks_new_labels_each_budget_and_resumes(
+    tiny_pool: Path, tmp_path: Path, kind: str
+) -> None:
+    budgets = (20, 40)
+    record = run(
+        "key", kind, "queried", 0, budgets, tmp_path, tiny_pool, test_bags=60, max_epochs=4
+    )
+    assert [r["labels"] for r in record["rounds"]] == [20, 40]
+    asked = np.asarray(record["asked"])
+    # after the last budget, the picks for the next rung of the study's ladder (50)
+    assert len(asked) == 50
+    if kind == "preference":
+        codes = {tuple(sorted(map(int, p))) for p in asked}
+        assert len(codes) == len(asked)  # no pair asked twice
+        assert all(a != b for a, b in asked)
+    else:
+        assert len(set(asked.tolist())) == len(asked)  # no episode asked twice
+    for row in record["rounds"]:
+        assert row["reward_pearson"] is not None and -1 <= row["reward_pearson"] <= 1
+        assert len(row["best_epochs"]) == 3
+    path = result_path("key", kind, "queried", 0, tmp_path)
+    before = path.read_text()
+    again = run("key", kind, "queried", 0, budgets, tmp_path, tiny_pool, test_bags=60, max_epochs=4)
+    assert path.read_text() == before  # every budget done: nothing retrained
+    assert again["rounds"] == record["rounds"]
+
+
+def test_random_and_queried_share_the_first_budget_and_the_page_reports_them(
+    tiny_pool: Path, tmp_path: Path
+) -> None:
+    runs = tmp_path / "runs"
+    q = run("key", "return", "queried", 0, (20, 40), runs, tiny_pool, test_bags=60, max_epochs=4)
+    r = run("key", "return", "random", 0, (20, 40), runs, tiny_pool, test_bags=60, max_epochs=4)
+    assert q["rounds"][0]["reward_mse"] == r["rounds"][0]["reward_mse"]  # the same 20 labels
+    page = write_report(runs, tmp_path / "docs")
+    text = page.read_text()
+    assert "| key | return | queried | 40 | 1 |" in text
+    assert (tmp_path / "docs" / "label-efficiency-return.png").stat().st_size > 1000
+    ref, _, _ = return_target(load_runs(runs), "key", "reward_mse")
+    assert ref is None  # no random run reached 2,000 labels: the target row says "not run"
+    assert "| key | reward MSE | – |" in text
