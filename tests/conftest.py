@@ -3,6 +3,7 @@ fresh label database of each kind, an untrained 2D-task checkpoint."""
 
 from __future__ import annotations
 
+import json
 import os
 import uuid
 from collections.abc import Callable, Iterator
@@ -71,3 +72,24 @@ def nav_checkpoint(tmp_path: Path) -> Callable[[str], Path]:
         return path
 
     return make
+
+
+# The per-page counts of the docs examples (tests/docs/doc_examples.py), after the tests. Here,
+# not in tests/docs/conftest.py: under xdist the controller, which prints the summary, loads
+# only the top conftest.
+def pytest_terminal_summary(terminalreporter: pytest.TerminalReporter) -> None:
+    rows = []
+    for kind in ("passed", "failed"):
+        for report in terminalreporter.stats.get(kind, []):
+            for name, value in getattr(report, "user_properties", []):
+                if name == "doc_examples" and report.when == "call":
+                    rows.append((kind, json.loads(value)))
+    if not rows:
+        return
+    terminalreporter.section("docs examples")
+    for kind, row in sorted(rows, key=lambda r: r[1]["page"]):
+        terminalreporter.line(
+            f"{'ok    ' if kind == 'passed' else 'FAILED'} {row['page']}: {row['ran']} ran as "
+            f"written, {row['cut_down']} ran in cut-down form, {row['output_only']} output-only"
+            f" ({row['seconds']} s)"
+        )

@@ -77,7 +77,8 @@ class PreferenceLabeller:
             # in index order (lo, hi), P(lo ≻ hi) = σ((R_lo − R_hi) / β).
             lo, hi = sorted((int(x), int(y)))
             u = _rng(self.seed, 2, lo, hi).random()
-            lo_wins = u < 1.0 / (1.0 + np.exp(-float(self.returns[lo] - self.returns[hi]) / beta))
+            z = float(self.returns[lo] - self.returns[hi]) / beta
+            lo_wins = u < 0.5 * (1.0 + np.tanh(0.5 * z))  # σ(z), without overflow
             outcome[i] = float(lo_wins == (int(x) == lo))
         return Preferences.of(a, b, outcome)
 
