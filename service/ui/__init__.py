@@ -1,4 +1,4 @@
-"""The page for people at ``/ui`` (``../shared/DESIGN.md`` §9; docs/guide/ui.md).
+"""The page for people at ``/ui`` (docs/guide/ui.md).
 
 ``spectator serve`` serves it beside the API: models, versions, tasks and their labels; an
 episode viewer (a 2D task's path on its map, any task's features over time with the served

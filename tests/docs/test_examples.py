@@ -343,8 +343,8 @@ _LINK = re.compile(r"\]\(([^)#\s]+)(#[^)\s]*)?\)")
 
 
 def test_every_relative_link_and_cited_source_exists() -> None:
-    """Item 10: pages cited `DESIGN §1–§4` and linked `../shared/paper-results.md`, which are
-    not in the repository."""
+    """Item 10: pages cited sections of a design document and linked a results page of the
+    workplace's shared folder, neither of them in the repository."""
     missing = []
     for page in pages():
         text = (ROOT / page).read_text()
