@@ -243,6 +243,7 @@ _BY_TYPE: dict[str, type[APIError]] = {
     "label-not-found": NotFound,
     "task-not-found": NotFound,
     "episode-not-found": NotFound,
+    "loop-not-found": NotFound,
     "task-conflict": Conflict,
     "episode-conflict": LabelConflict,
     "preference-conflict": LabelConflict,

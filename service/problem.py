@@ -45,6 +45,7 @@ PROBLEMS: dict[str, tuple[int, str]] = {
     "label-not-found": (404, "Unknown label"),
     "task-not-found": (404, "Unknown task"),
     "episode-not-found": (404, "Unknown episode"),
+    "loop-not-found": (404, "Unknown loop"),
     "method-not-allowed": (405, "Method not allowed"),
     "step-out-of-order": (409, "Step index out of order"),
     "step-conflict": (409, "Step already taken with other observations"),

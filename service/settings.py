@@ -12,6 +12,7 @@ Example:
 from __future__ import annotations
 
 import importlib.util
+import os
 import re
 from pathlib import Path
 from typing import Annotated, Literal
@@ -115,6 +116,15 @@ class Settings(BaseSettings):
         ),
     )
 
+    # -- the page --------------------------------------------------------------------------------
+    loops: Annotated[list[Path], NoDecode] = Field(
+        default_factory=list,
+        description=(
+            "Folders of online loops (spectator loop --dir) that GET /v1/loops and the page's "
+            "loop view show, separated by the OS's path separator (':'), as in PATH."
+        ),
+    )
+
     # -- request limits ------------------------------------------------------------------------
     max_body_bytes: int = Field(
         default=1024 * 1024, ge=1024, description="Largest request body (413)."
@@ -188,6 +198,13 @@ class Settings(BaseSettings):
         for token in value:
             if len(token.get_secret_value()) < 16:
                 raise ValueError("every API token needs at least 16 characters")
+        return value
+
+    @field_validator("loops", mode="before")
+    @classmethod
+    def _split_loops(cls, value: object) -> object:
+        if isinstance(value, str):
+            return [p.strip() for p in value.split(os.pathsep) if p.strip()]
         return value
 
     @field_validator("session_store")

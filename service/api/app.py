@@ -45,6 +45,7 @@ from spectator.service.api.routes import (
     episodes,
     health,
     labels,
+    loops,
     models,
     preferences,
     probes,
@@ -69,6 +70,7 @@ from spectator.service.labels.task_intake import TaskService
 from spectator.service.labels.task_store import TaskStore
 from spectator.service.session_store import StoreUnavailableError
 from spectator.service.settings import Settings
+from spectator.service.ui.loops import LoopFolders
 from spectator.service.ui.pages import page_router, session_router
 
 __all__ = ["create_app"]
@@ -228,6 +230,7 @@ def create_app(
     app.state.feedback = feedback_service
     app.state.queries = query_service
     app.state.episode_reads = EpisodeReads(label_store)
+    app.state.loops = LoopFolders(settings.loops)  # the page's loop view (docs/guide/ui.md)
     install_error_handlers(app, state.metrics)
     data_auth = [ClientAuth] if settings.api_tokens and settings.auth_scope == "all" else []
     # Per-step routes first: routes are matched in order, and each miss costs a few µs.
@@ -237,7 +240,7 @@ def create_app(
         app.include_router(module.router, dependencies=data_auth)
     # Label, task and episode writes need a token whenever tokens are set; each route
     # declares its own check.
-    for module in (labels, tasks, episodes, preferences, ratings, queries, browse):
+    for module in (labels, tasks, episodes, preferences, ratings, queries, browse, loops):
         app.include_router(module.router)
     app.include_router(admin.router)
     app.include_router(health.router)

@@ -94,6 +94,16 @@ def serve(
             "--access-log/--no-access-log", help="uvicorn's per-request log (default: off)."
         ),
     ] = None,
+    loop: Annotated[
+        list[Path] | None,
+        typer.Option(
+            "--loop",
+            metavar="DIR",
+            help="A folder of an online loop (spectator loop --dir) to show on the page's "
+            "loop view (/ui#/loops) and at GET /v1/loops; repeat for more.",
+            file_okay=False,
+        ),
+    ] = None,
 ) -> None:
     """Serve reward models over HTTP (API docs at /docs once it runs)."""
     overrides = {
@@ -104,6 +114,7 @@ def serve(
         "SESSION_STORE": store,
         "LOG_LEVEL": log_level,
         "ACCESS_LOG": None if access_log is None else str(access_log).lower(),
+        "LOOPS": None if not loop else os.pathsep.join(str(p.resolve()) for p in loop),
     }
     for key, value in overrides.items():
         if value is not None:

@@ -1,5 +1,6 @@
 """The page's fixtures: test models, a real ``spectator serve`` with a token over a
-temporary label store holding Key episodes, and a headless chromium.
+temporary label store holding Key episodes and showing a loop's folder, and a headless
+chromium.
 
 Browser tests skip where chromium or Playwright is missing, and fail instead under
 ``SPECTATOR_REQUIRE_SERVICES=1`` (CI). A page that throws, or logs an error to its console,
@@ -23,6 +24,7 @@ from ui_helpers import (
     key_episodes,
     make_models,
     seed_episodes,
+    write_loop,
 )
 
 
@@ -37,18 +39,30 @@ def episodes() -> list[tuple[np.ndarray, float]]:
 
 
 @pytest.fixture(scope="session")
+def loop_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A loop's folder part way (:func:`ui_helpers.write_loop`), which the server shows."""
+    folder = tmp_path_factory.mktemp("ui-loop") / "key-test"
+    write_loop(folder)
+    return folder
+
+
+@pytest.fixture(scope="session")
 def server(
-    tmp_path_factory: pytest.TempPathFactory, ui_models: Path, episodes: Any
+    tmp_path_factory: pytest.TempPathFactory, ui_models: Path, episodes: Any, loop_dir: Path
 ) -> Iterator[UIServer]:
     """A server with a token that every /v1 call needs (SPECTATOR_AUTH_SCOPE=all), its label
-    store holding the Key episodes key-0000 … One server for every browser test: a start
-    costs seconds of CPU (torch's import); the page without tokens is the same page less its
-    login (``GET /ui/session`` answers ``tokens: false``: test_ui_endpoints.py)."""
+    store holding the Key episodes key-0000 …, showing the loop of ``loop_dir`` (``--loop``).
+    One server for every browser test: a start costs seconds of CPU (torch's import); the
+    page without tokens is the same page less its login (``GET /ui/session`` answers
+    ``tokens: false``: test_ui_endpoints.py)."""
     root = tmp_path_factory.mktemp("ui-server")
     labels = f"sqlite:///{root / 'labels.sqlite'}"
-    server = UIServer(ui_models, labels, root / "server.log", api_tokens=TOKEN, auth_scope="all")
+    server = UIServer(
+        ui_models, labels, root / "server.log", args=("--loop", str(loop_dir)),
+        api_tokens=TOKEN, auth_scope="all",
+    )  # fmt: skip
     try:
-        server.wait_ready()
+        server.wait_ready(timeout=180)  # seconds of CPU, minutes of a machine busy elsewhere
         seed_episodes(server.url, episodes, AUTH)
         yield server
     finally:

@@ -7,6 +7,7 @@ by Playwright's Python package through its bundled driver: nothing is downloaded
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import signal
@@ -35,6 +36,7 @@ __all__ = [
     "key_episodes",
     "make_models",
     "seed_episodes",
+    "write_loop",
 ]
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -126,10 +128,12 @@ def _free_port() -> int:
 
 
 class UIServer:
-    """A ``spectator serve`` process on 127.0.0.1 and a free port, in its own process group
-    (stopped by its PID, which leads the group)."""
+    """A ``spectator serve [ARGS]`` process on 127.0.0.1 and a free port, in its own process
+    group (stopped by its PID, which leads the group)."""
 
-    def __init__(self, models: Path, labels: str, log: Path, **env: str) -> None:
+    def __init__(
+        self, models: Path, labels: str, log: Path, *, args: tuple[str, ...] = (), **env: str
+    ) -> None:
         self.port = _free_port()
         self.url = f"http://127.0.0.1:{self.port}"
         self.labels = labels
@@ -143,7 +147,7 @@ class UIServer:
             }
         )
         full.update({f"SPECTATOR_{k.upper()}": v for k, v in env.items()})
-        cmd = [sys.executable, "-m", "spectator.cli", "serve", "--port", str(self.port)]
+        cmd = [sys.executable, "-m", "spectator.cli", "serve", "--port", str(self.port), *args]
         with log.open("ab") as out:
             self.proc = subprocess.Popen(
                 cmd,
@@ -198,3 +202,85 @@ class PageErrors(list[str]):
     def _console(self, msg: Any) -> None:
         if msg.type == "error" and not any(text in msg.text for text in self.expected):
             self.append(f"console {msg.type}: {msg.text}")
+
+
+def _gate(current: float | None, candidate: float, passed: bool) -> dict[str, Any]:
+    return {
+        "bags": 4,
+        "candidate": candidate,
+        "current": current,
+        "current_version": None if current is None else 1,
+        "metric": "label_test_return_mse",
+        "passed": passed,
+        "split": "bags of the labels' test split (sha256(episode_id) 80/10/10)",
+        "threshold": current,
+        "tolerance": 0.0,
+    }
+
+
+def write_loop(folder: Path, *, episodes: bool = True, torn: bool = True) -> dict[str, int]:
+    """A loop's folder as ``spectator loop`` leaves it part way (docs/guide/loop.md, "The
+    status file"): Key, return labels, 5 labelling rounds, v1 published at step 1,000 and v2
+    at 2,000, a third retrain refused at 2,500, 25 episodes of 100 steps (``episodes``), and
+    (``torn``) a last status line half written. What it wrote, counted."""
+    folder.mkdir(parents=True, exist_ok=True)
+    config = {
+        "task": "key", "kind": "return", "labeller": "oracle", "arch": "csc", "algo": "dqn",
+        "budget": 60, "env_steps": 3000, "loop_id": "key-test", "label_every": 500,
+    }  # fmt: skip
+    t0 = 1797482000.0
+    events: list[dict[str, Any]] = [
+        {"event": "start", "env_steps": 0, "time": t0, "config": config}
+    ]
+    versions = 0
+    for k, steps in enumerate((501, 1001, 1501, 2001, 2501)):
+        labels = 5 * (k + 1)
+        events.append(
+            {"event": "labels", "env_steps": steps, "time": t0 + steps / 100, "labels": labels,
+             "budget": 60, "asked": 5, "answered": 5, "declined": 0, "sent": 5,
+             "unavailable": None, "version": versions or None, "episodes": steps // 100,
+             "mean_env_return": 0.1 * k}
+        )  # fmt: skip
+        if steps in (1001, 2001, 2501):
+            passed = steps != 2501
+            gate = _gate(None if steps == 1001 else 0.5, 0.6 if steps == 1001 else 0.4, passed)
+            if steps == 2501:
+                gate["candidate"] = 0.7
+            events.append(
+                {"event": "retrain", "env_steps": steps, "time": t0 + steps / 100 + 5,
+                 "labels": labels, "status": "published" if passed else "refused",
+                 "version": versions + 1 if passed else None, "gate": gate, "message": None,
+                 "seconds": 4.5}
+            )  # fmt: skip
+            if passed:
+                versions += 1
+                events.append(
+                    {"event": "version", "env_steps": steps, "time": t0 + steps / 100 + 6,
+                     "version": versions, "labels": labels, "at_env_steps": steps,
+                     "gate": gate, "seconds": 4.5}
+                )  # fmt: skip
+                events.append(
+                    {"event": "relabel", "env_steps": steps, "time": t0 + steps / 100 + 7,
+                     "version": versions, "episodes": steps // 100, "transitions": steps - 1,
+                     "requests": 1, "seconds": 0.05, "reward_change": 0.01,
+                     "hidden_change": 0.1}
+                )  # fmt: skip
+    lines = [json.dumps(e, sort_keys=True) + "\n" for e in events]
+    text = "".join(lines) + ('{"event": "labels", "env_steps": 30' if torn else "")
+    (folder / "status.jsonl").write_text(text)
+    n_episodes = 0
+    if episodes:
+        rows = []
+        for i in range(25):
+            steps = 100 * (i + 1)
+            version = 0 if steps <= 1001 else 1 if steps <= 2001 else 2
+            rows.append(
+                {"episode_id": f"loop-key-test-s1-{i:06d}", "version": version or None,
+                 "steps": 100, "served_return": round(0.02 * i, 6),
+                 "env_return": float(i % 3 == 0), "env_steps": steps, "stored": True}
+            )  # fmt: skip
+        (folder / "episodes.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+        n_episodes = len(rows)
+    state = {"format": 1, "loop_id": "key-test", "config": config, "env_steps": 2500}
+    (folder / "state.json").write_text(json.dumps(state))
+    return {"rounds": 5, "versions": versions, "retrains": 3, "episodes": n_episodes}

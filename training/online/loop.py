@@ -221,10 +221,14 @@ class OnlineLoop:
         config = self.config
         if config.server is None:
             self.server = OwnServer(
-                config.resolved_models_dir(), config.resolved_label_store(), self.dir / "server.log"
+                config.resolved_models_dir(),
+                config.resolved_label_store(),
+                self.dir / "server.log",
+                loop=self.dir,
             )
             self.server.wait_ready()
             url = self.server.url
+            self.echo(f"the loop's server: {url}; watch it at {url}/ui#/loops")
         else:
             url = config.server
         client = RewardClient(url, token=config.token)

@@ -1,9 +1,10 @@
 """A ``spectator serve`` of the loop's own, when no ``--server`` is given: :class:`OwnServer`.
 
 It serves the loop's models folder and stores labels in the loop's SQLite file, on
-127.0.0.1 and a free port, with polling off (the loop reloads it when it publishes); it runs
-in its own process group and is stopped by its PID, never by name. Its output goes to
-``server.log`` in the loop's directory.
+127.0.0.1 and a free port, with polling off (the loop reloads it when it publishes), and
+shows the loop's folder on its page (``--loop DIR``: ``/ui#/loops``); it runs in its own
+process group and is stopped by its PID, never by name. Its output goes to ``server.log``
+in the loop's directory.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from pathlib import Path
 
 import httpx
 
-__all__ = ["OwnServer"]
+__all__ = ["OwnServer", "serve_command"]
 
 
 def _free_port() -> int:
@@ -27,10 +28,19 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
-class OwnServer:
-    """``spectator serve --models MODELS`` with ``SPECTATOR_LABEL_STORE=LABELS``."""
+def serve_command(port: int, loop: Path | None = None) -> list[str]:
+    """The command that starts the server: ``spectator serve --port PORT [--loop DIR]``."""
+    cmd = [sys.executable, "-m", "spectator.cli", "serve", "--port", str(port)]
+    if loop is not None:
+        cmd += ["--loop", str(loop.absolute())]
+    return cmd
 
-    def __init__(self, models: Path, labels: str, log: Path) -> None:
+
+class OwnServer:
+    """``spectator serve --models MODELS [--loop LOOP]`` with ``SPECTATOR_LABEL_STORE=LABELS``;
+    ``loop``: the loop's folder, shown on the server's page."""
+
+    def __init__(self, models: Path, labels: str, log: Path, *, loop: Path | None = None) -> None:
         models.mkdir(parents=True, exist_ok=True)
         self.port = _free_port()
         self.url = f"http://127.0.0.1:{self.port}"
@@ -42,13 +52,13 @@ class OwnServer:
             SPECTATOR_POLL_INTERVAL_S="0",
             SPECTATOR_SESSION_TTL_S="3600",
         )
-        cmd = [sys.executable, "-m", "spectator.cli", "serve", "--port", str(self.port)]
+        self.command = serve_command(self.port, loop)
         with log.open("ab") as out:
             self.process = subprocess.Popen(
-                cmd, env=env, stdout=out, stderr=subprocess.STDOUT, start_new_session=True
+                self.command, env=env, stdout=out, stderr=subprocess.STDOUT, start_new_session=True
             )
 
-    def wait_ready(self, timeout: float = 60.0) -> None:
+    def wait_ready(self, timeout: float = 180.0) -> None:  # a start on a busy machine is slow
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             if self.process.poll() is not None:

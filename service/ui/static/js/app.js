@@ -1,4 +1,4 @@
-// The page: login (when the server has tokens), the four views and the keyboard.
+// The page: login (when the server has tokens), the five views and the keyboard.
 //
 // GET /ui/session answers 200 when no token is needed or the one kept in sessionStorage is
 // accepted, 401 otherwise: then only the login is shown and no data is asked for.
@@ -6,13 +6,14 @@
 import { ApiError, api, setToken, token, whenUnauthorized } from "./api.js";
 import { showEpisodes } from "./episodes.js";
 import { showLabel } from "./label.js";
+import { showLoops } from "./loops.js";
 import { showModels } from "./models.js";
 import { showProbe } from "./probe.js";
 import { parseHash } from "./route.js";
 import { html } from "./svg.js";
 
-const VIEWS = { models: showModels, episodes: showEpisodes, label: showLabel, probe: showProbe };
-const GLOBAL_KEYS = { m: "models", e: "episodes", l: "label", p: "probe" };
+const VIEWS = { models: showModels, episodes: showEpisodes, label: showLabel, probe: showProbe, loops: showLoops };
+const GLOBAL_KEYS = { m: "models", e: "episodes", l: "label", p: "probe", o: "loops" };
 
 const main = document.getElementById("main");
 const nav = document.getElementById("nav");
@@ -54,7 +55,11 @@ async function start() {
 
 async function route() {
   if (!session) return;
-  const { view, params } = parseHash();
+  let { view, params } = parseHash();
+  if (view.startsWith("loops/")) { // #/loops/NAME, as #/loops?loop=NAME
+    params = { ...params, loop: decodeURIComponent(view.slice("loops/".length)) };
+    view = "loops";
+  }
   const show = VIEWS[view] || showModels;
   for (const a of nav.querySelectorAll("a")) a.classList.toggle("active", a.dataset.view === (VIEWS[view] ? view : "models"));
   viewKeys = {};

@@ -247,3 +247,102 @@ export function errorBox(error) {
     : String(error);
   return html("p", { class: "error", role: "alert" }, text);
 }
+
+/** Round values from lo to hi, about `count` of them (steps of 1, 2 or 5 × 10^k). */
+export function niceTicks(lo, hi, count = 5) {
+  if (!(hi > lo)) return [lo];
+  const raw = (hi - lo) / count;
+  const p = 10 ** Math.floor(Math.log10(raw));
+  const step = [1, 2, 5, 10].map((m) => m * p).find((s) => s >= raw) || 10 * p;
+  const ticks = [];
+  for (let v = Math.ceil(lo / step) * step; v <= hi + step * 1e-9; v += step) ticks.push(+v.toPrecision(12));
+  return ticks;
+}
+
+/** A step count as a short label: 950, 12.5k, 1.2M. */
+export function fmtSteps(value) {
+  const a = Math.abs(value);
+  if (a >= 1e6) return `${+(value / 1e6).toFixed(2)}M`;
+  if (a >= 1e3) return `${+(value / 1e3).toFixed(1)}k`;
+  return String(Math.round(value));
+}
+
+/**
+ * A chart of series over a numeric x (environment steps), with vertical markers (a version
+ * published at a step) and horizontal lines (a budget).
+ * series: [{label, xs, ys (null: no point), color?, dashed?, step?, width?, opacity?, axis?: "right", key?}]
+ * markers: [{x, label}]; hlines: [{y, label}]; xDomain: [x0, x1] (default: the data's);
+ * yFrom: the left axis's lowest value (0 for counts). Series on the right axis get their own
+ * scale, drawn on the right. Returns the <svg>.
+ */
+export function xyChart({ series, title, width = 560, height = 240, xDomain, yFrom, markers = [], hlines = [], xLabel = "environment steps" }) {
+  const right = series.some((s) => s.axis === "right");
+  const margin = { l: 48, r: right ? 48 : 12, t: 18, b: 30 };
+  const root = svg("svg", { width, height, viewBox: `0 0 ${width} ${height}`, role: "img" });
+  if (title) svg("text", { x: margin.l, y: 12 }, root).textContent = title;
+  const w = width - margin.l - margin.r;
+  const h = height - margin.t - margin.b;
+  const finite = (v) => v !== null && v !== undefined && Number.isFinite(v);
+  const xsAll = series.flatMap((s) => s.xs).concat(markers.map((m) => m.x));
+  const [dx0, dx1] = xDomain || [Math.min(0, ...xsAll), Math.max(1, ...xsAll)];
+  const x = (v) => margin.l + (dx1 > dx0 ? ((v - dx0) / (dx1 - dx0)) * w : 0);
+  const scale = (side) => {
+    const values = series.filter((s) => (s.axis === "right") === (side === "right")).flatMap((s) => s.ys.filter(finite));
+    if (side === "left") values.push(...hlines.map((l) => l.y));
+    let [lo, hi] = extent(values);
+    if (side === "left" && yFrom !== undefined) {
+      lo = yFrom;
+      hi = Math.max(hi, yFrom + 1);
+    }
+    return { lo, hi, y: (v) => margin.t + h - ((v - lo) / (hi - lo)) * h };
+  };
+  const left = scale("left");
+  const rightScale = right ? scale("right") : null;
+  svg("line", { class: "axis", x1: margin.l, x2: margin.l + w, y1: margin.t + h, y2: margin.t + h }, root);
+  svg("line", { class: "axis", x1: margin.l, x2: margin.l, y1: margin.t, y2: margin.t + h }, root);
+  if (left.lo < 0 && left.hi > 0) svg("line", { class: "axis", x1: margin.l, x2: margin.l + w, y1: left.y(0), y2: left.y(0) }, root);
+  const tick = (v) => (Number.isInteger(v) ? String(v) : fmt(v, 2));
+  svg("text", { x: margin.l - 4, y: margin.t + 8, "text-anchor": "end" }, root).textContent = tick(left.hi);
+  svg("text", { x: margin.l - 4, y: margin.t + h, "text-anchor": "end" }, root).textContent = tick(left.lo);
+  if (rightScale) {
+    svg("line", { class: "axis", x1: margin.l + w, x2: margin.l + w, y1: margin.t, y2: margin.t + h }, root);
+    svg("text", { x: margin.l + w + 4, y: margin.t + 8 }, root).textContent = tick(rightScale.hi);
+    svg("text", { x: margin.l + w + 4, y: margin.t + h }, root).textContent = tick(rightScale.lo);
+  }
+  for (const v of niceTicks(dx0, dx1, 5)) {
+    svg("line", { class: "axis", x1: x(v), x2: x(v), y1: margin.t + h, y2: margin.t + h + 3 }, root);
+    svg("text", { x: x(v), y: margin.t + h + 13, "text-anchor": v === dx0 ? "start" : "middle" }, root).textContent = fmtSteps(v);
+  }
+  svg("text", { x: margin.l + w / 2, y: height - 3, "text-anchor": "middle" }, root).textContent = xLabel;
+  for (const line of hlines) {
+    svg("line", { class: "hline", x1: margin.l, x2: margin.l + w, y1: left.y(line.y), y2: left.y(line.y) }, root);
+    svg("text", { x: margin.l + 4, y: left.y(line.y) - 3 }, root).textContent = line.label;
+  }
+  for (const m of markers) {
+    const g = svg("g", { class: "version-marker", "data-label": m.label }, root);
+    svg("line", { x1: x(m.x), x2: x(m.x), y1: margin.t, y2: margin.t + h }, g);
+    const atEnd = x(m.x) > margin.l + w - 24; // its label inside the chart
+    svg("text", { x: x(m.x) + (atEnd ? -2 : 2), y: margin.t + 8, "text-anchor": atEnd ? "end" : "start" }, g).textContent = m.label;
+  }
+  series.forEach((s, k) => {
+    const y = s.axis === "right" ? rightScale.y : left.y;
+    const color = s.color || PALETTE[k % PALETTE.length];
+    let d = "";
+    let last = null;
+    for (let i = 0; i < s.xs.length; i++) {
+      if (!finite(s.ys[i])) { last = null; continue; }
+      const px = x(s.xs[i]).toFixed(1);
+      const py = y(s.ys[i]).toFixed(1);
+      if (last === null) d += `M${px},${py}`;
+      else if (s.step) d += `H${px}V${py}`;
+      else d += `L${px},${py}`;
+      last = py;
+    }
+    const attrs = { d, fill: "none", stroke: color, "stroke-width": s.width || 1.4, class: "series" };
+    if (s.key) attrs["data-series"] = s.key;
+    if (s.opacity !== undefined) attrs["stroke-opacity"] = s.opacity;
+    if (s.dashed) attrs["stroke-dasharray"] = "4 3";
+    svg("path", attrs, root);
+  });
+  return root;
+}
