@@ -6,9 +6,10 @@ Run as ``python -m experiments.online_loop run [--tasks ...] [--kinds ...] [--se
 One run is one loop (:func:`spectator.training.online.run_loop`) on a built-in task (Key,
 Charger, Timer), one label form (returns, or preferences), one seed: the paper's agent
 (:class:`~experiments.rl.agents.DoubleDQN` with :class:`~experiments.rl.agents.DQNSettings`,
-Early et al. 2022, appendix F: 400 episodes of 100 steps, ε over the first 200) on the
-served CSC model, an oracle labeller (noiseless by default, ``--noise`` otherwise), 25 labels
-every 10 episodes up to 1,000, a retrain every 100 new labels (afresh, the task's recipe),
+Early et al. 2022, appendix F, but 800 episodes of 100 steps where the paper's agents had 400,
+ε over the first 400) on the served CSC model, an oracle labeller (noiseless by default,
+``--noise`` otherwise), 25 labels every 10 episodes up to 1,000, a retrain every 100 new labels
+(afresh, the task's recipe, published unless its test error is 5 % above the current version's),
 ``sync_retrain`` so that a run does not depend on how fast the machine trains, and episode ids
 fixed by task, form and seed (``loop_id``), so that the two arms of
 :mod:`experiments.online_loop.relabel_effect` label the same episodes until they diverge. The loop's
@@ -17,9 +18,11 @@ working folder (agent, replay buffer, label store, models) is
 ``runs/online_loop/<task>/<kind>/s<seed>/``: ``summary.json`` (written last: a run with one
 is finished and skipped when the study is run again), ``curve.csv`` (per 10 episodes: the
 steps, the labels used, the version served, the mean oracle return) and ``versions.json``
-(each published version's labels, steps and gate). The baselines are read from the RL
-sweep's runs (``runs/rl/<task>/oracle/`` the oracle agent with its hidden state,
-``runs/rl/<task>/csc-http/`` the offline pipeline's CSC model from 5,000 random bags).
+(each published version's labels, steps and gate), ``retrains.json`` (every retrain, refused ones
+included, with the gate's figures) and ``by_version.csv`` (per version served: its episodes'
+share the oracle paid for, mean served and oracle returns, their correlation). The baselines
+are read from the RL sweep's runs (``runs/rl/<task>/oracle/`` the oracle agent with its hidden
+state, ``runs/rl/<task>/csc-http/`` the offline pipeline's CSC model from 5,000 random bags).
 """
 
 from __future__ import annotations
@@ -32,13 +35,13 @@ import time
 from pathlib import Path
 from typing import Any
 
-__all__ = ["RUN_SETTINGS", "main", "run_one", "summary_path"]
+__all__ = ["RUN_SETTINGS", "main", "retrains", "run_one", "summary_path", "write_by_version"]
 
 TASKS = ("key", "charger", "timer")
 KINDS = ("return", "preference")
 #: The loop's settings in the study (docs/guide/loop.md explains each).
 RUN_SETTINGS: dict[str, Any] = {
-    "env_steps": 40_000,
+    "env_steps": 80_000,
     "budget": 1000,
     "labels_per_round": 25,
     "label_every": 1000,
@@ -46,8 +49,15 @@ RUN_SETTINGS: dict[str, Any] = {
     "checkpoint_every": 5000,
     "learning_starts": 128,
     "sync_retrain": True,
+    "tolerance": 0.05,
 }
 BIN_EPISODES = 10
+#: What the first attempt's runs (``report --earlier``) were: the settings before the study's.
+EARLIER_ABOUT = (
+    "**The first attempt** (`runs/online_loop-40k-tol0/`): the same loop with the paper's "
+    "40,000 steps (400 episodes, so at most 400 return labels) and a gate without slack "
+    "(`tolerance` 0), one seed. Its figures are why the study's settings are what they are:"
+)
 
 
 def run_path(out: Path, task: str, kind: str, seed: int) -> Path:
@@ -101,6 +111,45 @@ def _curve(episodes: list[dict[str, Any]], status: list[dict[str, Any]]) -> list
             }
         )
     return rows
+
+
+def retrains(status: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Every retrain's outcome from a loop's status records: labels, step, published or
+    refused (or waiting, failed), the gate's figures, seconds."""
+    keep = ("labels", "env_steps", "status", "version", "gate", "message", "seconds")
+    return [{k: r.get(k) for k in keep} for r in status if r["event"] == "retrain"]
+
+
+def write_by_version(path: Path, episodes: list[dict[str, Any]]) -> None:
+    """Per version served (none before the first): the episodes it scored, the share of them
+    the oracle paid anything for, their mean served and oracle returns, and the Pearson
+    correlation of the two over its episodes (blank where either is constant): whether the
+    agent found the reward, or found where the model pays and the oracle does not."""
+    import numpy as np
+
+    groups: dict[Any, list[dict[str, Any]]] = {}
+    for e in episodes:
+        groups.setdefault(e["version"], []).append(e)
+    rows = []
+    for version, chunk in groups.items():
+        served = np.array([e["served_return"] for e in chunk], dtype=float)
+        true = np.array([e["env_return"] for e in chunk], dtype=float)
+        constant = served.std() == 0 or true.std() == 0
+        rows.append(
+            {
+                "version": "" if version is None else version,
+                "episodes": len(chunk),
+                "first_env_steps": int(chunk[0]["env_steps"]),
+                "paid_share": round(float(np.mean(true > 0)), 4),
+                "mean_served_return": round(float(served.mean()), 4),
+                "mean_oracle_return": round(float(true.mean()), 4),
+                "pearson": "" if constant else round(float(np.corrcoef(served, true)[0, 1]), 4),
+            }
+        )
+    with path.open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]) if rows else ["version"])
+        writer.writeheader()
+        writer.writerows(rows)
 
 
 def run_one(
@@ -166,6 +215,8 @@ def run_one(
         writer.writerows(rows)
     keep = ("version", "labels", "at_env_steps", "gate", "seconds")
     write_json(folder / "versions.json", [{k: v.get(k) for k in keep} for v in versions])
+    write_json(folder / "retrains.json", retrains(status))
+    write_by_version(folder / "by_version.csv", episodes)
     write_json(folder / "summary.json", result)
     return result
 
@@ -188,11 +239,43 @@ def main(argv: list[str] | None = None) -> int:
     report = sub.add_parser("report", help="tabulate the finished runs beside the baselines")
     report.add_argument("--out", type=Path, default=Path("runs/online_loop"))
     report.add_argument("--rl", type=Path, default=Path("runs/rl"))
+    report.add_argument(
+        "--page", type=Path, default=None,
+        help="rewrite this page's online-loop-study section (docs/guide/loop.md)",
+    )  # fmt: skip
+    report.add_argument(
+        "--plot", type=Path, default=None, help="draw the curves here (docs/guide/loop-study.png)"
+    )
+    report.add_argument(
+        "--earlier", type=Path, default=Path("runs/online_loop-40k-tol0"),
+        help="the first attempt's runs, shown below the study's",
+    )  # fmt: skip
+    report.add_argument(
+        "--readme", type=Path, default=None, help="rewrite README.md's online-loop section too"
+    )
     args = parser.parse_args(argv)
     if args.command == "report":
-        from experiments.online_loop.report import write_report
+        from experiments.online_loop.report import page_section, plot_curves, write_report
 
-        print(write_report(args.out, args.rl))
+        drawn = args.plot is not None and plot_curves(args.out, args.rl, args.plot)
+        if args.page is None:
+            print(write_report(args.out, args.rl))
+            return 0
+        from experiments.doc_sections import write_section
+
+        link = None
+        if drawn:
+            link = Path(args.plot).resolve().relative_to(args.page.resolve().parent).as_posix()
+        body = page_section(args.out, args.rl, link, args.earlier, EARLIER_ABOUT)
+        command = (
+            "python -m experiments.online_loop report --page docs/guide/loop.md "
+            "--plot docs/guide/loop-study.png --readme README.md"
+        )
+        write_section(args.page, "online-loop-study", f"{body}\n\nFrom `{command}`.\n")
+        if args.readme is not None:
+            table = write_report(args.out, args.rl)
+            write_section(args.readme, "online-loop", f"{table}\n\nFrom `{command}`.\n")
+        print(body)
         return 0
     if args.env_steps is not None:
         RUN_SETTINGS["env_steps"] = args.env_steps
