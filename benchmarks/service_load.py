@@ -27,32 +27,62 @@ __all__ = ["LoadResult", "RequestSpec", "load", "read_response", "sequential"]
 
 @dataclass(frozen=True)
 class RequestSpec:
-    """``POST path`` with ``body``; ``{sid}`` and ``{t}`` are filled per request."""
+    """``POST path`` with ``body``; ``{sid}`` and ``{t}`` are filled per request. ``ok``: the
+    end of a body that counts as answered (a vector step's answers 200 with its items'
+    errors inside: ``"errors":0}``); None: any 200."""
 
     path: str
     body: str
     port: int
     host: str = "127.0.0.1"
+    ok: bytes | None = None
 
     def request(self, sid: str, t: int) -> bytes:
-        body = self.body.replace("{sid}", sid).replace("{t}", str(t)).encode()
-        head = (
-            f"POST {self.path.replace('{sid}', sid)} HTTP/1.1\r\nHost: {self.host}\r\n"
-            f"Content-Type: application/json\r\nContent-Length: {len(body)}\r\n\r\n"
-        )
-        return head.encode() + body
+        """The request's bytes: a connection's pieces are encoded once and joined around
+        each ``t``, so that a 64-environment body costs the client one join, not a format."""
+        pieces = _PIECES.get((self, sid))
+        if pieces is None:
+            head = (
+                f"POST {self.path.replace('{sid}', sid)} HTTP/1.1\r\nHost: {self.host}\r\n"
+                "Content-Type: application/json\r\nContent-Length: "
+            )
+            parts = [p.encode() for p in self.body.replace("{sid}", sid).split("{t}")]
+            pieces = _PIECES[self, sid] = (head.encode(), parts)
+        body = str(t).encode().join(pieces[1])
+        return b"%b%d\r\n\r\n%b" % (pieces[0], len(body), body)
+
+
+_PIECES: dict[tuple[RequestSpec, str], tuple[bytes, list[bytes]]] = {}
 
 
 @dataclass
 class LoadResult:
+    """``requests`` answered in the ``seconds`` measured (their latencies, how many were not
+    200); ``sent``: every request of the run, the warm-up's included, and ``client_cpu_s``
+    the client processes' CPU seconds for all of them; ``server_cpu_s``: the server's CPU
+    seconds over the whole run, when the caller measured it (:meth:`server_ms`)."""
+
     requests: int
     seconds: float
     latencies: list[float]
     errors: int
+    sent: int = 0
+    client_cpu_s: float = 0.0
+    server_cpu_s: float | None = None
 
     @property
     def rate(self) -> float:
         return self.requests / self.seconds
+
+    def client_ms(self) -> float:
+        """Client CPU milliseconds per request (all the client processes' together)."""
+        return self.client_cpu_s / max(self.sent, 1) * 1e3
+
+    def server_ms(self) -> float | None:
+        """Server CPU milliseconds per request, or None when it was not measured."""
+        if self.server_cpu_s is None:
+            return None
+        return self.server_cpu_s / max(self.sent, 1) * 1e3
 
 
 async def read_response(reader: asyncio.StreamReader) -> tuple[int, bytes]:
@@ -67,16 +97,16 @@ async def read_response(reader: asyncio.StreamReader) -> tuple[int, bytes]:
 
 
 async def _exchange(
-    reader: asyncio.StreamReader, writer: asyncio.StreamWriter, request: bytes
+    reader: asyncio.StreamReader, writer: asyncio.StreamWriter, request: bytes, ok: bytes | None
 ) -> bool:
     writer.write(request)
-    status, _ = await read_response(reader)
-    return status == 200
+    status, body = await read_response(reader)
+    return status == 200 and (ok is None or body.endswith(ok))
 
 
 async def _connection(
     spec: RequestSpec, sid: str, start: float, stop: float, warm: float, out: list[float]
-) -> tuple[int, int]:
+) -> tuple[int, int, int]:
     reader, writer = await asyncio.open_connection(spec.host, spec.port)
     t = 0
     done = errors = 0
@@ -88,7 +118,7 @@ async def _connection(
             if now >= stop:
                 break
             t0 = time.perf_counter()
-            ok = await _exchange(reader, writer, spec.request(sid, t))
+            ok = await _exchange(reader, writer, spec.request(sid, t), spec.ok)
             if now >= start:
                 out.append(time.perf_counter() - t0)
                 done += 1
@@ -96,12 +126,13 @@ async def _connection(
             t += 1
     finally:
         writer.close()
-    return done, errors
+    return done, errors, t
 
 
 def _client_process(
     spec: RequestSpec, sids: list[str], start: float, duration: float, cpu: int | None
-) -> tuple[int, int, list[float]]:
+) -> tuple[int, int, list[float], int, float]:
+    """(answered in the window, errors, their latencies, requests sent in all, CPU seconds)."""
     if cpu is not None and hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {cpu})
     try:
@@ -112,13 +143,16 @@ def _client_process(
         pass
     latencies: list[float] = []
 
-    async def run() -> list[tuple[int, int]]:
+    async def run() -> list[tuple[int, int, int]]:
         return await asyncio.gather(
             *(_connection(spec, s, start, start + duration, 0.5, latencies) for s in sids)
         )
 
+    cpu0 = time.process_time()
     results = asyncio.run(run())
-    return sum(r[0] for r in results), sum(r[1] for r in results), latencies
+    cpu_s = time.process_time() - cpu0
+    done, errors, sent = (sum(r[k] for r in results) for k in range(3))
+    return done, errors, latencies, sent, cpu_s
 
 
 def load(
@@ -141,7 +175,14 @@ def load(
         futures = [pool.submit(_client_process, spec, g, start, duration, cpu) for g in groups]
         parts = [f.result() for f in futures]
     latencies = [x for p in parts for x in p[2]]
-    return LoadResult(sum(p[0] for p in parts), duration, latencies, sum(p[1] for p in parts))
+    return LoadResult(
+        sum(p[0] for p in parts),
+        duration,
+        latencies,
+        sum(p[1] for p in parts),
+        sent=sum(p[3] for p in parts),
+        client_cpu_s=sum(p[4] for p in parts),
+    )
 
 
 def sequential(
@@ -159,7 +200,7 @@ def sequential(
             if t == warmup:
                 t_start = time.perf_counter()
             t0 = time.perf_counter()
-            ok = await _exchange(reader, writer, spec.request(sid, start + t))
+            ok = await _exchange(reader, writer, spec.request(sid, start + t), spec.ok)
             if t >= warmup:
                 latencies.append(time.perf_counter() - t0)
                 errors += not ok

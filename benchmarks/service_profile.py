@@ -5,7 +5,9 @@ what an idle session costs in memory.
 measures is the app's own work per request: the bare FastAPI endpoint, our step endpoint,
 ``POST /v1/steps`` with 64 environments, and a cProfile of the step endpoint split into
 layers (the ASGI entry and the fast path, our session rules, the model maths, body parsing,
-the response).
+the response). :func:`vector_stages` splits ``POST /v1/steps`` with 64 environments into its
+stages by CPU time (timers around the functions that do them, not a profiler's, whose
+overhead per call would swamp the per-environment work).
 
 :func:`session_memory` creates sessions in the in-memory store through the service and
 measures the Python heap they hold with tracemalloc, idle (fresh) and after one step (the
@@ -23,7 +25,7 @@ from collections.abc import Awaitable, Callable
 from pathlib import Path
 from typing import Any
 
-__all__ = ["asgi_profile", "session_memory"]
+__all__ = ["asgi_profile", "session_memory", "vector_stages"]
 
 _Call = Callable[[], Awaitable[None]]
 
@@ -138,6 +140,98 @@ def asgi_profile(models_dir: Path, n: int = 3000) -> dict[str, Any]:
         stats = pstats.Stats(profiler)
         total = sum(row[2] for row in stats.stats.values())  # type: ignore[attr-defined]
         out["profile"] = [(k, v / total) for k, v in _layers(stats)]
+        return out
+
+    return asyncio.run(run())
+
+
+def vector_stages(models_dir: Path, n: int = 300, envs: int = 64) -> list[tuple[str, float]]:
+    """Where ``POST /v1/steps`` with ``envs`` environments spends its server time: CPU µs per
+    request (this thread's CPU time, so that other processes' load is not counted) in each
+    stage of the one pass, by timers around the functions that do them, and in the rest (the
+    ASGI entry, the fast path's reading, checks, metrics and sending, the pass's own loop).
+    The ASGI app is called directly, as in :func:`asgi_profile`."""
+    from spectator.models import numpy_step
+    from spectator.service import Settings, create_app, sessions, vector_step
+    from spectator.service.api import fast_steps
+    from spectator.service.memory_store import MemorySessionStore
+
+    clock = time.thread_time
+    spent: dict[str, float] = {}
+    patched: list[tuple[Any, str, Any]] = []
+
+    def timed(owner: Any, name: str, stage: str) -> None:
+        original = owner.__dict__[name]
+        function = original.__func__ if isinstance(original, staticmethod) else original
+
+        if asyncio.iscoroutinefunction(function):
+
+            async def wrapper_async(*args: Any, **kwargs: Any) -> Any:
+                t0 = clock()
+                try:
+                    return await function(*args, **kwargs)
+                finally:
+                    spent[stage] = spent.get(stage, 0.0) + clock() - t0
+
+            wrapper: Any = wrapper_async
+        else:
+
+            def wrapper_sync(*args: Any, **kwargs: Any) -> Any:
+                t0 = clock()
+                try:
+                    return function(*args, **kwargs)
+                finally:
+                    spent[stage] = spent.get(stage, 0.0) + clock() - t0
+
+            wrapper = wrapper_sync
+        patched.append((owner, name, original))
+        setattr(
+            owner, name, staticmethod(wrapper) if isinstance(original, staticmethod) else wrapper
+        )
+
+    app = create_app(Settings(models_dir=models_dir, poll_interval_s=0))
+    state = app.state.spectator
+    state.registry.scan()
+    parse = "body parsing (orjson, the schema's checks over each column)"
+    model = "model maths (NumpyStepper.step, B = 64)"
+    stages = [
+        (fast_steps, "vector_columns", parse),
+        (sessions.SessionService, "valid_ids", "session ids checked, records' copies read"),
+        (MemorySessionStore, "peek_many", "session ids checked, records' copies read"),
+        (numpy_step.NumpyStepper, "step", model),
+        (sessions.SessionService, "advanced_rows", "new records (one object per session)"),
+        (vector_step.VectorStep, "_pass_maths", "arrays, digests, packing (the rest of the maths)"),
+        (MemorySessionStore, "advance_many", "store write (advance_many: check-and-set each)"),
+        (fast_steps, "vector_json", "response JSON"),
+    ]
+
+    async def run() -> list[tuple[str, float]]:
+        ids = [
+            (await state.sessions.create("key-csc", None, False)).session_id for _ in range(envs)
+        ]
+        items = ",".join(f'{{"session_id":"{s}","t":%d,"observation":[0.31,0.62]}}' for s in ids)
+        bodies = [
+            ("{" + f'"items":[{items.replace("%d", str(t))}]' + "}").encode() for t in range(2 * n)
+        ]
+        calls = [_asgi_call(app, "/v1/steps", body) for body in bodies]
+        for call in calls[: n // 2]:
+            await call()
+        for owner, name, stage in stages:
+            timed(owner, name, stage)
+        try:
+            t0 = clock()
+            for call in calls[n // 2 : n // 2 + n]:
+                await call()
+            total = clock() - t0
+        finally:
+            for owner, name, original in reversed(patched):
+                setattr(owner, name, original)
+        # Nested stages: the maths' own share is what its inner stages leave.
+        spent[stages[5][2]] -= spent.get(model, 0.0) + spent.get(stages[4][2], 0.0)
+        out = [(stage, value / n * 1e6) for stage, value in spent.items()]
+        rest = total / n * 1e6 - sum(v for _, v in out)
+        out.append(("the rest: ASGI entry, the fast path's reading, metrics and sending", rest))
+        out.append(("total", total / n * 1e6))
         return out
 
     return asyncio.run(run())

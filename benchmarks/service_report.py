@@ -74,20 +74,49 @@ def report(
             ]
         )
     conc_table = markdown_table(["server", "req/s", "/ bare", "p50 ms", "p99 ms", "errors"], rows)
-    rows = [
+    rows = []
+    for name, r in vector.items():
+        server = r.server_ms()
+        rows.append(
+            [
+                name,
+                f"{r.rate:,.0f}",
+                f"{r.rate * 64:,.0f}",
+                f"{ms(r.latencies, 50):.2f}",
+                f"{server:.3f}" if server else "",
+                f"{64e3 / server:,.0f}" if server else "",
+                f"{r.client_ms():.3f}",
+                f"{r.errors}",
+            ]
+        )
+    vec_table = markdown_table(
         [
-            name,
-            f"{r.rate:,.0f}",
-            f"{r.rate * 64:,.0f}",
-            f"{ms(r.latencies, 50):.2f}",
-            f"{r.errors}",
-        ]
-        for name, r in vector.items()
-    ]
-    vec_table = markdown_table(["server", "requests/s", "env-steps/s", "p50 ms", "errors"], rows)
+            "server",
+            "requests/s",
+            "env-steps/s",
+            "p50 ms",
+            "server CPU ms / request",
+            "env-steps per server CPU-second",
+            "client CPU ms / request",
+            "errors",
+        ],
+        rows,
+    )
     prof = profile["profile"]
     assert isinstance(prof, list)
     prof_table = markdown_table(["layer", "share of step time"], [[k, f"{v:.0%}"] for k, v in prof])
+    stages = profile.get("stages")
+    stage_table = ""
+    if isinstance(stages, list):
+        whole = dict(stages)["total"]
+        stage_table = (
+            "\n`POST /v1/steps` with 64 environments, by stage (CPU time of the server's thread, "
+            "timers around the functions that do each):\n\n"
+            + markdown_table(
+                ["stage", "µs per request", "share"],
+                [[k, f"{v:.0f}", f"{v / whole:.0%}"] for k, v in stages],
+            )
+        )
     mb = "step, memory store, micro-batching"
     mem = "step, memory store"
     p50_on, p50_off = ms(seq[mb].latencies, 50), ms(seq[mem].latencies, 50)
@@ -136,7 +165,12 @@ session each, {duration} s). Target: ≥ 0.7× the bare endpoint's throughput.
 
 {conc_table}
 **3. `POST /v1/steps` with 64 environments per request** (8 connections, {procs}
-processes, {duration} s). Target: ≥ 60,000 env-steps/s on one worker.
+processes, {duration} s). Target: ≥ 60,000 env-steps/s on one worker. The server's CPU time
+per request is its processes' user + system time over the run (from /proc) over every request
+sent, warm-up included; the env-steps per server CPU-second are what one worker could serve
+on a core of its own, the env-steps/s what it served on CPU 0 shared with the machine's other
+work. The client's column is its processes' CPU time per request, on CPU 1 (an answer counts
+only if it is a 200 whose items all stepped: `"errors":0`).
 
 {vec_table}
 **4. Memory per session, in-memory store** (tracemalloc over {memory["n"]:,.0f} sessions
@@ -153,7 +187,7 @@ sockets): bare endpoint {profile["bare"]:.0f} µs, our step endpoint {profile["s
 per request ({profile["step"] / profile["bare"]:.2f}×); `POST /v1/steps` with 64 environments
 {profile["vector"]:.0f} µs. cProfile of the step endpoint, by layer:
 
-{prof_table}
+{prof_table}{stage_table}
 **Micro-batching** (paired round by round): low-load p50 on/off
 {", ".join(f"{r:.2f}" for r in ratios)}, median {slower:+.1%} (pooled: {p50_on:.3f} ms on,
 {p50_off:.3f} ms off); 64-session throughput on/off {", ".join(f"{g:.2f}" for g in gains)},
@@ -184,6 +218,11 @@ def _targets(
         line("64 sessions' throughput / bare", conc[mem].rate / conc[bare].rate, 0.7, True),
         line("`POST /v1/steps` × 64, env-steps/s", vector[mem].rate * 64, 60_000, True, ""),
     ]
+    server = vector[mem].server_ms()
+    if server:
+        rows.append(
+            line("… per server CPU-second (one worker's capacity)", 64e3 / server, 60_000, True, "")
+        )
     if red in seq:
         rows.append(line("Redis p50 / memory p50", p50[red] / p50[mem], 1.5, False))
         rows.append(line("Redis throughput / memory", conc[red].rate / conc[mem].rate, 0.6, True))

@@ -111,6 +111,13 @@ class MemorySessionStore:
             return None
         return rec
 
+    def peek_many(self, session_ids: Sequence[str]) -> list[SessionRecord | None]:
+        now = self.clock()
+        return [
+            rec if rec is not None and rec.expires_at > now else None
+            for rec in map(self._live.get, session_ids)
+        ]
+
     async def get(self, session_id: str) -> SessionRecord:
         found = self._lookup(session_id)
         if isinstance(found, SessionMissingError):
@@ -161,10 +168,35 @@ class MemorySessionStore:
         observations: Sequence[bytes | None],
     ) -> list[bool | SessionMissingError]:
         out: list[bool | SessionMissingError] = []
+        live = self._live
+        now = self.clock()
+        limit = self.max_bytes
         for r, t, o in zip(recs, expected_ts, observations, strict=True):
-            done = self._advance(r, t, o)
-            # Refused by the budget: False, so the caller steps it alone (see the protocol).
-            out.append(False if isinstance(done, SessionBudgetError) else done)
+            current = live.get(r.session_id)
+            if (
+                current is None
+                or current.expires_at <= now
+                or (o and r.record)
+                or r.model != current.model
+            ):
+                done = self._advance(r, t, o)
+                # Refused by the budget: False, so the caller steps it alone (see the protocol).
+                out.append(False if isinstance(done, SessionBudgetError) else done)
+                continue
+            # _advance's steps, for a live session that records nothing this step
+            if current.t != t:
+                out.append(False)
+                continue
+            grown = len(r.state) - len(current.state) + len(r.last_answer)
+            grown -= len(current.last_answer)
+            if limit is not None and grown > 0 and self._bytes + grown > limit:
+                done = self._advance(r, t, o)  # sweeps, then fits or is refused
+                out.append(False if isinstance(done, SessionBudgetError) else done)
+                continue
+            live[r.session_id] = r
+            live.move_to_end(r.session_id)
+            self._bytes += grown
+            out.append(True)
         return out
 
     async def delete(self, session_id: str) -> SessionRecord:

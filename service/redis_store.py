@@ -234,6 +234,13 @@ class RedisSessionStore:
             return None
         return rec
 
+    def peek_many(self, session_ids: Sequence[str]) -> list[SessionRecord | None]:
+        now = self.clock()
+        return [
+            rec if rec is not None and rec.expires_at > now else None
+            for rec in map(self._copies.get, session_ids)
+        ]
+
     # -- the protocol -----------------------------------------------------------------------
     async def _budget_error(self, oldest_ms: float | None = None) -> SessionBudgetError:
         """The refusal, with the count now and when the oldest charged session expires."""
@@ -344,12 +351,18 @@ class RedisSessionStore:
             return []
         keys = [self._active, *self._budget_keys]
         args: list[Any] = [self.ttl_ms, self._byte_limit, SESSION_OVERHEAD_BYTES, self._now_ms()]
+        prefix = self.prefix
         for rec, expected_t, obs in zip(recs, expected_ts, observations, strict=True):
-            session_key, _, obs_key = self._keys(rec.session_id)
-            keys += [session_key, obs_key]
-            args += self._advance_args(rec, expected_t, obs)[:3]
-            args += [int(rec.expires_at * 1000), rec.session_id]
-            args.append(obs if obs and rec.record else b"")
+            session_id = rec.session_id
+            keys += (f"{prefix}s:{session_id}", f"{prefix}o:{session_id}")  # as _keys names them
+            args += (
+                expected_t,
+                rec.t,
+                pack(rec),
+                int(rec.expires_at * 1000),
+                session_id,
+                obs if obs and rec.record else b"",
+            )
         try:
             replies = await self._eval("advance_many", keys, args)
         except StoreUnavailableError:

@@ -4,10 +4,11 @@ Every step is one Lua script call (:mod:`spectator.service.redis_store`), and th
 redis-py's asyncio client one such call cost three to four times the round trip itself on
 this machine (about 400 µs against 110 µs, measured under load: the pool's condition
 variable, the command packing and the response machinery). :class:`RedisWire` writes the
-call in RESP itself, parses the reply with hiredis (the parser redis-py uses), and keeps
-one connection per worker on which every concurrent caller's commands are pipelined:
-each waits for its reply in the order the commands were sent, so no caller waits for a
-connection and Redis, which runs commands one at a time anyway, sees one stream.
+call in RESP itself (hiredis's ``pack_command``), parses the reply with hiredis (the parser
+redis-py uses), and keeps one connection per worker on which every concurrent caller's
+commands are pipelined: each waits for its reply in the order the commands were sent, so no
+caller waits for a connection and Redis, which runs commands one at a time anyway, sees one
+stream.
 
 Failures are the store's to map, as redis-py's were: a connection that cannot be opened
 (``connect_timeout_s``), is lost, or answers nothing for ``timeout_s`` raises
@@ -29,6 +30,7 @@ from redis.asyncio.connection import ConnectionPool, SSLConnection, UnixDomainSo
 __all__ = ["RedisWire", "WireReplyError", "WireUnavailableError"]
 
 _Reply = Any
+_pack_command = hiredis.pack_command
 
 
 class WireUnavailableError(ConnectionError):
@@ -40,7 +42,17 @@ class WireReplyError(Exception):
 
 
 def _encode(args: tuple[Any, ...]) -> bytes:
-    """A command in RESP: an array of bulk strings."""
+    """A command in RESP: an array of bulk strings (str, bytes or int arguments). hiredis
+    writes it (``pack_command``, in C: a vector step's command of a few hundred arguments
+    took half the time); what it refuses is written here, which accepts a bool as an int or
+    raises the TypeError that names the argument."""
+    try:
+        return cast(bytes, _pack_command(args))
+    except TypeError:
+        return _encode_in_python(args)
+
+
+def _encode_in_python(args: tuple[Any, ...]) -> bytes:
     out = [b"*%d\r\n" % len(args)]
     for arg in args:
         if isinstance(arg, bytes):

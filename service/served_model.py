@@ -54,6 +54,11 @@ NAME_PATTERN = re.compile(r"[a-z0-9][a-z0-9_\-]{0,78}-(isnn|emb|ins|csc)")
 _REF = re.compile(r"(?P<name>[^@]{1,200})(?:@(?P<version>[^@]{1,20}))?")
 _ASCII_DIGITS = re.compile(r"[0-9]+")  # not \d, which matches every script's digits
 _P = TypeVar("_P", Prediction, EnsemblePrediction)
+#: A number below this magnitude rounds to a finite float32: FLT_MAX and half its ulp
+#: (2^128 - 2^103), where round-to-nearest-even gives inf.
+_F32_LIMIT = 2.0**128 - 2.0**103
+#: Rows a request checks in Python first (:meth:`ServedModel._plainly_valid`).
+_SMALL_ROWS = 4
 
 
 def parse_model_ref(ref: str, version: int | None = None) -> tuple[str, int | None]:
@@ -180,6 +185,8 @@ class ServedModel:
         return self._checked([row], lambda _: where)
 
     def _checked(self, rows: Sequence[Sequence[float]], name: Callable[[int], str]) -> F32:
+        if len(rows) <= _SMALL_ROWS and self._plainly_valid(rows):
+            return np.asarray(rows, dtype=np.float32)  # nothing to report: no errstate
         if len(rows) <= CHUNK_ROWS:
             return self._checked_chunk(rows, name, 0)
         # In chunks of rows, so that a large request's thread can hand the GIL back to the
@@ -190,6 +197,18 @@ class ServedModel:
         for k, (chunk, x) in enumerate(zip(chunks, arrays, strict=True)):
             self._finite(chunk, x, name, k * CHUNK_ROWS)
         return np.concatenate(arrays)
+
+    def _plainly_valid(self, rows: Sequence[Sequence[float]]) -> bool:
+        """Whether a few rows are all of the model's length and every value converts to a
+        finite float32, checked in Python (for a step's row or two, cheaper than numpy's
+        errstate and isfinite); False leaves them to the checks that say what is wrong."""
+        dim = self.obs_dim
+        try:
+            return all(len(row) == dim for row in rows) and all(
+                -_F32_LIMIT < v < _F32_LIMIT for row in rows for v in row
+            )
+        except TypeError:
+            return False
 
     def _checked_chunk(
         self, rows: Sequence[Sequence[float]], name: Callable[[int], str], start: int

@@ -108,6 +108,9 @@ class SessionStore(Protocol):
         overtaken (by another worker, with a shared store): only for a write whose
         check-and-set on ``t`` confirms it (:meth:`advance`), never as an answer by itself."""
 
+    def peek_many(self, session_ids: Sequence[str]) -> list[SessionRecord | None]:
+        """:meth:`peek` of each of ``session_ids``, in order, in one call."""
+
     async def get(self, session_id: str) -> SessionRecord:
         """The live record; raises :class:`SessionMissingError`."""
 

@@ -51,13 +51,16 @@ from spectator.service.session_store import (
     StoreUnavailableError,
 )
 from spectator.service.settings import Settings
-from spectator.service.vector_step import VectorStep
+from spectator.service.vector_step import VectorAnswer, VectorStep
 
 __all__ = ["SESSION_ID_PATTERN", "EndedSink", "SessionService", "StepAnswer", "new_session_id"]
 
 log = logging.getLogger(__name__)
 
 SESSION_ID_PATTERN = re.compile(r"[A-Za-z0-9_\-]{8,64}")
+#: Session ids joined by commas, each one SESSION_ID_PATTERN takes (a comma is none of its
+#: characters: with n - 1 commas in all, the n pieces are the n ids).
+_JOINED_IDS = re.compile(r"[A-Za-z0-9_\-]{8,64}(?:,[A-Za-z0-9_\-]{8,64})*")
 _ATTEMPTS = 4
 #: Steps of one request stepped on the event loop; more go to the large-request thread.
 _INLINE_STEPS = 32
@@ -144,6 +147,15 @@ class SessionService:
     def check_id(self, session_id: str) -> None:
         if not SESSION_ID_PATTERN.fullmatch(session_id):
             raise self.missing(SessionMissingError(session_id[:80], expired=False))
+
+    @staticmethod
+    def valid_ids(session_ids: Sequence[str]) -> bool:
+        """Whether :meth:`check_id` takes every one of ``session_ids`` (at least one), in
+        one call over them all."""
+        joined = ",".join(session_ids)
+        return (
+            joined.count(",") == len(session_ids) - 1 and _JOINED_IDS.fullmatch(joined) is not None
+        )
 
     async def _get(self, session_id: str) -> SessionRecord:
         self.check_id(session_id)
@@ -303,6 +315,42 @@ class SessionService:
             answer_std=answer_std,
         )
 
+    def advanced_rows(
+        self,
+        recs: Sequence[SessionRecord],
+        digests: Sequence[bytes],
+        rewards: Sequence[float],
+        states: bytes,
+        answers: bytes,
+        answer_std: bool,
+    ) -> list[SessionRecord]:
+        """Each of ``recs`` after one more step, as :meth:`advanced` makes it: record k with
+        the digest ``digests[k]``, the reward ``rewards[k]``, and row k of ``states`` and of
+        ``answers`` (packed rows of equal widths, one per record). One clock reading for
+        them all: a vector step's sessions were all touched by the one request."""
+        n = len(recs)
+        state_width, answer_width = len(states) // n, len(answers) // n
+        expires_at = self.clock() + self.ttl
+        return [
+            SessionRecord(
+                rec.session_id,
+                rec.model,
+                rec.version,
+                rec.hidden_size,
+                rec.t + 1,
+                states[k * state_width : (k + 1) * state_width],
+                rec.total + rewards[k],
+                rec.created_at,
+                expires_at,
+                rec.record,
+                rec.t,
+                digests[k],
+                answers[k * answer_width : (k + 1) * answer_width],
+                answer_std,
+            )
+            for k, rec in enumerate(recs)
+        ]
+
     def _check_steps(self, n: int) -> None:
         if n == 0:
             raise ProblemError(
@@ -395,22 +443,41 @@ class SessionService:
         else:
             rewards, std, hidden, h, c, prev = served.step_many(x, h, c, prev)
         # The packed state (h, c, prev) and answer (rewards, hidden[, std]) as pack_state and
-        # pack_answer pack them; every value finite, or the request is refused (a float64
-        # sum of float32 values cannot overflow, and carries any NaN or inf through).
-        state = np.concatenate((h[0], c[0], prev[:1]))
-        parts = (rewards, hidden.ravel()) if std is None else (rewards, hidden.ravel(), std)
-        packed = np.concatenate(parts)
-        if not math.isfinite(float(state.sum(dtype=np.float64) + packed.sum(dtype=np.float64))):
+        # pack_answer pack them, in one array; every value finite, or the request is refused
+        # (a float64 sum of float32 values cannot overflow, and carries any NaN or inf
+        # through: for one step, Python's sum of its few values, cheaper than numpy's).
+        parts = [h[0], c[0], prev[:1], rewards, hidden.ravel()]
+        if std is not None:
+            parts.append(std)
+        flat = np.concatenate(parts)
+        if n == 1:
+            values = flat.tolist()
+            finite = math.isfinite(sum(values))
+        else:
+            finite = math.isfinite(np.add.reduce(flat, dtype=np.float64))
+        if not finite:
             checked = (rewards, hidden) if std is None else (rewards, hidden, std)
-            finite = served.finite_rows(*checked)
-            first = int(np.argmin(finite)) if not finite.all() else n - 1
+            rows_finite = served.finite_rows(*checked)
+            first = int(np.argmin(rows_finite)) if not rows_finite.all() else n - 1
             raise served.out_of_range(f"observations[{first}]")
-        total = float(rewards[0]) if n == 1 else float(rewards.sum(dtype=np.float64))
-        new = self.advanced(rec, n, dig, total, state.tobytes(), packed.tobytes(), std is not None)
+        width = 2 * rec.hidden_size + 1
+        total = values[width] if n == 1 else float(rewards.sum(dtype=np.float64))
+        raw = flat.tobytes()
+        state, packed = raw[: 4 * width], raw[4 * width :]
+        new = self.advanced(rec, n, dig, total, state, packed, std is not None)
         return new, StepAnswer(rewards, hidden, c[0], new.t, reward_std=std)
 
     async def step_vector(
-        self, items: Sequence[tuple[str, int, Sequence[float]]]
-    ) -> list[StepAnswer | ProblemError]:
-        """One step for each of many sessions; errors are per item."""
-        return await VectorStep(self, items, self.settings.max_items_per_request).run()
+        self,
+        session_ids: Sequence[str],
+        ts: Sequence[int],
+        rows: Sequence[Sequence[float]],
+        *,
+        one_pass: bool = True,
+    ) -> VectorAnswer:
+        """One step for each of many sessions, item k being session ``session_ids[k]`` at
+        index ``ts[k]`` with observation ``rows[k]``; errors are per item. ``one_pass``
+        False: the item by item path alone (tests compare the two)."""
+        limit = self.settings.max_items_per_request
+        step = VectorStep(self, session_ids, ts, rows, limit, one_pass=one_pass)
+        return await step.run()

@@ -1,12 +1,12 @@
 """``POST /v1/steps``: one step for each of many sessions, as few model calls as possible.
 
-Holds :class:`VectorStep`. A vector environment sends one request per vector step with an
-item per environment. The items are read from the store in one round trip, grouped by
-model version, stepped in one (B, D) call per group, and written back in one round trip of
-per-session check-and-sets (an ensemble's group steps with the members' std of each
-reward, which its items answer and store). Each item fails alone: a bad observation (or
-one the model cannot score), an unknown session or an out-of-order index becomes that
-item's problem, and the others are answered.
+Holds :class:`VectorStep` and what it answers, :class:`VectorAnswer`. A vector environment
+sends one request per vector step with an item per environment. The items are read from the
+store in one round trip, grouped by model version, stepped in one (B, D) call per group, and
+written back in one round trip of per-session check-and-sets (an ensemble's group steps with
+the members' std of each reward, which its items answer and store). Each item fails alone: a
+bad observation (or one the model cannot score), an unknown session or an out-of-order index
+becomes that item's problem, and the others are answered.
 
 Items the fast path cannot take (the same session twice in one request, or a session that
 another request moved between the read and the write) are then stepped one by one through
@@ -19,14 +19,27 @@ copy was overtaken, is stepped again from the store's record (a second pass over
 items, or the one-by-one step for an overtaken one), so that it gets the answer it would
 have had without the copy (a session Redis has expired is a 410 whatever its observation).
 
+The common request, every item a different session of one model version whose copy of the
+record its ``t`` advances, with observations the model takes, is first tried in one pass
+(:meth:`VectorStep.run`): the copies read in one call, the digests, records and packed
+answers made from whole arrays, one model call and one ``advance_many``, and the answers left
+as arrays (:class:`SteppedRows`) for the response to write row by row, with no object per
+item. Should anything in that request need a decision (an unknown id, a repeated session, a
+retry, an index out of order, a bad observation, a model that is gone, an answer that is not
+finite), the pass stops before it writes, and the request is stepped as above: the same
+answers and the same errors, in the same order, as if the pass had not been tried.
+
 A vector step sees the session service only through :class:`SessionSteps`: the members of
 :class:`~spectator.service.sessions.SessionService` (which makes one per request) it uses.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 from hashlib import blake2b
+from itertools import chain
 from typing import Protocol
 
 import numpy as np
@@ -43,9 +56,14 @@ from spectator.service.session_store import (
     StoreUnavailableError,
 )
 
-__all__ = ["SessionSteps", "VectorStep"]
+__all__ = ["SessionSteps", "SteppedRows", "VectorAnswer", "VectorStep"]
 
 _Item = tuple[str, int, Sequence[float]]
+#: Items of one request stepped in the one pass on the event loop; more do its maths in the
+#: large-request thread (spectator.service.offload). About 4 µs an item.
+_PASS_INLINE_ITEMS = 256
+#: Rows between two of pace()'s turns in the one pass's loops.
+_PASS_CHUNK = 64
 #: What a group's preparation leaves for the store's write: the advancing items (index,
 #: record, observation, digest), their new records and recorded observations, rewards, h, c
 #: and the rewards' std (an ensemble's; None for a single model).
@@ -79,6 +97,8 @@ class SessionSteps(Protocol):
 
     def check_id(self, session_id: str) -> None: ...
 
+    def valid_ids(self, session_ids: Sequence[str]) -> bool: ...
+
     def missing(self, exc: SessionMissingError) -> ProblemError: ...
 
     def unavailable(self, exc: StoreUnavailableError) -> ProblemError: ...
@@ -96,11 +116,70 @@ class SessionSteps(Protocol):
         answer_std: bool = False,
     ) -> SessionRecord: ...
 
+    def advanced_rows(
+        self,
+        recs: Sequence[SessionRecord],
+        digests: Sequence[bytes],
+        rewards: Sequence[float],
+        states: bytes,
+        answers: bytes,
+        answer_std: bool,
+    ) -> list[SessionRecord]: ...
+
     def recordable(self, record: bool, t: int, x: F32) -> bytes | None: ...
 
     async def step(
         self, session_id: str, t: int, rows: Sequence[Sequence[float]]
     ) -> StepAnswer: ...
+
+
+@dataclass(slots=True)
+class SteppedRows:
+    """The answers of a request's one pass, as arrays: row k is item k's (the pass steps
+    every item of the request, in order) unless :attr:`VectorAnswer.results` holds
+    another answer for it. rewards (B,), hidden and cell (B, H) after the step, each item's
+    next ``t``, and for an ensemble's sessions the members' std of each reward (B,)."""
+
+    rewards: F32
+    hidden: F32
+    cell: F32
+    t: list[int]
+    reward_std: F32 | None = None
+
+
+@dataclass(slots=True)
+class VectorAnswer:
+    """What a vector step answers: per item a :class:`StepAnswer` or the item's problem in
+    ``results``, or None there for an item whose answer is its row of ``rows``."""
+
+    results: list[StepAnswer | ProblemError | None]
+    rows: SteppedRows | None = None
+
+    def answers(self) -> list[StepAnswer | ProblemError]:
+        """Every item's answer (the rows' made into :class:`StepAnswer` s) or problem."""
+        rows = self.rows
+        out: list[StepAnswer | ProblemError] = []
+        for k, result in enumerate(self.results):
+            if result is not None:
+                out.append(result)
+                continue
+            assert rows is not None
+            std = None if rows.reward_std is None else rows.reward_std[k : k + 1]
+            out.append(
+                StepAnswer(
+                    rows.rewards[k : k + 1],
+                    rows.hidden[k : k + 1],
+                    rows.cell[k],
+                    rows.t[k],
+                    reward_std=std,
+                )
+            )
+        return out
+
+
+#: What the one pass's maths leaves for the store's write: the new records, the recorded
+#: observations, the answers' rows.
+_Passed = tuple[list[SessionRecord], list[bytes | None], SteppedRows]
 
 
 class _Group:
@@ -119,39 +198,166 @@ class _Group:
 
 
 class VectorStep:
-    """One ``POST /v1/steps`` request of at most ``max_items`` items; ``await run()`` gives an
-    answer or problem per item."""
+    """One ``POST /v1/steps`` request of at most ``max_items`` items, given as columns (each
+    item's session id, step index and observation); ``await run()`` gives an answer or
+    problem per item."""
 
-    def __init__(self, sessions: SessionSteps, items: Sequence[_Item], max_items: int) -> None:
+    def __init__(
+        self,
+        sessions: SessionSteps,
+        session_ids: Sequence[str],
+        ts: Sequence[int],
+        rows: Sequence[Sequence[float]],
+        max_items: int,
+        *,
+        one_pass: bool = True,
+    ) -> None:
         self.sessions = sessions
-        self.items = items
+        self.session_ids = session_ids
+        self.ts = ts
+        self.rows = rows
+        self.items: Sequence[_Item] = ()  # (session id, t, observation): the item by item path
         self.max_items = max_items
-        self.results: list[StepAnswer | ProblemError | None] = [None] * len(items)
+        self.one_pass = one_pass  # False: item by item only (tests compare the two)
+        self.results: list[StepAnswer | ProblemError | None] = [None] * len(session_ids)
         self.later: list[int] = []
         self.copied: set[int] = set()  # items stepped from the store's copy of the record
         self.recheck: list[int] = []  # copied items refused: decided again from the store
 
-    async def run(self) -> list[StepAnswer | ProblemError]:
+    async def run(self) -> VectorAnswer:
         limit = self.max_items
-        if len(self.items) > limit:
+        n = len(self.session_ids)
+        if n > limit:
             raise ProblemError(
                 "too-many-items",
-                f"{len(self.items)} items in one request; the limit is {limit}: split the "
+                f"{n} items in one request; the limit is {limit}: split the "
                 "vector into several requests",
                 limit=limit,
             )
-        await self._step_items(self._first_occurrences(), copies=True)
-        if self.recheck:
-            again, self.recheck = sorted(self.recheck), []
-            self.copied.clear()
-            await self._step_items(again, copies=False)
+        rows = await self._one_pass() if self.one_pass else None
+        if rows is None:
+            self.items = list(zip(self.session_ids, self.ts, self.rows, strict=True))
+            await self._step_items(self._first_occurrences(), copies=True)
+            if self.recheck:
+                again, self.recheck = sorted(self.recheck), []
+                self.copied.clear()
+                await self._step_items(again, copies=False)
         for i in sorted(self.later):  # in request order: a session's items in turn
-            session_id, t, row = self.items[i]
             try:
-                self.results[i] = await self.sessions.step(session_id, t, [row])
+                self.results[i] = await self.sessions.step(
+                    self.session_ids[i], self.ts[i], [self.rows[i]]
+                )
             except ProblemError as exc:
                 self.results[i] = exc
-        return [r if r is not None else self._lost(i) for i, r in enumerate(self.results)]
+        if rows is not None:
+            return VectorAnswer(self.results, rows)
+        return VectorAnswer(
+            [r if r is not None else self._lost(i) for i, r in enumerate(self.results)]
+        )
+
+    # -- the one pass -----------------------------------------------------------------------
+    async def _one_pass(self) -> SteppedRows | None:
+        """The request stepped in one pass (see the module docstring), or None, having
+        changed nothing, when an item needs a decision of its own."""
+        session_ids, ts = self.session_ids, self.ts
+        n = len(session_ids)
+        if not n or len(set(session_ids)) != n or not self.sessions.valid_ids(session_ids):
+            return None
+        store = self.sessions.store
+        recs = store.peek_many(session_ids)
+        first = recs[0]
+        if first is None:
+            return None
+        model, version = first.model, first.version
+        for rec, t in zip(recs, ts, strict=True):
+            if rec is None or rec.t != t or rec.version != version or rec.model != model:
+                return None
+        advancing: list[SessionRecord] = recs  # type: ignore[assignment]  # none is None
+        try:
+            served = await self.sessions.models.pinned(model, version)
+        except ProblemError:
+            return None
+        if n > _PASS_INLINE_ITEMS:
+            passed = await in_thread(self._pass_maths, served, advancing)
+        else:
+            passed = self._pass_maths(served, advancing)
+        if passed is None:
+            return None
+        new, observations, rows = passed
+        metrics = self.sessions.metrics
+        metrics.child(metrics.batch_size, "vector").observe(n)
+        try:
+            done = await store.advance_many(new, ts, observations)
+        except StoreUnavailableError as exc:
+            raise self.sessions.unavailable(exc) from None
+        stepped = n
+        if done.count(True) != n:  # (True is the only answer equal to True)
+            for i, ok in enumerate(done):
+                if ok is True:
+                    continue
+                stepped -= 1
+                if isinstance(ok, SessionMissingError):
+                    self.results[i] = self.sessions.missing(ok)
+                else:  # moved on (or the byte budget's): stepped alone, after the others
+                    self.later.append(i)
+        metrics.child(metrics.steps, served.name).inc(stepped)
+        return rows
+
+    def _pass_maths(self, served: ServedModel, recs: list[SessionRecord]) -> _Passed | None:
+        """The one pass's checks and maths, between the store's read and its write: the
+        new records, recorded observations and answers, or None for the item by item path."""
+        n, d = len(recs), served.obs_dim
+        if set(map(len, self.rows)) != {d}:
+            return None
+        with np.errstate(over="ignore", invalid="ignore"):
+            try:  # what np.asarray(rows, np.float32) gives, without its look at the nesting
+                x = np.fromiter(chain.from_iterable(self.rows), np.float32, n * d)
+            except (ValueError, TypeError, OverflowError):
+                return None
+        x = x.reshape(n, d)  # B,D
+        if not np.isfinite(x).all():
+            return None
+        pace()
+        hs = served.hidden_size
+        state = np.frombuffer(b"".join([rec.state for rec in recs]), np.float32)
+        state = state.reshape(n, 2 * hs + 1)
+        h, c, prev = state[:, :hs], state[:, hs : 2 * hs], state[:, 2 * hs]
+        std: F32 | None = None  # the members' std of each reward: an ensemble's only
+        if served.ensemble:
+            rewards, std, h, c, prev = served.step_with_std(x, h, c, prev)  # B,D → B
+            assert std is not None
+        else:
+            rewards, h, c, prev = served.step(x, h, c, prev)  # B,D → B
+        pace()
+        # Row k of each: item k's packed state (h, c, prev) and packed answer (reward, h[,
+        # std]), as pack_state and pack_answer pack them, and its digest's input (as digest():
+        # -0.0 counts as 0.0).
+        state = np.concatenate([h, c, prev[:, None]], axis=1)  # B,2H+1
+        columns = [rewards[:, None], h] if std is None else [rewards[:, None], h, std[:, None]]
+        answer = np.concatenate(columns, axis=1)  # B,1+H (B,2+H with the std)
+        # Every value finite, or the item by item path decides (a float64 sum of float32
+        # values cannot overflow, and carries any NaN or inf through).
+        if not math.isfinite(state.sum(dtype=np.float64) + answer.sum(dtype=np.float64)):
+            return None
+        states, answers = state.tobytes(), answer.tobytes()
+        rows = (x + np.float32(0.0)).tobytes()
+        width = len(rows) // n
+        digests: list[bytes] = []
+        for start in range(0, n, _PASS_CHUNK):
+            pace()
+            digests += [
+                blake2b(rows[k * width : (k + 1) * width], digest_size=8).digest()
+                for k in range(start, min(start + _PASS_CHUNK, n))
+            ]
+        new = self.sessions.advanced_rows(
+            recs, digests, rewards.tolist(), states, answers, std is not None
+        )
+        observations: list[bytes | None] = [None] * n
+        for k, rec in enumerate(recs):
+            if rec.record:
+                observations[k] = self.sessions.recordable(True, rec.t, x[k : k + 1])
+        next_t = [rec.t + 1 for rec in recs]
+        return new, observations, SteppedRows(rewards, h, c, next_t, std)
 
     def _first_occurrences(self) -> list[int]:
         seen: set[str] = set()

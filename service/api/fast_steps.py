@@ -24,14 +24,16 @@ error middleware, as from a route. ``tests/service/test_fast_steps.py`` holds th
 to byte-identical answers over generated requests, good and bad.
 
 Bodies are parsed by pydantic (``StepRequest``) or, for a vector, by orjson with the schema's
-checks written out (:func:`vector_items`); anything those checks do not accept as plainly
-valid goes to pydantic, so the fast parse never accepts what the schema refuses.
+checks written out over each column of the items at once (:func:`vector_columns`); anything
+those checks do not accept as plainly valid goes to pydantic, so the fast parse never accepts
+what the schema refuses.
 """
 
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
+from itertools import chain
 from typing import Any
 
 import orjson
@@ -40,12 +42,12 @@ from starlette.requests import Request
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from spectator.service.api.deps import check_client_token
-from spectator.service.api.routes.steps import step_content, vector_content
+from spectator.service.api.routes.steps import step_content, vector_json
 from spectator.service.api.schemas import StepRequest
 from spectator.service.api.state import AppState
 from spectator.service.problem import ProblemError
 
-__all__ = ["FastSteps", "vector_items"]
+__all__ = ["FastSteps", "vector_columns", "vector_items"]
 
 _SESSION_STEPS = "/v1/sessions/{session_id}/steps"
 _VECTOR_STEPS = "/v1/steps"
@@ -57,7 +59,8 @@ _OPTIONS = orjson.OPT_SERIALIZE_NUMPY
 #: Integers a float field takes from JSON exactly as pydantic does (beyond, the fast parse
 #: leaves the body to pydantic).
 _EXACT_INT = 1 << 53
-_ITEM_KEYS = frozenset(("session_id", "t", "observation"))
+_THREE, _STR, _INT, _LIST = {3}, {str}, {int}, {list}
+_FLOAT, _NUMBER = frozenset((float,)), frozenset((float, int))
 
 _Item = tuple[str, int, list[float]]
 
@@ -66,22 +69,25 @@ class _ReferredError(Exception):
     """The request is the app's to answer (see the module docstring)."""
 
 
-def _number_row(row: Any) -> bool:
-    """Whether ``row`` is what the schema's ``list[float]`` takes as it is: a list of JSON
-    numbers (no booleans), integers small enough to be the same float either way."""
-    if type(row) is not list:
+def _exact_numbers(values: Iterable[Any]) -> bool:
+    """Whether every value is what the schema's ``float`` takes as it is: a JSON number (no
+    boolean), an integer small enough to be the same float either way."""
+    kinds = set(map(type, values))
+    if kinds <= _FLOAT:
+        return True
+    if not kinds <= _NUMBER:
         return False
-    for v in row:
-        kind = type(v)
-        if kind is not float and (kind is not int or not -_EXACT_INT < v < _EXACT_INT):
-            return False
-    return True
+    return all(-_EXACT_INT < v < _EXACT_INT for v in values if type(v) is int)
 
 
-def vector_items(raw: bytes) -> list[_Item] | None:
-    """A ``POST /v1/steps`` body as (session_id, t, observation) per item, when it is plainly
-    valid for ``VectorStepRequest`` (strict, no extra members); None for anything else, which
-    pydantic then decides (and whose items it gives the same values for)."""
+_Columns = tuple[list[str], list[int], list[list[float]]]
+
+
+def vector_columns(raw: bytes) -> _Columns | None:
+    """A ``POST /v1/steps`` body as columns: each item's session_id, t and observation, when
+    it is plainly valid for ``VectorStepRequest`` (strict, no extra members); None for
+    anything else, which pydantic then decides (and whose items it gives the same values
+    for). The checks run over each column at once."""
     try:
         body = orjson.loads(raw)
     except orjson.JSONDecodeError:
@@ -91,23 +97,46 @@ def vector_items(raw: bytes) -> list[_Item] | None:
     items = body.get("items")
     if type(items) is not list:
         return None
-    out: list[_Item] = []
-    for item in items:
-        if type(item) is not dict or item.keys() != _ITEM_KEYS:
-            return None
-        session_id, t, row = item["session_id"], item["t"], item["observation"]
-        if type(session_id) is not str or type(t) is not int or t < 0 or not _number_row(row):
-            return None
-        out.append((session_id, t, row))
-    return out
+    try:  # a member missing, or an item that is no object (orjson gives dicts for objects)
+        session_ids = [item["session_id"] for item in items]
+        ts = [item["t"] for item in items]
+        rows = [item["observation"] for item in items]
+    except (KeyError, TypeError):
+        return None
+    if not items:
+        return [], [], []
+    if (
+        set(map(len, items)) != _THREE  # no member beyond the three
+        or set(map(type, session_ids)) != _STR
+        or set(map(type, ts)) != _INT
+        or min(ts) < 0
+        or set(map(type, rows)) != _LIST
+        or not _exact_numbers(list(chain.from_iterable(rows)))
+    ):
+        return None
+    return session_ids, ts, rows
 
 
-def _header(scope: Scope, name: bytes) -> bytes | None:
-    """The first value of header ``name``, as Starlette's ``Headers.get`` reads it."""
+def vector_items(raw: bytes) -> list[_Item] | None:
+    """:func:`vector_columns`'s items as (session_id, t, observation) each."""
+    columns = vector_columns(raw)
+    return None if columns is None else list(zip(*columns, strict=True))
+
+
+def _content_headers(scope: Scope) -> tuple[bytes | None, bytes | None, bytes | None]:
+    """The first value of Content-Length, Content-Encoding and Content-Type, as Starlette's
+    ``Headers.get`` reads each (None for one that is absent), in one pass."""
+    length = encoding = content_type = None
     for key, value in scope["headers"]:
-        if key == name:
-            return bytes(value)
-    return None
+        if key == b"content-length":
+            if length is None:
+                length = bytes(value)
+        elif key == b"content-type":
+            if content_type is None:
+                content_type = bytes(value)
+        elif key == b"content-encoding" and encoding is None:
+            encoding = bytes(value)
+    return length, encoding, content_type
 
 
 class FastSteps:
@@ -140,12 +169,12 @@ class FastSteps:
         start = time.perf_counter()
         messages: list[Message] = []
         try:
-            raw = await self._body(scope, receive, messages)
+            declared, encoding, content_type = _content_headers(scope)
+            raw = await self._body(declared, receive, messages)
             if self._tokens:
                 self._check_token(scope)
-            if _header(scope, b"content-encoding") is not None:
+            if encoding is not None:
                 raise _ReferredError
-            content_type = _header(scope, b"content-type")
             if content_type is not None and content_type != _JSON:
                 raise _ReferredError
             if len(raw) > self.settings.large_body_bytes:
@@ -157,21 +186,22 @@ class FastSteps:
                     raise _ReferredError from None
                 work = self._session(session_id, body.t, body.observations)
             else:
-                items = vector_items(raw)
-                if items is None:
-                    items = self._vector_by_pydantic(raw)
-                work = self._vector(items)
+                columns = vector_columns(raw)
+                if columns is None:
+                    columns = self._vector_by_pydantic(raw)
+                work = self._vector(columns)
         except _ReferredError:
             await self.app(scope, self._replay(messages, receive), send)
             return
         await self._answer(scope, receive, send, route, start, work)
 
     # -- reading -------------------------------------------------------------------------
-    async def _body(self, scope: Scope, receive: Receive, messages: list[Message]) -> bytes:
+    async def _body(
+        self, declared: bytes | None, receive: Receive, messages: list[Message]
+    ) -> bytes:
         """The whole body; refers the request when the body-limit middleware would refuse
-        it (declared or streamed past ``max_body_bytes``) or the client went away."""
+        it (``declared`` or streamed past ``max_body_bytes``) or the client went away."""
         limit = self.settings.max_body_bytes
-        declared = _header(scope, b"content-length")
         if declared is not None:
             try:
                 if int(declared) > limit:
@@ -212,14 +242,19 @@ class FastSteps:
             raise _ReferredError from None
 
     @staticmethod
-    def _vector_by_pydantic(raw: bytes) -> list[_Item]:
+    def _vector_by_pydantic(raw: bytes) -> _Columns:
         from spectator.service.api.schemas import VectorStepRequest
 
         try:
             body = VectorStepRequest.model_validate_json(raw)
         except ValidationError:
             raise _ReferredError from None
-        return [(item.session_id, item.t, item.observation) for item in body.items]
+        items = body.items
+        return (
+            [item.session_id for item in items],
+            [item.t for item in items],
+            [item.observation for item in items],
+        )
 
     # -- the work --------------------------------------------------------------------------
     async def _session(
@@ -228,10 +263,9 @@ class FastSteps:
         answer = await self.sessions.step(session_id, t, rows)
         return orjson.dumps(step_content(answer), option=_OPTIONS), answer.replayed
 
-    async def _vector(self, items: list[_Item]) -> tuple[bytes, bool]:
-        results = await self.sessions.step_vector(items)
-        content = vector_content(self.metrics, [item[0] for item in items], results)
-        return orjson.dumps(content, option=_OPTIONS), False
+    async def _vector(self, columns: _Columns) -> tuple[bytes, bool]:
+        answer = await self.sessions.step_vector(*columns)
+        return vector_json(self.metrics, columns[0], answer), False
 
     async def _answer(
         self, scope: Scope, receive: Receive, send: Send, route: str, start: float, work: Any

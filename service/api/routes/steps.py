@@ -4,7 +4,7 @@ environment of a vector, errors per item).
 
 They are the hot path: :class:`spectator.service.api.fast_steps.FastSteps` answers them in
 front of the app, and the routes here answer what it hands on (and document both). The
-answers' content is built by :func:`step_content` and :func:`vector_content`, on either
+answers' content is built by :func:`step_content` and :func:`vector_json`, on either
 path. The routes are :class:`spectator.service.api.direct_route.DirectRoute`s: each reads its
 own body and checks its own token, and FastAPI's per-request parameter solving is skipped. A
 body over ``SPECTATOR_LARGE_BODY_BYTES`` is parsed and its answer serialised in the
@@ -18,7 +18,10 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any
 
+import numpy as np
+import orjson
 from fastapi import APIRouter, Request
+from numpy.typing import NDArray
 from starlette.responses import Response
 
 from spectator.service.api.body import body_doc, parse_json, read_body
@@ -37,8 +40,9 @@ from spectator.service.metrics import Metrics
 from spectator.service.offload import in_thread, pace
 from spectator.service.problem import ProblemError
 from spectator.service.session_record import StepAnswer
+from spectator.service.vector_step import SteppedRows, VectorAnswer
 
-__all__ = ["router", "step_content", "vector_content"]
+__all__ = ["router", "step_content", "vector_json"]
 
 router = APIRouter(prefix="/v1", tags=["sessions"], route_class=DirectRoute)
 
@@ -97,13 +101,13 @@ async def step_vector(request: Request) -> Response:
         body = await in_thread(parse_json, raw, VectorStepRequest)
     else:
         body = parse_json(raw, VectorStepRequest)
-    results = await state.sessions.step_vector(
-        [(item.session_id, item.t, item.observation) for item in body.items]
-    )
     ids = [item.session_id for item in body.items]
+    answer = await state.sessions.step_vector(
+        ids, [item.t for item in body.items], [item.observation for item in body.items]
+    )
     if large:
-        return await in_thread(_vector_answer, state.metrics, ids, results)
-    return _vector_answer(state.metrics, ids, results)
+        return await in_thread(_vector_answer, state.metrics, ids, answer)
+    return _vector_answer(state.metrics, ids, answer)
 
 
 def step_content(answer: StepAnswer) -> dict[str, Any]:
@@ -119,22 +123,82 @@ def step_content(answer: StepAnswer) -> dict[str, Any]:
     return content
 
 
-def vector_content(
-    metrics: Metrics, session_ids: Sequence[str], results: Sequence[StepAnswer | ProblemError]
-) -> dict[str, Any]:
-    """The JSON object a vector step answers: an answer or a problem per item, in order
-    (each problem counted in ``spectator_errors_total``)."""
-    out: list[dict[str, Any]] = []
+#: One stepped item's answer; the reward, the rows of hidden and cell, and the std are
+#: orjson's own text of float32 values, cut out of the whole arrays' (what it writes for each
+#: value does not depend on where the value sits).
+_ROW = '{"session_id":"%s","reward":%s,"hidden":[%s],"cell":[%s],"t":%d}'
+_ROW_STD = '{"session_id":"%s","reward":%s,"hidden":[%s],"cell":[%s],"t":%d,"reward_std":%s}'
+#: Items written by one % call.
+_ROWS_PER_CALL = 256
+
+
+def _values(array: NDArray[np.float32]) -> list[str]:
+    """orjson's text of each value of ``array`` (n,), or of each row of it (n, m) without
+    the brackets."""
+    text = orjson.dumps(np.ascontiguousarray(array), option=orjson.OPT_SERIALIZE_NUMPY).decode()
+    if array.ndim == 1:
+        return text[1:-1].split(",") if len(array) else []
+    return text[2:-2].split("],[") if len(array) else []
+
+
+class _RowsText:
+    """The text of a vector step's rows, written once: each row's reward, hidden, cell and
+    std (an ensemble's) as orjson writes them."""
+
+    def __init__(self, rows: SteppedRows) -> None:
+        self.t = rows.t
+        self.rewards, self.hidden = _values(rows.rewards), _values(rows.hidden)
+        self.cell = _values(rows.cell)
+        self.std = None if rows.reward_std is None else _values(rows.reward_std)
+
+    def items(self, session_ids: Sequence[str], which: list[int]) -> list[str]:
+        """The answers of items ``which`` (positions in the request, and rows), each as
+        orjson writes ``step_content``'s dict of the item's StepAnswer, joined by commas in
+        chunks; an item's session id is one ``check_id`` took (no character JSON escapes)."""
+        std = self.std
+        width = 5 if std is None else 6
+        out = []
+        for start in range(0, len(which), _ROWS_PER_CALL):
+            pace()
+            chunk = which[start : start + _ROWS_PER_CALL]
+            args: list[Any] = [None] * (width * len(chunk))
+            args[0::width] = [session_ids[k] for k in chunk]
+            args[1::width] = [self.rewards[k] for k in chunk]
+            args[2::width] = [self.hidden[k] for k in chunk]
+            args[3::width] = [self.cell[k] for k in chunk]
+            args[4::width] = [self.t[k] for k in chunk]
+            if std is not None:
+                args[5::width] = [std[k] for k in chunk]
+            template = ",".join([_ROW if std is None else _ROW_STD] * len(chunk))
+            out.append(template % tuple(args))
+        return out
+
+
+def vector_json(metrics: Metrics, session_ids: Sequence[str], answer: VectorAnswer) -> bytes:
+    """The JSON a vector step answers: the bytes orjson writes for ``{"items": [...],
+    "errors": n}`` with an answer or a problem per item, in order, each answer as
+    :func:`step_content` would have it for a one-step StepAnswer (each problem counted in
+    ``spectator_errors_total``)."""
+    text = None if answer.rows is None else _RowsText(answer.rows)
+    parts: list[str] = []
     errors = 0
-    for k, (session_id, result) in enumerate(zip(session_ids, results, strict=True)):
+    run: list[int] = []  # consecutive items answered by their rows: written together
+    for k, (session_id, result) in enumerate(zip(session_ids, answer.results, strict=True)):
+        if result is None:
+            run.append(k)
+            continue
+        if run:
+            assert text is not None
+            parts += text.items(session_ids, run)
+            run = []
         if not k & 15:
             pace()  # every 16 items: well within offload.PACE_S of work
         if isinstance(result, ProblemError):
             errors += 1
             metrics.child(metrics.errors, result.slug).inc()
-            out.append({"session_id": session_id, "error": result.body()})
+            item: dict[str, Any] = {"session_id": session_id, "error": result.body()}
         else:
-            answer = {
+            item = {
                 "session_id": session_id,
                 "reward": result.rewards[0],
                 "hidden": result.hidden[0],
@@ -142,12 +206,13 @@ def vector_content(
                 "t": result.t,
             }
             if result.reward_std is not None:  # an ensemble's session
-                answer["reward_std"] = result.reward_std[0]
-            out.append(answer)
-    return {"items": out, "errors": errors}
+                item["reward_std"] = result.reward_std[0]
+        parts.append(orjson.dumps(item, option=orjson.OPT_SERIALIZE_NUMPY).decode())
+    if run:
+        assert text is not None
+        parts += text.items(session_ids, run)
+    return ('{"items":[' + ",".join(parts) + f'],"errors":{errors}}}').encode()
 
 
-def _vector_answer(
-    metrics: Metrics, session_ids: Sequence[str], results: Sequence[StepAnswer | ProblemError]
-) -> Response:
-    return json_response(vector_content(metrics, session_ids, results))
+def _vector_answer(metrics: Metrics, session_ids: Sequence[str], answer: VectorAnswer) -> Response:
+    return Response(vector_json(metrics, session_ids, answer), media_type="application/json")
