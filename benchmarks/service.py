@@ -42,6 +42,7 @@ from __future__ import annotations
 import argparse
 import os
 import secrets
+import shutil
 import signal
 import socket
 import subprocess
@@ -423,6 +424,8 @@ def main() -> None:
             server.stop()
         if redis_url:
             _clean_redis(redis_url, prefix)
+        if tree is not None:
+            shutil.rmtree(tree, ignore_errors=True)
     if printed_only:
         print(
             _summary(seq, conc, vector, rounds_p50, rounds_rate, rounds_vector, args.baseline),

@@ -7,6 +7,7 @@ through ASGI: bodies the schema allows (``StepRequest``, ``VectorStepRequest``: 
 index around each session's, rows of every length, extreme and negative-zero numbers,
 integers, members in any order, a body split over several messages) and malformed ones (not
 JSON, wrong types, booleans for numbers, extra members, NaN literals, huge integers, empty),
+vectors of up to a hundred environments (clean, retried, with errors in the middle),
 under every header that matters (Content-Type, Content-Encoding, Content-Length declared past
 the limit, tokens) and on paths next to the two routes. Each answer must be the same bytes:
 status, every header in order, body. At the end the sessions and the metrics' counters must
@@ -101,7 +102,15 @@ async def _call(
 class Pair:
     """The fast app and the plain one, with the same sessions."""
 
-    def __init__(self, models_dir: Path, store: str, tokens: bool, prefix: str) -> None:
+    def __init__(
+        self,
+        models_dir: Path,
+        store: str,
+        tokens: bool,
+        prefix: str,
+        overrides: dict[str, Any] | None = None,
+        per_model: int = 1,
+    ) -> None:
         self.clock = FakeClock()
         values: dict[str, Any] = {
             "models_dir": models_dir,
@@ -112,7 +121,7 @@ class Pair:
             "max_steps_per_request": 4,
             "max_items_per_request": 6,
             "max_label_steps": 5,
-        }
+        } | (overrides or {})
         if tokens:
             values |= {"api_tokens": TOKEN, "auth_scope": "all"}
         self.loop = asyncio.new_event_loop()
@@ -123,10 +132,13 @@ class Pair:
             self.apps.append(app)
         _without_fast_path(self.apps[1])
         self.sessions: list[str] = []
-        for model, record in [(m, r) for m in MODELS for r in (False, True)] + [(MODELS[0], False)]:
+        self.by_model: dict[str, list[str]] = {}
+        kinds = [(m, r) for m in MODELS for r in (False, True)] + [(MODELS[0], False)]
+        for model, record in kinds * per_model:
             rec = self.run(self.apps[0].state.spectator.sessions.create(model, None, record))
             self.run(self.apps[1].state.spectator.store.create(rec))
             self.sessions.append(rec.session_id)
+            self.by_model.setdefault(model, []).append(rec.session_id)
 
     def run(self, coro: Any) -> Any:
         return self.loop.run_until_complete(coro)
@@ -443,5 +455,60 @@ def test_the_fast_path_answers_steps_itself(models_dir: Path) -> None:
         refused = b'{"t": true, "observations": [[0.5, 0.25]]}'
         assert made.run(_call(app, f"/v1/sessions/{sid}/steps", JSON, [refused]))[0] == 422
         assert handed == [f"/v1/sessions/{sid}/steps"]
+    finally:
+        made.close()
+
+
+def _items(pair: Pair, sessions: list[str], row: list[float]) -> list[dict[str, Any]]:
+    return [{"session_id": s, "t": pair.t(s), "observation": row} for s in sessions]
+
+
+def test_vectors_of_many_environments_match(pair: Pair, models_dir: Path) -> None:
+    """Vectors of up to 100 environments (single models, ensembles, recorded sessions among
+    them), clean, with errors in the middle of the batch, sent again as retries, and one over
+    SPECTATOR_LARGE_BODY_BYTES (the route's path), answer the same bytes on both paths."""
+    settings = pair.apps[0].state.spectator.settings  # the pair's store, memory or Redis
+    made = Pair(
+        models_dir,
+        settings.session_store,
+        tokens=False,
+        prefix=f"{settings.redis_prefix}many:",
+        overrides={
+            "max_body_bytes": 1 << 20,
+            "large_body_bytes": 6000,
+            "max_items_per_request": 256,
+        },
+        per_model=20,
+    )
+    try:
+        single, ensemble = made.by_model[MODELS[0]], made.by_model[MODELS[1]]
+        rng = np.random.default_rng(5)
+        for _ in range(3):  # clean vectors: each of the one pass's kinds
+            for sessions in (single[:64], ensemble, single[:100]):
+                row = rng.normal(size=2).astype(np.float32).tolist()
+                raw = json.dumps({"items": _items(made, sessions, row)}).encode()
+                status, _, body = made.both("/v1/steps", JSON, [raw])
+                assert status == 200 and body.endswith(b'"errors":0}'), body[-200:]
+        again = raw
+        assert made.both("/v1/steps", JSON, [again])[0] == 200  # every item a retry
+        defects = [
+            {"session_id": "unknown-session-0001", "t": 0, "observation": [0.5, 0.5]},
+            {"session_id": "bad!id", "t": 0, "observation": [0.5, 0.5]},
+            {"session_id": single[3], "t": made.t(single[3]) + 5, "observation": [0.5, 0.5]},
+            {"session_id": single[4], "t": made.t(single[4]), "observation": [0.5]},
+            {"session_id": single[5], "t": made.t(single[5]), "observation": [1e39, 0.5]},
+            {"session_id": single[6], "t": made.t(single[6]), "observation": [3e38, -3e38]},
+        ]
+        for k, defect in enumerate([*defects, None]):
+            items = _items(made, single[10:50], [0.25, -0.5])
+            if defect is not None:
+                items.insert(3 + 5 * k, defect)
+            else:  # no error: two models in one vector, and a session twice
+                items.insert(20, _items(made, ensemble[:1], [0.5, 0.5])[0])
+                items.append({**items[7], "t": items[7]["t"] + 1})
+            raw = json.dumps({"items": items}).encode()
+            status, _, body = made.both("/v1/steps", JSON, [raw])
+            assert status == 200 and body.endswith(b'"errors":0}') == (defect is None)
+        _same_end(made)
     finally:
         made.close()
