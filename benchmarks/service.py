@@ -316,7 +316,7 @@ def _configs(
     full = not only
     redis_env = {"session_store": redis_url or "", "redis_prefix": prefix}
     configs: dict[str, tuple[dict[str, str], bool]] = {}
-    if full or only & {"sequential", "sessions", "redis", "microbatch"}:
+    if full or only & {"sequential", "sessions", "vector", "redis", "microbatch"}:
         configs[BARE] = ({}, False)
     configs[MEM] = ({}, False)
     if full or "microbatch" in only:
@@ -415,7 +415,7 @@ def main() -> None:
                     result = load(server.spec(), sids, processes=procs, duration=duration, cpu=1)
                     _merge(conc, name, result)
                     rounds_rate.setdefault(name, []).append(result.rate)
-                if run_vector and not name.startswith("bare") and "micro" not in name:
+                if run_vector and "micro" not in name:
                     result = _vector_load(server, 8, 64, procs, duration)
                     _merge(vector, name, result)
                     rounds_vector.setdefault(name, []).append(result.rate)
@@ -508,15 +508,16 @@ def _summary(
             )
     if vector:
         lines.append(
-            "\n3. POST /v1/steps x 64: req/s, env-steps/s, p50 ms, server CPU ms/request, "
+            "\n3. POST /v1/steps x 64: req/s, env-steps/s, / bare, p50 ms, server CPU ms/request, "
             "env-steps per server CPU-second, client CPU ms/request"
         )
         for name, r in vector.items():
             server = r.server_ms()
             capacity = f"{64e3 / server:9,.0f}" if server else "        -"
+            ratio = f"{r.rate / vector[BARE].rate:.2f}x" if BARE in vector else ""
             lines.append(
-                f"  {name:52s} {r.rate:6,.0f} {r.rate * 64:8,.0f} {ms(r.latencies, 50):7.2f} "
-                f"{server or 0:6.3f} {capacity} {r.client_ms():6.3f} "
+                f"  {name:52s} {r.rate:6,.0f} {r.rate * 64:8,.0f} {ratio:>6s} "
+                f"{ms(r.latencies, 50):7.2f} {server or 0:6.3f} {capacity} {r.client_ms():6.3f} "
                 f"errors {r.errors}{against(name, rounds_vector)}"
             )
     return "\n".join(lines)

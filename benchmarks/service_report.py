@@ -82,6 +82,7 @@ def report(
                 name,
                 f"{r.rate:,.0f}",
                 f"{r.rate * 64:,.0f}",
+                f"{r.rate / vector[bare].rate:.2f}×" if bare in vector else "",
                 f"{ms(r.latencies, 50):.2f}",
                 f"{server:.3f}" if server else "",
                 f"{64e3 / server:,.0f}" if server else "",
@@ -94,6 +95,7 @@ def report(
             "server",
             "requests/s",
             "env-steps/s",
+            "/ bare",
             "p50 ms",
             "server CPU ms / request",
             "env-steps per server CPU-second",
@@ -170,7 +172,9 @@ per request is its processes' user + system time over the run (from /proc) over 
 sent, warm-up included; the env-steps per server CPU-second are what one worker could serve
 on a core of its own, the env-steps/s what it served on CPU 0 shared with the machine's other
 work. The client's column is its processes' CPU time per request, on CPU 1 (an answer counts
-only if it is a 200 whose items all stepped: `"errors":0`).
+only if it is a 200 whose items all stepped: `"errors":0`). The bare row is the floor: a
+FastAPI endpoint that reads and parses the same body (orjson) and answers a constant of the
+same size and shape (64 items of a reward, 32 hidden and 32 cell values).
 
 {vec_table}
 **4. Memory per session, in-memory store** (tracemalloc over {memory["n"]:,.0f} sessions

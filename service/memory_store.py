@@ -169,10 +169,12 @@ class MemorySessionStore:
     ) -> list[bool | SessionMissingError]:
         out: list[bool | SessionMissingError] = []
         live = self._live
+        get, to_end, append = live.get, live.move_to_end, out.append
         now = self.clock()
         limit = self.max_bytes
         for r, t, o in zip(recs, expected_ts, observations, strict=True):
-            current = live.get(r.session_id)
+            session_id = r.session_id
+            current = get(session_id)
             if (
                 current is None
                 or current.expires_at <= now
@@ -181,22 +183,23 @@ class MemorySessionStore:
             ):
                 done = self._advance(r, t, o)
                 # Refused by the budget: False, so the caller steps it alone (see the protocol).
-                out.append(False if isinstance(done, SessionBudgetError) else done)
+                append(False if isinstance(done, SessionBudgetError) else done)
                 continue
             # _advance's steps, for a live session that records nothing this step
             if current.t != t:
-                out.append(False)
+                append(False)
                 continue
             grown = len(r.state) - len(current.state) + len(r.last_answer)
             grown -= len(current.last_answer)
-            if limit is not None and grown > 0 and self._bytes + grown > limit:
-                done = self._advance(r, t, o)  # sweeps, then fits or is refused
-                out.append(False if isinstance(done, SessionBudgetError) else done)
-                continue
-            live[r.session_id] = r
-            live.move_to_end(r.session_id)
-            self._bytes += grown
-            out.append(True)
+            if grown:  # (a step the size of the one before, the usual one, grows nothing)
+                if limit is not None and grown > 0 and self._bytes + grown > limit:
+                    done = self._advance(r, t, o)  # sweeps, then fits or is refused
+                    append(False if isinstance(done, SessionBudgetError) else done)
+                    continue
+                self._bytes += grown
+            live[session_id] = r
+            to_end(session_id)
+            append(True)
         return out
 
     async def delete(self, session_id: str) -> SessionRecord:

@@ -27,6 +27,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 __all__ = [
+    "DIGEST_BYTES",
     "SESSION_OVERHEAD_BYTES",
     "SessionRecord",
     "StepAnswer",
@@ -36,6 +37,7 @@ __all__ = [
     "pack_answer",
     "pack_state",
     "packed_size",
+    "row_digests",
     "unpack",
     "unpack_answer",
     "unpack_state",
@@ -147,12 +149,33 @@ def unpack_answer(
     return flat[:n], hidden, flat[n * (1 + hidden_size) :] if with_std else None
 
 
+#: Bytes of a digest; observations of exactly this many bytes are their own digest.
+DIGEST_BYTES = 8
+
+
 def digest(x: F32) -> bytes:
     """8-byte digest of a request's observations (n, D) as float32; -0.0 counts as 0.0
-    (they are the same number to the model, so a retry may send either)."""
+    (they are the same number to the model, so a retry may send either). Observations of
+    exactly 8 bytes (one row of a 2-d task, the common step) are their own digest: exact,
+    and a hash call less on every step; any other size is hashed (BLAKE2b). A session's
+    requests of one size all take the same rule, so a retry is recognised as before."""
     # Adding +0.0 turns -0.0 into 0.0 and leaves every other float32 as it is.
-    # (POST /v1/steps hashes each row of its (B, D) array the same way: vector_step.py.)
-    return hashlib.blake2b((x + np.float32(0.0)).tobytes(), digest_size=8).digest()
+    return row_digests((x + np.float32(0.0)).tobytes(), 1)[0]
+
+
+def row_digests(rows: bytes, n: int) -> list[bytes]:
+    """:func:`digest` of each of the ``n`` equal-width rows packed in ``rows`` (float32,
+    -0.0 already made 0.0): what ``POST /v1/steps`` keeps for each item's one-row step."""
+    width = len(rows) // n if n else 0
+    if not width:  # no observations: each the digest of nothing
+        return [hashlib.blake2b(b"", digest_size=DIGEST_BYTES).digest()] * n
+    if width == DIGEST_BYTES:
+        return [rows[k : k + width] for k in range(0, n * width, width)]
+    blake2b = hashlib.blake2b
+    return [
+        blake2b(rows[k : k + width], digest_size=DIGEST_BYTES).digest()
+        for k in range(0, n * width, width)
+    ]
 
 
 def packed_size(rec: SessionRecord) -> int:

@@ -38,7 +38,6 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from hashlib import blake2b
 from itertools import chain
 from typing import Protocol
 
@@ -49,7 +48,7 @@ from spectator.service.model_resolver import ModelResolver
 from spectator.service.offload import in_thread, pace
 from spectator.service.problem import ProblemError
 from spectator.service.served_model import F32, ServedModel
-from spectator.service.session_record import SessionRecord, StepAnswer
+from spectator.service.session_record import SessionRecord, StepAnswer, row_digests
 from spectator.service.session_store import (
     SessionMissingError,
     SessionStore,
@@ -340,15 +339,13 @@ class VectorStep:
         if not math.isfinite(state.sum(dtype=np.float64) + answer.sum(dtype=np.float64)):
             return None
         states, answers = state.tobytes(), answer.tobytes()
-        rows = (x + np.float32(0.0)).tobytes()
+        rows = (x + np.float32(0.0)).tobytes()  # as digest(): -0.0 counts as 0.0
         width = len(rows) // n
         digests: list[bytes] = []
         for start in range(0, n, _PASS_CHUNK):
             pace()
-            digests += [
-                blake2b(rows[k * width : (k + 1) * width], digest_size=8).digest()
-                for k in range(start, min(start + _PASS_CHUNK, n))
-            ]
+            stop = min(start + _PASS_CHUNK, n)
+            digests += row_digests(rows[start * width : stop * width], stop - start)
         new = self.sessions.advanced_rows(
             recs, digests, rewards.tolist(), states, answers, std is not None
         )
@@ -491,14 +488,14 @@ class VectorStep:
         observed = self._observations(group)
         if not observed:
             return None
-        # Every row's digest from one array: digest(x) of row k is the hash of its bytes.
+        # Every row's digest from one array: digest(x) of row k, as row_digests makes it.
         every = np.concatenate([x for _, _, x in observed])  # B,D
         rows = (every + np.float32(0.0)).tobytes()  # as digest(): -0.0 counts as 0.0
-        width = len(rows) // len(observed)
+        digests = row_digests(rows, len(observed))
         for k, (i, rec, x) in enumerate(observed):
             if not k & 15:
                 pace()  # every 16 items: well within offload.PACE_S of work
-            dig = blake2b(rows[k * width : (k + 1) * width], digest_size=8).digest()
+            dig = digests[k]
             try:
                 answer = self.sessions.replay_or_check(rec, self.items[i][1], dig)
             except ProblemError as exc:
