@@ -56,7 +56,7 @@ import httpx
 from benchmarks.report import write_section
 from benchmarks.service_load import LoadResult, RequestSpec, load, read_response, sequential
 from benchmarks.service_profile import asgi_profile, session_memory, vector_stages
-from benchmarks.service_report import ms, report
+from benchmarks.service_report import guide_summary, ms, report
 
 ROOT = Path(__file__).resolve().parents[1]
 WORKERS2 = "step, Redis store, 2 workers"
@@ -462,6 +462,8 @@ def main() -> None:
         print("(--quick or --baseline: docs/benchmarks.md left as it was)")
     else:
         write_section("service", body)
+        summary = guide_summary(seq, conc, vector, profile, body)
+        write_section("service-targets", summary, ROOT / "docs" / "guide" / "service.md")
     print(body)
 
 

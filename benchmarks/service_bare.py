@@ -7,7 +7,8 @@ request on this machine, before doing anything.
 ``POST /v1/steps`` is the floor of a vector step: it reads the body and parses it (orjson,
 what the service's fast path parses with), and answers a constant of the size and shape a
 nav2d-size model's answer has for that many items (per item a session id, a reward, hidden
-and cell rows of 32 float32 values each, the next ``t``), made once per item count.
+and cell rows of 2 float32 values each, its LSTM's size, and the next ``t``), made once per
+item count.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ __all__ = ["app"]
 _ANSWER = b'{"rewards":[0.12345678],"hidden":[[0.1234567,-0.7654321]],"t":1}'
 
 #: Hidden size of the benchmark's model (nav2d-size CSC).
-_HIDDEN = 32
+_HIDDEN = 2
 _VECTOR: dict[int, bytes] = {}
 
 app = FastAPI()

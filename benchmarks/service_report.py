@@ -1,16 +1,18 @@
 """The markdown of the service benchmark's section of docs/benchmarks.md, and the micro-batching
-decision (:func:`report`); the measurements are in :mod:`benchmarks.service`."""
+decision (:func:`report`), and the summary it writes into docs/guide/service.md
+(:func:`guide_summary`); the measurements are in :mod:`benchmarks.service`."""
 
 from __future__ import annotations
 
 import os
+from typing import cast
 
 import numpy as np
 
 from benchmarks.report import machine_line, markdown_table
 from benchmarks.service_load import LoadResult
 
-__all__ = ["ms", "report"]
+__all__ = ["guide_summary", "ms", "report"]
 
 
 def ms(seconds: list[float], q: float) -> float:
@@ -174,7 +176,7 @@ on a core of its own, the env-steps/s what it served on CPU 0 shared with the ma
 work. The client's column is its processes' CPU time per request, on CPU 1 (an answer counts
 only if it is a 200 whose items all stepped: `"errors":0`). The bare row is the floor: a
 FastAPI endpoint that reads and parses the same body (orjson) and answers a constant of the
-same size and shape (64 items of a reward, 32 hidden and 32 cell values).
+same size and shape (64 items of a session id, a reward, 2 hidden and 2 cell values, the next `t`).
 
 {vec_table}
 **4. Memory per session, in-memory store** (tracemalloc over {memory["n"]:,.0f} sessions
@@ -231,3 +233,44 @@ def _targets(
         rows.append(line("Redis p50 / memory p50", p50[red] / p50[mem], 1.5, False))
         rows.append(line("Redis throughput / memory", conc[red].rate / conc[mem].rate, 0.6, True))
     return "**Targets** (this run):\n\n" + markdown_table(["target", "goal", "measured", ""], rows)
+
+
+def guide_summary(
+    seq: dict[str, LoadResult],
+    conc: dict[str, LoadResult],
+    vector: dict[str, LoadResult],
+    profile: dict[str, object],
+    body: str,
+) -> str:
+    """The ``service-targets`` section of docs/guide/service.md: this run's targets table,
+    the vector step against its bare floor, where a step's time goes, and the micro-batching
+    decision (``body``'s, the benchmarks page section this run wrote)."""
+    bare, mem = "bare FastAPI endpoint", "step, memory store"
+    decision = body.rpartition("Decision: ")[2].strip().rstrip(".")
+    lines = [
+        _targets(seq, conc, vector),
+        "",
+        f"{machine_line()} The full tables are in [benchmarks](../benchmarks.md).",
+    ]
+    if bare in vector and mem in vector:
+        floor, ours = vector[bare], vector[mem]
+        floor_ms, ours_ms = floor.server_ms(), ours.server_ms()
+        if floor_ms and ours_ms:
+            lines += [
+                "",
+                f"The vector step's floor (a FastAPI endpoint that parses the same 64-item "
+                f"body and answers a constant of the same size) served "
+                f"{floor.rate * 64:,.0f} env-steps/s at {floor_ms:.3f} ms of server CPU a "
+                f"request ({64e3 / floor_ms:,.0f} per CPU-second); ours "
+                f"{ours.rate * 64:,.0f} at {ours_ms:.3f} ms ({ours_ms / floor_ms:.1f}× the "
+                f"floor's CPU).",
+            ]
+    step_us, bare_us = cast(float, profile["step"]), cast(float, profile["bare"])
+    lines += [
+        "",
+        f"In-process (the ASGI apps called directly, no sockets): the bare endpoint "
+        f"{bare_us:.0f} µs a request, our step {step_us:.0f} µs ({step_us / bare_us:.2f}×; "
+        f"by layer in [benchmarks](../benchmarks.md)), `POST /v1/steps` with 64 environments "
+        f"{profile['vector']:.0f} µs. Micro-batching: {decision}.",
+    ]
+    return "\n".join(lines) + "\n"
