@@ -28,6 +28,8 @@ from typing import Any
 
 import torch
 from fastapi import FastAPI
+from starlette.applications import Starlette
+from starlette.types import Receive, Scope, Send
 
 from spectator import __version__
 from spectator.service.api.deps import AdminAuth, ClientAuth
@@ -190,6 +192,27 @@ def _document_errors(app: FastAPI) -> None:
     app.openapi = openapi  # type: ignore[method-assign]
 
 
+class _ServiceApp(FastAPI):
+    """The FastAPI app, with the per-step requests (``POST …/steps``) handed straight to its
+    Starlette stack, where :class:`FastSteps` answers them: FastAPI's own ``__call__`` asks,
+    on every request, whether OpenTelemetry has a tracer, meter or logger provider (three
+    lookups in ``os.environ`` and the providers', 5–9 µs, a few percent of a one-step
+    request's server time). The fast path answers those requests before any route, so
+    FastAPI's native telemetry, when configured, sees every other request, and not these
+    (as before: they were never routed). Lifespan and everything else go through FastAPI."""
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if (
+            scope["type"] == "http"
+            and scope["method"] == "POST"
+            and scope["path"].endswith("/steps")
+            and not self.root_path
+        ):
+            await Starlette.__call__(self, scope, receive, send)
+            return
+        await super().__call__(scope, receive, send)
+
+
 def create_app(
     settings: Settings | None = None, *, clock: Callable[[], float] = time.time
 ) -> FastAPI:
@@ -217,7 +240,7 @@ def create_app(
     query_service = QueryService(settings, task_service, QueryStore(label_store), state.resolver)
     # A record: true session becomes a stored episode when it is deleted or expires.
     state.sessions.on_ended = episode_service.store_sessions
-    app = FastAPI(
+    app = _ServiceApp(
         title="Spectator reward service",
         version=__version__,
         summary="Per-step rewards and hidden states from non-Markovian MIL reward models.",

@@ -1,6 +1,7 @@
-"""The digest a session keeps of its last request's observations (retries are recognised by
-index and digest): one 2-d row is its own digest, any other size is hashed, -0.0 counts as
-0.0, and the vector step's per-row digests equal the one-session step's."""
+"""The per-step hot path: the digest a session keeps of its last request's observations
+(retries are recognised by index and digest: one 2-d row is its own digest, any other size
+is hashed, -0.0 counts as 0.0, and the vector step's per-row digests equal the one-session
+step's), and the step requests' way past FastAPI's telemetry check."""
 
 from __future__ import annotations
 
@@ -58,3 +59,33 @@ def test_a_one_row_retry_replays_and_another_row_conflicts(client: TestClient) -
     vector = {"items": [{"session_id": sid, "t": 0, "observation": [0.2, 0.0]}]}
     replayed = client.post("/v1/steps", json=vector).json()["items"][0]
     assert replayed["t"] == 1 and replayed["reward"] == first.json()["rewards"][0]
+
+
+def test_step_requests_skip_fastapis_telemetry_check_and_others_do_not(
+    client: TestClient,
+) -> None:
+    """The per-step requests go straight to the Starlette stack (service/api/app.py); every
+    other request still passes FastAPI's native-telemetry check."""
+    telemetry = getattr(client.app, "_native_telemetry", None)
+    if telemetry is None:
+        pytest.skip("this FastAPI has no native telemetry")
+    calls: list[int] = []
+    original = telemetry.enabled
+
+    def counted() -> bool:
+        calls.append(1)
+        return bool(original())
+
+    telemetry.enabled = counted
+    try:
+        sid = client.post("/v1/sessions", json={"model": "key-csc"}).json()["session_id"]
+        assert len(calls) == 1
+        step = {"t": 0, "observations": [[0.2, 0.3]]}
+        assert client.post(f"/v1/sessions/{sid}/steps", json=step).status_code == 200
+        item = {"session_id": sid, "t": 1, "observation": [0.2, 0.3]}
+        assert client.post("/v1/steps", json={"items": [item]}).status_code == 200
+        assert len(calls) == 1
+        assert client.get("/v1/models").status_code == 200
+        assert len(calls) == 2
+    finally:
+        telemetry.enabled = original
