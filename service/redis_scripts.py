@@ -50,12 +50,15 @@ local function fits(bytes_key, charges_key, charged_key, id, charge, limit, now)
   return tonumber(redis.call('GET', bytes_key) or '0') + charge - old <= limit
 end
 
--- Sets a session's charge to `charge` bytes, expiring at `expires` (ms).
+-- Sets a session's charge to `charge` bytes, expiring at `expires` (ms). A step the size of
+-- the one before (the usual one) changes only the expiry.
 local function charge_to(bytes_key, charges_key, charged_key, id, charge, expires)
   local old = tonumber(redis.call('HGET', charges_key, id) or '0')
-  redis.call('HSET', charges_key, id, charge)
+  if charge ~= old then
+    redis.call('HSET', charges_key, id, charge)
+    redis.call('INCRBY', bytes_key, charge - old)
+  end
   redis.call('ZADD', charged_key, expires, id)
-  redis.call('INCRBY', bytes_key, charge - old)
 end
 
 -- Takes a session's charge back (deleted).
