@@ -26,6 +26,8 @@ __all__ = ["page_section", "plot_curves", "write_report"]
 
 TASKS = ("key", "charger", "timer")
 TARGET = 0.9
+#: The tasks the issue sets that target on (Timer's oracle agent is a weak reference).
+TARGET_TASKS = ("key", "charger")
 BIN = 10
 
 
@@ -348,14 +350,17 @@ def page_section(
             x["first_version_at_steps"] for x in runs if x["first_version_at_steps"] is not None
         ]
         verdict = "met" if r["fraction_of_oracle"] >= TARGET and r["labels"] <= 1000 else "missed"
+        target = f"target {TARGET} with at most 1,000: **{verdict}**"
+        if r["task"] not in TARGET_TASKS:
+            target = "no target on this task: the issue sets it on Key and Charger"
         offline = ""
         if r["offline_return"] is not None:
             share = r["offline_return"] / r["oracle_return"]
             offline = f"; the offline pipeline's agent reached {share:.2f}"
         reading.append(
             f"- {r['task']}, {r['kind']} labels: {r['fraction_of_oracle']:.2f} of the oracle "
-            f"agent's final return with {r['labels']:.0f} labels on average (target {TARGET} "
-            f"with at most 1,000: **{verdict}**){offline}; first version at "
+            f"agent's final return with {r['labels']:.0f} labels on average ({target})"
+            f"{offline}; first version at "
             f"{_fmean(firsts):,.0f} steps on average, "
             f"{statistics.fmean(len(x['versions']) for x in runs):.1f} versions a run."
             + _peak(out, r["task"], r["kind"], r["oracle_return"])

@@ -74,6 +74,7 @@ def test_the_table_divides_by_the_oracle_agent_and_says_met_or_missed(
     section = page_section(out, rl, "loop-study.png")
     assert "key, return labels: 0.96 of the oracle agent's final return" in section
     assert "**met**" in section and "**missed**" in section
+    assert "no target on this task" not in section  # Key and Charger only
     assert "first version at 11,000 steps on average" in section
     assert "| key | kept as scored | 1 | 40.0 ± 0.0 (n=1) | 1 | 0.5000 | 0.2500 |" in section
     why = (
@@ -91,7 +92,8 @@ def test_the_cli_rewrites_only_its_section_and_draws_the_plot(tree: tuple[Path, 
                     "<!-- END online-loop-study -->\n\nmore prose\n")  # fmt: skip
     plot = out.parent.parent / "loop-study.png"
     args = ["report", "--out", str(out), "--rl", str(rl), "--page", str(page), "--plot", str(plot)]
-    assert main(args) == 0
+    # (the default --earlier is the repository's runs/online_loop-40k-tol0: not this test's)
+    assert main([*args, "--earlier", str(out.parent / "no-earlier")]) == 0
     text = page.read_text()
     assert text.startswith("# Loop\n\nprose\n") and text.endswith("more prose\n")
     assert "\nold\n" not in text and "](loop-study.png)" in text
@@ -101,3 +103,13 @@ def test_the_cli_rewrites_only_its_section_and_draws_the_plot(tree: tuple[Path, 
 def test_no_finished_run_draws_nothing(tmp_path: Path) -> None:
     assert not plot_curves(tmp_path / "none", tmp_path / "rl", tmp_path / "p.png")
     assert not (tmp_path / "p.png").exists()
+
+
+def test_a_task_without_the_target_gets_no_verdict(tree: tuple[Path, Path]) -> None:
+    out, rl = tree
+    _run(out, "timer", "preference", 0, 30.0, 9_000)
+    _baseline(rl, "timer", "oracle", [20.0])
+    section = page_section(out, rl, None)
+    line = next(x for x in section.splitlines() if x.startswith("- timer, preference labels"))
+    assert "1.50 of the oracle agent's final return" in line
+    assert "no target on this task" in line and "**" not in line.split(";")[0]
