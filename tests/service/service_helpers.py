@@ -120,3 +120,17 @@ class ServeProcess:
         except subprocess.TimeoutExpired:
             os.killpg(self.proc.pid, signal.SIGKILL)
             self.proc.wait(5)
+
+
+def counters(app: Any) -> list[str]:
+    """An app's metrics samples, sorted, but the latency histograms' and the sessions-created
+    counter (tests that compare twin apps create their sessions apart)."""
+    text = app.state.spectator.metrics.render().decode()
+    return sorted(
+        line
+        for line in text.splitlines()
+        if not line.startswith("#")
+        and "_bucket{" not in line
+        and not line.startswith("spectator_http_request_duration_seconds_sum")
+        and not line.startswith("spectator_sessions_created")
+    )

@@ -28,7 +28,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from pydantic import ValidationError
-from service_helpers import FakeClock, make_model
+from service_helpers import FakeClock, counters, make_model
 
 from spectator.models import EnsembleRewardModel, save_checkpoint
 from spectator.service import Settings, create_app
@@ -178,20 +178,7 @@ def _same_end(pair: Pair) -> None:
     for session_id in pair.sessions:
         recs = [pair.run(app.state.spectator.store.get(session_id)) for app in pair.apps]
         assert recs[0] == recs[1]
-    counted = []
-    for app in pair.apps:
-        text = app.state.spectator.metrics.render().decode()
-        counted.append(
-            sorted(
-                line
-                for line in text.splitlines()
-                if not line.startswith("#")
-                and "_bucket{" not in line
-                and not line.startswith("spectator_http_request_duration_seconds_sum")
-                and not line.startswith("spectator_sessions_created")  # made apart, above
-            )
-        )
-    assert counted[0] == counted[1]
+    assert counters(pair.apps[0]) == counters(pair.apps[1])
 
 
 # -- what the schema allows -------------------------------------------------------------------

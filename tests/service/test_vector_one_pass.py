@@ -26,7 +26,7 @@ import orjson
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from service_helpers import FakeClock, make_model
+from service_helpers import FakeClock, counters, make_model
 
 from spectator.models import EnsembleRewardModel, save_checkpoint
 from spectator.service import Settings, create_app
@@ -164,20 +164,7 @@ def _same_end(twins: Twins) -> None:
             assert twins.run(stores[0].recorded(session_id)) == twins.run(
                 stores[1].recorded(session_id)
             )
-    counted = []
-    for app in twins.apps:
-        text = app.state.spectator.metrics.render().decode()
-        counted.append(
-            sorted(
-                line
-                for line in text.splitlines()
-                if not line.startswith("#")
-                and "_bucket{" not in line
-                and not line.startswith("spectator_http_request_duration_seconds_sum")
-                and not line.startswith("spectator_sessions_created")  # made apart, above
-            )
-        )
-    assert counted[0] == counted[1]
+    assert counters(twins.apps[0]) == counters(twins.apps[1])
 
 
 @pytest.fixture(params=["memory", "memory-budget", "redis"])
