@@ -1,14 +1,15 @@
 """A changed model under a learning agent: the loop with and without relabelling its replay
 buffer when a version lands.
 
-``python -m experiments.online_loop.relabel_effect [--task key] [--seeds 3]`` runs the study's
-loop (:func:`experiments.online_loop.study.run_one`, return labels) twice per seed, the same
-seed, once relabelling the buffer through ``POST /v1/rewards`` with the new version (the
-default of ``spectator loop``) and once keeping the transitions as they were scored
-(``--no-relabel``), and prints, per arm, the final oracle return (mean ± SEM over seeds) and
-how stale the buffer was at each version change: the mean |r_old − r_new| of its rewards and
-|h_old − h_new| of its appended hidden states (both arms log them; only one rewrites them).
-Resumable like the study (``runs/online_loop/<task>/return`` and ``return-no-relabel``).
+``python -m experiments.online_loop.relabel_effect [--task key] [--kind return] [--seeds 3]``
+runs the study's loop (:func:`experiments.online_loop.study.run_one`, return labels or
+preferences) twice per seed, the same seed, once relabelling the buffer through
+``POST /v1/rewards`` with the new version (the default of ``spectator loop``) and once
+keeping the transitions as they were scored (``--no-relabel``), and prints, per arm, the
+final oracle return (mean ± SEM over seeds) and how stale the buffer was at each version
+change: the mean |r_old − r_new| of its rewards and |h_old − h_new| of its appended hidden
+states (both arms log them; only one rewrites them). Resumable like the study
+(``runs/online_loop/<task>/<kind>`` and ``<kind>-no-relabel``).
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ from experiments.online_loop.study import RUN_SETTINGS, run_one, summary_path
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--task", default="key", choices=("key", "charger", "timer"))
+    parser.add_argument("--kind", default="return", choices=("return", "preference"))
     parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--out", type=Path, default=Path("runs/online_loop"))
     parser.add_argument("--work", type=Path, default=Path("data/online_loop"))
@@ -37,11 +39,11 @@ def main(argv: list[str] | None = None) -> int:
     for seed in range(args.seeds):
         for relabel in (True, False):
             run_one(
-                args.task, "return", seed, out=args.out, work=args.work, noise=None,
+                args.task, args.kind, seed, out=args.out, work=args.work, noise=None,
                 quiet=args.quiet, relabel=relabel,
             )  # fmt: skip
     for arm, relabel in (("relabelled", True), ("not relabelled", False)):
-        kind = "return" if relabel else "return-no-relabel"
+        kind = args.kind if relabel else f"{args.kind}-no-relabel"
         runs = [
             json.loads(summary_path(args.out, args.task, kind, s).read_text())
             for s in range(args.seeds)

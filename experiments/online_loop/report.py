@@ -147,7 +147,8 @@ def plot_curves(out: Path, rl: Path, path: Path) -> bool:
     if not tasks:
         return False
     fig, axes = plt.subplots(2, len(tasks), figsize=(4.0 * len(tasks), 6.0), squeeze=False)
-    colours = {"return": "tab:blue", "preference": "tab:orange", "return-no-relabel": "tab:green"}
+    colours = {"return": "tab:blue", "preference": "tab:orange",
+               "return-no-relabel": "tab:green", "preference-no-relabel": "tab:purple"}  # fmt: skip
     for col, task in enumerate(tasks):
         top, bottom = axes[0][col], axes[1][col]
         for source, label, style in (("oracle", "oracle agent + h", "k-"),
@@ -188,7 +189,7 @@ def plot_curves(out: Path, rl: Path, path: Path) -> bool:
     return True
 
 
-KINDS_SHOWN = ("return", "preference", "return-no-relabel")
+KINDS_SHOWN = ("return", "preference", "return-no-relabel", "preference-no-relabel")
 
 
 def _runs(out: Path, task: str, kind: str) -> list[dict[str, Any]]:
@@ -222,26 +223,29 @@ def _fmean(values: list[float]) -> float:
 def _relabel_lines(out: Path) -> list[str]:
     lines: list[str] = []
     for task in TASKS:
-        arms = {arm: _runs(out, task, arm) for arm in ("return", "return-no-relabel")}
-        if not arms["return-no-relabel"]:
-            continue
-        if not lines:
-            lines = [
-                "| task | replay buffer at a new version | seeds | final oracle return | "
-                "versions landed | mean \\|r_old − r_new\\| | mean \\|h_old − h_new\\| |",
-                "|---|---|---|---|---|---|---|",
-            ]
-        for arm, runs in arms.items():
-            changes = [
-                c for r in runs for c in r["buffer_changes"] if c["reward_change"] is not None
-            ]
-            hidden = [c["hidden_change"] for c in changes if c["hidden_change"] is not None]
-            final = _mean_sem([r["final_oracle_return"] for r in runs])
-            lines.append(
-                f"| {task} | {'relabelled' if arm == 'return' else 'kept as scored'} | "
-                f"{len(runs)} | {_shown(*final)} | {len(changes)} | "
-                f"{_fmean([c['reward_change'] for c in changes]):.4f} | {_fmean(hidden):.4f} |"
-            )
+        for kind in ("return", "preference"):
+            arms = {arm: _runs(out, task, arm) for arm in (kind, f"{kind}-no-relabel")}
+            if not arms[f"{kind}-no-relabel"]:
+                continue
+            if not lines:
+                lines = [
+                    "| task | label form | replay buffer at a new version | seeds | final oracle "
+                    "return | versions landed | mean \\|r_old − r_new\\| | "
+                    "mean \\|h_old − h_new\\| |",
+                    "|---|---|---|---|---|---|---|---|",
+                ]
+            for arm, runs in arms.items():
+                changes = [
+                    c for r in runs for c in r["buffer_changes"] if c["reward_change"] is not None
+                ]
+                hidden = [c["hidden_change"] for c in changes if c["hidden_change"] is not None]
+                final = _mean_sem([r["final_oracle_return"] for r in runs])
+                rewards = _fmean([c["reward_change"] for c in changes])
+                lines.append(
+                    f"| {task} | {kind} | {'relabelled' if arm == kind else 'kept as scored'} | "
+                    f"{len(runs)} | {_shown(*final)} | {len(changes)} | {rewards:.4f} | "
+                    f"{_fmean(hidden):.4f} |"
+                )
     return lines
 
 
@@ -343,7 +347,7 @@ def page_section(
     rows = json.loads((out / "results.json").read_text()) if (out / "results.json").exists() else []
     reading = []
     for r in rows:
-        if r["kind"] == "return-no-relabel" or r["fraction_of_oracle"] is None:
+        if r["kind"].endswith("-no-relabel") or r["fraction_of_oracle"] is None:
             continue
         runs = _runs(out, r["task"], r["kind"])
         firsts = [
@@ -378,9 +382,10 @@ def page_section(
         parts += [
             "",
             "The replay buffer when a version lands (`python -m experiments.online_loop."
-            "relabel_effect`, return labels, the same seeds and episode ids in both arms; "
+            "relabel_effect --task T --kind K`, the same seeds and episode ids in both arms; "
             "how far the buffer's rewards and appended h were from the new version's, over "
-            "every landing):",
+            "every landing; a preference model's rewards are log-odds, not the oracle's "
+            "scale):",
             "",
             *relabel,
         ]

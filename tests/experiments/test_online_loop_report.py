@@ -76,7 +76,9 @@ def test_the_table_divides_by_the_oracle_agent_and_says_met_or_missed(
     assert "**met**" in section and "**missed**" in section
     assert "no target on this task" not in section  # Key and Charger only
     assert "first version at 11,000 steps on average" in section
-    assert "| key | kept as scored | 1 | 40.0 ± 0.0 (n=1) | 1 | 0.5000 | 0.2500 |" in section
+    assert (
+        "| key | return | kept as scored | 1 | 40.0 ± 0.0 (n=1) | 1 | 0.5000 | 0.2500 |" in section
+    )
     why = (
         "| key | return | 0.100 of 100 | 0.500 of 300 | 0.500 | 2 | 0.10 (-0.50) | "
         "+2.00 (v1 of s00: 2.50 against 0.50) |"
@@ -105,11 +107,17 @@ def test_no_finished_run_draws_nothing(tmp_path: Path) -> None:
     assert not (tmp_path / "p.png").exists()
 
 
-def test_a_task_without_the_target_gets_no_verdict(tree: tuple[Path, Path]) -> None:
+def test_a_task_without_the_target_gets_no_verdict_and_preference_arms_show(
+    tree: tuple[Path, Path],
+) -> None:
     out, rl = tree
     _run(out, "timer", "preference", 0, 30.0, 9_000)
+    _run(out, "timer", "preference-no-relabel", 0, 10.0, 9_000)
     _baseline(rl, "timer", "oracle", [20.0])
     section = page_section(out, rl, None)
+    assert "| timer | preference | relabelled | 1 | 30.0 ± 0.0 (n=1) |" in section
+    assert "| timer | preference | kept as scored | 1 | 10.0 ± 0.0 (n=1) |" in section
+    assert "- timer, preference-no-relabel" not in section  # arms are not in the reading
     line = next(x for x in section.splitlines() if x.startswith("- timer, preference labels"))
     assert "1.50 of the oracle agent's final return" in line
     assert "no target on this task" in line and "**" not in line.split(";")[0]
