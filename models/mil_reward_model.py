@@ -26,6 +26,7 @@ import torch.nn.functional as F
 from numpy.typing import NDArray
 from torch import Tensor, nn
 
+from spectator.models import lstm_kernel
 from spectator.models.config import Architecture, ModelConfig
 from spectator.models.normaliser import InputNormaliser
 
@@ -199,12 +200,8 @@ class MILRewardModel(nn.Module):
             raise ValueError(self._dim_message(D))
         lengths = lengths.to(device=x.device, dtype=torch.long)
         e = self.encoder(self.normaliser(x))  # B,T,E
-        if self.uses_lstm:
-            h0 = self.h0.expand(1, B, -1).contiguous()  # 1,B,H
-            c0 = self.c0.expand(1, B, -1).contiguous()
-            h, _ = self.lstm(e, (h0, c0))  # B,T,H; causal, so padding never reaches a valid step
-        else:
-            h = e.new_zeros(B, T, 0)
+        # h: B,T,H; the LSTM is causal, so padding never reaches a valid step.
+        h = self._recur(e) if self.uses_lstm else e.new_zeros(B, T, 0)
         out = self._output(self.head(self.head_input(e, h)))  # B,T
         mask = torch.arange(T, device=x.device)[None, :] < lengths[:, None]  # B,T
         if self.cumulative:
@@ -216,6 +213,21 @@ class MILRewardModel(nn.Module):
             rewards = out * mask
             returns = rewards.sum(1)
         return MILOutput(returns, rewards, h * mask[..., None])
+
+    def _recur(self, e: Tensor) -> Tensor:
+        """The LSTM's h (B, T, H) over the embeddings e (B, T, E): the compiled recurrence
+        (:mod:`spectator.models.lstm_kernel`) while gradients are taken on the CPU, where it
+        is about 3× as fast as ``nn.LSTM`` forward and backward; ``nn.LSTM`` otherwise."""
+        B = e.shape[0]
+        w_ih, w_hh, b_ih, b_hh = self.lstm_weights()
+        if torch.is_grad_enabled() and lstm_kernel.applies(e, w_hh):
+            xg = F.linear(e, w_ih, b_ih + b_hh)  # B,T,4H
+            return lstm_kernel.lstm_recurrence(xg[None], w_hh[None], self.h0[None], self.c0[None])[
+                0
+            ]
+        h0 = self.h0.expand(1, B, -1).contiguous()  # 1,B,H
+        c0 = self.c0.expand(1, B, -1).contiguous()
+        return cast(Tensor, self.lstm(e, (h0, c0))[0])
 
     def initial_state(self, batch_size: int) -> StepState:
         """The learnt (h0, c0) for ``batch_size`` sessions, and prev = 0."""

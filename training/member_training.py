@@ -46,7 +46,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 from torch.func import functional_call
 
-from spectator.models import MILRewardModel
+from spectator.models import MILRewardModel, lstm_kernel
 from spectator.models.mil_reward_model import FastDropout
 from spectator.training.bags import Bags
 from spectator.training.label_forms import FormHead, FormStep, FormTraining, LabelForms
@@ -259,6 +259,12 @@ class _Forward:
         w_ih, w_hh = p["lstm.weight_ih_l0"][index], p["lstm.weight_hh_l0"][index]
         b_ih, b_hh = p["lstm.bias_ih_l0"][index], p["lstm.bias_hh_l0"][index]
         h0, c0 = p["h0"][index], p["c0"][index]  # K,H
+        if torch.is_grad_enabled() and lstm_kernel.applies(e, w_hh):
+            # The compiled recurrence (as train_model's forward runs it), each member's LSTM
+            # on its own input products: one batched product for them all.
+            x = torch.baddbmm((b_ih + b_hh)[:, None, :], e, w_ih.transpose(1, 2))  # K,B·T,4H
+            h = lstm_kernel.lstm_recurrence(x.view(K, B, T, 4 * H), w_hh, h0, c0)
+            return h.view(K, B * T, H)
         if K * H > BLOCK_DIAGONAL_MAX:
             outs = []
             for k in range(K):

@@ -151,7 +151,13 @@ def train_model(
     groups: list[dict[str, Any]] = [{"params": list(model.parameters())}]
     if plan is not None:
         groups.append({"params": list(plan.head.parameters()), "weight_decay": 0.0})
-    optimiser = torch.optim.Adam(groups, lr=config.lr, weight_decay=config.weight_decay)
+    # Fused: one kernel over every parameter (0.16 ms a step for a nav2d CSC model against
+    # 0.7 ms for torch's default one tensor at a time, measured on one CPU thread).
+    fused = all(p.device.type == "cpu" and p.dtype == torch.float32
+                for group in groups for p in group["params"])  # fmt: skip
+    optimiser = torch.optim.Adam(
+        groups, lr=config.lr, weight_decay=config.weight_decay, fused=fused or None
+    )
     clipped = [p for group in groups for p in group["params"]]
     result = TrainResult(best_epoch=-1, best_val_return_mse=math.inf, epochs_run=0, seconds=0.0)
     best_state = copy.deepcopy(model.state_dict())
