@@ -15,8 +15,10 @@ target is at most 2.5× for ten members. Torch uses one thread.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import time
+from collections.abc import Iterator
 from dataclasses import replace
 from pathlib import Path
 
@@ -24,7 +26,7 @@ import torch
 from torch import nn
 
 from benchmarks.report import machine_line, markdown_table, write_section
-from spectator.models import ModelConfig, build_model
+from spectator.models import ModelConfig, build_model, lstm_kernel
 from spectator.tasks.registry import get_task
 from spectator.training.datasets import split_indices
 from spectator.training.member_training import member_configs, train_members
@@ -98,6 +100,17 @@ def _together(task: str, recipe: TrainConfig, epochs: int, k: int) -> float:
     return (time.perf_counter() - start) / epochs
 
 
+@contextlib.contextmanager
+def _without_kernel() -> Iterator[None]:
+    """Training with ``nn.LSTM``'s recurrence in place of the compiled loop."""
+    applies = lstm_kernel.applies
+    lstm_kernel.applies = lambda *tensors: False
+    try:
+        yield
+    finally:
+        lstm_kernel.applies = applies
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--task", default="key")
@@ -115,9 +128,13 @@ def main() -> None:
         return
     first = _alone(args.task, recipe, args.epochs)
     together = {k: _together(args.task, recipe, args.epochs, k) for k in args.members}
+    with _without_kernel():
+        plain = _alone(args.task, recipe, args.epochs)
     last = _alone(args.task, recipe, args.epochs)
     alone = (first + last) / 2
     rows = [["1 alone (`train_model`)", f"{alone:.2f} ({first:.2f}, {last:.2f})", "1.00", "1.00"]]
+    rows.append(["1 alone, the recurrence by `nn.LSTM` (as before the compiled loop)",
+                 f"{plain:.2f}", f"{plain / alone:.2f}", f"{plain / alone:.2f}"])  # fmt: skip
     for k, seconds in together.items():
         rows.append([f"{k} together", f"{seconds:.2f}", f"{seconds / alone:.2f}",
                      f"{seconds / alone / k:.2f}"])  # fmt: skip
@@ -139,7 +156,9 @@ def main() -> None:
         f"\n\n{machine_line(load)}\n\n"
         f"{args.task} CSC at its recipe (batch {recipe.batch_size}), {args.epochs} epochs each,"
         " early stopping off, repeat-0 split, one torch thread; seconds per epoch (validation"
-        " included). The alone baseline ran first and last; the figure is their mean.\n\n"
+        " included). The alone baseline ran first and last; the figure is their mean. The"
+        " `nn.LSTM` row is the same single member with torch's LSTM running the recurrence"
+        " (what training ran before `models/lstm_kernel.py`), measured between them.\n\n"
         + markdown_table(["members", "s / epoch", "× one alone", "× one alone, per member"], rows)
         + verdict
     )

@@ -10,7 +10,7 @@ The sweep's runs shared the machine with whatever else ran then (sometimes a thi
 average is not recorded), so ``--fresh TASK`` also trains one CSC model of TASK now, with the task's
 recipe and seed 0, into a temporary directory, and times it with the load average beside it: run it
 with at most one other job on the machine, one torch thread each, the way this machine is meant to
-be used. Targets: ≤ 2 minutes on a 2D task, ≤ 20 minutes on Lunar Lander.
+be used. Targets: ≤ 2 minutes on a 2D task, ≤ 10 minutes on Lunar Lander (issue 20; it was 20).
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ from typing import Any
 
 from benchmarks.report import machine_line, markdown_table, write_section
 
-TARGET_S = {"lunar_lander": 1200.0}
+TARGET_S = {"lunar_lander": 600.0}
 DEFAULT_TARGET_S = 120.0
 
 

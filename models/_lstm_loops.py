@@ -28,24 +28,32 @@ def forward(
     K, B, T, G = xg.shape
     H = G // 4
     gates = np.empty(G)
+    h = np.empty(H)  # the state after the previous step, as float32 holds it
+    c = np.empty(H)
+    w = np.empty((G, H))
     for k in range(K):
+        for r in range(G):
+            for m in range(H):
+                w[r, m] = w_hh[k, r, m]
         for b in range(B):
+            for m in range(H):
+                h[m] = h0[k, m]
+                c[m] = c0[k, m]
             for t in range(T):
                 for r in range(G):
                     s = np.float64(xg[k, b, t, r])
                     for m in range(H):
-                        prev = h0[k, m] if t == 0 else hs[k, b, t - 1, m]
-                        s += np.float64(w_hh[k, r, m]) * prev
+                        s += w[r, m] * h[m]
                     gates[r] = s
                 for j in range(H):
                     i = _sigmoid(gates[j])
                     f = _sigmoid(gates[H + j])
                     g = math.tanh(gates[2 * H + j])
                     o = _sigmoid(gates[3 * H + j])
-                    c_prev = c0[k, j] if t == 0 else cs[k, b, t - 1, j]
-                    c = f * c_prev + i * g
-                    cs[k, b, t, j] = c
-                    hs[k, b, t, j] = o * math.tanh(np.float64(cs[k, b, t, j]))
+                    cs[k, b, t, j] = f * c[j] + i * g
+                    c[j] = cs[k, b, t, j]
+                    hs[k, b, t, j] = o * math.tanh(c[j])
+                    h[j] = hs[k, b, t, j]
                     acts[k, b, t, j] = i
                     acts[k, b, t, H + j] = f
                     acts[k, b, t, 2 * H + j] = g

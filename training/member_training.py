@@ -8,9 +8,11 @@ leading member axis, so one step runs
 
 - the encoder and head layers of all members as batched matrix products (``baddbmm`` over
   the member axis), each member on its own batch of bags;
-- one LSTM for all members, whose weights are the members' weights laid out block-diagonally
-  (gate by gate), so member k's hidden units see only member k's inputs and units (the
-  hidden state is 2 wide in every preset, so the block-diagonal product costs little; above
+- the members' LSTM input products as one batched product, then every member's recurrence
+  in one compiled loop (:mod:`spectator.models.lstm_kernel`, as ``train_model``'s forward
+  runs it) while gradients are taken on the CPU; elsewhere (a GPU) one ``nn.LSTM`` for all
+  members, whose weights are the members' weights laid out block-diagonally (gate by gate),
+  so member k's hidden units see only member k's inputs and units (above
   :data:`BLOCK_DIAGONAL_MAX` hidden units in all, the members' LSTMs run one after another);
 - one backward pass, with the loss the sum of the members' own losses, so each member gets
   exactly its own gradient;

@@ -1,0 +1,157 @@
+"""How long one CSC run takes to reach the accuracy docs/paper/results.md holds it to.
+
+Run: ``python -m benchmarks.time_to_accuracy [--tasks timer moving charger] [--seeds 0]
+[--out docs/benchmarks.md]``. Needs ``data/<task>.npz`` (``spectator data generate <task>``).
+
+Each run is what ``spectator train --task T --model csc --repeats 1`` trains (repeat 0's split,
+the task's recipe, its starts trained together as members, one torch thread), with one thing
+added: whenever a start's validation figure improves, the run's current pick (the start with
+the best validation figure so far, as the run would keep it if it ended then) is scored on the
+test split. That scoring is not counted in the clock. The run has *reached its accuracy*
+once that pick's test return MSE and reward MSE are both at or below the paper's CSC means
+(the ✓ of docs/paper/results.md). Issue 20's target: at most 120 s on Timer, Moving and
+Charger. The time to early stop (what a user waits with the recipe as it is) is beside it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import torch
+
+from benchmarks.report import machine_line, markdown_table, write_section
+from experiments.paper_figures import PAPER_MSE
+from spectator.models import build_model
+from spectator.tasks.registry import get_task
+from spectator.training.datasets import split_indices
+from spectator.training.member_training import MemberEpoch, train_members
+from spectator.training.metrics import evaluate_bags
+from spectator.training.recipes import recipe_for
+from spectator.training.runs import RESTART_SEED_STRIDE, _model_config, dataset_bags
+
+TARGET_S = 120.0
+
+
+@dataclass
+class Outcome:
+    task: str
+    seed: int
+    reached_s: float | None  # training seconds until the pick met both bars (None: never)
+    reached_epoch: int | None
+    total_s: float
+    epochs: int  # over all starts
+    final_return_mse: float
+    final_reward_mse: float
+    bars: tuple[float, float]
+
+
+def run(task: str, seed: int) -> Outcome:
+    """One run of ``task`` with ``seed`` (see the module docstring)."""
+    bags, _ = dataset_bags(Path(f"data/{task}.npz"))
+    train_idx, val_idx, test_idx = split_indices(len(bags), seed=0)
+    train, val, test = (bags.subset(i) for i in (train_idx, val_idx, test_idx))
+    config = _model_config("csc", get_task(task), train)
+    recipe = replace(recipe_for(task, "csc"), threads=1)
+    starts = max(recipe.restarts, 1)
+    models, configs = [], []
+    for j in range(starts):
+        start_seed = seed + j * RESTART_SEED_STRIDE
+        torch.manual_seed(start_seed)
+        models.append(build_model(config))
+        configs.append(replace(recipe, seed=start_seed))
+    paper = PAPER_MSE[task]["csc"]
+    bars = (paper["return"][0], paper["reward"][0])
+    best_val = [math.inf] * starts
+    scored: list[tuple[float, float] | None] = [None] * starts  # test MSEs of each best
+    excluded = 0.0
+    reached: list[tuple[float, int]] = []
+    clock = time.perf_counter()
+
+    def on_epoch(event: MemberEpoch) -> None:
+        nonlocal excluded
+        k, log, result = event.member, event.log, event.result
+        if result.best_epoch != log.epoch:
+            return
+        t0 = time.perf_counter()
+        best_val[k] = result.criterion
+        metrics = evaluate_bags(models[k], test)
+        assert metrics.reward_mse is not None
+        scored[k] = (metrics.return_mse, metrics.reward_mse)
+        pick = min(range(starts), key=lambda j: best_val[j])
+        figures = scored[pick]
+        excluded += time.perf_counter() - t0
+        if not reached and figures is not None and figures[0] <= bars[0] and figures[1] <= bars[1]:
+            reached.append((time.perf_counter() - clock - excluded, log.epoch + 1))
+
+    results = train_members(models, [train] * starts, [val] * starts, configs, on_epoch=on_epoch)
+    total = time.perf_counter() - clock - excluded
+    pick = min(range(starts), key=lambda j: results[j].criterion)
+    final = evaluate_bags(models[pick], test)
+    assert final.reward_mse is not None
+    return Outcome(
+        task, seed, reached[0][0] if reached else None, reached[0][1] if reached else None,
+        total, sum(r.epochs_run for r in results), final.return_mse, final.reward_mse, bars,
+    )  # fmt: skip
+
+
+def section(outcomes: list[Outcome], load: tuple[float, float, float]) -> str:
+    rows = []
+    for o in outcomes:
+        verdict = "met" if o.reached_s is not None and o.reached_s <= TARGET_S else "missed"
+        rows.append(
+            [
+                o.task,
+                str(o.seed),
+                f"{o.bars[0]:g} / {o.bars[1]:g}",
+                "never" if o.reached_s is None else f"{o.reached_s:.0f}",
+                "–" if o.reached_epoch is None else str(o.reached_epoch),
+                f"{o.total_s:.0f}",
+                str(o.epochs),
+                f"{o.total_s / max(o.epochs, 1):.2f}",
+                f"{o.final_return_mse:.3g} / {o.final_reward_mse:.3g}",
+                f"{TARGET_S:.0f} {verdict}",
+            ]
+        )
+    header = [
+        "task", "seed", "bars: return / reward MSE", "s to reach them", "epoch",
+        "s to early stop", "epochs (all starts)", "s / epoch", "final test return / reward MSE",
+        "target s",
+    ]  # fmt: skip
+    return (
+        "## Time to accuracy, one CSC run (`python -m benchmarks.time_to_accuracy`)\n\n"
+        f"{machine_line(load)}\n\n"
+        "One run as `spectator train --task T --model csc --repeats 1` trains it (repeat 0's "
+        "split, the recipe, one torch thread; Moving's two starts together). The clock stops "
+        "while the run's current pick is scored on the test split (each time a start's "
+        "validation figure improves); the run has reached its accuracy once that pick's test "
+        "return and reward MSE are both at or below the paper's CSC means (docs/paper/"
+        "results.md's ✓). Target: at most 120 s.\n\n" + markdown_table(header, rows)
+    )
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--tasks", nargs="+", default=["timer", "moving", "charger"])
+    parser.add_argument("--seeds", nargs="+", type=int, default=[0])
+    parser.add_argument("--out", type=Path, help="write the section into this page")
+    args = parser.parse_args()
+    load = os.getloadavg()
+    outcomes = []
+    for task in args.tasks:
+        for seed in args.seeds:
+            outcome = run(task, seed)
+            print(outcome, flush=True)
+            outcomes.append(outcome)
+    text = section(outcomes, load)
+    print(text)
+    if args.out is not None:
+        write_section("time_to_accuracy", text, args.out)
+
+
+if __name__ == "__main__":
+    main()
