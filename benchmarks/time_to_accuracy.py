@@ -9,8 +9,9 @@ added: whenever a start's validation figure improves, the run's current pick (th
 the best validation figure so far, as the run would keep it if it ended then) is scored on the
 test split. That scoring is not counted in the clock. The run has *reached its accuracy*
 once that pick's test return MSE and reward MSE are both at or below the paper's CSC means
-(the ✓ of docs/paper/results.md). Issue 20's target: at most 120 s on Timer, Moving and
-Charger. The time to early stop (what a user waits with the recipe as it is) is beside it.
+(the ✓ of docs/paper/results.md). Issue 20's targets: at most 120 s on Timer, Moving and
+Charger, 600 s on Lunar Lander. The time to early stop (what a user waits with the recipe
+as it is) is beside it.
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ import torch
 
 from benchmarks.report import machine_line, markdown_table, write_section
 from experiments.paper_figures import PAPER_MSE
+from experiments.results_table import REWARD_UNIT
 from spectator.models import build_model
 from spectator.tasks.registry import get_task
 from spectator.training.datasets import split_indices
@@ -34,7 +36,8 @@ from spectator.training.metrics import evaluate_bags
 from spectator.training.recipes import recipe_for
 from spectator.training.runs import RESTART_SEED_STRIDE, _model_config, dataset_bags
 
-TARGET_S = 120.0
+TARGET_S = {"lunar_lander": 600.0}  # issue 20's targets; 120 s on a 2D task
+DEFAULT_TARGET_S = 120.0
 
 
 @dataclass
@@ -65,7 +68,8 @@ def run(task: str, seed: int) -> Outcome:
         models.append(build_model(config))
         configs.append(replace(recipe, seed=start_seed))
     paper = PAPER_MSE[task]["csc"]
-    bars = (paper["return"][0], paper["reward"][0])
+    # Lunar Lander's paper reward MSE is quoted in units of 1e-5 (docs/paper/results.md).
+    bars = (paper["return"][0], paper["reward"][0] / REWARD_UNIT.get(task, 1.0))
     best_val = [math.inf] * starts
     scored: list[tuple[float, float] | None] = [None] * starts  # test MSEs of each best
     excluded = 0.0
@@ -102,7 +106,8 @@ def run(task: str, seed: int) -> Outcome:
 def section(outcomes: list[Outcome], load: tuple[float, float, float]) -> str:
     rows = []
     for o in outcomes:
-        verdict = "met" if o.reached_s is not None and o.reached_s <= TARGET_S else "missed"
+        target = TARGET_S.get(o.task, DEFAULT_TARGET_S)
+        verdict = "met" if o.reached_s is not None and o.reached_s <= target else "missed"
         rows.append(
             [
                 o.task,
@@ -114,7 +119,7 @@ def section(outcomes: list[Outcome], load: tuple[float, float, float]) -> str:
                 str(o.epochs),
                 f"{o.total_s / max(o.epochs, 1):.2f}",
                 f"{o.final_return_mse:.3g} / {o.final_reward_mse:.3g}",
-                f"{TARGET_S:.0f} {verdict}",
+                f"{target:.0f} {verdict}",
             ]
         )
     header = [
@@ -130,7 +135,8 @@ def section(outcomes: list[Outcome], load: tuple[float, float, float]) -> str:
         "while the run's current pick is scored on the test split (each time a start's "
         "validation figure improves); the run has reached its accuracy once that pick's test "
         "return and reward MSE are both at or below the paper's CSC means (docs/paper/"
-        "results.md's ✓). Target: at most 120 s.\n\n" + markdown_table(header, rows)
+        "results.md's ✓; Lunar Lander's on labels ÷100). Targets: at most 120 s on a 2D "
+        "task, 600 s on Lunar Lander.\n\n" + markdown_table(header, rows)
     )
 
 
