@@ -2,6 +2,9 @@
 
 Run: ``python -m benchmarks.time_to_accuracy [--tasks timer moving charger] [--seeds 0]
 [--out docs/benchmarks.md]``. Needs ``data/<task>.npz`` (``spectator data generate <task>``).
+Each run's outcome is kept as ``runs/benchmarks/time_to_accuracy/<task>-s<seed>.json`` (with
+where and when it ran), and the section is written from every outcome kept there, so tasks
+can be measured one at a time (``--report`` writes it without training anything).
 
 Each run is what ``spectator train --task T --model csc --repeats 1`` trains (repeat 0's split,
 the task's recipe, its starts trained together as members, one torch thread), with one thing
@@ -17,10 +20,11 @@ as it is) is beside it.
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import os
 import time
-from dataclasses import dataclass, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import torch
@@ -36,6 +40,7 @@ from spectator.training.metrics import evaluate_bags
 from spectator.training.recipes import recipe_for
 from spectator.training.runs import RESTART_SEED_STRIDE, _model_config, dataset_bags
 
+SAVED = Path("runs/benchmarks/time_to_accuracy")
 TARGET_S = {"lunar_lander": 600.0}  # issue 20's targets; 120 s on a 2D task
 DEFAULT_TARGET_S = 120.0
 
@@ -51,6 +56,7 @@ class Outcome:
     final_return_mse: float
     final_reward_mse: float
     bars: tuple[float, float]
+    measured: str = ""  # machine_line() of the run: CPU, revision, load when it started
 
 
 def run(task: str, seed: int) -> Outcome:
@@ -103,7 +109,27 @@ def run(task: str, seed: int) -> Outcome:
     )  # fmt: skip
 
 
-def section(outcomes: list[Outcome], load: tuple[float, float, float]) -> str:
+def save(outcome: Outcome, folder: Path = SAVED) -> Path:
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / f"{outcome.task}-s{outcome.seed}.json"
+    path.write_text(json.dumps(asdict(outcome), indent=1) + "\n", encoding="utf-8")
+    return path
+
+
+def saved(folder: Path = SAVED) -> list[Outcome]:
+    """Every outcome kept in ``folder``, in the order of :data:`ORDER` then seed."""
+    out = []
+    for path in folder.glob("*.json"):
+        data = json.loads(path.read_text(encoding="utf-8"))
+        data["bars"] = tuple(data["bars"])
+        out.append(Outcome(**data))
+    return sorted(out, key=lambda o: (ORDER.index(o.task) if o.task in ORDER else 99, o.seed))
+
+
+ORDER = ["timer", "moving", "charger", "key", "lunar_lander"]
+
+
+def section(outcomes: list[Outcome]) -> str:
     rows = []
     for o in outcomes:
         target = TARGET_S.get(o.task, DEFAULT_TARGET_S)
@@ -122,6 +148,7 @@ def section(outcomes: list[Outcome], load: tuple[float, float, float]) -> str:
                 f"{target:.0f} {verdict}",
             ]
         )
+    when = "\n".join(f"- {o.task}, seed {o.seed}: {o.measured}" for o in outcomes)
     header = [
         "task", "seed", "bars: return / reward MSE", "s to reach them", "epoch",
         "s to early stop", "epochs (all starts)", "s / epoch", "final test return / reward MSE",
@@ -129,14 +156,13 @@ def section(outcomes: list[Outcome], load: tuple[float, float, float]) -> str:
     ]  # fmt: skip
     return (
         "## Time to accuracy, one CSC run (`python -m benchmarks.time_to_accuracy`)\n\n"
-        f"{machine_line(load)}\n\n"
         "One run as `spectator train --task T --model csc --repeats 1` trains it (repeat 0's "
         "split, the recipe, one torch thread; Moving's two starts together). The clock stops "
         "while the run's current pick is scored on the test split (each time a start's "
         "validation figure improves); the run has reached its accuracy once that pick's test "
         "return and reward MSE are both at or below the paper's CSC means (docs/paper/"
         "results.md's ✓; Lunar Lander's on labels ÷100). Targets: at most 120 s on a 2D "
-        "task, 600 s on Lunar Lander.\n\n" + markdown_table(header, rows)
+        "task, 600 s on Lunar Lander.\n\n" + markdown_table(header, rows) + "\n" + when + "\n"
     )
 
 
@@ -145,15 +171,16 @@ def main() -> None:
     parser.add_argument("--tasks", nargs="+", default=["timer", "moving", "charger"])
     parser.add_argument("--seeds", nargs="+", type=int, default=[0])
     parser.add_argument("--out", type=Path, help="write the section into this page")
+    parser.add_argument("--report", action="store_true", help="train nothing: write the section")
+    parser.add_argument("--saved", type=Path, default=SAVED, help="where outcomes are kept")
     args = parser.parse_args()
-    load = os.getloadavg()
-    outcomes = []
-    for task in args.tasks:
-        for seed in args.seeds:
-            outcome = run(task, seed)
-            print(outcome, flush=True)
-            outcomes.append(outcome)
-    text = section(outcomes, load)
+    if not args.report:
+        for task in args.tasks:
+            for seed in args.seeds:
+                load = os.getloadavg()
+                outcome = replace(run(task, seed), measured=machine_line(load))
+                print(outcome, "→", save(outcome, args.saved), flush=True)
+    text = section(saved(args.saved))
     print(text)
     if args.out is not None:
         write_section("time_to_accuracy", text, args.out)

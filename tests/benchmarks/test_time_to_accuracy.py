@@ -34,7 +34,7 @@ def test_bars_anyone_meets_are_reached_at_the_first_epoch(monkeypatch: pytest.Mo
     assert outcome.reached_epoch == 1
     assert outcome.reached_s is not None and 0 < outcome.reached_s <= outcome.total_s
     assert outcome.epochs == 4
-    text = time_to_accuracy.section([outcome], (0.0, 0.0, 0.0))
+    text = time_to_accuracy.section([outcome])
     assert "| key | 0 |" in text and "120 met" in text
 
 
@@ -44,5 +44,19 @@ def test_bars_nobody_meets_are_never_reached(monkeypatch: pytest.MonkeyPatch) ->
     outcome = time_to_accuracy.run("key", 0)
     assert outcome.reached_s is None and outcome.reached_epoch is None
     assert outcome.final_reward_mse > 0
-    assert "| never |" in time_to_accuracy.section([outcome], (0.0, 0.0, 0.0))
-    assert "120 missed" in time_to_accuracy.section([outcome], (0.0, 0.0, 0.0))
+    text = time_to_accuracy.section([outcome])
+    assert "| never |" in text and "120 missed" in text
+
+
+def test_outcomes_are_kept_and_read_back(tmp_path: Path) -> None:
+    one = time_to_accuracy.Outcome("timer", 1, None, None, 5.0, 3, 0.5, 0.1, (0.6, 0.07), "m1")
+    two = time_to_accuracy.Outcome("timer", 0, 4.0, 2, 6.0, 3, 0.4, 0.05, (0.6, 0.07), "m0")
+    lunar = time_to_accuracy.Outcome(
+        "lunar_lander", 0, 500.0, 9, 900.0, 20, 1.0, 2e-4, (1.3, 2.4e-4)
+    )
+    for o in (one, two, lunar):
+        time_to_accuracy.save(o, tmp_path)
+    back = time_to_accuracy.saved(tmp_path)
+    assert back == [two, one, lunar]
+    text = time_to_accuracy.section(back)
+    assert "600 met" in text and "- timer, seed 1: m1" in text
