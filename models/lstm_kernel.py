@@ -55,9 +55,7 @@ def _loops() -> Any:
 
 class _Recurrence(torch.autograd.Function):
     @staticmethod
-    def forward(
-        ctx: Any, xg: Tensor, w_hh: Tensor, h0: Tensor, c0: Tensor
-    ) -> Tensor:
+    def forward(ctx: Any, xg: Tensor, w_hh: Tensor, h0: Tensor, c0: Tensor) -> Tensor:
         xg_n = xg.detach().contiguous().numpy()
         w_n = w_hh.detach().contiguous().numpy()
         h0_n = h0.detach().contiguous().numpy()
@@ -72,9 +70,7 @@ class _Recurrence(torch.autograd.Function):
         return torch.from_numpy(hs)
 
     @staticmethod
-    def backward(
-        ctx: Any, dhs: Tensor
-    ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    def backward(ctx: Any, dhs: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
         w_n, h0_n, c0_n, hs, cs, acts = ctx.arrays
         K, B, T, H = hs.shape
         dxg = np.empty((K, B, T, 4 * H), np.float32)
