@@ -126,6 +126,9 @@ def main() -> None:
         gflop, floor = _floor(args.task, recipe, 10)
         print(f"ten members: {gflop:.0f} GFLOP an epoch, {floor:.2f} s at the measured rate")
         return
+    # One epoch first, not timed: a process's first training loads what it compiles and
+    # imports once (the compiled recurrence, torch's optimiser machinery: a few seconds).
+    _alone(args.task, replace(recipe, max_epochs=1), 1)
     first = _alone(args.task, recipe, args.epochs)
     together = {k: _together(args.task, recipe, args.epochs, k) for k in args.members}
     with _without_kernel():
@@ -156,7 +159,8 @@ def main() -> None:
         f"\n\n{machine_line(load)}\n\n"
         f"{args.task} CSC at its recipe (batch {recipe.batch_size}), {args.epochs} epochs each,"
         " early stopping off, repeat-0 split, one torch thread; seconds per epoch (validation"
-        " included). The alone baseline ran first and last; the figure is their mean. The"
+        " included), after one untimed warm-up epoch. The alone baseline ran first and last;"
+        " the figure is their mean. The"
         " `nn.LSTM` row is the same single member with torch's LSTM running the recurrence"
         " (what training ran before `models/lstm_kernel.py`), measured between them.\n\n"
         + markdown_table(["members", "s / epoch", "× one alone", "× one alone, per member"], rows)

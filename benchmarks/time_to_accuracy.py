@@ -57,6 +57,9 @@ class Outcome:
     final_reward_mse: float
     bars: tuple[float, float]
     measured: str = ""  # machine_line() of the run: CPU, revision, load when it started
+    #: When ``measured``'s time and revision were read: "start" (since this field was added)
+    #: or "end" (the first outcomes kept: read when the run ended; their load at its start).
+    stamped: str = "end"
 
 
 def run(task: str, seed: int) -> Outcome:
@@ -148,7 +151,11 @@ def section(outcomes: list[Outcome]) -> str:
                 f"{target:.0f} {verdict}",
             ]
         )
-    when = "\n".join(f"- {o.task}, seed {o.seed}: {o.measured}" for o in outcomes)
+    when = "\n".join(
+        f"- {o.task}, seed {o.seed}: {o.measured}"
+        + (" (Time and revision read when the run ended.)" if o.stamped == "end" else "")
+        for o in outcomes
+    )
     header = [
         "task", "seed", "bars: return / reward MSE", "s to reach them", "epoch",
         "s to early stop", "epochs (all starts)", "s / epoch", "final test return / reward MSE",
@@ -177,8 +184,8 @@ def main() -> None:
     if not args.report:
         for task in args.tasks:
             for seed in args.seeds:
-                load = os.getloadavg()
-                outcome = replace(run(task, seed), measured=machine_line(load))
+                measured = machine_line(os.getloadavg())
+                outcome = replace(run(task, seed), measured=measured, stamped="start")
                 print(outcome, "→", save(outcome, args.saved), flush=True)
     text = section(saved(args.saved))
     print(text)

@@ -8,11 +8,12 @@ leading member axis, so one step runs
 
 - the encoder and head layers of all members as batched matrix products (``baddbmm`` over
   the member axis), each member on its own batch of bags;
-- the members' LSTM input products as one batched product, then every member's recurrence
-  in one compiled loop (:mod:`spectator.models.lstm_kernel`, as ``train_model``'s forward
-  runs it) while gradients are taken on the CPU; elsewhere (a GPU) one ``nn.LSTM`` for all
-  members, whose weights are the members' weights laid out block-diagonally (gate by gate),
-  so member k's hidden units see only member k's inputs and units (above
+- the members' LSTM input products as one batched product, then, for up to
+  :data:`KERNEL_MAX_MEMBERS` members on the CPU, their recurrences in one compiled loop
+  (:mod:`spectator.models.lstm_kernel`, as ``train_model``'s forward runs it); otherwise one
+  ``nn.LSTM`` for all members, whose weights are the members' weights laid out
+  block-diagonally (gate by gate), so member k's hidden units see only member k's inputs
+  and units (above
   :data:`BLOCK_DIAGONAL_MAX` hidden units in all, the members' LSTMs run one after another);
 - one backward pass, with the loss the sum of the members' own losses, so each member gets
   exactly its own gradient;
@@ -63,10 +64,21 @@ from spectator.training.mil_training import (
 )
 from spectator.training.relu_init import calibrate_encoder
 
-__all__ = ["BLOCK_DIAGONAL_MAX", "MemberEpoch", "member_configs", "train_members"]
+__all__ = [
+    "BLOCK_DIAGONAL_MAX",
+    "KERNEL_MAX_MEMBERS",
+    "MemberEpoch",
+    "member_configs",
+    "train_members",
+]
 
 #: Above this many hidden units over all members, the LSTMs run one member after another.
 BLOCK_DIAGONAL_MAX = 64
+#: Up to this many members the recurrence runs in the compiled loop, above it in the joint
+#: block-diagonal LSTM: the loop's cost grows with the members (1.3 ms forward and backward
+#: for one member's batch of 32 × 100 steps, 11 ms for ten), the joint LSTM's much less
+#: (1.9 ms for one, 6.1 ms for ten; one thread, best of seven rounds).
+KERNEL_MAX_MEMBERS = 2
 
 _SHARED_FIELDS = ("lr", "batch_size", "max_epochs", "patience", "weight_decay", "min_lr_ratio",
                   "grad_clip", "encoder_active", "threads", "preference_weight", "rating_weight",
@@ -261,7 +273,7 @@ class _Forward:
         w_ih, w_hh = p["lstm.weight_ih_l0"][index], p["lstm.weight_hh_l0"][index]
         b_ih, b_hh = p["lstm.bias_ih_l0"][index], p["lstm.bias_hh_l0"][index]
         h0, c0 = p["h0"][index], p["c0"][index]  # K,H
-        if torch.is_grad_enabled() and lstm_kernel.applies(e, w_hh):
+        if K <= KERNEL_MAX_MEMBERS and torch.is_grad_enabled() and lstm_kernel.applies(e, w_hh):
             # The compiled recurrence (as train_model's forward runs it), each member's LSTM
             # on its own input products: one batched product for them all.
             x = torch.baddbmm((b_ih + b_hh)[:, None, :], e, w_ih.transpose(1, 2))  # K,B·T,4H
