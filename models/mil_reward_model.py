@@ -216,15 +216,15 @@ class MILRewardModel(nn.Module):
 
     def _recur(self, e: Tensor) -> Tensor:
         """The LSTM's h (B, T, H) over the embeddings e (B, T, E): the compiled recurrence
-        (:mod:`spectator.models.lstm_kernel`) while gradients are taken on the CPU, where it
-        is about 3× as fast as ``nn.LSTM`` forward and backward; ``nn.LSTM`` otherwise."""
+        (:mod:`spectator.models.lstm_kernel`) while gradients are taken on the CPU (1.3 ms
+        forward and backward for 32 bags of 100 steps against ``nn.LSTM``'s 1.9 ms, one
+        thread); ``nn.LSTM`` otherwise."""
         B = e.shape[0]
         w_ih, w_hh, b_ih, b_hh = self.lstm_weights()
         if torch.is_grad_enabled() and lstm_kernel.applies(e, w_hh):
-            xg = F.linear(e, w_ih, b_ih + b_hh)  # B,T,4H
-            return lstm_kernel.lstm_recurrence(xg[None], w_hh[None], self.h0[None], self.c0[None])[
-                0
-            ]
+            xg = F.linear(e, w_ih, b_ih + b_hh)[None]  # 1,B,T,4H: one LSTM of the loop's K
+            h = lstm_kernel.lstm_recurrence(xg, w_hh[None], self.h0[None], self.c0[None])
+            return h[0]
         h0 = self.h0.expand(1, B, -1).contiguous()  # 1,B,H
         c0 = self.c0.expand(1, B, -1).contiguous()
         return cast(Tensor, self.lstm(e, (h0, c0))[0])
