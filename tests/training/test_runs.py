@@ -205,7 +205,10 @@ def test_restarts_keep_the_start_with_the_best_validation_loss(
     _train(dataset_path, out / "plain", "--first-repeat", "2")
     one, plain = (json.loads((out / d / "push_switch/csc/r02/metrics.json").read_text())
                   for d in ("one", "plain"))  # fmt: skip
-    assert "starts" not in one and one["test_return_mse"] == plain["test_return_mse"]
+    # (To float rounding: three starts run their recurrences in the joint LSTM, one start in
+    # the compiled loop; training/member_training.py, KERNEL_MAX_MEMBERS.)
+    assert "starts" not in one
+    assert one["test_return_mse"] == pytest.approx(plain["test_return_mse"], rel=1e-5)
 
 
 def test_a_run_with_fewer_starts_than_its_recipe_is_extended_not_retrained(
