@@ -3,9 +3,11 @@
 - :mod:`experiments.label_efficiency.study`: one run (a task, a label kind, random or queried
   labels, a seed) over the budgets of labels (``python -m experiments.label_efficiency run``);
 - :mod:`experiments.label_efficiency.labellers`: the noisy oracle labellers;
+- :mod:`experiments.label_efficiency.variants`: other rules for picking return labels, tried
+  beside the served one (``python -m experiments.label_efficiency variant``);
 - :mod:`experiments.label_efficiency.report`: the page docs/guide/label-efficiency.md and its
   plots (``python -m experiments.label_efficiency report``).
 
 ``experiments/scripts/label_efficiency.sh`` runs the whole study, two runs at a time,
-resumable.
+resumable; ``experiments/scripts/label_efficiency_variants.sh`` the other rules.
 """

@@ -22,6 +22,14 @@ def main() -> None:
     one.add_argument(
         "--save", type=int, nargs="*", default=[], help="budgets whose ensemble to save"
     )
+    var = sub.add_parser(
+        "variant", help="one run of another rule for picking return labels (variants.py)"
+    )
+    var.add_argument("--rule", required=True, choices=("base", "random", "half", "mix", "cover"))
+    var.add_argument("--task", choices=TASKS, required=True)
+    var.add_argument("--seed", type=int, default=0)
+    var.add_argument("--budgets", type=int, nargs="+", default=[50, 100, 200, 400])
+    var.add_argument("--data", type=Path, default=Path("data/le"))
     rep = sub.add_parser("report", help="write docs/guide/label-efficiency.md and its plots")
     rep.add_argument("--runs", type=Path, default=OUT)
     rep.add_argument("--docs", type=Path, default=Path("docs/guide"))
@@ -39,6 +47,10 @@ def main() -> None:
             args.data,
             tuple(args.save),
         )
+    elif args.command == "variant":
+        from experiments.label_efficiency.variants import run_rule
+
+        run_rule(args.rule, args.task, args.seed, tuple(sorted(set(args.budgets))), data=args.data)
     else:
         from experiments.label_efficiency.report import write_report
 

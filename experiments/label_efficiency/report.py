@@ -313,8 +313,82 @@ def target_lines(data: dict[tuple[str, str, str], dict[int, list[dict[str, Any]]
     return lines
 
 
-def write_report(runs: Path, docs: Path, readme: Path | None = None) -> Path:
+#: What each rule of experiments/label_efficiency/variants.py does, as the page says it.
+RULE_WORDS = {
+    "base": "the served rule (`GET /v1/queries`)",
+    "random": "random labels",
+    "half": "half by the served rule, half at random",
+    "mix": "the served score, diversity also over the episode's own observations",
+    "cover": "no model: diversity over the episode's own observations alone",
+}
+
+
+def variant_lines(
+    variants: Path, study: dict[tuple[str, str, str], dict[int, list[dict[str, Any]]]]
+) -> list[str]:
+    """The section on the other rules tried for return labels
+    (``runs/label_efficiency_variants/<rule>/``), or nothing where none ran; ``study`` (the
+    study's records) gives each task's bar, random labels at 2,000."""
+    runs = {rule: load_runs(variants / rule) for rule in RULE_WORDS if (variants / rule).is_dir()}
+    rows: list[str] = []
+    bars: list[str] = []
+    for task in TASKS:
+        best: tuple[float, str, float | None] | None = None
+        for rule, data in runs.items():
+            strategy = "random" if rule == "random" else "queried"
+            cells = data.get((task, "return", strategy), {})
+            if not cells:
+                continue
+            last = max(cells)
+            seeds = ", ".join(
+                f"{r['reward_pearson']:.3f}" for r in sorted(cells[last], key=lambda r: r["seed"])
+            )
+            curve = " → ".join(_fmt(_median(cells[n], "reward_pearson"), 2) for n in sorted(cells))
+            r, mse = _median(cells[last], "reward_pearson"), _median(cells[last], "reward_mse")
+            rows.append(
+                f"| {task} | {rule}: {RULE_WORDS[rule]} | {len(cells[last])} | {curve} | "
+                f"{last:,} | {seeds} | {_fmt(r)} | {_fmt(mse)} |"
+            )
+            if rule != "random" and r is not None and (best is None or r > best[0]):
+                best = (r, f"{rule} at {last:,}", mse)
+        bar = study.get((task, "return", "random"), {}).get(RETURN_TARGET_BUDGET, [])
+        if best is not None and bar:
+            bars.append(
+                f"- **{task}**: the best rule here, {best[1]} labels, median Pearson "
+                f"{best[0]:.3f} (reward MSE {_fmt(best[2])}), against the target's bar, the "
+                f"study's random labels at {RETURN_TARGET_BUDGET:,}: "
+                f"{_fmt(_median(bar, 'reward_pearson'))} ({_fmt(_median(bar, 'reward_mse'))})."
+            )
+    if not rows:
+        return []
+    command = "python -m experiments.label_efficiency variant --rule R --task T --seed S"
+    return [
+        "## Other rules tried for return labels",
+        "",
+        "Whether another way of picking return labels closes the gap: each rule replaces "
+        "only how the queried strategy picks the next budget's episodes "
+        "(`experiments/label_efficiency/variants.py`; the same first labels, labellers, "
+        "ensembles and scores), rerun beside the served rule and random labels with the "
+        f"same code (`{command}`; records in runs/label_efficiency_variants/). Median "
+        "per-step Pearson at each budget, then each seed's at the last:",
+        "",
+        "| task | rule | n | median Pearson by budget | last budget | each seed's Pearson | "
+        "median Pearson | median reward MSE |",
+        "|---|---|---|---|---|---|---|---|",
+        *rows,
+        "",
+        *bars,
+        *([""] if bars else []),
+    ]
+
+
+def write_report(
+    runs: Path, docs: Path, readme: Path | None = None, variants: Path | None = None
+) -> Path:
+    """Writes the page (and its plots) from the study's records in ``runs``, the other rules'
+    from ``variants`` (by default ``label_efficiency_variants`` beside ``runs``)."""
     data = load_runs(runs)
+    variants = runs.parent / "label_efficiency_variants" if variants is None else variants
     docs.mkdir(parents=True, exist_ok=True)
     plots = {k: _plot(data, k, docs / f"label-efficiency-{k}.png") for k in KINDS}
     lines = [
@@ -373,7 +447,7 @@ def write_report(runs: Path, docs: Path, readme: Path | None = None) -> Path:
         "",
     ]
     lines += target_lines(data)
-    lines += ["", *reading_lines(data), "## Curves", ""]
+    lines += ["", *reading_lines(data), *variant_lines(variants, data), "## Curves", ""]
     for kind in KINDS:
         if plots[kind]:
             lines += [f"![{kind} labels](label-efficiency-{kind}.png)", ""]

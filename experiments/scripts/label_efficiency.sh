@@ -29,6 +29,10 @@ jobs() {
     done
     echo "key rating queried 0 $S"
     echo "key rating random 0 $S"
+    # later additions: a third seed of Charger's queried pairs, random pairs at 2,000
+    echo "charger preference queried 2 $R"
+    echo "charger preference random 0 2000"
+    echo "charger preference random 1 2000"
 }
 jobs "$@" | xargs -P 2 -L 1 bash -c '
     log="runs/logs/label_efficiency/$0-$1-$2-s$3.log"

@@ -17,6 +17,7 @@ from experiments.label_efficiency.labellers import (
 )
 from experiments.label_efficiency.report import load_runs, return_target, write_report
 from experiments.label_efficiency.study import result_path, run
+from experiments.label_efficiency.variants import input_features, run_rule
 
 
 def test_return_labeller_flips_about_its_fraction_and_answers_alike_in_any_order() -> None:
@@ -125,3 +126,40 @@ def test_random_and_queried_share_the_first_budget_and_the_page_reports_them(
     ref, _, _ = return_target(load_runs(runs), "key", "reward_mse")
     assert ref is None  # no random run reached 2,000 labels: the target row says "not run"
     assert "| key | reward MSE | – |" in text
+
+
+def test_input_features_summarise_where_and_in_what_order_each_bag_went() -> None:
+    from spectator.training.bags import Bags
+
+    T = 6
+    obs = np.zeros((3, T, 2), np.float32)
+    obs[1, :, 0] = np.arange(T)  # goes right
+    obs[2, :, 0] = np.arange(T)[::-1]  # the same places, the other way round
+    lengths = np.array([T, T, 4])
+    bags = Bags(obs, lengths, np.zeros(3, np.float32))
+    f = input_features(bags)
+    assert f.shape == (3, 12)
+    np.testing.assert_allclose(f.mean(axis=0), 0.0, atol=1e-9)
+    # bag 2's first four steps only (5, 4, 3, 2): early mean 4.5, late 2.5, bag 1's 1 and 4
+    raw_early = np.array([0.0, 1.0, 4.5])
+    expect = (raw_early - raw_early.mean()) / raw_early.std()
+    np.testing.assert_allclose(f[:, 8], expect, atol=1e-9)  # column 8: early mean of x
+    assert f[1, 10] > f[2, 10]  # late mean of x: bag 1 ended further right
+
+
+@pytest.mark.parametrize("rule", ["half", "cover", "mix"])
+def test_a_variant_rule_picks_new_episodes_and_the_page_lists_it(
+    tiny_pool: Path, tmp_path: Path, rule: str
+) -> None:
+    variants = tmp_path / "label_efficiency_variants"
+    record = run_rule(rule, "key", 0, (20, 40), variants, tiny_pool, test_bags=60, max_epochs=4)
+    base = run_rule("base", "key", 0, (20, 40), variants, tiny_pool, test_bags=60, max_epochs=4)
+    asked, served = np.asarray(record["asked"]), np.asarray(base["asked"])
+    assert len(asked) == 50 and len(set(asked.tolist())) == 50
+    np.testing.assert_array_equal(asked[:20], served[:20])  # the same first random labels
+    assert not np.array_equal(asked, served)  # then its own picks
+    runs = tmp_path / "label_efficiency"
+    run("key", "return", "random", 0, (20, 40), runs, tiny_pool, test_bags=60, max_epochs=4)
+    text = write_report(runs, tmp_path / "docs").read_text()
+    assert "## Other rules tried for return labels" in text
+    assert f"| key | {rule}: " in text and "| key | base: " in text

@@ -1,0 +1,26 @@
+#!/usr/bin/env bash
+# Other rules for picking return labels (experiments/label_efficiency/variants.py), beside the
+# served rule and random labels rerun with the same code: the section "Other rules tried for
+# return labels" of docs/guide/label-efficiency.md. Two runs at a time (one torch thread each),
+# resumable; logs in runs/logs/label_efficiency_variants/. Then:
+# python -m experiments.label_efficiency report --readme README.md
+#
+# Usage: experiments/scripts/label_efficiency_variants.sh [JOBS_FILE]
+# JOBS_FILE: one run per line, "rule task seed" (default: the list below, in the order it ran).
+set -euo pipefail
+cd "$(dirname "$0")/../.."
+for task in key charger; do
+    [ -f "data/le/$task.npz" ] || spectator data generate "$task" -n 6000 -s 21 -o "data/le/$task.npz" -q
+done
+mkdir -p runs/logs/label_efficiency_variants
+jobs() {
+    if [ $# -gt 0 ]; then cat "$1"; return; fi
+    for rule in cover mix half base random; do
+        for seed in 0 1; do echo "$rule key $seed"; done
+    done
+    for rule in half base random; do echo "$rule charger 0"; done
+}
+jobs "$@" | xargs -P 2 -L 1 bash -c '
+    log="runs/logs/label_efficiency_variants/$0-$1-s$2.log"
+    python -m experiments.label_efficiency variant --rule "$0" --task "$1" --seed "$2" \
+        >> "$log" 2>&1 && echo "done: $0 $1 s$2" || echo "FAILED: $0 $1 s$2 (see $log)"'
