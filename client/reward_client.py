@@ -614,12 +614,13 @@ class RewardClient:
             kind: the label to ask for: ``"return"``, ``"rating"`` (episodes without one) or
                 ``"preference"`` (pairs not yet compared, no episode in two pairs).
             n: how many proposals, 1 to 100.
-            strategy: ``"disagreement"`` (an ensemble's members' disagreement) or
+            strategy: ``"disagreement"`` (an ensemble's members' disagreement),
+                ``"hedged"`` (half so, half drawn uniformly among the rest, in turn) or
                 ``"random"`` (uniform, no model; scores None).
             model: the ensemble, ``<task>-ens-<arch>[@version]`` (default: the task's served
                 ensemble, CSC first).
-            seed: the seed of the draws (default: 0 for disagreement, a fresh one for
-                random, answered as ``seed``).
+            seed: the seed of the draws (default: 0 for disagreement and hedged, a fresh one
+                for random, answered as ``seed``).
 
         Returns:
             A :class:`~spectator.client.wire.QueryResult`: ``items`` (``episode_ids`` or
@@ -627,8 +628,8 @@ class RewardClient:
 
         Raises:
             NotFound: no such task (or model).
-            Conflict: strategy ``"disagreement"`` and no ensemble of the task is served
-                (``no-ensemble``): serve one, or use strategy ``"random"``.
+            Conflict: strategy ``"disagreement"`` or ``"hedged"`` and no ensemble of the task
+                is served (``no-ensemble``): serve one, or use strategy ``"random"``.
             ValidationError: a bad kind, strategy, n or seed, or a model that is not an
                 ensemble of the task (``not-an-ensemble``).
         """

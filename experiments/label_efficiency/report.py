@@ -48,14 +48,18 @@ def _fmt(x: float | None, digits: int = 3) -> str:
 
 
 def return_target(
-    data: dict[tuple[str, str, str], dict[int, list[dict[str, Any]]]], task: str, field: str
+    data: dict[tuple[str, str, str], dict[int, list[dict[str, Any]]]],
+    task: str,
+    field: str,
+    strategy: str = "queried",
 ) -> tuple[float | None, int | None, float | None]:
-    """Random's median ``field`` at 2,000 return labels, queried's at 400, and the fewest
+    """Random's median ``field`` at 2,000 return labels, ``strategy``'s at 400 (``queried``:
+    strategy=disagreement; ``hedged``: the variants' rule ``half``), and the fewest
     queried labels whose fit is as good as random's at 2,000 on both figures (median reward
     MSE no higher and median per-step Pearson no lower: a model that predicts the mean can
     match a stalled model's MSE without learning anything)."""
     random = data.get((task, "return", "random"), {})
-    queried = data.get((task, "return", "queried"), {})
+    queried = data.get((task, "return", strategy), {})
     ref = _median(random.get(RETURN_TARGET_BUDGET, []), field)
     at_400 = _median(queried.get(RETURN_TARGET_QUERIED, []), field)
     if ref is None:
@@ -247,44 +251,73 @@ def reading_lines(data: dict[tuple[str, str, str], dict[int, list[dict[str, Any]
     return lines
 
 
+def _has(data: dict[tuple[str, str, str], dict[int, list[dict[str, Any]]]], strategy: str) -> bool:
+    return any(kind == "return" and s == strategy for _, kind, s in data)
+
+
+def with_hedged(
+    data: dict[tuple[str, str, str], dict[int, list[dict[str, Any]]]], variants: Path
+) -> dict[tuple[str, str, str], dict[int, list[dict[str, Any]]]]:
+    """``data`` with the variants' rule ``half`` (``GET /v1/queries?strategy=hedged``) as the
+    strategy ``hedged`` of return labels."""
+    half = load_runs(variants / "half") if (variants / "half").is_dir() else {}
+    extra = {(t, k, "hedged"): runs for (t, k, s), runs in half.items() if s == "queried"}
+    return {**data, **extra}
+
+
 def target_lines(data: dict[tuple[str, str, str], dict[int, list[dict[str, Any]]]]) -> list[str]:
-    """The two target tables (return labels: queried against random; preferences alone)
-    with their verdicts, as markdown lines (the page's and the README's)."""
+    """The two target tables (return labels: queried, by disagreement and, where it ran,
+    hedged, against random; preferences alone) with their verdicts, as markdown lines (the
+    page's and the README's)."""
     lines = [
         "Return labels: queried labels should reach the fit random labels reach at 2,000 "
-        "with at most 400 (5× fewer), on two of the three tasks. Medians over the seeds "
-        "run (n: random's at 2,000, queried's at 400):",
+        "with at most 400 (5× fewer), on two of the three tasks; queried by `GET /v1/queries`' "
+        "default strategy (disagreement) and, where it ran, by strategy=hedged (the rule `half` "
+        "of experiments/label_efficiency/variants.py). Medians over the seeds run (n: "
+        "random's at 2,000, queried's at 400):",
         "",
-        "| task | figure | random at 2,000 | queried at 400 | fewest queried labels as good | "
-        "n | target |",
-        "|---|---|---|---|---|---|---|",
+        "| task | queried by | figure | random at 2,000 | queried at 400 | "
+        "fewest queried labels as good | n | target |",
+        "|---|---|---|---|---|---|---|---|",
     ]
-    met_tasks = set()
+    met: dict[str, set[str]] = {}
+    strategies = ["queried"] + (["hedged"] if _has(data, "hedged") else [])
     for task in TASKS:
-        seeds = (
-            f"{len(data.get((task, 'return', 'random'), {}).get(RETURN_TARGET_BUDGET, []))}, "
-            f"{len(data.get((task, 'return', 'queried'), {}).get(RETURN_TARGET_QUERIED, []))}"
-        )
-        for field, name in (("reward_mse", "reward MSE"), ("reward_pearson", "Pearson")):
-            ref, reach, at_400 = return_target(data, task, field)
-            if ref is None:
-                lines.append(f"| {task} | {name} | – | {_fmt(at_400)} | – | {seeds} | not run |")
+        for strategy in strategies:
+            if strategy != "queried" and (task, "return", strategy) not in data:
                 continue
-            ok = reach is not None and reach <= RETURN_TARGET_QUERIED
-            if ok and field == "reward_mse":
-                met_tasks.add(task)
-            shown = "not reached" if reach is None else f"{reach:,}"
-            lines.append(
-                f"| {task} | {name} | {_fmt(ref)} | {_fmt(at_400)} | {shown} | {seeds} | "
-                f"{'met' if ok else 'missed'} |"
+            by = "disagreement" if strategy == "queried" else strategy
+            seeds = (
+                f"{len(data.get((task, 'return', 'random'), {}).get(RETURN_TARGET_BUDGET, []))}, "
+                f"{len(data.get((task, 'return', strategy), {}).get(RETURN_TARGET_QUERIED, []))}"
             )
+            for field, name in (("reward_mse", "reward MSE"), ("reward_pearson", "Pearson")):
+                ref, reach, at_400 = return_target(data, task, field, strategy)
+                if ref is None:
+                    lines.append(
+                        f"| {task} | {by} | {name} | – | {_fmt(at_400)} | – | {seeds} | not run |"
+                    )
+                    continue
+                ok = reach is not None and reach <= RETURN_TARGET_QUERIED
+                if ok and field == "reward_mse":
+                    met.setdefault(by, set()).add(task)
+                shown = "not reached" if reach is None else f"{reach:,}"
+                lines.append(
+                    f"| {task} | {by} | {name} | {_fmt(ref)} | {_fmt(at_400)} | {shown} | "
+                    f"{seeds} | {'met' if ok else 'missed'} |"
+                )
+    lines.append("")
+    for strategy in strategies:
+        by = "disagreement" if strategy == "queried" else strategy
+        tasks = met.get(by, set())
+        lines.append(
+            f"With strategy={by}, within 400 queried labels a fit as good as random's at 2,000 "
+            f"on both figures on {len(tasks)} of {len(TASKS)} tasks"
+            + (f" ({', '.join(sorted(tasks))})" if tasks else "")
+            + f": {'met' if len(tasks) >= 2 else 'missed'}."
+        )
+        lines.append("")
     lines += [
-        "",
-        "Within 400 queried labels, a fit as good as random's at 2,000 on both figures on "
-        f"{len(met_tasks)} of {len(TASKS)} tasks"
-        + (f" ({', '.join(sorted(met_tasks))})" if met_tasks else "")
-        + f": {'met' if len(met_tasks) >= 2 else 'missed'}.",
-        "",
         f"Preferences alone: a per-step correlation of at least {PREFERENCE_TARGET} within "
         "2,000 pairs on Key and Charger (the best median over the budgets up to 2,000):",
         "",
@@ -317,7 +350,7 @@ def target_lines(data: dict[tuple[str, str, str], dict[int, list[dict[str, Any]]
 RULE_WORDS = {
     "base": "the served rule (`GET /v1/queries`)",
     "random": "random labels",
-    "half": "half by the served rule, half at random",
+    "half": "`strategy=hedged`: half by the served rule, half at random",
     "mix": "the served score, diversity also over the episode's own observations",
     "cover": "no model: diversity over the episode's own observations alone",
 }
@@ -446,7 +479,7 @@ def write_report(
         "## Targets",
         "",
     ]
-    lines += target_lines(data)
+    lines += target_lines(with_hedged(data, variants))
     lines += ["", *reading_lines(data), *variant_lines(variants, data), "## Curves", ""]
     for kind in KINDS:
         if plots[kind]:
@@ -481,6 +514,12 @@ def write_report(
     page.write_text("\n".join(lines))
     if readme is not None:
         command = "python -m experiments.label_efficiency report --readme README.md"
-        body = "\n".join([*target_lines(data), _rl_section().replace("\n## ", "\n### "), ""])
+        body = "\n".join(
+            [
+                *target_lines(with_hedged(data, variants)),
+                _rl_section().replace("\n## ", "\n### "),
+                "",
+            ]
+        )
         write_section(readme, "label-efficiency", f"{body}\nFrom `{command}`.\n")
     return page

@@ -10,9 +10,9 @@ same machine's arithmetic. Records go to ``runs/label_efficiency_variants/<rule>
 - ``base``: the served rule (``GET /v1/queries``: the members' return std, greedily with the
   diversity rule over the members' descriptors).
 - ``random``: the study's random labels.
-- ``half``: half the new labels by the served rule, the other half drawn at random among the
-  rest (a hedge for the budgets where the members have learnt too little for their
-  disagreement to mean anything).
+- ``half``: ``GET /v1/queries?strategy=hedged``: half the new labels by the served rule, the
+  other half drawn at random among the rest (a hedge for the budgets where the members have
+  learnt too little for their disagreement to mean anything).
 - ``mix``: the served score, its diversity over the members' descriptors *and* the episode's
   own :func:`input_features` (so that the picks stay apart in what the episode did even where
   the members' views of it are alike).
@@ -29,7 +29,13 @@ from numpy.typing import NDArray
 
 from experiments.label_efficiency import study
 from spectator.models import MILRewardModel
-from spectator.service.labels.query_select import descriptors, pick_episodes, return_scores
+from spectator.service.labels.query_select import (
+    descriptors,
+    draw_others,
+    hedged_split,
+    pick_episodes,
+    return_scores,
+)
 from spectator.training.bags import Bags
 
 __all__ = ["OUT", "RULES", "input_features", "run_rule"]
@@ -65,17 +71,16 @@ def input_features(bags: Bags) -> NDArray[np.float64]:
 
 
 def _picker(rule: str, seed: int):  # type: ignore[no-untyped-def]
-    served = study._query_episodes
-
     def pick(models: list[MILRewardModel], pool: Bags, labelled: I64, n: int) -> I64:
         candidates = np.setdiff1d(np.arange(len(pool)), labelled)
-        if rule == "half":
-            rng = np.random.default_rng([seed, 77, len(labelled)])
-            drawn = n // 2
-            queried = served(models, pool, labelled, n - drawn)
-            rest = np.setdiff1d(candidates, queried)
-            return np.concatenate([queried, rng.choice(rest, drawn, replace=False)])
         bags = pool.subset(candidates)
+        if rule == "half":  # GET /v1/queries' strategy=hedged
+            returns, hidden = study._views(models, bags)
+            by, drawn = hedged_split(n)
+            picked = pick_episodes(return_scores(returns), descriptors(returns, hidden), by)
+            rng = np.random.default_rng([seed, 77, len(labelled)])
+            others = draw_others(len(candidates), picked, drawn, rng)
+            return candidates[np.asarray(picked + others, np.int64)]
         if rule == "cover":
             picks = pick_episodes(np.ones(len(candidates), np.float32), input_features(bags), n)
             return candidates[np.asarray(picks, np.int64)]

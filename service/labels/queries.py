@@ -16,6 +16,11 @@ among those episodes (at most ``PAIR_PARTNERS`` per episode), with ``seed`` (def
 the same store and model give the same proposals). Episodes the ensemble cannot score (a
 return or hidden state that is not finite) are left out.
 
+**strategy=hedged**: the same ensemble and candidates; ``n − n // 2`` proposals picked as
+``disagreement`` picks them and ``n // 2`` drawn uniformly among the candidates left (pairs
+sharing no episode with another proposal), with ``seed`` (default 0), proposed in turn
+(first a picked one, then a drawn one, …); every proposal has its score.
+
 **strategy=random**: ``n`` candidates drawn uniformly among all of them with ``seed``
 (default: a fresh one, answered), no model; scores are null.
 
@@ -40,6 +45,10 @@ from spectator.service.labels.query_schemas import QueryKind, QueryStrategy
 from spectator.service.labels.query_select import (
     candidate_pairs,
     descriptors,
+    draw_others,
+    draw_pairs,
+    hedged_split,
+    interleave,
     pair_scores,
     pick_episodes,
     pick_pairs,
@@ -87,7 +96,9 @@ class QueryService:
         self.resolver = resolver
 
     # -- the model ------------------------------------------------------------------------------
-    async def ensemble(self, spec: TaskDef, ref: str | None) -> ServedModel:
+    async def ensemble(
+        self, spec: TaskDef, ref: str | None, strategy: str = "disagreement"
+    ) -> ServedModel:
         """The ensemble that scores queries of ``spec``: ``ref``, checked, or the task's
         first by :func:`ensemble_order`."""
         if ref is not None:
@@ -109,7 +120,7 @@ class QueryService:
             listed = f"its served models are {', '.join(models)}" if models else "none is served"
             raise ProblemError(
                 "no-ensemble",
-                f"strategy=disagreement scores by an ensemble's disagreement, and no ensemble "
+                f"strategy={strategy} scores by an ensemble's disagreement, and no ensemble "
                 f"of task {spec.name} is served ({listed}): serve an ensemble (spectator models "
                 f"ensemble; it is served as {spec.name}-ens-<arch>) or use strategy=random",
                 task=spec.name,
@@ -145,9 +156,9 @@ class QueryService:
     ) -> dict[str, Any]:
         """``GET /v1/queries``: the answer's JSON object."""
         spec = await self.tasks.spec(task)
-        served = await self.ensemble(spec, model) if strategy == "disagreement" else None
+        served = None if strategy == "random" else await self.ensemble(spec, model, strategy)
         if seed is None:
-            seed = 0 if strategy == "disagreement" else secrets.randbits(63)
+            seed = secrets.randbits(63) if strategy == "random" else 0
         answer: dict[str, Any] = {
             "task": spec.name,
             "kind": kind,
@@ -159,11 +170,13 @@ class QueryService:
         if kind == "preference":
             pool: list[PoolEpisode] = await in_thread(self.store.episodes, spec.name)
             compared: set[tuple[str, str]] = await in_thread(self.store.compared, spec.name)
-            counted, items = await self._pairs(spec, pool, compared, n, served, seed)
+            counted, items = await self._pairs(
+                spec, pool, compared, n, served, seed, strategy == "hedged"
+            )
             unlabelled = len(pool) * (len(pool) - 1) // 2 - len(compared)
         else:
             pool = await in_thread(self.store.unlabelled, spec.name, kind)
-            counted, items = await self._episodes(spec, pool, n, served, seed)
+            counted, items = await self._episodes(spec, pool, n, served, seed, strategy == "hedged")
             unlabelled = len(pool)
         return answer | {"candidates": counted, "unlabelled": unlabelled, "items": items}
 
@@ -209,6 +222,7 @@ class QueryService:
         n: int,
         served: ServedModel | None,
         seed: int,
+        hedged: bool = False,
     ) -> tuple[int, list[dict[str, Any]]]:
         if served is None:
             size = min(n, len(pool))
@@ -220,7 +234,12 @@ class QueryService:
 
         def pick() -> tuple[list[int], F32]:
             scores = return_scores(returns)
-            return pick_episodes(scores, descriptors(returns, hidden), n), scores
+            if not hedged:
+                return pick_episodes(scores, descriptors(returns, hidden), n), scores
+            by, drawn = hedged_split(n)
+            picked = pick_episodes(scores, descriptors(returns, hidden), by)
+            rng = np.random.default_rng(seed)
+            return interleave(picked, draw_others(len(ids), picked, drawn, rng)), scores
 
         picked, scores = await in_large_thread(pick)
         return len(ids), [{"episode_id": ids[i], "score": scores[i]} for i in picked]
@@ -233,6 +252,7 @@ class QueryService:
         n: int,
         served: ServedModel | None,
         seed: int,
+        hedged: bool = False,
     ) -> tuple[int, list[dict[str, Any]]]:
         rng = np.random.default_rng(seed)
         if served is None:
@@ -253,7 +273,11 @@ class QueryService:
         def pick() -> tuple[NDArray[np.int64], list[int], F32]:
             pairs = candidate_pairs(len(ids), _indexed(compared, ids), rng)
             scores = pair_scores(returns, pairs)
-            return pairs, pick_pairs(pairs, scores, descriptors(returns, hidden), n), scores
+            if not hedged:
+                return pairs, pick_pairs(pairs, scores, descriptors(returns, hidden), n), scores
+            by, drawn = hedged_split(n)
+            picked = pick_pairs(pairs, scores, descriptors(returns, hidden), by)
+            return pairs, interleave(picked, draw_pairs(pairs, picked, drawn, rng)), scores
 
         pairs, picked, scores = await in_large_thread(pick)
         items = [

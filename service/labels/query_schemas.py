@@ -9,7 +9,7 @@ from pydantic import BaseModel, Field
 __all__ = ["EpisodeProposal", "PairProposal", "QueryAnswer", "QueryKind", "QueryStrategy"]
 
 QueryKind = Literal["return", "preference", "rating"]
-QueryStrategy = Literal["disagreement", "random"]
+QueryStrategy = Literal["disagreement", "hedged", "random"]
 
 
 class EpisodeProposal(BaseModel):
@@ -34,8 +34,8 @@ class QueryAnswer(BaseModel):
     model: str | None = Field(description="The ensemble that scored them; null for random.")
     version: int | None = Field(description="Its version; null for random.")
     seed: int = Field(
-        description="The seed of the draws (yours; else 0 for disagreement, a fresh one for "
-        "random): the same seed on the same store and model gives the same answer."
+        description="The seed of the draws (yours; else 0 for disagreement and hedged, a fresh "
+        "one for random): the same seed on the same store and model gives the same answer."
     )
     candidates: int = Field(description="Episodes (pairs, for preferences) considered.")
     unlabelled: int = Field(

@@ -21,6 +21,12 @@ state, ``hidden`` (M, K·H).
   :func:`pick_pairs` does the same for pairs, a pair's similarity to a picked one being the
   product of its episodes' similarities to that pair's, matched up the closer way round, and
   never proposes an episode twice.
+- **Hedged.** ``strategy=hedged`` takes :func:`hedged_split`'s ``n − n // 2`` proposals by
+  the greedy pick above and draws the other ``n // 2`` uniformly among the candidates left
+  (:func:`draw_others`, :func:`draw_pairs`), proposed in turn (:func:`interleave`), so any
+  first few of them are half and half. In the label-efficiency study
+  (docs/guide/label-efficiency.md) it did better than the pick alone where the members had
+  learnt little: the disagreement of members that stalled on a plateau points nowhere.
 - **Pairs.** :func:`candidate_pairs` pairs each of the M episodes with
   :data:`PAIR_PARTNERS` partners drawn among them (all pairs when that is as many), at most
   M · PAIR_PARTNERS pairs, never O(M²); :func:`random_pairs` draws uniformly among the pairs
@@ -39,6 +45,10 @@ __all__ = [
     "SIMILARITY_SCALE",
     "candidate_pairs",
     "descriptors",
+    "draw_others",
+    "draw_pairs",
+    "hedged_split",
+    "interleave",
     "pair_scores",
     "pick_episodes",
     "pick_pairs",
@@ -148,6 +158,49 @@ def pick_pairs(pairs: I64, scores: F32, d: NDArray[np.float64], n: int) -> list[
         near = np.maximum(near, np.maximum(sx[a] * sy[b], sy[a] * sx[b]))
         alive &= (a != x) & (a != y) & (b != x) & (b != y)
     return picked
+
+
+def hedged_split(n: int) -> tuple[int, int]:
+    """``strategy=hedged``'s ``n`` proposals: how many by disagreement (``n − n // 2``) and how
+    many drawn at random (``n // 2``)."""
+    return n - n // 2, n // 2
+
+
+def draw_others(m: int, picked: list[int], k: int, rng: np.random.Generator) -> list[int]:
+    """Up to ``k`` of candidates 0 … m − 1 not in ``picked``, drawn uniformly without
+    replacement, in the order drawn."""
+    rest = np.setdiff1d(np.arange(m, dtype=np.int64), np.asarray(picked, np.int64))
+    if k < 1 or len(rest) == 0:
+        return []
+    return [int(i) for i in rng.choice(rest, size=min(k, len(rest)), replace=False)]
+
+
+def draw_pairs(pairs: I64, picked: list[int], k: int, rng: np.random.Generator) -> list[int]:
+    """Up to ``k`` of the candidate ``pairs`` (P, 2) not in ``picked``, drawn uniformly (a
+    random order, kept greedily) among those sharing no episode with a picked pair or with a
+    pair drawn before; indices into ``pairs``, in the order drawn."""
+    used = {int(e) for i in picked for e in pairs[i]}
+    taken = set(picked)
+    out: list[int] = []
+    if k < 1:
+        return out
+    for i in rng.permutation(len(pairs)).tolist():
+        a, b = int(pairs[i, 0]), int(pairs[i, 1])
+        if i in taken or a in used or b in used:
+            continue
+        out.append(i)
+        used.update((a, b))
+        if len(out) == k:
+            break
+    return out
+
+
+def interleave(first: list[int], second: list[int]) -> list[int]:
+    """``first[0], second[0], first[1], second[1], …``, the longer one's rest at the end."""
+    out: list[int] = []
+    for i in range(max(len(first), len(second))):
+        out += first[i : i + 1] + second[i : i + 1]
+    return out
 
 
 def _codes(pairs: I64, m: int) -> I64:

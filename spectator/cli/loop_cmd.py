@@ -76,8 +76,8 @@ def loop(
     strategy: Annotated[
         str,
         typer.Option(
-            help="GET /v1/queries' strategy: random, or disagreement (needs a served ensemble "
-            "of the task, --query-model)."
+            help="GET /v1/queries' strategy: random, disagreement, or hedged (half by "
+            "disagreement, half drawn; both need a served ensemble of the task, --query-model)."
         ),
     ] = "random",
     query_model: Annotated[

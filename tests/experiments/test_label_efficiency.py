@@ -125,7 +125,7 @@ def test_random_and_queried_share_the_first_budget_and_the_page_reports_them(
     assert (tmp_path / "docs" / "label-efficiency-return.png").stat().st_size > 1000
     ref, _, _ = return_target(load_runs(runs), "key", "reward_mse")
     assert ref is None  # no random run reached 2,000 labels: the target row says "not run"
-    assert "| key | reward MSE | – |" in text
+    assert "| key | disagreement | reward MSE | – |" in text
 
 
 def test_input_features_summarise_where_and_in_what_order_each_bag_went() -> None:
@@ -163,3 +163,5 @@ def test_a_variant_rule_picks_new_episodes_and_the_page_lists_it(
     text = write_report(runs, tmp_path / "docs").read_text()
     assert "## Other rules tried for return labels" in text
     assert f"| key | {rule}: " in text and "| key | base: " in text
+    # the served strategy=hedged is the rule half: its row in the target table
+    assert ("| key | hedged | Pearson |" in text) == (rule == "half")

@@ -325,6 +325,40 @@ def test_random_queries_need_no_model_and_skip_compared_pairs(client: Any) -> No
     _problem(client.get("/v1/queries", params={"task": "timer"}), 409, "no-ensemble")
 
 
+def test_hedged_queries_alternate_picks_by_disagreement_with_draws(
+    client: Any, query_models: Path
+) -> None:
+    episodes = _episodes(40, seed=12)
+    _store(client, episodes)
+    std = _return_std(_ensemble(query_models), episodes)
+    picked = _query(client, task="key", n=5)["items"]  # disagreement's first five
+    answer = _query(client, task="key", n=10, strategy="hedged")
+    assert (answer["strategy"], answer["model"], answer["seed"]) == ("hedged", "key-ens-csc", 0)
+    items = answer["items"]
+    ids = [i["episode_id"] for i in items]
+    assert len(ids) == len(set(ids)) == 10
+    # odd places: what disagreement picks first, in its order; even places: drawn
+    assert ids[0::2] == [i["episode_id"] for i in picked]
+    assert not set(ids[1::2]) & set(ids[0::2])
+    for item in items:  # every proposal scored, the drawn ones too
+        assert item["score"] == pytest.approx(std[item["episode_id"]], rel=1e-4, abs=1e-6)
+    assert _query(client, task="key", n=10, strategy="hedged") == answer  # seed 0 by default
+    draws: set[str] = set()
+    for seed in range(30):
+        got = _query(client, task="key", n=10, strategy="hedged", seed=seed)["items"]
+        assert [i["episode_id"] for i in got[0::2]] == ids[0::2]  # the picks do not move
+        draws |= {i["episode_id"] for i in got[1::2]}
+    assert draws == set(episodes) - set(ids[0::2])  # the draws reach every other episode
+
+    pairs = _query(client, task="key", kind="preference", n=6, strategy="hedged")["items"]
+    seen = [e for i in pairs for e in (i["a"], i["b"])]
+    assert len(pairs) == 6 and len(seen) == len(set(seen))
+    by_disagreement = _query(client, task="key", kind="preference", n=3)["items"]
+    assert pairs[0::2] == by_disagreement
+    _problem(client.get("/v1/queries", params={"task": "timer", "strategy": "hedged"}), 409,
+             "no-ensemble")  # fmt: skip
+
+
 # -- the ensemble ------------------------------------------------------------------------------
 def test_the_ensemble_can_be_named(client: Any, query_models: Path) -> None:
     episodes = _episodes(8, seed=10)

@@ -1,6 +1,7 @@
 """The selection rules of ``GET /v1/queries`` (spectator.service.labels.query_select), on
 hand-made member views: the return and pair scores, the greedy diverse pick, the candidate
-pairs (bounded, never a self-pair or a compared pair) and the random pairs."""
+pairs (bounded, never a self-pair or a compared pair), the random pairs and the hedged
+strategy's draws."""
 
 from __future__ import annotations
 
@@ -12,6 +13,10 @@ from spectator.service.labels.query_select import (
     PAIR_PARTNERS,
     candidate_pairs,
     descriptors,
+    draw_others,
+    draw_pairs,
+    hedged_split,
+    interleave,
     pair_scores,
     pick_episodes,
     pick_pairs,
@@ -127,3 +132,38 @@ def test_random_pairs_are_uniform_disjoint_and_never_compared(m: int) -> None:
     )
     assert random_pairs(1, NONE, 3, np.random.default_rng(0)) == []
     assert len(random_pairs(4, NONE, 10, np.random.default_rng(0))) == 2
+
+
+def test_hedged_splits_n_and_draws_only_what_was_not_picked() -> None:
+    assert [hedged_split(n) for n in (1, 2, 5, 10)] == [(1, 0), (1, 1), (3, 2), (5, 5)]
+    picked = [3, 7, 1]
+    drawn = draw_others(10, picked, 4, np.random.default_rng(0))
+    assert len(drawn) == len(set(drawn)) == 4 and not set(drawn) & set(picked)
+    assert set(drawn) <= set(range(10))
+    assert draw_others(10, picked, 4, np.random.default_rng(0)) == drawn  # by its seed
+    assert sorted(draw_others(5, [0, 1], 9, np.random.default_rng(1))) == [2, 3, 4]  # the rest
+    assert draw_others(5, [0, 1], 0, np.random.default_rng(1)) == []
+    # uniform: over many seeds each candidate left is drawn about as often
+    counts = np.zeros(10)
+    for seed in range(2000):
+        counts[draw_others(10, picked, 2, np.random.default_rng(seed))] += 1
+    assert counts[picked].sum() == 0
+    left = counts[[i for i in range(10) if i not in picked]]
+    assert left.min() > 0.8 * left.mean() and left.max() < 1.2 * left.mean()
+
+
+def test_hedged_pairs_share_no_episode_and_proposals_alternate() -> None:
+    rng = np.random.default_rng(2)
+    pairs = candidate_pairs(30, NONE, rng)
+    first = pairs[0]
+    other = next(i for i, p in enumerate(pairs) if not set(p.tolist()) & set(first.tolist()))
+    picked = [0, other]  # as pick_pairs leaves them: no episode in both
+    drawn = draw_pairs(pairs, picked, 6, np.random.default_rng(3))
+    assert len(drawn) == 6 and not set(drawn) & set(picked)
+    episodes = [int(e) for i in picked + drawn for e in pairs[i]]
+    assert len(episodes) == len(set(episodes))  # no episode in two proposals
+    assert draw_pairs(pairs, picked, 6, np.random.default_rng(3)) == drawn
+    assert draw_pairs(pairs, picked, 0, np.random.default_rng(3)) == []
+    assert interleave([1, 2, 3], [9, 8]) == [1, 9, 2, 8, 3]
+    assert interleave([1], [9, 8, 7]) == [1, 9, 8, 7]
+    assert interleave([], []) == []

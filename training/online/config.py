@@ -18,7 +18,7 @@ __all__ = ["ALGOS", "ARCHS", "RESUMABLE_CHANGES", "LoopConfig", "LoopConfigError
 
 ALGOS = ("dqn", "sac", "ppo")
 ARCHS = ("csc", "ins", "emb", "isnn")
-STRATEGIES = ("random", "disagreement")
+STRATEGIES = ("random", "disagreement", "hedged")
 #: Options a restart may change (how long it runs, how often it saves, where it serves).
 RESUMABLE_CHANGES = ("env_steps", "checkpoint_every", "server", "budget")
 _TASK = re.compile(r"^[a-z][a-z0-9_]{0,63}$")
@@ -47,8 +47,8 @@ class LoopConfig:
         n_envs: sub-environments.
         algo: ``dqn`` / ``sac`` (off-policy: the replay buffer is relabelled when a version
             lands, unless ``relabel`` is False) or ``ppo``.
-        strategy: ``GET /v1/queries``' strategy (``disagreement`` needs a served ensemble
-            of the task, ``query_model``).
+        strategy: ``GET /v1/queries``' strategy (``disagreement`` and ``hedged`` need a
+            served ensemble of the task, ``query_model``).
         server: a running server's URL; ``None`` starts one for the loop.
         models_dir, label_store: what that server serves and stores (default: in
             ``directory``); with ``server`` they must be the server's own.

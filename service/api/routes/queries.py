@@ -2,7 +2,8 @@
 worth labelling next (:mod:`spectator.service.labels.queries`).
 
 ``task`` (required), ``kind`` (``return``, ``preference`` or ``rating``; default ``return``),
-``n`` (1 to 100; default 10), ``strategy`` (``disagreement``, the default, or ``random``),
+``n`` (1 to 100; default 10), ``strategy`` (``disagreement``, the default, ``hedged``: half
+by disagreement and half drawn, or ``random``),
 ``model`` (an ensemble of the task, ``name`` or ``name@version``; default: the task's served
 ensemble, CSC first) and ``seed``. A read: it needs a token only with
 ``SPECTATOR_AUTH_SCOPE=all``, as ``GET /v1/tasks`` does.
@@ -39,7 +40,10 @@ router = APIRouter(tags=["labels"])
 _ANSWERS: dict[int | str, dict[str, Any]] = {
     401: {"model": Problem, "description": "Token missing or wrong (SPECTATOR_AUTH_SCOPE=all)"},
     404: {"model": Problem, "description": "Unknown task, or unknown model"},
-    409: {"model": Problem, "description": "strategy=disagreement, and no ensemble of the task"},
+    409: {
+        "model": Problem,
+        "description": "strategy=disagreement or hedged, and no ensemble of the task",
+    },
     410: {"model": Problem, "description": "The model version asked for is no longer served"},
     422: {
         "model": Problem,
@@ -67,7 +71,10 @@ async def propose(
     n: Annotated[int, Query(ge=1, le=MAX_PROPOSALS, description="How many proposals.")] = 10,
     strategy: Annotated[
         QueryStrategy,
-        Query(description="Score by an ensemble's disagreement, or draw uniformly."),
+        Query(
+            description="Score by an ensemble's disagreement; hedged: half so, half drawn "
+            "uniformly; random: draw uniformly, no model."
+        ),
     ] = "disagreement",
     model: Annotated[
         str | None,
