@@ -384,6 +384,27 @@ def variant_lines(
             )
             if rule != "random" and r is not None and (best is None or r > best[0]):
                 best = (r, f"{rule} at {last:,}", mse)
+        again = runs.get("base", {}).get((task, "return", "queried"), {})
+        before = study.get((task, "return", "queried"), {})
+        shared = sorted(set(again) & set(before))
+        if shared:
+            n = shared[-1]
+            seeds = {r["seed"]: r for r in before[n]}
+            pairs = [
+                f"seed {r['seed']}: {r['reward_pearson']:.3f} against "
+                f"{seeds[r['seed']]['reward_pearson']:.3f}"
+                for r in sorted(again[n], key=lambda r: r["seed"])
+                if r["seed"] in seeds
+            ]
+            if pairs:
+                bars.append(
+                    f"- **{task}, the served rule run twice**: at {n:,} labels, rerun here "
+                    f"against the study's own run of the same seed ({'; '.join(pairs)}). The "
+                    "code is the same rule; the training arithmetic is not bit for bit the "
+                    "same (the study's runs predate the compiled recurrence, "
+                    "models/lstm_kernel.py), which changes the members, hence the labels "
+                    "they ask for next."
+                )
         bar = study.get((task, "return", "random"), {}).get(RETURN_TARGET_BUDGET, [])
         if best is not None and bar:
             bars.append(
