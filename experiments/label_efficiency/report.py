@@ -389,12 +389,12 @@ def variant_lines(
         shared = sorted(set(again) & set(before))
         if shared:
             n = shared[-1]
-            seeds = {r["seed"]: r for r in before[n]}
+            by_seed = {r["seed"]: r for r in before[n]}
             pairs = [
                 f"seed {r['seed']}: {r['reward_pearson']:.3f} against "
-                f"{seeds[r['seed']]['reward_pearson']:.3f}"
+                f"{by_seed[r['seed']]['reward_pearson']:.3f}"
                 for r in sorted(again[n], key=lambda r: r["seed"])
-                if r["seed"] in seeds
+                if r["seed"] in by_seed
             ]
             if pairs:
                 bars.append(
