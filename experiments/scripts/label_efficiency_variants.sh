@@ -34,5 +34,8 @@ jobs() {
         for seed in 0 1; do echo "$rule timer $seed"; done
     done
     for rule in half base random; do echo "$rule charger 2"; done
+    for task in key timer; do
+        for rule in half base random; do echo "$rule $task 2"; done
+    done
 }
 main "$@"

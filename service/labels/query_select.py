@@ -24,9 +24,10 @@ state, ``hidden`` (M, K·H).
 - **Hedged.** ``strategy=hedged`` takes :func:`hedged_split`'s ``n − n // 2`` proposals by
   the greedy pick above and draws the other ``n // 2`` uniformly among the candidates left
   (:func:`draw_others`, :func:`draw_pairs`), proposed in turn (:func:`interleave`), so any
-  first few of them are half and half. In the label-efficiency study
-  (docs/guide/label-efficiency.md) it did better than the pick alone where the members had
-  learnt little: the disagreement of members that stalled on a plateau points nowhere.
+  first few of them are half and half: a hedge for members that have learnt little (those
+  stalled on a plateau disagree about nothing that matters). Whether it beats the pick alone
+  depends on the task: the label-efficiency study measures both
+  (docs/guide/label-efficiency.md, "Other rules tried for return labels").
 - **Pairs.** :func:`candidate_pairs` pairs each of the M episodes with
   :data:`PAIR_PARTNERS` partners drawn among them (all pairs when that is as many), at most
   M · PAIR_PARTNERS pairs, never O(M²); :func:`random_pairs` draws uniformly among the pairs
