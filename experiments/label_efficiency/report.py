@@ -500,7 +500,8 @@ def write_report(
         "## Targets",
         "",
     ]
-    lines += target_lines(with_hedged(data, variants))
+    targets = target_lines(with_hedged(data, variants))
+    lines += targets
     lines += ["", *reading_lines(data), *variant_lines(variants, data), "## Curves", ""]
     for kind in KINDS:
         if plots[kind]:
@@ -537,7 +538,7 @@ def write_report(
         command = "python -m experiments.label_efficiency report --readme README.md"
         body = "\n".join(
             [
-                *target_lines(with_hedged(data, variants)),
+                *targets,
                 _rl_section().replace("\n## ", "\n### "),
                 "",
             ]

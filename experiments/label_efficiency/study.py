@@ -38,6 +38,7 @@ from __future__ import annotations
 import json
 import os
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -95,6 +96,8 @@ VAL_EVERY = 10
 OUT = Path("runs/label_efficiency")
 
 I64 = NDArray[np.int64]
+#: A pick of ``n`` new episodes to label: (members, pool, labelled pool indices, n) → indices.
+EpisodeQuery = Callable[[list[MILRewardModel], Bags, I64, int], I64]
 
 
 @dataclass(frozen=True)
@@ -285,11 +288,14 @@ def run(
     save: tuple[int, ...] = (),
     test_bags: int = TEST_BAGS,
     max_epochs: int | None = None,
+    query: EpisodeQuery | None = None,
 ) -> dict[str, Any]:
     """Trains and scores every budget of one run not done yet; returns its record. The
     ensembles of the budgets in ``save`` are written as served checkpoints, to
     ``<out>/<task>/models/<kind>-<strategy>-s<seed>-n<budget>/model.safetensors``.
-    ``test_bags`` and ``max_epochs`` (the recipe's by default) cut a run down for tests."""
+    ``test_bags`` and ``max_epochs`` (the recipe's by default) cut a run down for tests;
+    ``query`` replaces the queried strategy's pick of episodes (the served rule by default:
+    experiments/label_efficiency/variants.py passes its others)."""
     if kind not in KINDS or strategy not in STRATEGIES or task not in TASKS:
         raise SystemExit(f"unknown task/kind/strategy {task!r}/{kind!r}/{strategy!r}")
     torch.set_num_threads(1)
@@ -365,7 +371,7 @@ def run(
             if kind == "preference":
                 picks = _query_pairs(models, pool.pool, asked, new, seed)
             else:
-                picks = _query_episodes(models, pool.pool, asked, new)
+                picks = (query or _query_episodes)(models, pool.pool, asked, new)
             record["asked"] = np.concatenate([asked, picks]).tolist()
             row["query_seconds"] = round(time.perf_counter() - start, 1)
         record["rounds"] = [r for r in record["rounds"] if r["labels"] != n] + [row]

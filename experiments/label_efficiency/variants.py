@@ -70,7 +70,7 @@ def input_features(bags: Bags) -> NDArray[np.float64]:
     return z
 
 
-def _picker(rule: str, seed: int):  # type: ignore[no-untyped-def]
+def _picker(rule: str, seed: int) -> study.EpisodeQuery:
     def pick(models: list[MILRewardModel], pool: Bags, labelled: I64, n: int) -> I64:
         candidates = np.setdiff1d(np.arange(len(pool)), labelled)
         bags = pool.subset(candidates)
@@ -106,20 +106,15 @@ def run_rule(
     if rule not in RULES:
         raise SystemExit(f"unknown rule {rule!r}: one of {', '.join(RULES)}")
     strategy = "random" if rule == "random" else "queried"
-    served = study._query_episodes
-    if rule not in ("base", "random"):
-        study._query_episodes = _picker(rule, seed)
-    try:
-        return study.run(
-            task,
-            "return",
-            strategy,
-            seed,
-            budgets,
-            out=out / rule,
-            data=data,
-            test_bags=test_bags,
-            max_epochs=max_epochs,
-        )
-    finally:
-        study._query_episodes = served
+    return study.run(
+        task,
+        "return",
+        strategy,
+        seed,
+        budgets,
+        out=out / rule,
+        data=data,
+        test_bags=test_bags,
+        max_epochs=max_epochs,
+        query=None if rule in ("base", "random") else _picker(rule, seed),
+    )
