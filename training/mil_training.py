@@ -25,6 +25,7 @@ import numpy as np
 import torch
 
 from spectator.models import MILRewardModel
+from spectator.training.adam import FusedAdam, fused_adam_applies
 from spectator.training.bags import Bags, length_bucketed_batches
 from spectator.training.label_forms import FormTraining, LabelForms
 from spectator.training.metrics import evaluate_bags
@@ -152,12 +153,13 @@ def train_model(
     if plan is not None:
         groups.append({"params": list(plan.head.parameters()), "weight_decay": 0.0})
     # Fused: one kernel over every parameter (0.16 ms a step for a nav2d CSC model against
-    # 0.7 ms for torch's default one tensor at a time, measured on one CPU thread).
-    fused = all(p.device.type == "cpu" and p.dtype == torch.float32
-                for group in groups for p in group["params"])  # fmt: skip
-    optimiser = torch.optim.Adam(
-        groups, lr=config.lr, weight_decay=config.weight_decay, fused=fused or None
-    )
+    # 0.7 ms for torch's default one tensor at a time, measured on one CPU thread), called
+    # without torch.optim, whose first optimiser imports torch._dynamo (2.2 s; adam.py).
+    optimiser: FusedAdam | torch.optim.Adam
+    if fused_adam_applies(p for group in groups for p in group["params"]):
+        optimiser = FusedAdam(groups, lr=config.lr, weight_decay=config.weight_decay)
+    else:
+        optimiser = torch.optim.Adam(groups, lr=config.lr, weight_decay=config.weight_decay)
     clipped = [p for group in groups for p in group["params"]]
     result = TrainResult(best_epoch=-1, best_val_return_mse=math.inf, epochs_run=0, seconds=0.0)
     best_state = copy.deepcopy(model.state_dict())
