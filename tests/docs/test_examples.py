@@ -256,23 +256,39 @@ def _parse_with(module: object, argv: list[str]) -> object:
         sys.argv = saved
 
 
+# One process collects every command's selection in turn (pytest.main per command): a
+# subprocess per command paid the suite's imports four times (35 s against 10 s).
+_COLLECT_EACH = """
+import json, sys, pytest
+for args in json.loads(sys.argv[1]):
+    print("=== selection", flush=True)
+    pytest.main(["--collect-only", "-q", "-p", "no:cacheprovider", *args])
+"""
+
+
 @pytest.mark.slow
-@pytest.mark.timeout(600)  # a pytest collection per command
+@pytest.mark.timeout(300)
 def test_the_reliability_commands_select_the_test_their_row_names() -> None:
     """Item 8: `-k slow` selected all four fault tests (they are marked slow), not the
     slow-clients one: each `python -m pytest … -k EXPR` of reliability.md selects one test."""
     text = (ROOT / "docs" / "guide" / "reliability.md").read_text()
     commands = re.findall(r"`(python -m pytest [^`]* -k [^`]+)`", text)
     assert commands
-    for command in commands:
-        args = shlex.split(command)[3:]
-        out = subprocess.run(
-            [sys.executable, "-m", "pytest", "--collect-only", "-q", "-p", "no:cacheprovider",
-             *[a for a in args if a != "-s"]],
-            cwd=ROOT, capture_output=True, text=True, check=False,
-        ).stdout  # fmt: skip
-        selected = [line for line in out.splitlines() if "::" in line]
+    args = [[a for a in shlex.split(command)[3:] if a != "-s"] for command in commands]
+    # A control: item 8's own mistake, which must select more than one.
+    control = ["tests/e2e/test_faults.py", "-k", "slow"]
+    out = subprocess.run(
+        [sys.executable, "-c", _COLLECT_EACH, json.dumps([*args, control])],
+        cwd=ROOT, capture_output=True, text=True, check=False,
+    ).stdout  # fmt: skip
+    selections = [
+        [line for line in part.splitlines() if "::" in line]
+        for part in out.split("=== selection")[1:]
+    ]
+    assert len(selections) == len(commands) + 1, out
+    for command, selected in zip(commands, selections, strict=False):
         assert len(selected) == 1, f"`{command}` selects {len(selected)} tests: {selected}"
+    assert len(selections[-1]) > 1, selections[-1]
 
 
 def test_evaluate_help_names_the_figure_shipping_selects_by() -> None:
