@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from experiments import doc_sections
-from experiments.uncertainty.study import NAV_TASKS
+from experiments.uncertainty.study import NAV_TASKS, STUDY_TASKS, TEST_ONLY
 
 __all__ = [
     "FAMILY_TITLES",
@@ -49,7 +49,7 @@ REPORT_COMMAND = "python -m experiments.uncertainty.report"
 Result = dict[str, Any]
 
 
-def load_results(results: Path, tasks: Sequence[str] = NAV_TASKS) -> dict[str, Result]:
+def load_results(results: Path, tasks: Sequence[str] = STUDY_TASKS) -> dict[str, Result]:
     """task → its ``results/<task>.json``, for the tasks that have one, in ``tasks`` order."""
     found = {}
     for task in tasks:
@@ -240,6 +240,9 @@ def ood_section(results: dict[str, Result]) -> str:
             ])  # fmt: skip
         blocks.append(f"**{task}**\n\n" + _table(header, rows))
         v = r["visits"]
+        if v is None:
+            blocks.append(f"{_upper_first(TEST_ONLY)}.")
+            continue
         cells = ", ".join(
             f"({c[0]}, {c[1]}): {n}"
             for c, n in zip(v["rare_cells"], v["rare_cell_visits"], strict=True)
@@ -300,8 +303,10 @@ def findings_section(results: dict[str, Result]) -> str:
 
     # 2. return-level rank correlation and the issue's target
     rho = {t: results[t]["correlation"]["return"]["spearman"] for t in tasks}
-    meets = [t for t in tasks if results[t]["correlation"]["return"]["meets_target"]]
-    not_studied = len(NAV_TASKS) - n
+    nav = [t for t in tasks if t in NAV_TASKS]  # the target's tasks
+    others = [t for t in tasks if t not in NAV_TASKS]
+    meets = [t for t in nav if results[t]["correlation"]["return"]["meets_target"]]
+    not_studied = len(NAV_TASKS) - len(nav)
     if len(meets) >= TARGET_TASKS:
         verdict = "met"
     elif len(meets) + not_studied < TARGET_TASKS:
@@ -310,10 +315,16 @@ def findings_section(results: dict[str, Result]) -> str:
         verdict = f"not settled yet ({not_studied} of the {len(NAV_TASKS)} tasks not studied)"
     lines.append(
         f"- **Bag level, test split:** Spearman's ρ between `return_std` and the absolute "
-        f"return error is ≥ {TARGET_RHO} on {_fraction(len(meets), n)} tasks ("
-        + ", ".join(f"{t} {_f(rho[t])}" for t in tasks)
+        f"return error is ≥ {TARGET_RHO} on {_fraction(len(meets), len(nav))} "
+        f"{'2D ' if others else ''}tasks ("
+        + ", ".join(f"{t} {_f(rho[t])}" for t in nav)
         + f"); the issue's target (≥ {TARGET_RHO} on at least {TARGET_TASKS} of the "
-        f"{len(NAV_TASKS)} tasks) is {verdict}."
+        f"{len(NAV_TASKS)} {'2D ' if others else ''}tasks) is {verdict}."
+        + (
+            " Outside the target: " + ", ".join(f"{t} {_f(rho[t])}" for t in others) + "."
+            if others
+            else ""
+        )
     )
     step = [results[t]["correlation"]["reward"]["spearman"] for t in tasks]
     if all(s is not None for s in step):
@@ -458,10 +469,15 @@ table below names the runs each holds). Run k trains from seed k, so the members
 in their initialisation, batch order and dropout; where the recipe trains several starts per
 run (Moving: two), each run keeps the start with the lowest validation return MSE. The study
 reads the highest shipped version (without one, the runs r00… as one ensemble).
+Lunar Lander's (`lunar_lander-ens-csc`) holds four CSC candidates at its recipe on split 0 of
+its 9,762 scripted-pilot bags, each trained alone (`--first-repeat k --repeats 1`), all four
+shipped (`--best 4`); it gets items 1 and 2 below only (`--tasks lunar_lander`), as the
+generated families are built for the 2D tasks, and it is not one of the target's tasks.
 
 ## What was measured
 
-On each task's 500 test bags (`python -m experiments.uncertainty`, one torch thread):
+On each task's test bags (500 for a 2D task; the status table gives each count; `python -m
+experiments.uncertainty`, one torch thread):
 
 1. **Accuracy.** Each member's, the median member's and the ensemble mean's test reward MSE
    (pooled over steps) and return MSE, with the repository's metric (`evaluate_bags`).

@@ -1,7 +1,7 @@
 """The uncertainty study (issue 20): does an ensemble's spread mean something?
 
-For each 2D task, on the test split of the split its members shared, :func:`study_task`
-measures
+For each 2D task (and Lunar Lander, items 1 and 2 only), on the test split of the split its
+members shared, :func:`study_task` measures
 
 1. accuracy: each member's, the ensemble mean's and the median member's test return and
    reward MSE (:func:`~spectator.training.metrics.evaluate_bags`, label-scaled);
@@ -45,6 +45,7 @@ from experiments.uncertainty.trajectories import (
 __all__ = [
     "FAMILIES",
     "NAV_TASKS",
+    "STUDY_TASKS",
     "EnsembleSource",
     "find_ensemble",
     "main",
@@ -53,6 +54,11 @@ __all__ = [
 ]
 
 NAV_TASKS: tuple[str, ...] = ("timer", "moving", "key", "charger")
+#: Every task the study takes: the 2D ones and Lunar Lander, whose trajectories the generated
+#: families (a 2D visit grid, scripted 2D policies) do not apply to; it gets items 1 and 2.
+STUDY_TASKS: tuple[str, ...] = (*NAV_TASKS, "lunar_lander")
+#: Why a task outside NAV_TASKS has only its test bags.
+TEST_ONLY = "test bags only: the generated families are built for the 2D tasks"
 #: The trajectory families, in the order the tables show them.
 FAMILIES: dict[str, str] = {
     "test": "the test split's random-policy bags (in distribution)",
@@ -292,7 +298,8 @@ def study_task(
     """Every figure of the study for one task, as a JSON-ready dict.
 
     Args:
-        task: a 2D task (``timer``, ``moving``, ``key``, ``charger``).
+        task: a 2D task (``timer``, ``moving``, ``key``, ``charger``), or ``lunar_lander``
+            (test bags only: no generated families, no visit grid, no RL agent).
         ensemble: an :class:`~spectator.models.EnsembleRewardModel` of the task.
         bags: the task's whole dataset (:class:`~spectator.training.bags.Bags`, true
             rewards included); split with ``split_seed`` as the members were.
@@ -329,8 +336,9 @@ def study_task(
         scored[name] = _score(ensemble, list(states), list(trace.rewards))
         descriptions[name] = description
 
-    histogram = visit_histogram(train_bags.valid_steps(), bins)
-    rare = rarest_cells(histogram, cells)
+    nav = task in NAV_TASKS
+    histogram = visit_histogram(train_bags.valid_steps(), bins) if nav else None
+    rare = rarest_cells(histogram, cells) if histogram is not None else []
     if task in GOAL_TASKS:
         progress(f"{task}: {episodes} goal-directed episodes")
         generated(
@@ -338,14 +346,17 @@ def study_task(
             goal_directed_episodes(task, episodes, rng, epsilon=epsilon),
             FAMILIES["goal"].format(epsilon=epsilon, policy=GOAL_TASKS[task]),
         )
-    progress(f"{task}: {episodes} trajectories in the {cells} least-visited cells")
-    generated(
-        "rare",
-        stay_in_cells(rare, episodes, rng, bins=bins),
-        FAMILIES["rare"].format(cells=cells),
-    )
+    if nav:
+        progress(f"{task}: {episodes} trajectories in the {cells} least-visited cells")
+        generated(
+            "rare",
+            stay_in_cells(rare, episodes, rng, bins=bins),
+            FAMILIES["rare"].format(cells=cells),
+        )
     rl_record: dict[str, Any] = {"skipped": rl_skipped or "not asked for"}
-    if rl is not None:
+    if not nav:
+        rl_record = {"skipped": TEST_ONLY}
+    elif rl is not None:
         generated(
             "rl",
             rl.states,
@@ -376,7 +387,17 @@ def study_task(
         ),
     }
     train_returns = np.asarray(train_bags.returns, dtype=np.float64)
-    visited = histogram.ravel()
+    visits = None
+    if histogram is not None:
+        visited = histogram.ravel()
+        visits = {
+            "bins": bins,
+            "rare_cells": [list(c) for c in rare],
+            "rare_cell_visits": [int(histogram[c]) for c in rare],
+            "median_cell_visits": float(np.median(visited)),
+            "zero_cells": int((visited == 0).sum()),
+            "train_steps": int(visited.sum()),
+        }
     return {
         "task": task,
         "source": source,
@@ -406,14 +427,7 @@ def study_task(
         },
         "families": families,
         "pooled": pooled,
-        "visits": {
-            "bins": bins,
-            "rare_cells": [list(c) for c in rare],
-            "rare_cell_visits": [int(histogram[c]) for c in rare],
-            "median_cell_visits": float(np.median(visited)),
-            "zero_cells": int((visited == 0).sum()),
-            "train_steps": int(visited.sum()),
-        },
+        "visits": visits,
         "goal_policy": {"epsilon": epsilon, "policy": GOAL_TASKS.get(task)},
         "rl": rl_record,
         "samples": {
@@ -465,7 +479,13 @@ def main(argv: Sequence[str] | None = None) -> None:
         prog="python -m experiments.uncertainty",
         description="The ensembles' uncertainty study (docs/guide/uncertainty.md).",
     )
-    parser.add_argument("--tasks", nargs="+", default=list(NAV_TASKS), choices=NAV_TASKS)
+    parser.add_argument(
+        "--tasks",
+        nargs="+",
+        default=list(NAV_TASKS),
+        choices=STUDY_TASKS,
+        help=f"default: the 2D tasks; lunar_lander: {TEST_ONLY}",
+    )
     parser.add_argument("--out", type=Path, default=Path("runs/uncertainty"))
     parser.add_argument("--runs", type=Path, default=Path("runs/ensembles"))
     parser.add_argument("--checkpoints", type=Path, default=Path("models/checkpoints"))
@@ -505,7 +525,7 @@ def main(argv: Sequence[str] | None = None) -> None:
         print(f"{task}: ensemble {found.description}, split seed {found.split_seed}", flush=True)
         bags, _ = dataset_bags(args.data / f"{task}.npz")
         rl, rl_skipped = None, None
-        if task in args.rl_tasks:
+        if task in args.rl_tasks and task in NAV_TASKS:
             print(f"{task}: oracle DoubleDQN agent, {args.rl_episodes} episodes", flush=True)
 
             def tick(n: int, oracle_return: float, task: str = task) -> None:

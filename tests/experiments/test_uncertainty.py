@@ -351,3 +351,59 @@ def test_findings_settle_the_target_only_when_the_numbers_do(tmp_path: Path) -> 
     text = findings_section(load_results(folder))
     assert "On key every trajectory of this family got the same predicted return" in text
     assert "the std grew by less than the error on key" in text  # × 2 against × 3
+
+
+# -- Lunar Lander: its test bags only ---------------------------------------------------------
+
+
+def test_lunar_lander_gets_its_test_bags_and_no_generated_family() -> None:
+    import torch
+
+    from spectator.models import EnsembleRewardModel, ModelConfig, build_model, fit_zscore
+    from spectator.training.bags import Bags
+
+    torch.set_num_threads(1)
+    rng = np.random.default_rng(0)
+    n, T = 30, 20
+    obs = rng.normal(size=(n, T, 8)).astype(np.float32)
+    rewards = obs[..., 0].copy()
+    bags = Bags(obs, np.full(n, T), rewards.sum(1), rewards)
+    members = []
+    for i in range(3):
+        torch.manual_seed(i)
+        config = ModelConfig.from_preset("csc", "lunar", normaliser=fit_zscore(obs.reshape(-1, 8)))
+        members.append(build_model(config))
+    result = study_task("lunar_lander", EnsembleRewardModel(members).eval(), bags, n_boot=20)
+    r = json.loads(json.dumps(result))
+    assert set(r["families"]) == {"test"} and r["visits"] is None
+    assert r["rl"] == {
+        "skipped": "test bags only: the generated families are built for the 2D tasks"
+    }
+    assert r["correlation"]["return"]["n"] == r["bags"]["test"] == r["families"]["test"]["n"]
+    assert -1.0 <= r["correlation"]["return"]["spearman"] <= 1.0
+
+
+def test_the_page_shows_lunar_lander_outside_the_2d_target(tmp_path: Path) -> None:
+    results = tmp_path / "results"
+    results.mkdir()
+    for task, rho in (("key", 0.45), ("timer", 0.10), ("lunar_lander", 0.60)):
+        fixture = _fixture(task, rho=rho, ensemble_mse=0.015, std_ratio=2.5)
+        if task == "lunar_lander":
+            fixture["visits"] = None
+            fixture["families"] = {"test": fixture["families"]["test"]}
+            fixture["samples"] = {"test": fixture["samples"]["test"]}
+            fixture["rl"] = {"skipped": "test bags only: the generated families are built for "
+                                        "the 2D tasks"}  # fmt: skip
+        (results / f"{task}.json").write_text(json.dumps(fixture))
+    page = tmp_path / "docs" / "uncertainty.md"
+    write_report(results, page, tmp_path / "docs")
+    text = page.read_text()
+    # The target counts the 2D tasks; Lunar Lander is reported beside it.
+    assert "≥ 0.3 on 1 of 2 2D tasks (timer 0.10, key 0.45)" in text
+    assert "Outside the target: lunar_lander 0.60." in text
+    assert "Not in this page: moving, charger" in text  # not Lunar Lander
+    assert "| lunar_lander | 0.0100, 0.0200, 0.0300 |" in text  # in the accuracy table
+    ood = text[text.index("<!-- BEGIN uncertainty-ood -->") :]
+    assert "**lunar_lander**" in ood
+    assert "Test bags only: the generated families are built for the 2D tasks." in ood
+    assert (tmp_path / "docs" / "uncertainty-lunar_lander.png").exists()
