@@ -469,10 +469,11 @@ table below names the runs each holds). Run k trains from seed k, so the members
 in their initialisation, batch order and dropout; where the recipe trains several starts per
 run (Moving: two), each run keeps the start with the lowest validation return MSE. The study
 reads the highest shipped version (without one, the runs r00… as one ensemble).
-Lunar Lander's (`lunar_lander-ens-csc`) holds four CSC candidates at its recipe on split 0 of
-its 9,762 scripted-pilot bags, each trained alone (`--first-repeat k --repeats 1`), all four
-shipped (`--best 4`); it gets items 1 and 2 below only (`--tasks lunar_lander`), as the
-generated families are built for the 2D tasks, and it is not one of the target's tasks.
+Lunar Lander's (`lunar_lander-ens-csc`) holds the three best of five CSC candidates at its
+recipe on split 0 of its scripted-pilot bags, each trained alone (`--first-repeat k --repeats
+1`; `--best 3`, as two of the five stalled on a plateau: the script's header gives their
+figures); it gets items 1 and 2 below only (`--tasks lunar_lander`), as the generated
+families are built for the 2D tasks, and it is not one of the target's tasks.
 
 ## What was measured
 

@@ -455,7 +455,7 @@ def write_summary_csv(out: Path) -> Path:
     with path.open("w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=CSV_FIELDS)
         writer.writeheader()
-        for task in NAV_TASKS:
+        for task in STUDY_TASKS:
             result_file = out / f"{task}.json"
             if not result_file.exists():
                 continue

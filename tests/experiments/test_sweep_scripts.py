@@ -72,7 +72,7 @@ echo "trained $dir"
 @pytest.fixture
 def sandbox(tmp_path: Path) -> tuple[Path, dict[str, str]]:
     (tmp_path / "experiments" / "scripts").mkdir(parents=True)
-    for name in ("train_all.sh", "label_noise.sh", "rl_all.sh"):
+    for name in ("train_all.sh", "label_noise.sh", "rl_all.sh", "ensembles.sh"):
         shutil.copy(SCRIPTS / name, tmp_path / "experiments" / "scripts" / name)
     bin_dir = tmp_path / "bin"
     bin_dir.mkdir()
@@ -118,6 +118,36 @@ def test_two_label_noise_sweeps_train_each_run_once(sandbox: tuple[Path, dict[st
     for log in (root / "runs" / "logs").glob("timer-csc-noise*.log"):
         text = log.read_text()
         assert text.startswith("training ") and "trained " in text, log  # never truncated
+
+
+def test_the_ensembles_script_trains_each_task_as_documented_and_ships_the_best(
+    sandbox: tuple[Path, dict[str, str]],
+) -> None:
+    """A 2D task's candidates in one batched call, Lunar Lander's one job each; all on split
+    0; then one `spectator models ensemble` a task (Lunar Lander: the best three)."""
+    root, env = sandbox
+    done = subprocess.run(
+        ["bash", str(root / "experiments/scripts/ensembles.sh"), "key", "lunar_lander"],
+        env=env, capture_output=True, text=True, timeout=120, check=False,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stdout + done.stderr
+    calls = (root / "calls").read_text().splitlines()
+    assert sorted(c for c in calls if c.startswith("data ")) == [
+        "data generate key --out data/key.npz",
+        "data generate lunar_lander --out data/lunar_lander.npz",
+    ]
+    trains = sorted(c for c in calls if c.startswith("train "))
+    tail = "--split-seed 0 --out runs/ensembles --quiet"
+    assert trains == sorted(
+        [f"train --task key --model csc --first-repeat 0 --repeats 5 {tail}"]
+        + [f"train --task lunar_lander --model csc --first-repeat {k} --repeats 1 {tail}"
+           for k in range(5)]
+    )  # fmt: skip
+    assert [c for c in calls if c.startswith("models ")] == [
+        "models ensemble --runs runs/ensembles/key/csc --best 5 --out models/checkpoints",
+        "models ensemble --runs runs/ensembles/lunar_lander/csc --best 3 --out models/checkpoints",
+    ]
+    assert (root / "runs" / "logs" / "ensembles-lunar_lander-r4.log").exists()
 
 
 def test_two_training_sweeps_train_each_run_once(sandbox: tuple[Path, dict[str, str]]) -> None:

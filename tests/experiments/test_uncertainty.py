@@ -407,3 +407,5 @@ def test_the_page_shows_lunar_lander_outside_the_2d_target(tmp_path: Path) -> No
     assert "**lunar_lander**" in ood
     assert "Test bags only: the generated families are built for the 2D tasks." in ood
     assert (tmp_path / "docs" / "uncertainty-lunar_lander.png").exists()
+    rows = write_summary_csv(results).read_text().splitlines()
+    assert [r.split(",")[:2] for r in rows[1:]][-1] == ["lunar_lander", "test"]
