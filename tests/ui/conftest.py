@@ -69,8 +69,13 @@ def server(
         server.stop()
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="module")
 def browser() -> Iterator[Any]:
+    """Chromium under Playwright's sync API, one a test module: while it is open, the
+    worker's main thread has Playwright's event loop running, and a later test of another
+    module that runs a loop of its own there (tests/service/test_fast_steps.py) fails with
+    "Cannot run the event loop while another loop is running" (seen when `--dist worksteal`
+    ran such a test after a browser test on one worker)."""
     executable = chromium_or_skip()
     from playwright.sync_api import sync_playwright
 
