@@ -307,6 +307,7 @@ def findings_section(results: dict[str, Result]) -> str:
     others = [t for t in tasks if t not in NAV_TASKS]
     meets = [t for t in nav if results[t]["correlation"]["return"]["meets_target"]]
     not_studied = len(NAV_TASKS) - len(nav)
+    kind = "2D tasks" if others else "tasks"  # named so only beside a task outside them
     if len(meets) >= TARGET_TASKS:
         verdict = "met"
     elif len(meets) + not_studied < TARGET_TASKS:
@@ -315,11 +316,10 @@ def findings_section(results: dict[str, Result]) -> str:
         verdict = f"not settled yet ({not_studied} of the {len(NAV_TASKS)} tasks not studied)"
     lines.append(
         f"- **Bag level, test split:** Spearman's ρ between `return_std` and the absolute "
-        f"return error is ≥ {TARGET_RHO} on {_fraction(len(meets), len(nav))} "
-        f"{'2D ' if others else ''}tasks ("
+        f"return error is ≥ {TARGET_RHO} on {_fraction(len(meets), len(nav))} {kind} ("
         + ", ".join(f"{t} {_f(rho[t])}" for t in nav)
         + f"); the issue's target (≥ {TARGET_RHO} on at least {TARGET_TASKS} of the "
-        f"{len(NAV_TASKS)} {'2D ' if others else ''}tasks) is {verdict}."
+        f"{len(NAV_TASKS)} {kind}) is {verdict}."
         + (
             " Outside the target: " + ", ".join(f"{t} {_f(rho[t])}" for t in others) + "."
             if others

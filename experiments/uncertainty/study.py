@@ -277,6 +277,21 @@ def _accuracy(ensemble: Any, test_bags: Any, recorded: Sequence[dict[str, Any]])
     }
 
 
+def _visit_record(
+    histogram: NDArray[np.integer], rare: Sequence[tuple[int, int]], bins: int
+) -> dict[str, Any]:
+    """The visit grid's figures as the page shows them."""
+    visited = histogram.ravel()
+    return {
+        "bins": bins,
+        "rare_cells": [list(c) for c in rare],
+        "rare_cell_visits": [int(histogram[c]) for c in rare],
+        "median_cell_visits": float(np.median(visited)),
+        "zero_cells": int((visited == 0).sum()),
+        "train_steps": int(visited.sum()),
+    }
+
+
 def study_task(
     task: str,
     ensemble: Any,
@@ -336,9 +351,12 @@ def study_task(
         scored[name] = _score(ensemble, list(states), list(trace.rewards))
         descriptions[name] = description
 
-    nav = task in NAV_TASKS
-    histogram = visit_histogram(train_bags.valid_steps(), bins) if nav else None
-    rare = rarest_cells(histogram, cells) if histogram is not None else []
+    nav = task in NAV_TASKS  # the generated families and the visit grid are 2D
+    visits = None
+    if nav:
+        histogram = visit_histogram(train_bags.valid_steps(), bins)
+        rare = rarest_cells(histogram, cells)
+        visits = _visit_record(histogram, rare, bins)
     if task in GOAL_TASKS:
         progress(f"{task}: {episodes} goal-directed episodes")
         generated(
@@ -387,17 +405,6 @@ def study_task(
         ),
     }
     train_returns = np.asarray(train_bags.returns, dtype=np.float64)
-    visits = None
-    if histogram is not None:
-        visited = histogram.ravel()
-        visits = {
-            "bins": bins,
-            "rare_cells": [list(c) for c in rare],
-            "rare_cell_visits": [int(histogram[c]) for c in rare],
-            "median_cell_visits": float(np.median(visited)),
-            "zero_cells": int((visited == 0).sum()),
-            "train_steps": int(visited.sum()),
-        }
     return {
         "task": task,
         "source": source,
