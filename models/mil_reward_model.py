@@ -29,6 +29,7 @@ from torch import Tensor, nn
 from spectator.models import lstm_kernel
 from spectator.models.config import Architecture, ModelConfig
 from spectator.models.normaliser import InputNormaliser
+from spectator.models.relu_dropout import relu_dropout
 
 __all__ = ["MILOutput", "MILRewardModel", "Prediction", "StepState"]
 
@@ -85,22 +86,59 @@ class FastDropout(nn.Module):
         self.rate = self._threshold / 256
         self.scale = 1.0 / (1.0 - self.rate)
 
+    @staticmethod
+    def draws(seed: int, shape: tuple[int, ...]) -> np.ndarray:
+        """The uint8 draws (``shape``) a mask drawn from ``seed`` compares to the threshold."""
+        n = math.prod(shape)
+        return np.random.PCG64(seed).random_raw((n + 7) // 8).view(np.uint8)[:n].reshape(shape)
+
     def mask(self, seed: int, shape: tuple[int, ...], out: np.ndarray | None = None) -> np.ndarray:
         """The mask (float32, ``shape``: 0 where dropped, :attr:`scale` where kept) drawn from
         ``seed``, written into ``out`` (a float32 view of that shape) if given."""
-        n = math.prod(shape)
-        draws = np.random.PCG64(seed).random_raw((n + 7) // 8).view(np.uint8)[:n]
-        keep = draws.reshape(shape) >= self._threshold
+        keep = self.draws(seed, shape) >= self._threshold
         return np.multiply(keep, np.float32(self.scale), dtype=np.float32, out=out)
 
+    @property
+    def active(self) -> bool:
+        """Whether the layer drops anything now (training, and a rate above 0)."""
+        return self.training and self._threshold > 0
+
     def forward(self, x: Tensor) -> Tensor:
-        if not self.training or self._threshold == 0:
+        if not self.active:
             return x
         seed = int(torch.randint(0, 2**62, (1,)))
         return x * torch.from_numpy(self.mask(seed, tuple(x.shape)))
 
+    def after_relu(self, z: Tensor) -> Tensor:
+        """``self(relu(z))`` (the same seed drawn, the same mask) as one pass
+        (:func:`~spectator.models.relu_dropout.relu_dropout`)."""
+        if not self.active:
+            return F.relu(z)
+        seed = int(torch.randint(0, 2**62, (1,)))
+        return relu_dropout(z, self.draws(seed, tuple(z.shape)), self._threshold, self.scale)
+
     def extra_repr(self) -> str:
         return f"p={self.p}"
+
+
+class _MLP(nn.Sequential):
+    """An ``nn.Sequential`` of Linear, ReLU and :class:`FastDropout` layers that runs each
+    ReLU with the dropout after it as one pass (:meth:`FastDropout.after_relu`); the same
+    modules, names and state as the plain ``Sequential``."""
+
+    def forward(self, x: Tensor) -> Tensor:
+        modules = list(self)
+        i = 0
+        while i < len(modules):
+            module = modules[i]
+            after = modules[i + 1] if i + 1 < len(modules) else None
+            if isinstance(module, nn.ReLU) and isinstance(after, FastDropout):
+                x = after.after_relu(x)
+                i += 2
+            else:
+                x = module(x)
+                i += 1
+        return x
 
 
 def _mlp(sizes: Sequence[int], dropout: float, *, last_linear: bool) -> nn.Sequential:
@@ -112,7 +150,7 @@ def _mlp(sizes: Sequence[int], dropout: float, *, last_linear: bool) -> nn.Seque
         layers.append(nn.ReLU())
         if dropout > 0:
             layers.append(FastDropout(dropout))
-    return nn.Sequential(*layers)
+    return _MLP(*layers)
 
 
 class MILRewardModel(nn.Module):

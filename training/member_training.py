@@ -51,6 +51,7 @@ from torch.func import functional_call
 
 from spectator.models import MILRewardModel, lstm_kernel
 from spectator.models.mil_reward_model import FastDropout
+from spectator.models.relu_dropout import relu_dropout
 from spectator.training.bags import Bags
 from spectator.training.label_forms import FormHead, FormStep, FormTraining, LabelForms
 from spectator.training.metrics import evaluate_bags
@@ -245,27 +246,28 @@ class _Forward:
                                    "bias_hh_l0": zeros}  # fmt: skip
         return self._identities[n]
 
-    def _linear(self, z: Tensor, prefix: str, name: str, index: Tensor) -> Tensor:
+    def _linear(self, z: Tensor, prefix: str, name: str, index: Tensor | slice) -> Tensor:
         w = self.stack.params[f"{prefix}.{name}.weight"][index]  # K,out,in
         b = self.stack.params[f"{prefix}.{name}.bias"][index]  # K,out
         return torch.baddbmm(b[:, None, :], z, w.transpose(1, 2))  # K,N,out
 
     @staticmethod
-    def _dropout(
+    def _relu_dropout(
         z: Tensor, layer: FastDropout, gens: list[torch.Generator], shapes: list[tuple[int, int]]
     ) -> Tensor:
-        """Each member's mask drawn as :class:`FastDropout` would draw it on its own batch
-        (B_k, T_k, W) from its own generator, laid into the padded (B, T) grid."""
+        """``relu(z)``, then each member's dropout mask as :class:`FastDropout` would draw it on
+        its own batch (B_k, T_k, W) from its own generator, laid into the padded (B, T) grid
+        (padding dropped): one pass (:func:`spectator.models.relu_dropout.relu_dropout`)."""
         K, _, W = z.shape
         B = max(b for b, _ in shapes)
         T = z.shape[1] // B
-        mask = np.zeros((K, B, T, W), np.float32)
+        draws = np.zeros((K, B, T, W), np.uint8)
         for k, (gen, (b, t)) in enumerate(zip(gens, shapes, strict=True)):
             seed = int(torch.randint(0, 2**62, (1,), generator=gen))
-            layer.mask(seed, (b, t, W), out=mask[k, :b, :t])
-        return z * torch.from_numpy(mask).view(K, B * T, W)
+            draws[k, :b, :t] = layer.draws(seed, (b, t, W))
+        return relu_dropout(z, draws, layer._threshold, layer.scale)
 
-    def _run_lstm(self, e: Tensor, index: Tensor, B: int, T: int) -> Tensor:  # noqa: N803
+    def _run_lstm(self, e: Tensor, index: Tensor | slice, B: int, T: int) -> Tensor:  # noqa: N803
         """h (K, B·T, H) of every member's LSTM on its embeddings e (K, B·T, E)."""
         K, _, E = e.shape
         H = self.hidden
@@ -312,7 +314,10 @@ class _Forward:
         gens: list[torch.Generator] | None,
     ) -> Tensor:
         """Predicted returns (K, B) of each member on its batch (x (B_k, T_k, D), lengths)."""
-        index = torch.from_numpy(members)
+        # Every member (in order): their stacked weights as they are, not gathered (a copy
+        # forward, a scatter backward).
+        every = len(members) == len(self.stack.models)
+        index: Tensor | slice = slice(None) if every else torch.from_numpy(members)
         shapes = [(int(x.shape[0]), int(x.shape[1])) for x, _ in batches]
         B, T = max(b for b, _ in shapes), max(t for _, t in shapes)
         D = self.model.config.obs_dim
@@ -323,9 +328,11 @@ class _Forward:
             lengths[k, : xk.shape[0]] = lk
         z = x.view(len(batches), B * T, D)
         for name, dropout in self.encoder:
-            z = F.relu(self._linear(z, "encoder", name, index))
+            z = self._linear(z, "encoder", name, index)
             if dropout is not None and gens is not None and dropout._threshold:
-                z = self._dropout(z, dropout, gens, shapes)
+                z = self._relu_dropout(z, dropout, gens, shapes)
+            else:
+                z = F.relu(z)
         e = z
         if self.model.uses_lstm:
             h = self._run_lstm(e, index, B, T)
@@ -336,9 +343,10 @@ class _Forward:
         for i, (name, dropout) in enumerate(self.head):
             z = self._linear(z, "head", name, index)
             if i < last:
-                z = F.relu(z)
                 if dropout is not None and gens is not None and dropout._threshold:
-                    z = self._dropout(z, dropout, gens, shapes)
+                    z = self._relu_dropout(z, dropout, gens, shapes)
+                else:
+                    z = F.relu(z)
         out = self.model._output(z).view(len(batches), B, T)
         mask = torch.arange(T)[None, None, :] < lengths[..., None]
         if self.model.cumulative:
