@@ -14,7 +14,8 @@ test split. That scoring is not counted in the clock. The run has *reached its a
 once that pick's test return MSE and reward MSE are both at or below the paper's CSC means
 (the ✓ of docs/paper/results.md). Issue 20's targets: at most 120 s on Timer, Moving and
 Charger, 600 s on Lunar Lander. The time to early stop (what a user waits with the recipe
-as it is) is beside it.
+as it is) is beside it. ``--start j`` trains only the recipe's start j, alone (one member,
+its seed as in the run; Moving's recipe has two starts), kept as ``<task>-s<seed>-start<j>.json``.
 """
 
 from __future__ import annotations
@@ -60,18 +61,28 @@ class Outcome:
     #: When ``measured``'s time and revision were read: "start" (since this field was added)
     #: or "end" (the first outcomes kept: read when the run ended; their load at its start).
     stamped: str = "end"
+    #: ``None``: the recipe's starts together, as ``spectator train`` runs them; j: the
+    #: recipe's start j trained alone (one member: ``--start j``).
+    start: int | None = None
+    #: The start whose pick first met both bars (None: never, or not recorded).
+    reached_by: int | None = None
 
 
-def run(task: str, seed: int) -> Outcome:
-    """One run of ``task`` with ``seed`` (see the module docstring)."""
+def run(task: str, seed: int, start: int | None = None) -> Outcome:
+    """One run of ``task`` with ``seed`` (see the module docstring); with ``start``, only that
+    start of the recipe's, trained alone (its seed as in the run)."""
     bags, _ = dataset_bags(Path(f"data/{task}.npz"))
     train_idx, val_idx, test_idx = split_indices(len(bags), seed=0)
     train, val, test = (bags.subset(i) for i in (train_idx, val_idx, test_idx))
     config = _model_config("csc", get_task(task), train)
     recipe = replace(recipe_for(task, "csc"), threads=1)
-    starts = max(recipe.restarts, 1)
+    every = range(max(recipe.restarts, 1))
+    if start is not None and start not in every:
+        raise ValueError(f"{task}'s recipe has {len(every)} start(s); no start {start}")
+    indices = list(every) if start is None else [start]
+    starts = len(indices)
     models, configs = [], []
-    for j in range(starts):
+    for j in indices:
         start_seed = seed + j * RESTART_SEED_STRIDE
         torch.manual_seed(start_seed)
         models.append(build_model(config))
@@ -82,7 +93,7 @@ def run(task: str, seed: int) -> Outcome:
     best_val = [math.inf] * starts
     scored: list[tuple[float, float] | None] = [None] * starts  # test MSEs of each best
     excluded = 0.0
-    reached: list[tuple[float, int]] = []
+    reached: list[tuple[float, int, int]] = []
     clock = time.perf_counter()
 
     def on_epoch(event: MemberEpoch) -> None:
@@ -99,7 +110,7 @@ def run(task: str, seed: int) -> Outcome:
         figures = scored[pick]
         excluded += time.perf_counter() - t0
         if not reached and figures is not None and figures[0] <= bars[0] and figures[1] <= bars[1]:
-            reached.append((time.perf_counter() - clock - excluded, log.epoch + 1))
+            reached.append((time.perf_counter() - clock - excluded, log.epoch + 1, indices[pick]))
 
     results = train_members(models, [train] * starts, [val] * starts, configs, on_epoch=on_epoch)
     total = time.perf_counter() - clock - excluded
@@ -109,12 +120,14 @@ def run(task: str, seed: int) -> Outcome:
     return Outcome(
         task, seed, reached[0][0] if reached else None, reached[0][1] if reached else None,
         total, sum(r.epochs_run for r in results), final.return_mse, final.reward_mse, bars,
+        start=start, reached_by=reached[0][2] if reached else None,
     )  # fmt: skip
 
 
 def save(outcome: Outcome, folder: Path = SAVED) -> Path:
     folder.mkdir(parents=True, exist_ok=True)
-    path = folder / f"{outcome.task}-s{outcome.seed}.json"
+    alone = "" if outcome.start is None else f"-start{outcome.start}"
+    path = folder / f"{outcome.task}-s{outcome.seed}{alone}.json"
     path.write_text(json.dumps(asdict(outcome), indent=1) + "\n", encoding="utf-8")
     return path
 
@@ -126,10 +139,28 @@ def saved(folder: Path = SAVED) -> list[Outcome]:
         data = json.loads(path.read_text(encoding="utf-8"))
         data["bars"] = tuple(data["bars"])
         out.append(Outcome(**data))
-    return sorted(out, key=lambda o: (ORDER.index(o.task) if o.task in ORDER else 99, o.seed))
+    return sorted(
+        out,
+        key=lambda o: (
+            ORDER.index(o.task) if o.task in ORDER else 99,
+            o.seed,
+            -1 if o.start is None else o.start,
+        ),
+    )
 
 
 ORDER = ["timer", "moving", "charger", "key", "lunar_lander"]
+
+
+def _starts(o: Outcome) -> str:
+    """The starts column: how many trained together, or which one alone, and which reached."""
+    if o.start is not None:
+        return f"start {o.start} alone"
+    n = max(recipe_for(o.task, "csc").restarts, 1)
+    if n == 1:
+        return "1"
+    by = "" if o.reached_by is None else f" (start {o.reached_by} reached)"
+    return f"{n} together{by}"
 
 
 def section(outcomes: list[Outcome]) -> str:
@@ -141,6 +172,7 @@ def section(outcomes: list[Outcome]) -> str:
             [
                 o.task,
                 str(o.seed),
+                _starts(o),
                 f"{o.bars[0]:g} / {o.bars[1]:g}",
                 "never" if o.reached_s is None else f"{o.reached_s:.0f}",
                 "–" if o.reached_epoch is None else str(o.reached_epoch),
@@ -157,14 +189,15 @@ def section(outcomes: list[Outcome]) -> str:
         for o in outcomes
     )
     header = [
-        "task", "seed", "bars: return / reward MSE", "s to reach them", "epoch",
+        "task", "seed", "starts", "bars: return / reward MSE", "s to reach them", "epoch",
         "s to early stop", "epochs (all starts)", "s / epoch", "final test return / reward MSE",
         "target s",
     ]  # fmt: skip
     return (
         "## Time to accuracy, one CSC run (`python -m benchmarks.time_to_accuracy`)\n\n"
         "One run as `spectator train --task T --model csc --repeats 1` trains it (repeat 0's "
-        "split, the recipe, one torch thread; Moving's two starts together). The clock stops "
+        "split, the recipe, one torch thread; Moving's two starts together, and, in the rows "
+        "that say so, one of them trained alone: one member, `--start j`). The clock stops "
         "while the run's current pick is scored on the test split (each time a start's "
         "validation figure improves); the run has reached its accuracy once that pick's test "
         "return and reward MSE are both at or below the paper's CSC means (docs/paper/"
@@ -177,6 +210,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--tasks", nargs="+", default=["timer", "moving", "charger"])
     parser.add_argument("--seeds", nargs="+", type=int, default=[0])
+    parser.add_argument(
+        "--start", type=int, help="train only this start of the recipe's, alone (one member)"
+    )
     parser.add_argument("--out", type=Path, help="write the section into this page")
     parser.add_argument("--report", action="store_true", help="train nothing: write the section")
     parser.add_argument("--saved", type=Path, default=SAVED, help="where outcomes are kept")
@@ -185,7 +221,7 @@ def main() -> None:
         for task in args.tasks:
             for seed in args.seeds:
                 measured = machine_line(os.getloadavg())
-                outcome = replace(run(task, seed), measured=measured, stamped="start")
+                outcome = replace(run(task, seed, args.start), measured=measured, stamped="start")
                 print(outcome, "→", save(outcome, args.saved), flush=True)
     text = section(saved(args.saved))
     print(text)

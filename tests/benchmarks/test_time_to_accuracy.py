@@ -60,3 +60,31 @@ def test_outcomes_are_kept_and_read_back(tmp_path: Path) -> None:
     assert back == [two, one, lunar]
     text = time_to_accuracy.section(back)
     assert "600 met" in text and "- timer, seed 1: m1" in text
+
+
+@pytest.mark.usefixtures("tiny_key")
+def test_a_start_alone_is_one_member_of_the_run(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    """``--start j`` trains the recipe's start j alone: one member, the same seed, so the
+    same model as that start in the run with every start (to float rounding: the stacked
+    products of one and two members round differently)."""
+    two = replace(RECIPES["key"], max_epochs=3, patience=10, restarts=2)
+    monkeypatch.setattr(time_to_accuracy, "recipe_for", lambda task, arch: two)
+    _bars(monkeypatch, (float("inf"), float("inf")))
+    both = time_to_accuracy.run("key", 0)
+    assert both.epochs == 6 and both.start is None and both.reached_by in (0, 1)
+    alone = [time_to_accuracy.run("key", 0, start=j) for j in (0, 1)]
+    assert [o.epochs for o in alone] == [3, 3] and [o.start for o in alone] == [0, 1]
+    assert [o.reached_by for o in alone] == [0, 1]
+    # The run keeps the start with the better validation figure; alone, that start ends the same.
+    kept = [o for o in alone if o.final_return_mse == pytest.approx(both.final_return_mse)]
+    assert len(kept) == 1
+    assert kept[0].final_reward_mse == pytest.approx(both.final_reward_mse, rel=1e-4)
+    with pytest.raises(ValueError, match="no start 2"):
+        time_to_accuracy.run("key", 0, start=2)
+    paths = [time_to_accuracy.save(o, tmp_path).name for o in (both, *alone)]
+    assert paths == ["key-s0.json", "key-s0-start0.json", "key-s0-start1.json"]
+    text = time_to_accuracy.section(time_to_accuracy.saved(tmp_path))
+    assert "| 2 together (start " in text and "| start 0 alone |" in text
+    assert "| start 1 alone |" in text
