@@ -184,7 +184,8 @@ def section(outcomes: list[Outcome]) -> str:
             ]
         )
     when = "\n".join(
-        f"- {o.task}, seed {o.seed}: {o.measured}"
+        f"- {o.task}, seed {o.seed}{'' if o.start is None else f', start {o.start} alone'}: "
+        f"{o.measured}"
         + (" (Time and revision read when the run ended.)" if o.stamped == "end" else "")
         for o in outcomes
     )
@@ -202,8 +203,36 @@ def section(outcomes: list[Outcome]) -> str:
         "validation figure improves); the run has reached its accuracy once that pick's test "
         "return and reward MSE are both at or below the paper's CSC means (docs/paper/"
         "results.md's ✓; Lunar Lander's on labels ÷100). Targets: at most 120 s on a 2D "
-        "task, 600 s on Lunar Lander.\n\n" + markdown_table(header, rows) + "\n" + when + "\n"
+        "task, 600 s on Lunar Lander. This is a shared machine whose speed changes from day "
+        "to day: rows measured on different days (the lines below the table) are not "
+        "comparable in seconds.\n\n"
+        + markdown_table(header, rows)
+        + "\n"
+        + "".join(f"{line}\n\n" for line in _alone_remarks(outcomes))
+        + when
+        + "\n"
     )
+
+
+def _alone_remarks(outcomes: list[Outcome]) -> list[str]:
+    """Where a start that reached the bars in the run with every start did otherwise alone."""
+    lines = []
+    for o in outcomes:
+        if o.start is not None or o.reached_by is None:
+            continue
+        for a in outcomes:
+            same = (a.task, a.seed, a.start) == (o.task, o.seed, o.reached_by)
+            if same and a.reached_epoch != o.reached_epoch:
+                alone = "never" if a.reached_s is None else f"at epoch {a.reached_epoch}"
+                lines.append(
+                    f"{o.task}, seed {o.seed}: start {o.reached_by} reached the bars at epoch "
+                    f"{o.reached_epoch} in the run with every start, alone {alone} (final test "
+                    f"reward MSE {a.final_reward_mse:.3g}). A start alone is the same member "
+                    "to float rounding only: the stacked products of one and of several "
+                    "members round differently, and over hundreds of epochs that is enough "
+                    "for a start to end elsewhere."
+                )
+    return lines
 
 
 def main() -> None:

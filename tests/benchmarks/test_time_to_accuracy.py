@@ -88,3 +88,21 @@ def test_a_start_alone_is_one_member_of_the_run(
     text = time_to_accuracy.section(time_to_accuracy.saved(tmp_path))
     assert "| 2 together (start " in text and "| start 0 alone |" in text
     assert "| start 1 alone |" in text
+
+
+def test_the_page_says_where_a_start_alone_ended_otherwise() -> None:
+    both = time_to_accuracy.Outcome(
+        "moving", 0, 300.0, 93, 900.0, 574, 2.8, 0.017, (5.3, 0.026), reached_by=1
+    )
+    alone = time_to_accuracy.Outcome(
+        "moving", 0, None, None, 550.0, 300, 4.0, 0.044, (5.3, 0.026), start=1
+    )
+    other = time_to_accuracy.Outcome(
+        "moving", 0, 280.0, 138, 500.0, 252, 3.3, 0.019, (5.3, 0.026), start=0
+    )
+    text = time_to_accuracy.section([both, other, alone])
+    assert "start 1 reached the bars at epoch 93 in the run with every start, alone never" in text
+    assert "start 0 reached" not in text  # start 0 did not reach in the run with both
+    assert "- moving, seed 0, start 1 alone: " in text
+    same = replace(alone, reached_s=300.0, reached_epoch=93)
+    assert "alone never" not in time_to_accuracy.section([both, same])
