@@ -29,7 +29,7 @@ from torch import Tensor, nn
 from spectator.models import lstm_kernel
 from spectator.models.config import Architecture, ModelConfig
 from spectator.models.normaliser import InputNormaliser
-from spectator.models.relu_dropout import relu_dropout
+from spectator.models.relu_dropout import relu_dropout, scaled_mask
 
 __all__ = ["MILOutput", "MILRewardModel", "Prediction", "StepState"]
 
@@ -95,8 +95,7 @@ class FastDropout(nn.Module):
     def mask(self, seed: int, shape: tuple[int, ...], out: np.ndarray | None = None) -> np.ndarray:
         """The mask (float32, ``shape``: 0 where dropped, :attr:`scale` where kept) drawn from
         ``seed``, written into ``out`` (a float32 view of that shape) if given."""
-        keep = self.draws(seed, shape) >= self._threshold
-        return np.multiply(keep, np.float32(self.scale), dtype=np.float32, out=out)
+        return scaled_mask(self.draws(seed, shape), self._threshold, self.scale, out)
 
     @property
     def active(self) -> bool:

@@ -24,12 +24,20 @@ from torch import Tensor
 
 from spectator.models import lstm_kernel
 
-__all__ = ["applies", "relu_dropout"]
+__all__ = ["applies", "relu_dropout", "scaled_mask"]
 
 
 def applies(z: Tensor) -> bool:
     """Whether the compiled pass serves ``z``: float32 on the CPU, numba installed."""
     return lstm_kernel.applies(z)
+
+
+def scaled_mask(
+    draws: np.ndarray, threshold: int, scale: float, out: np.ndarray | None = None
+) -> np.ndarray:
+    """The dropout mask of these draws (float32: 0 where a draw is below ``threshold``,
+    ``scale`` elsewhere), written into ``out`` (a float32 array of their shape) if given."""
+    return np.multiply(draws >= threshold, np.float32(scale), dtype=np.float32, out=out)
 
 
 def _loops() -> Any:
@@ -71,5 +79,5 @@ def relu_dropout(z: Tensor, draws: np.ndarray, threshold: int, scale: float) -> 
     if applies(z):
         out: Tensor = _ReluDropout.apply(z, draws, threshold, scale)  # type: ignore[no-untyped-call]
         return out
-    keep = np.multiply(draws >= threshold, np.float32(scale), dtype=np.float32)
-    return torch.relu(z) * torch.from_numpy(keep.reshape(tuple(z.shape))).to(z.device, z.dtype)
+    mask = scaled_mask(draws.reshape(tuple(z.shape)), threshold, scale)
+    return torch.relu(z) * torch.from_numpy(mask).to(z.device, z.dtype)
