@@ -40,6 +40,7 @@ TARGET_TASKS = 3
 FAMILY_TITLES: dict[str, str] = {
     "test": "test bags (in distribution)",
     "goal": "goal-directed policy",
+    "random": "random actions",
     "rare": "least-visited cells",
     "rl": "oracle RL agent, late episodes",
 }
@@ -247,21 +248,59 @@ def ood_section(results: dict[str, Result]) -> str:
             f"({c[0]}, {c[1]}): {n}"
             for c, n in zip(v["rare_cells"], v["rare_cell_visits"], strict=True)
         )
-        rl = r["rl"]
-        rl_line = (
-            f"RL agent: {rl['agent']} on the oracle's reward (hidden state appended), seed "
-            f"{rl['seed']}, {rl['episodes_trained']} episodes ({rl['wall_s']} s); its last "
-            f"{rl['episodes_kept']} episodes' mean oracle return "
-            f"{_f(rl['mean_oracle_return_kept'], 1)}."
-            if "skipped" not in rl
-            else f"RL agent: not run ({rl['skipped']})."
-        )
+        rl_line = _rl_line(r["rl"])
+        if "x_range" in v:  # Lunar Lander's position grid
+            blocks.append(_position_grid_line(v, cells) + f" {rl_line}")
+            continue
         blocks.append(
             f"Visit grid {v['bins']}×{v['bins']} over {v['train_steps']:,} training steps: "
             f"{v['zero_cells']} cells never visited; median cell {v['median_cell_visits']:g} "
             f"visits; the least-visited cells (x-cell, y-cell): visits: {cells}. {rl_line}"
         )
     return "\n\n".join(blocks)
+
+
+def _rl_line(rl: dict[str, Any]) -> str:
+    if "skipped" in rl:
+        return f"RL agent: not run ({rl['skipped']})."
+    freq = rl.get("settings", {}).get("train_freq", 1)
+    updates = f", one update every {freq} steps" if freq > 1 else ""
+    length = (
+        f" (mean length {rl['mean_length_kept']:.0f} steps)" if "mean_length_kept" in rl else ""
+    )
+    return (
+        f"RL agent: {rl['agent']} on the oracle's reward (hidden state appended), seed "
+        f"{rl['seed']}, {rl['episodes_trained']} episodes{updates} ({rl['wall_s']} s); its "
+        f"last {rl['episodes_kept']} episodes' mean oracle return "
+        f"{_f(rl['mean_oracle_return_kept'], 1)}{length}."
+    )
+
+
+def _position_grid_line(v: dict[str, Any], cells: str) -> str:
+    """Lunar Lander's grid over the training bags' positions, and the cells it held."""
+    (x0, x1), (y0, y1) = v["x_range"], v["y_range"]
+    where = ", ".join(
+        f"{FAMILY_TITLES.get(name, name)} {f['never_visited_fraction']:.0%} "
+        f"({f['median_cell_visits']:,.0f})"
+        for name, f in v["family_steps"].items()
+    )
+    steps = v["held_median_steps_to_cell"]
+    reached = "" if steps is None else f" (median: by step {steps:g})"
+    return (
+        f"Position grid {v['bins']}×{v['bins']} over x {x0:.2f} to {x1:.2f} and y {y0:.2f} to "
+        f"{y1:.2f} ({v['range_from']}), {v['train_steps']:,} training steps: "
+        f"{v['zero_cells']} cells never visited; median cell {v['median_cell_visits']:g} "
+        f"visits. The cells a lander can hold are the {v['holdable_cells']} whose lower edge "
+        f"is at or above y = {v['holdable_floor']:g} (no ground is higher), "
+        f"{v['holdable_zero_cells']} of them never visited (median "
+        f"{v['holdable_median_cell_visits']:g} visits); the least-visited of them (x-cell, "
+        f"y-cell): visits: {cells}. Of the holding pilot's episodes (throttle noise "
+        f"{v['hold_noise']:g}; each starts at the top centre, as every episode does), "
+        f"{_fraction(v['held_reached'], v['held_episodes'])} reached their cell{reached}; "
+        f"an episode spent {v['held_in_cell_fraction']:.0%} of its steps in its cell on "
+        f"average. Steps in cells no training step visited (or outside the grid), and the "
+        f"median training visits of a step's cell: {where}."
+    )
 
 
 def _range(values: Sequence[float]) -> str:
@@ -470,10 +509,11 @@ in their initialisation, batch order and dropout; where the recipe trains severa
 run (Moving: two), each run keeps the start with the lowest validation return MSE. The study
 reads the highest shipped version (without one, the runs r00… as one ensemble).
 Lunar Lander's (`lunar_lander-ens-csc`) holds the three best of five CSC candidates at its
-recipe on split 0 of its scripted-pilot bags, each trained alone (`--first-repeat k --repeats
-1`; `--best 3`, as two of the five stalled on a plateau: the script's header gives their
-figures); it gets items 1 and 2 below only (`--tasks lunar_lander`), as the generated
-families are built for the 2D tasks, and it is not one of the target's tasks.
+recipe on split 0 of its scripted-pilot bags (`spectator data generate lunar_lander`: seed 0,
+the default size), each trained alone (`--first-repeat k --repeats 1`; `--best 3`, as two of
+the five stalled on a plateau: the script's header gives their figures); it gets all three
+items below, with out-of-distribution families of its own (`--tasks lunar_lander`), and it
+is not one of the target's tasks.
 
 ## What was measured
 
@@ -499,6 +539,31 @@ experiments.uncertainty`, one torch thread):
    - *oracle RL agent*: where trained, the last 50 of 300 episodes of the paper's
      DoubleDQN agent on the oracle's reward with its hidden state (the `oracle` source of
      `experiments/rl`), ε decaying over the first 150 episodes.
+
+   Lunar Lander's bags were flown by scripted pilots (`training/datasets/lunar_controller.py`),
+   so its families are its own (`experiments/uncertainty/lunar_families.py`), each episode
+   flown in the dataset's environment (up to 500 steps, ending when the lander leaves
+   |x| ≤ 1, as `fly_episode` flies them):
+   - *random actions*: 300 episodes whose every action (main, side engine) is drawn
+     uniformly from [−1, 1]², with no pilot (a pilot's throttle follows its flight law);
+   - *least-visited cells*: the training bags' positions (x, y) counted on a 20 × 20 grid
+     over the range they cover (the least to the greatest x and y; the note under Lunar
+     Lander's table below gives it). Only cells a lander can hold in every episode are
+     candidates: those whose lower edge is at or above y = 0.5, the highest the ground can
+     be (gymnasium's terrain is at most half the viewport high, the pad at a quarter; a
+     lower cell is under the pad, or beside it under the ground in some terrains). Of those,
+     the 8 least visited (fewest first, ties in row-major order as on the 2D grid); 300
+     episodes, each holding the centre of one of them in turn for the whole episode with
+     the pilots' flight law (`track_point`, its target raised by the 0.12 the hovering
+     lander sags), throttle noise 0.05. Every episode starts at the top centre, so each
+     first flies towards its cell, and that law closes on a point's x slowly: the note
+     says how many episodes reached their cell and how much of every family's time was
+     spent in cells no training step visited;
+   - *oracle RL agent*: the last 50 of 800 episodes of the paper's SAC agent on the oracle's
+     reward with its hidden state (the `oracle` source of `experiments/rl`), at the paper's
+     settings but one update every 4 steps, as the repository's Lunar Lander runs
+     (`runs/rl-lunar`, whose oracle agents' returns level off over their last 150 of 800
+     episodes).
 
 These are the study's defaults; the tables give each family's size as run. The tables
 below are generated; the command beside each reproduces it.

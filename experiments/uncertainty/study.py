@@ -1,16 +1,19 @@
 """The uncertainty study (issue 20): does an ensemble's spread mean something?
 
-For each 2D task (and Lunar Lander, items 1 and 2 only), on the test split of the split its
-members shared, :func:`study_task` measures
+For each 2D task and Lunar Lander, on the test split of the split its members shared,
+:func:`study_task` measures
 
 1. accuracy: each member's, the ensemble mean's and the median member's test return and
    reward MSE (:func:`~spectator.training.metrics.evaluate_bags`, label-scaled);
 2. rank correlation (Spearman) between each test bag's ``return_std`` and its absolute
    return error, and, over every step, between ``reward_std`` and the absolute reward error;
 3. the std, the oracle's error and the AUROC of ``return_std`` against the test bags on
-   trajectories the training data did not look like: a scripted goal-directed policy
-   (``goal``), trajectories that stay in the cells the training bags visited least
-   (``rare``), and an oracle RL agent's late episodes (``rl``, where trained).
+   trajectories the training data did not look like. On a 2D task: a scripted goal-directed
+   policy (``goal``), trajectories that stay in the cells the training bags visited least
+   (``rare``), and an oracle DoubleDQN agent's late episodes (``rl``, where trained). On
+   Lunar Lander (:mod:`experiments.uncertainty.lunar_families`): uniformly random actions
+   (``random``), a pilot that holds one of the position cells the training bags visited
+   least (``rare``), and an oracle SAC agent's late episodes (``rl``, where trained).
 
 ``python -m experiments.uncertainty`` runs it and writes ``<out>/<task>.json`` and
 ``<out>/summary.csv``; ``python -m experiments.uncertainty.report`` draws the figures and
@@ -33,6 +36,17 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from experiments.uncertainty.lunar_families import (
+    GROUND_CEILING,
+    HOLD_NOISE,
+    PositionGrid,
+    hold_cell_episodes,
+    holdable_cells,
+    position_histogram,
+    random_action_episodes,
+    rarest_holdable_cells,
+)
+from experiments.uncertainty.rl_episodes import LUNAR_TRAIN_FREQ
 from experiments.uncertainty.stats import auroc, spearman, spearman_ci
 from experiments.uncertainty.trajectories import (
     GOAL_TASKS,
@@ -44,6 +58,8 @@ from experiments.uncertainty.trajectories import (
 
 __all__ = [
     "FAMILIES",
+    "LUNAR_FAMILIES",
+    "LUNAR_TASK",
     "NAV_TASKS",
     "STUDY_TASKS",
     "EnsembleSource",
@@ -54,17 +70,27 @@ __all__ = [
 ]
 
 NAV_TASKS: tuple[str, ...] = ("timer", "moving", "key", "charger")
-#: Every task the study takes: the 2D ones and Lunar Lander, whose trajectories the generated
-#: families (a 2D visit grid, scripted 2D policies) do not apply to; it gets items 1 and 2.
-STUDY_TASKS: tuple[str, ...] = (*NAV_TASKS, "lunar_lander")
-#: Why a task outside NAV_TASKS has only its test bags.
+LUNAR_TASK = "lunar_lander"
+#: Every task the study takes: the 2D ones and Lunar Lander (its own families:
+#: :data:`LUNAR_FAMILIES`).
+STUDY_TASKS: tuple[str, ...] = (*NAV_TASKS, LUNAR_TASK)
+#: What the report says of a result with test bags only (Lunar Lander's before it had its
+#: own families; kept so that such a result still renders).
 TEST_ONLY = "test bags only: the generated families are built for the 2D tasks"
-#: The trajectory families, in the order the tables show them.
+#: The 2D tasks' trajectory families.
 FAMILIES: dict[str, str] = {
     "test": "the test split's random-policy bags (in distribution)",
     "goal": "a scripted goal-directed policy, ε = {epsilon}: {policy}",
     "rare": "trajectories that stay in the {cells} grid cells the training bags visited least",
     "rl": "the last {keep} of {episodes} episodes of an oracle DoubleDQN agent",
+}
+#: Lunar Lander's trajectory families.
+LUNAR_FAMILIES: dict[str, str] = {
+    "test": "the test split's scripted-pilot bags (in distribution)",
+    "random": "episodes of uniformly random actions in [-1, 1]² (no pilot)",
+    "rare": "episodes whose pilot holds the centre of one of the {cells} position cells a "
+    "lander can hold that the training bags visited least (throttle noise {noise})",
+    "rl": "the last {keep} of {episodes} episodes of an oracle SAC agent",
 }
 CSV_FIELDS = (
     "task",
@@ -292,6 +318,46 @@ def _visit_record(
     }
 
 
+def _lunar_visit_record(
+    grid: PositionGrid,
+    histogram: NDArray[np.integer],
+    holdable: NDArray[np.bool_],
+    rare: Sequence[tuple[int, int]],
+    families: dict[str, Sequence[NDArray[np.float32]]],
+    hold_noise: float,
+) -> dict[str, Any]:
+    """Lunar Lander's position grid as the page shows it: the 2D record, with the grid's
+    range, which cells could be held, how much of its episodes the holding pilot spent in
+    its cell, and, per family, how often its steps were where the training bags were."""
+    own = [grid.contains(rare[k % len(rare)], e[:, :2]) for k, e in enumerate(families["rare"])]
+    first = [int(np.argmax(inside)) for inside in own if inside.any()]  # step it got there
+    counts = np.asarray(histogram)[holdable]
+    steps = {}
+    for name, episodes in families.items():
+        visits = grid.visits_at(histogram, np.concatenate([e[:, :2] for e in episodes]))
+        steps[name] = {
+            "never_visited_fraction": float((visits == 0).mean()),
+            "median_cell_visits": float(np.median(visits)),
+        }
+    return {
+        **_visit_record(histogram, rare, grid.bins),
+        **grid.as_dict(),
+        "range_from": "the training bags' (x, y): min to max",
+        "holdable_rule": "cells whose lower edge is at or above the highest ground",
+        "holdable_floor": GROUND_CEILING,
+        "holdable_cells": int(holdable.sum()),
+        "holdable_zero_cells": int((counts == 0).sum()),
+        "holdable_median_cell_visits": float(np.median(counts)),
+        "rare_cell_centres": [list(grid.centre(c)) for c in rare],
+        "hold_noise": hold_noise,
+        "held_in_cell_fraction": float(np.mean([inside.mean() for inside in own])),
+        "held_reached": len(first),
+        "held_episodes": len(own),
+        "held_median_steps_to_cell": float(np.median(first)) if first else None,
+        "family_steps": steps,
+    }
+
+
 def study_task(
     task: str,
     ensemble: Any,
@@ -304,6 +370,7 @@ def study_task(
     epsilon: float = 0.1,
     bins: int = 20,
     cells: int = 8,
+    hold_noise: float = HOLD_NOISE,
     rl: Any = None,
     rl_skipped: str | None = None,
     seed: int = 0,
@@ -314,16 +381,19 @@ def study_task(
 
     Args:
         task: a 2D task (``timer``, ``moving``, ``key``, ``charger``), or ``lunar_lander``
-            (test bags only: no generated families, no visit grid, no RL agent).
+            (its families: :data:`LUNAR_FAMILIES`; its grid is over the training bags'
+            ``(x, y)``, and only cells above the highest ground are held).
         ensemble: an :class:`~spectator.models.EnsembleRewardModel` of the task.
         bags: the task's whole dataset (:class:`~spectator.training.bags.Bags`, true
             rewards included); split with ``split_seed`` as the members were.
         source: where the ensemble came from (recorded as it is).
         recorded: each member's recorded metrics (shown beside the recomputed ones).
-        episodes: trajectories in each generated family (``goal``, ``rare``).
-        epsilon: the goal-directed policy's chance of a random action.
+        episodes: trajectories in each generated family (``goal``, ``rare``; Lunar Lander:
+            ``random``, ``rare``).
+        epsilon: the goal-directed policy's chance of a random action (2D).
         bins, cells: the visit grid (``bins`` × ``bins``) and how many of its least-visited
             cells the ``rare`` family stays in.
+        hold_noise: Lunar Lander: the hold pilot's throttle noise (standard deviation).
         rl: an :class:`~experiments.uncertainty.rl_episodes.RLEpisodes` (the ``rl``
             family), or ``None`` with the reason in ``rl_skipped``.
     """
@@ -344,14 +414,26 @@ def study_task(
     test_traj = [o[:n] for o, n in zip(test_bags.observations, test_bags.lengths, strict=True)]
     test_rewards = [r[:n] for r, n in zip(test_bags.rewards, test_bags.lengths, strict=True)]
     scored: dict[str, _Scored] = {"test": _score(ensemble, test_traj, test_rewards)}
-    descriptions = {"test": FAMILIES["test"]}
+    nav = task in NAV_TASKS  # the generated families and the visit grid are 2D
+    lunar = task == LUNAR_TASK  # its own families (lunar_families)
+    descriptions = {"test": LUNAR_FAMILIES["test"] if lunar else FAMILIES["test"]}
 
     def generated(name: str, states: NDArray[np.float32], description: str) -> None:
         trace = oracle.run_batch(states)
         scored[name] = _score(ensemble, list(states), list(trace.rewards))
         descriptions[name] = description
 
-    nav = task in NAV_TASKS  # the generated families and the visit grid are 2D
+    def flown(name: str, episodes_: Sequence[NDArray[np.float32]], description: str) -> None:
+        # Episodes of different lengths: the oracle scores them zero-padded, each to its length.
+        lengths = np.array([len(e) for e in episodes_], dtype=np.int64)
+        padded = np.zeros((len(episodes_), int(lengths.max()), oracle.obs_dim), np.float32)
+        for k, e in enumerate(episodes_):
+            padded[k, : len(e)] = e
+        trace = oracle.run_batch(padded, lengths)
+        rewards = [r[:n] for r, n in zip(trace.rewards, lengths, strict=True)]
+        scored[name] = _score(ensemble, list(episodes_), rewards)
+        descriptions[name] = description
+
     visits = None
     if nav:
         histogram = visit_histogram(train_bags.valid_steps(), bins)
@@ -371,18 +453,42 @@ def study_task(
             stay_in_cells(rare, episodes, rng, bins=bins),
             FAMILIES["rare"].format(cells=cells),
         )
+    flights: dict[str, Sequence[NDArray[np.float32]]] = {"test": test_traj}  # Lunar Lander's
+    if lunar:
+        positions = train_bags.valid_steps()[:, :2]
+        grid, histogram = position_histogram(positions, bins)
+        holdable = holdable_cells(grid)
+        rare = rarest_holdable_cells(histogram, holdable, cells)
+        progress(f"{task}: {episodes} episodes of random actions")
+        flights["random"] = random_action_episodes(episodes, rng)
+        flown("random", flights["random"], LUNAR_FAMILIES["random"])
+        progress(f"{task}: {episodes} episodes holding the {cells} least-visited cells")
+        flights["rare"] = hold_cell_episodes(grid, rare, episodes, rng, noise_std=hold_noise)
+        flown("rare", flights["rare"], LUNAR_FAMILIES["rare"].format(cells=cells, noise=hold_noise))
     rl_record: dict[str, Any] = {"skipped": rl_skipped or "not asked for"}
-    if not nav:
+    if not nav and not lunar:
         rl_record = {"skipped": TEST_ONLY}
     elif rl is not None:
-        generated(
-            "rl",
-            rl.states,
-            FAMILIES["rl"].format(
-                keep=rl.record["episodes_kept"], episodes=rl.record["episodes_trained"]
-            ),
-        )
+        if nav:
+            generated(
+                "rl",
+                rl.states,
+                FAMILIES["rl"].format(
+                    keep=rl.record["episodes_kept"], episodes=rl.record["episodes_trained"]
+                ),
+            )
+        else:
+            flights["rl"] = rl.trajectories()
+            flown(
+                "rl",
+                flights["rl"],
+                LUNAR_FAMILIES["rl"].format(
+                    keep=rl.record["episodes_kept"], episodes=rl.record["episodes_trained"]
+                ),
+            )
         rl_record = dict(rl.record)
+    if lunar:
+        visits = _lunar_visit_record(grid, histogram, holdable, rare, flights, hold_noise)
 
     progress(f"{task}: correlations and AUROCs")
     test = scored["test"]
@@ -491,7 +597,7 @@ def main(argv: Sequence[str] | None = None) -> None:
         nargs="+",
         default=list(NAV_TASKS),
         choices=STUDY_TASKS,
-        help=f"default: the 2D tasks; lunar_lander: {TEST_ONLY}",
+        help="default: the 2D tasks",
     )
     parser.add_argument("--out", type=Path, default=Path("runs/uncertainty"))
     parser.add_argument("--runs", type=Path, default=Path("runs/ensembles"))
@@ -503,11 +609,35 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument(
         "--episodes", type=int, default=300, help="trajectories per generated family"
     )
-    parser.add_argument("--epsilon", type=float, default=0.1)
-    parser.add_argument("--cells", type=int, default=8)
-    parser.add_argument("--rl-tasks", nargs="*", default=list(NAV_TASKS), choices=NAV_TASKS)
-    parser.add_argument("--rl-episodes", type=int, default=300)
-    parser.add_argument("--rl-keep", type=int, default=50)
+    parser.add_argument("--epsilon", type=float, default=0.1, help="2D goal-directed policy")
+    parser.add_argument("--cells", type=int, default=8, help="least-visited cells to stay in")
+    parser.add_argument(
+        "--hold-noise",
+        type=float,
+        default=HOLD_NOISE,
+        help="Lunar Lander: the cell-holding pilot's throttle noise (standard deviation)",
+    )
+    parser.add_argument(
+        "--rl-tasks",
+        nargs="*",
+        default=list(STUDY_TASKS),
+        choices=STUDY_TASKS,
+        help="tasks to train an oracle agent on (default: every task studied)",
+    )
+    parser.add_argument("--rl-episodes", type=int, default=300, help="2D tasks (DoubleDQN)")
+    parser.add_argument(
+        "--lunar-rl-episodes",
+        type=int,
+        default=800,
+        help="Lunar Lander (SAC); its return levels off over episodes 650-800 (runs/rl-lunar)",
+    )
+    parser.add_argument(
+        "--lunar-rl-train-freq",
+        type=int,
+        default=LUNAR_TRAIN_FREQ,
+        help="Lunar Lander: SAC updates once every this many steps (the paper's: 1)",
+    )
+    parser.add_argument("--rl-keep", type=int, default=50, help="late episodes kept")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--n-boot", type=int, default=1000)
     args = parser.parse_args(argv)
@@ -532,8 +662,11 @@ def main(argv: Sequence[str] | None = None) -> None:
         print(f"{task}: ensemble {found.description}, split seed {found.split_seed}", flush=True)
         bags, _ = dataset_bags(args.data / f"{task}.npz")
         rl, rl_skipped = None, None
-        if task in args.rl_tasks and task in NAV_TASKS:
-            print(f"{task}: oracle DoubleDQN agent, {args.rl_episodes} episodes", flush=True)
+        if task in args.rl_tasks:
+            lunar = task == LUNAR_TASK
+            agent = "SAC" if lunar else "DoubleDQN"
+            rl_episodes = args.lunar_rl_episodes if lunar else args.rl_episodes
+            print(f"{task}: oracle {agent} agent, {rl_episodes} episodes", flush=True)
 
             def tick(n: int, oracle_return: float, task: str = task) -> None:
                 if n % 25 == 0:
@@ -542,9 +675,10 @@ def main(argv: Sequence[str] | None = None) -> None:
 
             rl = oracle_agent_episodes(
                 task,
-                episodes=args.rl_episodes,
+                episodes=rl_episodes,
                 keep=args.rl_keep,
                 seed=args.seed,
+                train_freq=args.lunar_rl_train_freq,
                 cache=args.out / "rl",
                 on_episode=tick,
             )
@@ -560,6 +694,7 @@ def main(argv: Sequence[str] | None = None) -> None:
             episodes=args.episodes,
             epsilon=args.epsilon,
             cells=args.cells,
+            hold_noise=args.hold_noise,
             rl=rl,
             rl_skipped=rl_skipped,
             seed=args.seed,

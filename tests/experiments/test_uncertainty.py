@@ -353,37 +353,11 @@ def test_findings_settle_the_target_only_when_the_numbers_do(tmp_path: Path) -> 
     assert "the std grew by less than the error on key" in text  # × 2 against × 3
 
 
-# -- Lunar Lander: its test bags only ---------------------------------------------------------
-
-
-def test_lunar_lander_gets_its_test_bags_and_no_generated_family() -> None:
-    import torch
-
-    from spectator.models import EnsembleRewardModel, ModelConfig, build_model, fit_zscore
-    from spectator.training.bags import Bags
-
-    torch.set_num_threads(1)
-    rng = np.random.default_rng(0)
-    n, T = 30, 20
-    obs = rng.normal(size=(n, T, 8)).astype(np.float32)
-    rewards = obs[..., 0].copy()
-    bags = Bags(obs, np.full(n, T), rewards.sum(1), rewards)
-    members = []
-    for i in range(3):
-        torch.manual_seed(i)
-        config = ModelConfig.from_preset("csc", "lunar", normaliser=fit_zscore(obs.reshape(-1, 8)))
-        members.append(build_model(config))
-    result = study_task("lunar_lander", EnsembleRewardModel(members).eval(), bags, n_boot=20)
-    r = json.loads(json.dumps(result))
-    assert set(r["families"]) == {"test"} and r["visits"] is None
-    assert r["rl"] == {
-        "skipped": "test bags only: the generated families are built for the 2D tasks"
-    }
-    assert r["correlation"]["return"]["n"] == r["bags"]["test"] == r["families"]["test"]["n"]
-    assert -1.0 <= r["correlation"]["return"]["spearman"] <= 1.0
+# -- Lunar Lander beside the 2D target (its families: test_uncertainty_lunar.py) ------------
 
 
 def test_the_page_shows_lunar_lander_outside_the_2d_target(tmp_path: Path) -> None:
+    # Lunar Lander as an older record had it: its test bags only (no grid, no families).
     results = tmp_path / "results"
     results.mkdir()
     for task, rho in (("key", 0.45), ("timer", 0.10), ("lunar_lander", 0.60)):
