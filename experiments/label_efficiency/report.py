@@ -234,18 +234,22 @@ def reading_lines(data: dict[tuple[str, str, str], dict[int, list[dict[str, Any]
     q, r = data.get(("key", "rating", "queried"), {}), data.get(("key", "rating", "random"), {})
     if q and r:
         lines.append(f"- **key, ratings**: queried ratings {_compare(q, r)}.")
-    gaps = [
-        abs(rows[0]["reward_pearson"] - rows[1]["reward_pearson"])
+    pearsons = [
+        [row["reward_pearson"] for row in rows]
         for runs in data.values()
         for rows in runs.values()
-        if len(rows) == 2 and None not in (rows[0]["reward_pearson"], rows[1]["reward_pearson"])
+        if None not in [row["reward_pearson"] for row in rows]
     ]
+    gaps = [max(p) - min(p) for p in pearsons if len(p) > 1]
     if gaps:
+        single = sum(len(p) == 1 for p in pearsons)
         lines.append(
-            f"- **Seeds**: where two seeds ran the same task, kind, strategy and budget "
-            f"({len(gaps)} cases), their per-step Pearson differed by a median of "
-            f"{statistics.median(gaps):.2f} (largest {max(gaps):.2f}); most cells have one "
-            "seed, so a gap between the strategies smaller than that is not a finding."
+            f"- **Seeds**: where two or more seeds ran the same task, kind, strategy and "
+            f"budget ({len(gaps)} cases, {sum(len(p) > 2 for p in pearsons)} of them with "
+            "three or more), their per-step Pearson spread (largest minus smallest) by a "
+            f"median of {statistics.median(gaps):.2f} (largest {max(gaps):.2f}); {single} of "
+            f"the {len(pearsons)} cells have one seed. A gap between the strategies smaller "
+            "than that is not a finding."
         )
     lines.append("")
     return lines
@@ -492,6 +496,10 @@ def write_report(
         "the next budget's new labels picked by `service/labels/query_select.py` (the "
         "members' return std for an episode, their Bradley–Terry disagreement for a pair, "
         "greedily with the diversity rule) from the model just trained.",
+        "- **Seeds**: a seed fixes a run's random order, its labeller's noise and its "
+        "members' starts; the tables give how many ran each cell (n). Return labels have "
+        "seeds 0, 1 and 2 (seed 2 added on 2026-12-18, `experiments/scripts/"
+        "label_efficiency.sh`'s later additions).",
         "- **Fit**: per-step Pearson correlation with the oracle's rewards for every kind "
         "(preferences and ratings fix the reward only up to an increasing map, so their "
         "models are judged by correlation); for return labels also the per-step reward MSE "

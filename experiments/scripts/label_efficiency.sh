@@ -33,6 +33,12 @@ jobs() {
     echo "charger preference queried 2 $R"
     echo "charger preference random 0 2000"
     echo "charger preference random 1 2000"
+    # a third seed of the return-label runs (added 2026-12-18), so that every return-label
+    # cell the target reads has three seeds
+    for task in charger key timer; do
+        echo "$task return random 2 $R"
+        echo "$task return queried 2 $Q"
+    done
 }
 jobs "$@" | xargs -P 2 -L 1 bash -c '
     log="runs/logs/label_efficiency/$0-$1-$2-s$3.log"

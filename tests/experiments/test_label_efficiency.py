@@ -165,3 +165,20 @@ def test_a_variant_rule_picks_new_episodes_and_the_page_lists_it(
     assert f"| key | {rule}: " in text and "| key | base: " in text
     # the served strategy=hedged is the rule half: its row in the target table
     assert ("| key | hedged | Pearson |" in text) == (rule == "half")
+
+
+def test_the_seeds_line_gives_the_spread_of_every_cell_with_several_seeds() -> None:
+    from experiments.label_efficiency.report import reading_lines
+
+    def rows(*pearsons: float) -> list[dict[str, float]]:
+        return [{"reward_pearson": p} for p in pearsons]
+
+    data = {
+        ("key", "return", "random"): {400: rows(0.8, 0.9, 0.5), 1000: rows(0.9, 0.96)},
+        ("key", "rating", "random"): {400: rows(0.3)},
+    }
+    (line,) = [x for x in reading_lines(data) if x.startswith("- **Seeds**")]
+    # spreads 0.4 (three seeds: largest minus smallest) and 0.06: median 0.23
+    assert "(2 cases, 1 of them with three or more)" in line
+    assert "median of 0.23 (largest 0.40)" in line
+    assert "1 of the 3 cells have one seed" in line
