@@ -16,6 +16,8 @@ once that pick's test return MSE and reward MSE are both at or below the paper's
 Charger, 600 s on Lunar Lander. The time to early stop (what a user waits with the recipe
 as it is) is beside it. ``--start j`` trains only the recipe's start j, alone (one member,
 its seed as in the run; Moving's recipe has two starts), kept as ``<task>-s<seed>-start<j>.json``.
+``--batch-size B --lr LR`` train with another batch size and learning rate than the recipe's
+(to compare a recipe against another in the same session), kept with ``-b<B>-lr<LR>`` added.
 """
 
 from __future__ import annotations
@@ -66,16 +68,34 @@ class Outcome:
     start: int | None = None
     #: The start whose pick first met both bars (None: never, or not recorded).
     reached_by: int | None = None
+    #: The batch size and learning rate it trained with (None: not recorded, in the runs
+    #: kept before they were; those trained with their task's recipe of the day).
+    batch_size: int | None = None
+    lr: float | None = None
+    #: Whether they are not the task's recipe as it now is: ``--batch-size``/``--lr``
+    #: overrides, or a run kept from an earlier recipe (Moving's batch 32, lr 0.003 runs).
+    overridden: bool = False
 
 
-def run(task: str, seed: int, start: int | None = None) -> Outcome:
+def run(
+    task: str,
+    seed: int,
+    start: int | None = None,
+    batch_size: int | None = None,
+    lr: float | None = None,
+) -> Outcome:
     """One run of ``task`` with ``seed`` (see the module docstring); with ``start``, only that
-    start of the recipe's, trained alone (its seed as in the run)."""
+    start of the recipe's, trained alone (its seed as in the run); ``batch_size`` and ``lr``
+    replace the recipe's where given."""
     bags, _ = dataset_bags(Path(f"data/{task}.npz"))
     train_idx, val_idx, test_idx = split_indices(len(bags), seed=0)
     train, val, test = (bags.subset(i) for i in (train_idx, val_idx, test_idx))
     config = _model_config("csc", get_task(task), train)
-    recipe = replace(recipe_for(task, "csc"), threads=1)
+    recipe = replace(recipe_for(task, "csc", batch_size=batch_size, lr=lr), threads=1)
+    overridden = (batch_size, lr) != (None, None) and (recipe.batch_size, recipe.lr) != (
+        recipe_for(task, "csc").batch_size,
+        recipe_for(task, "csc").lr,
+    )
     every = range(max(recipe.restarts, 1))
     if start is not None and start not in every:
         raise ValueError(f"{task}'s recipe has {len(every)} start(s); no start {start}")
@@ -121,13 +141,15 @@ def run(task: str, seed: int, start: int | None = None) -> Outcome:
         task, seed, reached[0][0] if reached else None, reached[0][1] if reached else None,
         total, sum(r.epochs_run for r in results), final.return_mse, final.reward_mse, bars,
         start=start, reached_by=reached[0][2] if reached else None,
+        batch_size=recipe.batch_size, lr=recipe.lr, overridden=overridden,
     )  # fmt: skip
 
 
 def save(outcome: Outcome, folder: Path = SAVED) -> Path:
     folder.mkdir(parents=True, exist_ok=True)
     alone = "" if outcome.start is None else f"-start{outcome.start}"
-    path = folder / f"{outcome.task}-s{outcome.seed}{alone}.json"
+    other = f"-b{outcome.batch_size}-lr{outcome.lr:g}" if outcome.overridden else ""
+    path = folder / f"{outcome.task}-s{outcome.seed}{alone}{other}.json"
     path.write_text(json.dumps(asdict(outcome), indent=1) + "\n", encoding="utf-8")
     return path
 
@@ -145,6 +167,7 @@ def saved(folder: Path = SAVED) -> list[Outcome]:
             ORDER.index(o.task) if o.task in ORDER else 99,
             o.seed,
             -1 if o.start is None else o.start,
+            o.overridden,
         ),
     )
 
@@ -163,6 +186,14 @@ def _starts(o: Outcome) -> str:
     return f"{n} together{by}"
 
 
+def _recipe(o: Outcome) -> str:
+    """The batch / lr column: as recorded, else the task's recipe (what such a run used)."""
+    if o.batch_size is None or o.lr is None:
+        recipe = recipe_for(o.task, "csc")
+        return f"{recipe.batch_size} / {recipe.lr:g}"
+    return f"{o.batch_size} / {o.lr:g}" + (" (not the recipe's)" if o.overridden else "")
+
+
 def section(outcomes: list[Outcome]) -> str:
     rows = []
     for o in outcomes:
@@ -173,6 +204,7 @@ def section(outcomes: list[Outcome]) -> str:
                 o.task,
                 str(o.seed),
                 _starts(o),
+                _recipe(o),
                 f"{o.bars[0]:g} / {o.bars[1]:g}",
                 "never" if o.reached_s is None else f"{o.reached_s:.0f}",
                 "–" if o.reached_epoch is None else str(o.reached_epoch),
@@ -184,21 +216,23 @@ def section(outcomes: list[Outcome]) -> str:
             ]
         )
     when = "\n".join(
-        f"- {o.task}, seed {o.seed}{'' if o.start is None else f', start {o.start} alone'}: "
-        f"{o.measured}"
+        f"- {o.task}, seed {o.seed}{'' if o.start is None else f', start {o.start} alone'}"
+        f"{f', batch {o.batch_size}, lr {o.lr:g}' if o.overridden else ''}: {o.measured}"
         + (" (Time and revision read when the run ended.)" if o.stamped == "end" else "")
         for o in outcomes
     )
     header = [
-        "task", "seed", "starts", "bars: return / reward MSE", "s to reach them", "epoch",
-        "s to early stop", "epochs (all starts)", "s / epoch", "final test return / reward MSE",
-        "target s",
+        "task", "seed", "starts", "batch / lr", "bars: return / reward MSE", "s to reach them",
+        "epoch", "s to early stop", "epochs (all starts)", "s / epoch",
+        "final test return / reward MSE", "target s",
     ]  # fmt: skip
     return (
         "## Time to accuracy, one CSC run (`python -m benchmarks.time_to_accuracy`)\n\n"
         "One run as `spectator train --task T --model csc --repeats 1` trains it (repeat 0's "
         "split, the recipe, one torch thread; Moving's two starts together, and, in the rows "
-        "that say so, one of them trained alone: one member, `--start j`). The clock stops "
+        "that say so, one of them trained alone: one member, `--start j`; or, where the batch "
+        "/ lr column says so, another batch size and learning rate than the recipe's, "
+        "`--batch-size B --lr LR`, measured beside it to compare). The clock stops "
         "while the run's current pick is scored on the test split (each time a start's "
         "validation figure improves); the run has reached its accuracy once that pick's test "
         "return and reward MSE are both at or below the paper's CSC means (docs/paper/"
@@ -221,7 +255,9 @@ def _alone_remarks(outcomes: list[Outcome]) -> list[str]:
         if o.start is not None or o.reached_by is None:
             continue
         for a in outcomes:
-            same = (a.task, a.seed, a.start) == (o.task, o.seed, o.reached_by)
+            same = (a.task, a.seed, a.start, _recipe(a)) == (
+                o.task, o.seed, o.reached_by, _recipe(o),
+            )  # fmt: skip
             if same and a.reached_epoch != o.reached_epoch:
                 alone = "never" if a.reached_s is None else f"at epoch {a.reached_epoch}"
                 lines.append(
@@ -242,6 +278,10 @@ def main() -> None:
     parser.add_argument(
         "--start", type=int, help="train only this start of the recipe's, alone (one member)"
     )
+    parser.add_argument(
+        "--batch-size", type=int, help="train with this batch size, not the recipe's"
+    )
+    parser.add_argument("--lr", type=float, help="train with this learning rate, not the recipe's")
     parser.add_argument("--out", type=Path, help="write the section into this page")
     parser.add_argument("--report", action="store_true", help="train nothing: write the section")
     parser.add_argument("--saved", type=Path, default=SAVED, help="where outcomes are kept")
@@ -250,7 +290,11 @@ def main() -> None:
         for task in args.tasks:
             for seed in args.seeds:
                 measured = machine_line(os.getloadavg())
-                outcome = replace(run(task, seed, args.start), measured=measured, stamped="start")
+                outcome = replace(
+                    run(task, seed, args.start, args.batch_size, args.lr),
+                    measured=measured,
+                    stamped="start",
+                )
                 print(outcome, "→", save(outcome, args.saved), flush=True)
     text = section(saved(args.saved))
     print(text)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 
@@ -10,6 +11,7 @@ import pytest
 from benchmarks import time_to_accuracy
 from spectator.training.datasets import generate_dataset
 from spectator.training.datasets.dataset import save_dataset
+from spectator.training.mil_training import TrainConfig
 from spectator.training.recipes import RECIPES
 
 
@@ -19,7 +21,16 @@ def tiny_key(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     save_dataset(generate_dataset("key", 120, seed=3), tmp_path / "data" / "key.npz")
     monkeypatch.chdir(tmp_path)
     short = replace(RECIPES["key"], max_epochs=4, patience=10)
-    monkeypatch.setattr(time_to_accuracy, "recipe_for", lambda task, arch: short)
+    monkeypatch.setattr(time_to_accuracy, "recipe_for", _as_recipe_for(short))
+
+
+def _as_recipe_for(recipe: TrainConfig) -> Callable[..., TrainConfig]:
+    """A stand-in for recipe_for that returns ``recipe`` with any non-None overrides."""
+
+    def recipe_for(task: str, arch: str, **overrides: object) -> TrainConfig:
+        return replace(recipe, **{k: v for k, v in overrides.items() if v is not None})
+
+    return recipe_for
 
 
 def _bars(monkeypatch: pytest.MonkeyPatch, bars: tuple[float, float]) -> None:
@@ -70,7 +81,7 @@ def test_a_start_alone_is_one_member_of_the_run(
     same model as that start in the run with every start (to float rounding: the stacked
     products of one and two members round differently)."""
     two = replace(RECIPES["key"], max_epochs=3, patience=10, restarts=2)
-    monkeypatch.setattr(time_to_accuracy, "recipe_for", lambda task, arch: two)
+    monkeypatch.setattr(time_to_accuracy, "recipe_for", _as_recipe_for(two))
     _bars(monkeypatch, (float("inf"), float("inf")))
     both = time_to_accuracy.run("key", 0)
     assert both.epochs == 6 and both.start is None and both.reached_by in (0, 1)
@@ -106,3 +117,22 @@ def test_the_page_says_where_a_start_alone_ended_otherwise() -> None:
     assert "- moving, seed 0, start 1 alone: " in text
     same = replace(alone, reached_s=300.0, reached_epoch=93)
     assert "alone never" not in time_to_accuracy.section([both, same])
+
+
+@pytest.mark.usefixtures("tiny_key")
+def test_another_batch_size_and_lr_are_kept_apart_from_the_recipes_run(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    _bars(monkeypatch, (float("inf"), float("inf")))
+    recipe = time_to_accuracy.run("key", 0)
+    other = time_to_accuracy.run("key", 0, batch_size=8, lr=0.01)
+    same = time_to_accuracy.run("key", 0, batch_size=RECIPES["key"].batch_size)
+    assert (recipe.batch_size, recipe.lr, recipe.overridden) == (32, RECIPES["key"].lr, False)
+    assert (other.batch_size, other.lr, other.overridden) == (8, 0.01, True)
+    assert not same.overridden and same.final_reward_mse == recipe.final_reward_mse
+    assert other.final_reward_mse != recipe.final_reward_mse  # it trained otherwise
+    names = [time_to_accuracy.save(o, tmp_path).name for o in (recipe, other)]
+    assert names == ["key-s0.json", "key-s0-b8-lr0.01.json"]
+    text = time_to_accuracy.section(time_to_accuracy.saved(tmp_path))
+    assert "| 32 / 0.003 |" in text and "| 8 / 0.01 (not the recipe's) |" in text
+    assert "- key, seed 0, batch 8, lr 0.01: " in text
