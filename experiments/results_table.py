@@ -96,12 +96,18 @@ def _table(
 _FIELD_TITLES = {"max_epochs": "epochs", "restarts": "starts", "batch_size": "batch"}
 
 
+def _both(csc: float, other: float, spec: str) -> str:
+    """One figure where CSC and the baselines share it, else ``csc / others``."""
+    return f"{csc:{spec}}" if csc == other else f"{csc:{spec}} / {other:{spec}}"
+
+
 def recipes_markdown() -> str:
     """The training recipes (training/recipes.py) as a table, so the page says what ran."""
     from spectator.training.recipes import BASELINE_OVERRIDES, RECIPES, baseline_recipe
 
     lines = [
-        "| task | lr | batch | epochs (CSC / others) | patience | cosine floor | encoder start "
+        "| task | lr (CSC / others) | batch (CSC / others) | epochs (CSC / others) | patience "
+        "| cosine floor | encoder start "
         "| starts (CSC / others) |",
         "|---|---|---|---|---|---|---|---|",
     ]
@@ -111,7 +117,8 @@ def recipes_markdown() -> str:
             "torch default" if csc.encoder_active is None else f"{csc.encoder_active:.0%} active"
         )
         lines.append(
-            f"| {TITLES[task]} | {csc.lr:g} | {csc.batch_size} | {csc.max_epochs} / "
+            f"| {TITLES[task]} | {_both(csc.lr, other.lr, '.3g')} | "
+            f"{_both(csc.batch_size, other.batch_size, 'd')} | {csc.max_epochs} / "
             f"{other.max_epochs} | {csc.patience} | {csc.min_lr_ratio:g} × lr | {start} | "
             f"{csc.restarts} / {other.restarts} |"
         )

@@ -35,6 +35,7 @@ from spectator.training.mil_training import TrainConfig
 
 __all__ = [
     "BASELINE_EPOCHS",
+    "BASELINE_FIELDS",
     "BASELINE_MAX_EPOCHS",
     "BASELINE_OVERRIDES",
     "BASELINE_RESTARTS",
@@ -99,7 +100,19 @@ RECIPES: dict[str, TrainConfig] = {
     # and test reward MSE rank alike), so unlike Timer two starts kept by validation
     # return MSE are safe here. They were: the kept start had the lower test reward MSE in
     # 9 of 10 repeats (repeat 7: 0.103 → 0.020), and the mean went 0.030 → 0.020.
-    "moving": replace(_NAV, max_epochs=300, restarts=2),
+    # Batch 64 at lr 4.24e-3 (≈ 3e-3 · √2: issue 20's larger batches with a scaled learning
+    # rate): start 0 alone (`python -m benchmarks.time_to_accuracy --tasks moving --start 0`,
+    # seed 0) reaches the bars at epoch 97 against batch 32's 138, at 0.7–0.85× the seconds
+    # an epoch: 125 s against 164 s in the benchmark (docs/benchmarks.md; the batch-32 run
+    # had the machine to itself for half its time), 101 s against 214 s in a trial pair.
+    # Ten repeats at it (`spectator train --task moving --model csc --repeats 5 --batch-size
+    # 64 --lr 0.00424`, repeats 0–4 and 5–9; runs/moving/csc, the batch-32 runs kept in
+    # runs/moving/csc/batch32, the shipped moving-csc and moving-ens-csc among them): test
+    # reward MSE 0.0247 ± 0.0040 (batch 32: 0.0202 ± 0.0027; paper 0.026), return MSE 2.68 ±
+    # 0.22 (2.52 ± 0.22; paper 5.31): still at or below the paper's means, by a smaller margin
+    # on the reward (repeats 8 and 9, 0.040 and 0.053, were still improving at the epoch
+    # limit: best epochs 281 and 292 of 300; half the steps an epoch of batch 32's).
+    "moving": replace(_NAV, max_epochs=300, restarts=2, batch_size=64, lr=4.24e-3),
     "key": replace(_NAV, max_epochs=100),
     "charger": _NAV,
     # ≈12 s an epoch over ~7,800 bags of up to 500 steps (measured): 100 epochs ≈ 20 min.
@@ -170,10 +183,16 @@ BASELINE_OVERRIDES: dict[tuple[str, str], dict[str, Any]] = {
 }
 
 
+# Fields the baselines of a task keep where its CSC recipe has since moved: Moving's baselines
+# were trained (and met their figures) at batch 32, lr 3e-3, before its CSC recipe went to 64.
+BASELINE_FIELDS: dict[str, dict[str, Any]] = {"moving": {"batch_size": 32, "lr": 3e-3}}
+
+
 def baseline_recipe(task: str) -> TrainConfig:
     """The recipe the baselines of ``task`` share, before :data:`BASELINE_OVERRIDES`: the
-    task's, with the epoch limit capped and the baselines' number of starts."""
-    base = RECIPES[task]
+    task's with :data:`BASELINE_FIELDS`, the epoch limit capped and the baselines' number of
+    starts."""
+    base = replace(RECIPES[task], **BASELINE_FIELDS.get(task, {}))
     return replace(
         base,
         max_epochs=min(base.max_epochs, BASELINE_EPOCHS.get(task, BASELINE_MAX_EPOCHS)),

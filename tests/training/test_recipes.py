@@ -68,7 +68,18 @@ def test_the_recipe_table_shows_the_shared_baseline_recipe_and_lists_overrides()
     from experiments.results_table import recipes_markdown
 
     table = recipes_markdown()
-    assert "| Moving | 0.003 | 32 | 300 / 150 | 40 | 0.02 × lr | torch default | 2 / 1 |" in table
+    row = "| Moving | 0.00424 / 0.003 | 64 / 32 | 300 / 150 | 40 | 0.02 × lr | torch default |"
+    assert row in table  # Moving's baselines keep the batch and lr they were trained with
+    assert "| Timer | 0.003 | 32 | 300 / 100 |" in table  # one figure where they agree
     assert "Moving, Instance Space LSTM: epochs 500 (instead of the above)." in table
     assert "Dial, Embedding Space LSTM: lr 0.01, epochs 300, patience 60" in table
     assert baseline_recipe("moving") == recipe_for("moving", "emb") != recipe_for("moving", "ins")
+
+
+def test_movings_baselines_keep_the_batch_and_lr_they_were_trained_with() -> None:
+    assert (RECIPES["moving"].batch_size, RECIPES["moving"].lr) == (64, 4.24e-3)
+    for arch in ("isnn", "emb", "ins"):
+        recipe = recipe_for("moving", arch)
+        assert (recipe.batch_size, recipe.lr) == (32, 3e-3)
+    assert recipe_for("moving", "emb", lr=1e-2).lr == 1e-2  # an explicit override still wins
+    assert recipe_for("key", "emb").batch_size == RECIPES["key"].batch_size
