@@ -92,10 +92,8 @@ def run(
     train, val, test = (bags.subset(i) for i in (train_idx, val_idx, test_idx))
     config = _model_config("csc", get_task(task), train)
     recipe = replace(recipe_for(task, "csc", batch_size=batch_size, lr=lr), threads=1)
-    overridden = (batch_size, lr) != (None, None) and (recipe.batch_size, recipe.lr) != (
-        recipe_for(task, "csc").batch_size,
-        recipe_for(task, "csc").lr,
-    )
+    default = recipe_for(task, "csc")
+    overridden = (recipe.batch_size, recipe.lr) != (default.batch_size, default.lr)
     every = range(max(recipe.restarts, 1))
     if start is not None and start not in every:
         raise ValueError(f"{task}'s recipe has {len(every)} start(s); no start {start}")
@@ -186,12 +184,19 @@ def _starts(o: Outcome) -> str:
     return f"{n} together{by}"
 
 
-def _recipe(o: Outcome) -> str:
-    """The batch / lr column: as recorded, else the task's recipe (what such a run used)."""
+def _batch_lr(o: Outcome) -> tuple[int, float]:
+    """The batch size and lr a run trained with: as recorded, else its task's recipe's (what
+    such a run used)."""
     if o.batch_size is None or o.lr is None:
         recipe = recipe_for(o.task, "csc")
-        return f"{recipe.batch_size} / {recipe.lr:g}"
-    return f"{o.batch_size} / {o.lr:g}" + (" (not the recipe's)" if o.overridden else "")
+        return recipe.batch_size, recipe.lr
+    return o.batch_size, o.lr
+
+
+def _recipe(o: Outcome) -> str:
+    """The batch / lr column."""
+    batch, lr = _batch_lr(o)
+    return f"{batch} / {lr:g}" + (" (not the recipe's)" if o.overridden else "")
 
 
 def section(outcomes: list[Outcome]) -> str:
@@ -255,8 +260,8 @@ def _alone_remarks(outcomes: list[Outcome]) -> list[str]:
         if o.start is not None or o.reached_by is None:
             continue
         for a in outcomes:
-            same = (a.task, a.seed, a.start, _recipe(a)) == (
-                o.task, o.seed, o.reached_by, _recipe(o),
+            same = (a.task, a.seed, a.start, _batch_lr(a)) == (
+                o.task, o.seed, o.reached_by, _batch_lr(o),
             )  # fmt: skip
             if same and a.reached_epoch != o.reached_epoch:
                 alone = "never" if a.reached_s is None else f"at epoch {a.reached_epoch}"
