@@ -56,29 +56,39 @@ def main() -> None:
         ]
         if not metrics:
             continue
+        together = sorted({_trained_with(m) for m in metrics})
         seconds = [m["train_seconds"] for m in metrics]
-        per_epoch = [m["train_seconds"] / _epochs(m) for m in metrics]
-        median = statistics.median(seconds)
+        shares = [_share(m) for m in metrics]
+        per_epoch = [_share(m) / _epochs(m) for m in metrics]
+        alone = all(_trained_with(m) == _starts(m) for m in metrics)
+        median, share = statistics.median(seconds), statistics.median(shares)
         rows.append(
             [
                 task_dir.name,
                 str(len(metrics)),
+                ", ".join(map(str, together)),
                 f"{median:.0f}",
-                f"{min(seconds):.0f}–{max(seconds):.0f}",
+                f"{share:.0f}",
+                f"{min(shares):.0f}–{max(shares):.0f}",
                 f"{statistics.median(_epochs(m) for m in metrics):.0f}",
                 f"{statistics.median(per_epoch):.2f}",
-                _against_target(task_dir.name, median),
+                _against_target(task_dir.name, median) if alone else "– (trained with others)",
             ]
         )
     header = [
-        "task", "runs", "median s", "range s", "median epochs (all starts)", "s / epoch",
-        "target s",
+        "task", "runs", "members trained together", "median wall s", "median s a run",
+        "range s a run", "median epochs (all starts)", "s / epoch", "target s",
     ]  # fmt: skip
     text = (
         "## Training time to early stop (`python -m benchmarks.train_time --doc "
         "docs/benchmarks.md`)\n\n"
         f"{machine_line()} {args.arch.upper()} runs of `experiments/scripts/train_all.sh`, "
-        "two jobs at once with one torch thread each.\n\n" + markdown_table(header, rows)
+        "two jobs at once with one torch thread each. A run's starts train together as "
+        "members of one batched model, and `--repeats K` trains K repeats' starts together "
+        "(the members column: how many trained at once); their wall time is the batch's, so "
+        "a run's seconds are its share of it (wall × its starts ÷ members together), the "
+        "seconds an epoch likewise, and the target (a run's own wall time) is read only "
+        "where a run trained alone.\n\n" + markdown_table(header, rows)
     )
     if args.fresh:
         text += "\n\n" + fresh_runs(args.fresh, args.arch)
@@ -110,6 +120,22 @@ def _kept_fresh_table(doc: Path, arch: str) -> str | None:
 def _against_target(task: str, seconds: float) -> str:
     target = TARGET_S.get(task, DEFAULT_TARGET_S)
     return f"{target:.0f} {'met' if seconds <= target else 'missed'}"
+
+
+def _starts(metrics: dict[str, Any]) -> int:
+    """How many starts a run trained (the recipe's restarts; 1 for most)."""
+    return len(metrics.get("starts", [metrics]))
+
+
+def _trained_with(metrics: dict[str, Any]) -> int:
+    """How many members trained at once in a run's batch: its own starts, or, with ``spectator
+    train --repeats K``, every start of the K repeats (``trained_with``; absent: its starts)."""
+    return int(metrics.get("trained_with", _starts(metrics)))
+
+
+def _share(metrics: dict[str, Any]) -> float:
+    """A run's share of its batch's wall time: its starts' part of the members together."""
+    return float(metrics["train_seconds"]) * _starts(metrics) / _trained_with(metrics)
 
 
 def _epochs(metrics: dict[str, Any]) -> int:
