@@ -499,7 +499,8 @@ def write_report(
         "- **Seeds**: a seed fixes a run's random order, its labeller's noise and its "
         "members' starts; the tables give how many ran each cell (n). Return labels have "
         "seeds 0, 1 and 2 (seed 2 added on 2026-12-18, `experiments/scripts/"
-        "label_efficiency.sh`'s later additions).",
+        "label_efficiency.sh`'s later additions), as have the queried pairs of Key and "
+        "Charger, the preference target's cells.",
         "- **Fit**: per-step Pearson correlation with the oracle's rewards for every kind "
         "(preferences and ratings fix the reward only up to an increasing map, so their "
         "models are judged by correlation); for return labels also the per-step reward MSE "

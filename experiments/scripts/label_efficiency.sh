@@ -39,6 +39,9 @@ jobs() {
         echo "$task return random 2 $R"
         echo "$task return queried 2 $Q"
     done
+    # a third seed of Key's queried pairs (added 2026-12-18): the preference target's Key
+    # cell had two
+    echo "key preference queried 2 $R"
 }
 jobs "$@" | xargs -P 2 -L 1 bash -c '
     log="runs/logs/label_efficiency/$0-$1-$2-s$3.log"
