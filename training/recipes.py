@@ -104,9 +104,9 @@ RECIPES: dict[str, TrainConfig] = {
     # rate): start 0 alone (`python -m benchmarks.time_to_accuracy --tasks moving --start 0`,
     # seed 0) reaches the bars at epoch 97 against batch 32's 138, at 0.7–0.85× the seconds
     # an epoch: 125 s against 164 s in the benchmark, each run sharing the 2-core machine with
-    # the other (the batch-32 run had it to itself for half its time); 89 s rerun with the
-    # machine to itself (the same epoch 97 and final figures: docs/benchmarks.md); 101 s
-    # against 214 s in a trial pair.
+    # the other (the batch-32 run had it to itself for half its time); rerun one after the
+    # other with the machine to themselves, 89 s against 179 s (the same epochs, 97 and 138,
+    # and final figures: docs/benchmarks.md); 101 s against 214 s in a trial pair.
     # Ten repeats at it (`spectator train --task moving --model csc --repeats 5 --batch-size
     # 64 --lr 0.00424`, repeats 0–4 and 5–9; runs/moving/csc, the batch-32 runs kept in
     # runs/moving/csc/batch32, the shipped moving-csc and moving-ens-csc among them): test
