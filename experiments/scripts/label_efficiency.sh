@@ -42,6 +42,11 @@ jobs() {
     # a third seed of Key's queried pairs (added 2026-12-18): the preference target's Key
     # cell had two
     echo "key preference queried 2 $R"
+    # seeds 1 and 2 of Key's ratings (added 2026-12-18): one seed could not tell the two apart
+    for seed in 1 2; do
+        echo "key rating queried $seed $S"
+        echo "key rating random $seed $S"
+    done
 }
 jobs "$@" | xargs -P 2 -L 1 bash -c '
     log="runs/logs/label_efficiency/$0-$1-$2-s$3.log"
