@@ -59,7 +59,7 @@ def main() -> None:
         together = sorted({_trained_with(m) for m in metrics})
         seconds = [m["train_seconds"] for m in metrics]
         shares = [_share(m) for m in metrics]
-        per_epoch = [_share(m) / _epochs(m) for m in metrics]
+        per_epoch = [share / _epochs(m) for share, m in zip(shares, metrics, strict=True)]
         alone = all(_trained_with(m) == _starts(m) for m in metrics)
         median, share = statistics.median(seconds), statistics.median(shares)
         rows.append(
@@ -122,9 +122,14 @@ def _against_target(task: str, seconds: float) -> str:
     return f"{target:.0f} {'met' if seconds <= target else 'missed'}"
 
 
+def _start_records(metrics: dict[str, Any]) -> list[dict[str, Any]]:
+    """A run's records of its starts: ``starts`` where the recipe trains several, else the run."""
+    return list(metrics.get("starts", [metrics]))
+
+
 def _starts(metrics: dict[str, Any]) -> int:
     """How many starts a run trained (the recipe's restarts; 1 for most)."""
-    return len(metrics.get("starts", [metrics]))
+    return len(_start_records(metrics))
 
 
 def _trained_with(metrics: dict[str, Any]) -> int:
@@ -140,7 +145,7 @@ def _share(metrics: dict[str, Any]) -> float:
 
 def _epochs(metrics: dict[str, Any]) -> int:
     """Epochs trained in a run: over all its starts where the recipe trains several."""
-    return sum(s["epochs_run"] for s in metrics.get("starts", [metrics]))
+    return sum(s["epochs_run"] for s in _start_records(metrics))
 
 
 def fresh_runs(tasks: list[str], arch: str) -> str:

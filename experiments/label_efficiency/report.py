@@ -234,12 +234,10 @@ def reading_lines(data: dict[tuple[str, str, str], dict[int, list[dict[str, Any]
     q, r = data.get(("key", "rating", "queried"), {}), data.get(("key", "rating", "random"), {})
     if q and r:
         lines.append(f"- **key, ratings**: queried ratings {_compare(q, r)}.")
-    pearsons = [
-        [row["reward_pearson"] for row in rows]
-        for runs in data.values()
-        for rows in runs.values()
-        if None not in [row["reward_pearson"] for row in rows]
+    cells = [
+        [row["reward_pearson"] for row in rows] for runs in data.values() for rows in runs.values()
     ]
+    pearsons = [p for p in cells if None not in p]
     gaps = [max(p) - min(p) for p in pearsons if len(p) > 1]
     if gaps:
         single = sum(len(p) == 1 for p in pearsons)
