@@ -31,7 +31,11 @@ from spectator.models.config import Architecture, ModelConfig
 from spectator.models.normaliser import InputNormaliser
 from spectator.models.relu_dropout import relu_dropout, scaled_mask
 
-__all__ = ["MILOutput", "MILRewardModel", "Prediction", "StepState"]
+__all__ = ["FORGET_BIAS", "MILOutput", "MILRewardModel", "Prediction", "StepState"]
+
+#: The LSTM's forget-gate bias at build (a recipe may start training from another:
+#: ``TrainConfig.forget_bias``).
+FORGET_BIAS = 1.0
 
 
 class MILOutput(NamedTuple):
@@ -184,13 +188,10 @@ class MILRewardModel(nn.Module):
         h = config.hidden_size
         if self.uses_lstm:
             self.lstm = nn.LSTM(emb, h, batch_first=True)
-            _, _, b_ih, b_hh = self.lstm_weights()
-            with torch.no_grad():
-                # Forget-gate bias 1 (Jozefowicz et al., 2015): the cell starts out keeping
-                # its memory. With torch's default (±0.7 at random) some Timer seeds sat on
-                # the predict-the-mean plateau for 60 epochs; with it they learnt to count.
-                b_ih[h : 2 * h].fill_(1.0)
-                b_hh[h : 2 * h].zero_()
+            # Forget-gate bias 1 (Jozefowicz et al., 2015): the cell starts out keeping
+            # its memory. With torch's default (±0.7 at random) some Timer seeds sat on
+            # the predict-the-mean plateau for 60 epochs; with it they learnt to count.
+            self.set_forget_bias(FORGET_BIAS)
             # Learnt initial state, zero-initialised.
             self.h0 = nn.Parameter(torch.zeros(h))
             self.c0 = nn.Parameter(torch.zeros(h))
@@ -219,6 +220,18 @@ class MILRewardModel(nn.Module):
         names = ("weight_ih_l0", "weight_hh_l0", "bias_ih_l0", "bias_hh_l0")
         w_ih, w_hh, b_ih, b_hh = (cast(Tensor, getattr(lstm, n)) for n in names)
         return w_ih, w_hh, b_ih, b_hh
+
+    def set_forget_bias(self, value: float) -> None:
+        """Sets the LSTM's forget-gate bias to ``value`` (``bias_ih``'s forget rows; ``bias_hh``'s
+        zeroed), as it starts training: a larger bias starts the cell out keeping its memory
+        longer (σ(1) = 0.73 of it a step, σ(2) = 0.88). A model without an LSTM is left as is."""
+        if not self.uses_lstm:
+            return
+        h = self.config.hidden_size
+        _, _, b_ih, b_hh = self.lstm_weights()
+        with torch.no_grad():
+            b_ih[h : 2 * h].fill_(value)
+            b_hh[h : 2 * h].zero_()
 
     @property
     def hidden_size(self) -> int:

@@ -82,8 +82,9 @@ BLOCK_DIAGONAL_MAX = 64
 KERNEL_MAX_MEMBERS = 2
 
 _SHARED_FIELDS = ("lr", "batch_size", "max_epochs", "patience", "weight_decay", "min_lr_ratio",
-                  "grad_clip", "encoder_active", "threads", "preference_weight", "rating_weight",
-                  "preference_temperature", "rating_temperature", "anchor_weight")  # fmt: skip
+                  "grad_clip", "encoder_active", "forget_bias", "threads", "preference_weight",
+                  "rating_weight", "preference_temperature", "rating_temperature",
+                  "anchor_weight")  # fmt: skip
 _FORMS = "forms."  # the prefix of the form parameters in the stack
 _BETAS, _EPS = (0.9, 0.999), 1e-8  # torch.optim.Adam's defaults, as train_model uses
 
@@ -399,6 +400,9 @@ def train_members(
     K = len(models)
     rngs = [np.random.default_rng(c.seed) for c in configs]
     gens = [torch.Generator().manual_seed(c.seed) for c in configs]
+    if config.forget_bias is not None:
+        for model in models:
+            model.set_forget_bias(config.forget_bias)
     if config.encoder_active is not None:
         for model, train, rng in zip(models, trains, rngs, strict=True):
             sample = train.valid_steps()

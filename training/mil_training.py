@@ -49,6 +49,9 @@ class TrainConfig:
     # Start every encoder ReLU unit active on this fraction of training steps
     # (spectator.training.relu_init); None keeps torch's default initialisation.
     encoder_active: float | None = None
+    # The LSTM's forget-gate bias as training starts (MILRewardModel.set_forget_bias); None
+    # keeps the model's own (models.mil_reward_model.FORGET_BIAS, 1.0, at build).
+    forget_bias: float | None = None
     # Independent starts per run (spectator.training.runs.train_run): each trains from its own
     # initialisation and the one with the lowest validation return MSE is kept.
     restarts: int = 1
@@ -142,6 +145,8 @@ def train_model(
     torch.manual_seed(config.seed)
     torch.set_num_threads(config.threads)
     rng = np.random.default_rng(config.seed)
+    if config.forget_bias is not None:
+        model.set_forget_bias(config.forget_bias)
     if config.encoder_active is not None:
         sample = train.valid_steps()
         pick = rng.choice(len(sample), size=min(len(sample), 50_000), replace=False)

@@ -22,6 +22,11 @@ def main() -> None:
     one.add_argument(
         "--save", type=int, nargs="*", default=[], help="budgets whose ensemble to save"
     )
+    one.add_argument(
+        "--forget-bias",
+        type=float,
+        help="start the members' LSTMs from this forget-gate bias (default: the recipe's)",
+    )
     var = sub.add_parser(
         "variant", help="one run of another rule for picking return labels (variants.py)"
     )
@@ -46,6 +51,7 @@ def main() -> None:
             args.out,
             args.data,
             tuple(args.save),
+            forget_bias=args.forget_bias,
         )
     elif args.command == "variant":
         from experiments.label_efficiency.variants import run_rule

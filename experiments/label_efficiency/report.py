@@ -267,10 +267,13 @@ def with_hedged(
     return {**data, **extra}
 
 
-def target_lines(data: dict[tuple[str, str, str], dict[int, list[dict[str, Any]]]]) -> list[str]:
+def target_lines(
+    data: dict[tuple[str, str, str], dict[int, list[dict[str, Any]]]],
+    tasks: tuple[str, ...] = TASKS,
+) -> list[str]:
     """The two target tables (return labels: queried, by disagreement and, where it ran,
     hedged, against random; preferences alone) with their verdicts, as markdown lines (the
-    page's and the README's)."""
+    page's and the README's); ``tasks``: the tasks the return-label table covers."""
     lines = [
         "Return labels: queried labels should reach the fit random labels reach at 2,000 "
         "with at most 400 (5× fewer), on two of the three tasks; queried by `GET /v1/queries`' "
@@ -284,7 +287,7 @@ def target_lines(data: dict[tuple[str, str, str], dict[int, list[dict[str, Any]]
     ]
     met: dict[str, set[str]] = {}
     strategies = ["queried"] + (["hedged"] if _has(data, "hedged") else [])
-    for task in TASKS:
+    for task in tasks:
         for strategy in strategies:
             if strategy != "queried" and (task, "return", strategy) not in data:
                 continue
@@ -311,12 +314,12 @@ def target_lines(data: dict[tuple[str, str, str], dict[int, list[dict[str, Any]]
     lines.append("")
     for strategy in strategies:
         by = "disagreement" if strategy == "queried" else strategy
-        tasks = met.get(by, set())
+        reached = met.get(by, set())
         lines.append(
             f"With strategy={by}, within 400 queried labels a fit as good as random's at 2,000 "
-            f"on both figures on {len(tasks)} of {len(TASKS)} tasks"
-            + (f" ({', '.join(sorted(tasks))})" if tasks else "")
-            + f": {'met' if len(tasks) >= 2 else 'missed'}."
+            f"on both figures on {len(reached)} of {len(tasks)} tasks"
+            + (f" ({', '.join(sorted(reached))})" if reached else "")
+            + f": {'met' if len(reached) >= 2 else 'missed'}."
         )
         lines.append("")
     lines += [
@@ -358,6 +361,10 @@ RULE_WORDS = {
 }
 
 
+def _curve(cells: dict[int, list[dict[str, Any]]], field: str) -> str:
+    return " → ".join(_fmt(_median(cells[n], field), 2) for n in sorted(cells))
+
+
 def variant_lines(
     variants: Path, study: dict[tuple[str, str, str], dict[int, list[dict[str, Any]]]]
 ) -> list[str]:
@@ -378,7 +385,7 @@ def variant_lines(
             seeds = ", ".join(
                 f"{r['reward_pearson']:.3f}" for r in sorted(cells[last], key=lambda r: r["seed"])
             )
-            curve = " → ".join(_fmt(_median(cells[n], "reward_pearson"), 2) for n in sorted(cells))
+            curve = _curve(cells, "reward_pearson")
             r, mse = _median(cells[last], "reward_pearson"), _median(cells[last], "reward_mse")
             rows.append(
                 f"| {task} | {rule}: {RULE_WORDS[rule]} | {len(cells[last])} | {curve} | "
@@ -435,6 +442,78 @@ def variant_lines(
         "",
         *bars,
         *([""] if bars else []),
+    ]
+
+
+#: Where the runs with the members' LSTMs started from forget-gate bias 2 are, beside the
+#: study's records (experiments/scripts/label_efficiency_forget_bias.sh).
+FORGET_BIAS_RUNS = "label_efficiency_forget_bias2"
+
+
+def forget_bias_lines(
+    runs: Path, study: dict[tuple[str, str, str], dict[int, list[dict[str, Any]]]]
+) -> list[str]:
+    """The section on the study's runs again with forget-gate bias 2 (``runs``: their records),
+    beside the study's own (``study``), with the targets read off them; nothing where none
+    ran."""
+    data = load_runs(runs) if runs.is_dir() else {}
+    if not data:
+        return []
+    rows = []
+    for task in TASKS:
+        for kind in KINDS:
+            for strategy in STRATEGIES:
+                cells = data.get((task, kind, strategy), {})
+                if not cells:
+                    continue
+                before = study.get((task, kind, strategy), {})
+                last = max(cells)
+                seeds = ", ".join(
+                    f"{r['reward_pearson']:.3f}"
+                    for r in sorted(cells[last], key=lambda r: r["seed"])
+                )
+                old = _median(before.get(last, []), "reward_pearson")
+                new = _median(cells[last], "reward_pearson")
+                shared = {n: before[n] for n in cells if n in before}
+                rows.append(
+                    f"| {task} | {kind} | {strategy} | {_curve(shared, 'reward_pearson')} | "
+                    f"{_curve(cells, 'reward_pearson')} | {last:,} | "
+                    f"{len(before.get(last, []))}, {len(cells[last])} | {_fmt(old)} | "
+                    f"{_fmt(new)} ({seeds}) |"
+                )
+    tasks = tuple(t for t in TASKS if any(k[0] == t for k in data))
+    command = (
+        "python -m experiments.label_efficiency run --task T --kind K --strategy S --seed N "
+        f"--forget-bias 2 --out runs/{FORGET_BIAS_RUNS}"
+    )
+    return [
+        "## Forget-gate bias 2",
+        "",
+        "The same runs (the same labellers, seeds, budgets, query rule and scores) with each "
+        "member's LSTM started from a forget-gate bias of 2 instead of the models' 1: at the "
+        "start of training the cell keeps σ(2) = 0.88 of its memory a step instead of "
+        "σ(1) = 0.73. Why it was tried: within one ensemble, members trained on the same "
+        "labels ended far apart in per-step fit, as if some had not learnt to carry the "
+        "hidden quantity (Charger's charge, banked over up to 50 steps and paid out later) "
+        "across the episode; a cell that forgets less at the start is the usual remedy. "
+        f"`{command}` (the list: `experiments/scripts/label_efficiency_forget_bias.sh`; "
+        f"records in runs/{FORGET_BIAS_RUNS}/); `spectator train --forget-bias 2` trains a "
+        "served model so. The tasks' recipes keep bias 1: the paper-reproduction runs, "
+        "shipped models and timings were measured with it.",
+        "",
+        "Median per-step Pearson by budget, with bias 1 (the study above) and bias 2, then at "
+        "the last budget (n: seeds, bias 1 and 2):",
+        "",
+        "| task | kind | strategy | bias 1 by budget | bias 2 by budget | last budget | n | "
+        "bias 1 | bias 2 (each seed) |",
+        "|---|---|---|---|---|---|---|---|---|",
+        *rows,
+        "",
+        "The targets read off the bias-2 runs (return labels: their own random labels at "
+        "2,000 are the bar):",
+        "",
+        *target_lines(data, tasks),
+        "",
     ]
 
 
@@ -509,7 +588,8 @@ def write_report(
     ]
     targets = target_lines(with_hedged(data, variants))
     lines += targets
-    lines += ["", *reading_lines(data), *variant_lines(variants, data), "## Curves", ""]
+    lines += ["", *reading_lines(data), *variant_lines(variants, data)]
+    lines += [*forget_bias_lines(runs.parent / FORGET_BIAS_RUNS, data), "## Curves", ""]
     for kind in KINDS:
         if plots[kind]:
             lines += [f"![{kind} labels](label-efficiency-{kind}.png)", ""]

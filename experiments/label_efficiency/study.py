@@ -171,10 +171,16 @@ def _train(
     seed: int,
     labels: int,
     max_epochs: int | None = None,
+    forget_bias: float | None = None,
 ) -> tuple[list[MILRewardModel], dict[str, Any]]:
     config = _model_config("csc", get_task(task), train)
     recipe = recipe_for(
-        task, "csc", batch_size=label_batch_size(labels), threads=1, max_epochs=max_epochs
+        task,
+        "csc",
+        batch_size=label_batch_size(labels),
+        threads=1,
+        max_epochs=max_epochs,
+        forget_bias=forget_bias,
     )
     seeds = [seed * 100 + k for k in range(MEMBERS)]
     models = []
@@ -289,13 +295,16 @@ def run(
     test_bags: int = TEST_BAGS,
     max_epochs: int | None = None,
     query: EpisodeQuery | None = None,
+    forget_bias: float | None = None,
 ) -> dict[str, Any]:
     """Trains and scores every budget of one run not done yet; returns its record. The
     ensembles of the budgets in ``save`` are written as served checkpoints, to
     ``<out>/<task>/models/<kind>-<strategy>-s<seed>-n<budget>/model.safetensors``.
     ``test_bags`` and ``max_epochs`` (the recipe's by default) cut a run down for tests;
     ``query`` replaces the queried strategy's pick of episodes (the served rule by default:
-    experiments/label_efficiency/variants.py passes its others)."""
+    experiments/label_efficiency/variants.py passes its others); ``forget_bias`` starts the
+    members' LSTMs from that forget-gate bias (``TrainConfig.forget_bias``; the recipe's by
+    default), recorded in the run's record, which a resumed run must match."""
     if kind not in KINDS or strategy not in STRATEGIES or task not in TASKS:
         raise SystemExit(f"unknown task/kind/strategy {task!r}/{kind!r}/{strategy!r}")
     torch.set_num_threads(1)
@@ -314,6 +323,15 @@ def run(
             "asked": [],
         }
     )
+    if record.get("forget_bias") != forget_bias:
+        if record["rounds"]:
+            raise SystemExit(
+                f"{path} was trained with forget bias {record.get('forget_bias')}, not "
+                f"{forget_bias}: pass that, or another --out"
+            )
+        record["forget_bias"] = forget_bias
+    if forget_bias is None:
+        record.pop("forget_bias", None)
     labeller = _labeller(kind, pool.pool, seed)
     if kind == "preference":
         record["labeller"] = {"beta": labeller.beta, "temperature": labeller.temperature}
@@ -346,7 +364,9 @@ def run(
             if train_forms is None or val_forms is None
             else LabelForms(train=train_forms, val=val_forms)
         )
-        models, info = _train(task, train, val, forms, seed, len(train_pos), max_epochs)
+        models, info = _train(
+            task, train, val, forms, seed, len(train_pos), max_epochs, forget_bias
+        )
         fit = _fit(models, pool.test)
         row = {"labels": n, **fit, **info}
         if n in save:

@@ -91,6 +91,13 @@ def train(
             "active on (data-dependent initialisation; see training/relu_init.py).",
         ),
     ] = None,
+    forget_bias: Annotated[
+        float | None,
+        typer.Option(
+            help="Override the LSTM's forget-gate bias as training starts (the model's own: "
+            "1.0; larger keeps the cell's memory longer at the start, see training/recipes.py)."
+        ),
+    ] = None,
     restarts: Annotated[
         int | None,
         typer.Option(
@@ -177,6 +184,7 @@ def train(
             "max_epochs": max_epochs,
             "patience": patience,
             "encoder_active": encoder_active,
+            "forget_bias": forget_bias,
             "restarts": restarts,
             "threads": threads,
             "preference_weight": preference_weight,

@@ -182,3 +182,24 @@ def test_the_seeds_line_gives_the_spread_of_every_cell_with_several_seeds() -> N
     assert "(2 cases, 1 of them with three or more)" in line
     assert "median of 0.23 (largest 0.40)" in line
     assert "1 of the 3 cells have one seed" in line
+
+
+def test_a_run_with_another_forget_bias_records_it_and_the_page_sets_it_beside(
+    tiny_pool: Path, tmp_path: Path
+) -> None:
+    study, other = tmp_path / "label_efficiency", tmp_path / "label_efficiency_forget_bias2"
+    args = ("key", "return", "random", 0, (20, 40))
+    base = run(*args, study, tiny_pool, test_bags=60, max_epochs=4)
+    record = run(*args, other, tiny_pool, test_bags=60, max_epochs=4, forget_bias=2.0)
+    assert "forget_bias" not in base and record["forget_bias"] == 2.0
+    # the same labels, other members: another fit
+    assert record["rounds"][0]["reward_mse"] != base["rounds"][0]["reward_mse"]
+    with pytest.raises(SystemExit, match=r"forget bias 2\.0, not None"):
+        run(*args, other, tiny_pool, test_bags=60, max_epochs=4)
+    text = write_report(study, tmp_path / "docs").read_text()
+    assert "## Forget-gate bias 2" in text
+    (row,) = [x for x in text.splitlines() if x.startswith("| key | return | random | 0.")]
+    cells = row.split(" | ")
+    assert cells[5] == "40" and cells[6] == "1, 1"
+    assert cells[7] == f"{base['rounds'][1]['reward_pearson']:.3g}"
+    assert cells[8].startswith(f"{record['rounds'][1]['reward_pearson']:.3g} (")

@@ -95,6 +95,29 @@ def test_own_splits_early_stopping_and_clipping_match_too() -> None:
     assert [r.best_epoch for r in results] == [a.best_epoch for _, a in alone]
 
 
+def test_forget_bias_starts_every_member_there_together_as_alone() -> None:
+    """``forget_bias``: each member's LSTM starts training from that forget-gate bias (at lr 0
+    it is still there after an epoch; the other gates' biases untouched), and members trained
+    together with it still equal the same members trained alone."""
+    train, val = _bags(40, 0), _bags(10, 1)
+    still = TrainConfig(lr=0.0, batch_size=16, max_epochs=1, patience=5, forget_bias=2.5)
+    models = _members("csc", "nav2d", [0, 1], train)
+    before = [m.lstm.bias_ih_l0.detach().clone() for m in models]
+    train_members(models, [train] * 2, [val] * 2, member_configs(still, [0, 1]))
+    for model, b in zip(models, before, strict=True):
+        h = model.hidden_size
+        b_ih, b_hh = model.lstm.bias_ih_l0.detach(), model.lstm.bias_hh_l0.detach()
+        assert torch.equal(b_ih[h : 2 * h], torch.full((h,), 2.5))
+        assert torch.equal(b_hh[h : 2 * h], torch.zeros(h))
+        assert torch.equal(torch.cat([b_ih[:h], b_ih[2 * h :]]), torch.cat([b[:h], b[2 * h :]]))
+    configs = member_configs(replace(still, lr=3e-3), [0, 1])
+    models = _members("csc", "nav2d", [0, 1], train)
+    alone = _alone(models, [train] * 2, [val] * 2, configs)
+    assert all(m.lstm.bias_ih_l0[2].item() != 2.5 for m in models)  # set by training only
+    train_members(models, [train] * 2, [val] * 2, configs)
+    _assert_same(models, [m for m, _ in alone])
+
+
 def test_members_must_share_their_recipe_but_the_seed() -> None:
     train = _bags(20, 0)
     models = _members("csc", "toy", [0, 1], train)
