@@ -460,6 +460,7 @@ def forget_bias_lines(
     if not data:
         return []
     rows = []
+    ahead, compared = 0, 0
     for task in TASKS:
         for kind in KINDS:
             for strategy in STRATEGIES:
@@ -467,6 +468,11 @@ def forget_bias_lines(
                 if not cells:
                     continue
                 before = study.get((task, kind, strategy), {})
+                for n in set(cells) & set(before):
+                    a, b = _median(cells[n], "reward_pearson"), _median(before[n], "reward_pearson")
+                    if a is not None and b is not None:
+                        compared += 1
+                        ahead += a > b
                 last = max(cells)
                 seeds = ", ".join(
                     f"{r['reward_pearson']:.3f}"
@@ -509,11 +515,45 @@ def forget_bias_lines(
         "|---|---|---|---|---|---|---|---|---|",
         *rows,
         "",
+        f"Bias 2 ahead of bias 1, by median per-step Pearson, in {ahead} of the {compared} "
+        "cells (task, kind, strategy, budget) both ran.",
+        "",
         "The targets read off the bias-2 runs (return labels: their own random labels at "
         "2,000 are the bar):",
         "",
         *target_lines(data, tasks),
         "",
+    ]
+
+
+def forget_bias_summary(runs: Path) -> list[str]:
+    """One line for the README: the preference target's cells and the return-label bar and
+    400-label figures of the runs at forget-gate bias 2 (``runs``), or nothing where none ran."""
+    data = load_runs(runs) if runs.is_dir() else {}
+    parts = []
+    for task in TASKS:
+        pref = data.get((task, "preference", "queried"), {}).get(2000, [])
+        if pref:
+            parts.append(
+                f"{task} queried pairs at 2,000 {_fmt(_median(pref, 'reward_pearson'))} "
+                f"(n {len(pref)})"
+            )
+    for task in TASKS:
+        bar = data.get((task, "return", "random"), {}).get(RETURN_TARGET_BUDGET, [])
+        at_400 = data.get((task, "return", "queried"), {}).get(RETURN_TARGET_QUERIED, [])
+        if bar and at_400:
+            parts.append(
+                f"{task} return labels, queried at 400 {_fmt(_median(at_400, 'reward_pearson'))}"
+                f" against random at 2,000 {_fmt(_median(bar, 'reward_pearson'))} "
+                f"(n {len(at_400)}, {len(bar)})"
+            )
+    if not parts:
+        return []
+    return [
+        "",
+        "With each member's LSTM started from forget-gate bias 2 instead of 1 (the study's "
+        "runs again, `experiments/scripts/label_efficiency_forget_bias.sh`; the page's "
+        "section *Forget-gate bias 2*), median per-step Pearson: " + "; ".join(parts) + ".",
     ]
 
 
@@ -626,6 +666,7 @@ def write_report(
         body = "\n".join(
             [
                 *targets,
+                *forget_bias_summary(runs.parent / FORGET_BIAS_RUNS),
                 _rl_section().replace("\n## ", "\n### "),
                 "",
             ]
