@@ -1,17 +1,20 @@
 #!/usr/bin/env bash
 # The label-efficiency study of issue 21 (docs/guide/label-efficiency.md), two runs at a time
-# (one torch thread each), resumable: a finished budget of a run is skipped. Logs in
-# runs/logs/label_efficiency/. Then: python -m experiments.label_efficiency report
+# (one torch thread each), resumable: a finished budget of a run is skipped. Records in
+# $LE_OUT (default runs/label_efficiency/), logs in runs/logs/<its name>/. Then:
+# python -m experiments.label_efficiency report
 #
-# Usage: experiments/scripts/label_efficiency.sh [JOBS_FILE]
+# Usage: [LE_OUT=DIR] [LE_ARGS="--forget-bias 2"] experiments/scripts/label_efficiency.sh [JOBS_FILE]
 # JOBS_FILE: one run per line, "task kind strategy seed budgets..." (default: the study's own
-# list below, in the order it was run).
+# list below, in the order it was run); LE_ARGS: more options of every run.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 for task in key charger timer; do
     [ -f "data/le/$task.npz" ] || spectator data generate "$task" -n 6000 -s 21 -o "data/le/$task.npz" -q
 done
-mkdir -p runs/logs/label_efficiency
+export LE_OUT="${LE_OUT:-runs/label_efficiency}" LE_ARGS="${LE_ARGS:-}"
+export LE_LOGS="runs/logs/$(basename "$LE_OUT")"
+mkdir -p "$LE_LOGS"
 R="50 100 200 400 1000 2000"  # random returns, queried preferences
 Q="50 100 200 400 1000"       # queried returns, random preferences
 S="50 100 200 400"            # ratings
@@ -49,7 +52,8 @@ jobs() {
     done
 }
 jobs "$@" | xargs -P 2 -L 1 bash -c '
-    log="runs/logs/label_efficiency/$0-$1-$2-s$3.log"
+    log="$LE_LOGS/$0-$1-$2-s$3.log"
+    # shellcheck disable=SC2086  # LE_ARGS: several options
     python -m experiments.label_efficiency run --task "$0" --kind "$1" --strategy "$2" \
-        --seed "$3" --budgets "${@:4}" >> "$log" 2>&1 && echo "done: $0 $1 $2 s$3" \
-        || echo "FAILED: $0 $1 $2 s$3 (see $log)"'
+        --seed "$3" --budgets "${@:4}" --out "$LE_OUT" $LE_ARGS >> "$log" 2>&1 \
+        && echo "done: $0 $1 $2 s$3" || echo "FAILED: $0 $1 $2 s$3 (see $log)"'
