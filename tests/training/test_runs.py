@@ -354,3 +354,21 @@ def test_split_seed_gives_every_repeat_one_split_and_guards_its_folder(
     )  # fmt: skip
     assert result.exit_code == 2
     assert "trained on split 3, not split 4" in result.output
+
+
+def test_train_forget_bias_starts_the_lstm_there_and_is_recorded(
+    dataset_path: Path, tmp_path: Path
+) -> None:
+    out = tmp_path / "runs"
+    _train(dataset_path, out, "--forget-bias", "2", "--lr", "0")  # lr 0: what it started from
+    run = out / "push_switch" / "csc" / "r00"
+    ckpt = load_checkpoint(run / "model.safetensors")
+    h = ckpt.model.hidden_size
+    b_ih, b_hh = ckpt.model.lstm.bias_ih_l0.detach(), ckpt.model.lstm.bias_hh_l0.detach()
+    assert torch.equal(b_ih[h : 2 * h], torch.full((h,), 2.0))
+    assert torch.equal(b_hh[h : 2 * h], torch.zeros(h))
+    assert ckpt.metadata["training"]["forget_bias"] == 2.0
+    plain = tmp_path / "plain"
+    _train(dataset_path, plain, "--lr", "0")
+    model = load_checkpoint(plain / "push_switch" / "csc" / "r00" / "model.safetensors").model
+    assert torch.equal(model.lstm.bias_ih_l0.detach()[h : 2 * h], torch.full((h,), 1.0))
