@@ -147,13 +147,40 @@ def test_the_models_and_probe_views(server: UIServer, page: Any) -> None:
     models.locator("tr[data-model=key-csc] button").click()
     assert "content hash" in page.locator("[data-testid=model-detail]").inner_text()
 
-    page.keyboard.press("p")
+    page.keyboard.press("p")  # the probe view, of the default model
+    assert drawn(page, "probe") == "key-csc@3"
     page.goto(f"{server.url}/ui#/probe?model=key-ens-csc")
-    assert drawn(page, "probe") == "key-ens-csc@1"
+    assert drawn(page, "probe", other_than="key-csc@3") == "key-ens-csc@1"
     probe = page.locator("[data-testid=probe]")
     text = probe.inner_text()
     assert "without key" in text and "with key" in text and "Members' spread" in text
     assert probe.locator("svg rect").count() > 4 * 41 * 41  # two contexts, mean and spread
+
+
+def test_a_drawing_overtaken_by_a_newer_one_draws_nowhere(server: UIServer, page: Any) -> None:
+    """A view still finishing when the page has moved on (its model list answered last) neither
+    draws over the newer view nor rewrites its URL."""
+    held: list[Any] = []
+
+    def models(route: Any) -> None:
+        if not held and "probe" in page.url and "model=" not in page.url:
+            held.append(route)  # the first drawing's list waits ...
+            return
+        route.continue_()
+        while held:  # ... until the newer drawing's has gone out
+            held.pop().continue_()
+
+    page.goto(f"{server.url}/ui#/models")
+    page.locator("[data-testid=models]").wait_for()
+    page.route("**/v1/models", models)
+    page.keyboard.press("p")  # #/probe: the default model, key-csc
+    page.wait_for_function("location.hash === '#/probe'")
+    page.evaluate("location.hash = '#/probe?model=key-ens-csc'")
+    assert drawn(page, "probe") == "key-ens-csc@1"
+    page.wait_for_timeout(500)  # time for the overtaken drawing to finish, had it anywhere to
+    assert drawn(page, "probe") == "key-ens-csc@1"
+    assert page.locator("[data-testid=probe]").count() == 1
+    assert "model=key-ens-csc" in page.url
 
 
 def test_the_page_refuses_until_login_and_keeps_the_token_out_of_urls(

@@ -65,13 +65,16 @@ async function route() {
   viewKeys = {};
   const mine = ++drawing;
   main.dataset.view = view;
-  main.replaceChildren(html("p", { class: "muted" }, "loading …"));
+  // Each drawing gets a stage of its own: once a newer one has replaced it, it is detached,
+  // so a view still finishing an older drawing draws (and records its URL) nowhere.
+  const stage = html("div", { class: "stage" }, html("p", { class: "muted" }, "loading …"));
+  main.replaceChildren(stage);
   try {
-    await show(main, params, (bindings) => { if (mine === drawing) viewKeys = bindings; });
+    await show(stage, params, (bindings) => { if (mine === drawing) viewKeys = bindings; });
   } catch (error) {
     if (error instanceof ApiError && error.status === 401) return;
     if (mine !== drawing) return;
-    main.replaceChildren(html("p", { class: "error", role: "alert" },
+    stage.replaceChildren(html("p", { class: "error", role: "alert" },
       error instanceof ApiError ? `${error.path}: ${error.status} ${error.slug}: ${error.message}` : String(error)));
     console.warn(error);
   }

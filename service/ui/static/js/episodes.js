@@ -45,7 +45,7 @@ export async function showEpisodes(main, params, keys) {
     if (!model.versions.includes(Number(state.a))) state.a = String(model.latest);
     if (state.b && !model.versions.includes(Number(state.b))) state.b = "";
   }
-  setParams("episodes", state);
+  setParams("episodes", state, main);
 
   const rerender = (change) => showEpisodes(main, { ...state, ...change }, keys).catch((e) => main.replaceChildren(errorBox(e)));
   const controls = html("div", { class: "controls" },

@@ -46,7 +46,7 @@ export async function showLabel(main, params, keys) {
   }
   const state = { task: params.task, kind: KINDS[params.kind] ? params.kind : "return" };
   if (!withEpisodes.some((t) => t.name === state.task)) state.task = withEpisodes[0].name;
-  setParams("label", state);
+  setParams("label", state, main);
   const task = tasks.find((t) => t.name === state.task);
   const layout = await layoutOf(state.task);
   let source = localStorage.getItem(SOURCE_KEY) || "ui";

@@ -235,7 +235,7 @@ export async function showLoops(main, params) {
     return;
   }
   const chosen = loops.find((l) => l.name === params.loop) || loops.find((l) => l.status === "running") || loops[0];
-  setParams("loops", { loop: chosen.name });
+  setParams("loops", { loop: chosen.name }, main);
   const body = html("div", { "data-testid": "loop" }, html("p", { class: "muted" }, `loading ${chosen.name} …`));
   main.replaceChildren(html("h2", {}, "Loop"), loops.length > 1 ? loopsTable(loops, chosen.name) : "", body);
   const path = `/v1/loops/${encodeURIComponent(chosen.name)}`;

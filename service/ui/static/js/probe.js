@@ -30,7 +30,7 @@ export async function showProbe(main, params) {
   }
   const chosen = probed.find((m) => m.name === params.model) || probed.find((m) => m.name === "key-csc") || probed[0];
   const version = chosen.versions.includes(Number(params.version)) ? Number(params.version) : chosen.latest;
-  setParams("probe", { model: chosen.name, version });
+  setParams("probe", { model: chosen.name, version }, main);
   const rerender = (change) => showProbe(main, { model: chosen.name, version, ...change }).catch((e) => main.replaceChildren(errorBox(e)));
   const controls = html("div", { class: "controls" },
     html("label", {}, "model", html("select", { name: "model", "data-testid": "model", onchange: (e) => rerender({ model: e.target.value, version: "" }) },

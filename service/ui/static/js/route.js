@@ -14,7 +14,10 @@ export function hashOf(view, params = {}) {
   return `#/${view}${text ? `?${text}` : ""}`;
 }
 
-export function setParams(view, params) {
+// stage: the element the view draws into; a stage no longer on the page (a newer drawing
+// replaced it) records nothing.
+export function setParams(view, params, stage) {
+  if (stage && !stage.isConnected) return;
   const next = hashOf(view, params);
   if (next !== location.hash) history.replaceState(null, "", next);
 }
