@@ -451,12 +451,12 @@ FORGET_BIAS_RUNS = "label_efficiency_forget_bias2"
 
 
 def forget_bias_lines(
-    runs: Path, study: dict[tuple[str, str, str], dict[int, list[dict[str, Any]]]]
+    data: dict[tuple[str, str, str], dict[int, list[dict[str, Any]]]],
+    study: dict[tuple[str, str, str], dict[int, list[dict[str, Any]]]],
 ) -> list[str]:
-    """The section on the study's runs again with forget-gate bias 2 (``runs``: their records),
-    beside the study's own (``study``), with the targets read off them; nothing where none
-    ran."""
-    data = load_runs(runs) if runs.is_dir() else {}
+    """The section on the study's runs again with forget-gate bias 2 (``data``: their records,
+    :func:`load_runs`), beside the study's own (``study``), with the targets read off them;
+    nothing where none ran."""
     if not data:
         return []
     rows = []
@@ -468,8 +468,12 @@ def forget_bias_lines(
                 if not cells:
                     continue
                 before = study.get((task, kind, strategy), {})
-                for n in set(cells) & set(before):
-                    a, b = _median(cells[n], "reward_pearson"), _median(before[n], "reward_pearson")
+                shared = {n: before[n] for n in cells if n in before}
+                for n, rows_before in shared.items():
+                    a, b = (
+                        _median(cells[n], "reward_pearson"),
+                        _median(rows_before, "reward_pearson"),
+                    )
                     if a is not None and b is not None:
                         compared += 1
                         ahead += a > b
@@ -480,7 +484,6 @@ def forget_bias_lines(
                 )
                 old = _median(before.get(last, []), "reward_pearson")
                 new = _median(cells[last], "reward_pearson")
-                shared = {n: before[n] for n in cells if n in before}
                 rows.append(
                     f"| {task} | {kind} | {strategy} | {_curve(shared, 'reward_pearson')} | "
                     f"{_curve(cells, 'reward_pearson')} | {last:,} | "
@@ -526,10 +529,12 @@ def forget_bias_lines(
     ]
 
 
-def forget_bias_summary(runs: Path) -> list[str]:
+def forget_bias_summary(
+    data: dict[tuple[str, str, str], dict[int, list[dict[str, Any]]]],
+) -> list[str]:
     """One line for the README: the preference target's cells and the return-label bar and
-    400-label figures of the runs at forget-gate bias 2 (``runs``), or nothing where none ran."""
-    data = load_runs(runs) if runs.is_dir() else {}
+    400-label figures of the runs at forget-gate bias 2 (``data``: their records), or nothing
+    where none ran."""
     parts = []
     for task in TASKS:
         pref = data.get((task, "preference", "queried"), {}).get(2000, [])
@@ -628,8 +633,10 @@ def write_report(
     ]
     targets = target_lines(with_hedged(data, variants))
     lines += targets
+    bias_runs = runs.parent / FORGET_BIAS_RUNS
+    bias2 = load_runs(bias_runs) if bias_runs.is_dir() else {}
     lines += ["", *reading_lines(data), *variant_lines(variants, data)]
-    lines += [*forget_bias_lines(runs.parent / FORGET_BIAS_RUNS, data), "## Curves", ""]
+    lines += [*forget_bias_lines(bias2, data), "## Curves", ""]
     for kind in KINDS:
         if plots[kind]:
             lines += [f"![{kind} labels](label-efficiency-{kind}.png)", ""]
@@ -666,7 +673,7 @@ def write_report(
         body = "\n".join(
             [
                 *targets,
-                *forget_bias_summary(runs.parent / FORGET_BIAS_RUNS),
+                *forget_bias_summary(bias2),
                 _rl_section().replace("\n## ", "\n### "),
                 "",
             ]

@@ -323,15 +323,15 @@ def run(
             "asked": [],
         }
     )
-    if record.get("forget_bias") != forget_bias:
-        if record["rounds"]:
-            raise SystemExit(
-                f"{path} was trained with forget bias {record.get('forget_bias')}, not "
-                f"{forget_bias}: pass that, or another --out"
-            )
-        record["forget_bias"] = forget_bias
+    if record["rounds"] and record.get("forget_bias") != forget_bias:
+        raise SystemExit(
+            f"{path} was trained with forget bias {record.get('forget_bias')}, not "
+            f"{forget_bias}: pass that, or another --out"
+        )
     if forget_bias is None:
         record.pop("forget_bias", None)
+    else:
+        record["forget_bias"] = forget_bias
     labeller = _labeller(kind, pool.pool, seed)
     if kind == "preference":
         record["labeller"] = {"beta": labeller.beta, "temperature": labeller.temperature}

@@ -95,7 +95,7 @@ def train(
         float | None,
         typer.Option(
             help="Override the LSTM's forget-gate bias as training starts (the model's own: "
-            "1.0; larger keeps the cell's memory longer at the start, see training/recipes.py)."
+            "1.0; larger keeps the cell's memory longer at the start; docs/guide/retraining.md)."
         ),
     ] = None,
     restarts: Annotated[

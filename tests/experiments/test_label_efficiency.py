@@ -208,7 +208,7 @@ def test_a_run_with_another_forget_bias_records_it_and_the_page_sets_it_beside(
 def test_the_readme_line_of_the_forget_bias_runs_gives_their_target_cells(tmp_path: Path) -> None:
     import json
 
-    from experiments.label_efficiency.report import forget_bias_summary
+    from experiments.label_efficiency.report import forget_bias_summary, load_runs
 
     def record(kind: str, strategy: str, seed: int, rounds: dict[int, float]) -> None:
         path = tmp_path / "charger" / f"{kind}-{strategy}-s{seed}.json"
@@ -217,12 +217,12 @@ def test_the_readme_line_of_the_forget_bias_runs_gives_their_target_cells(tmp_pa
         path.write_text(json.dumps({"task": "charger", "kind": kind, "strategy": strategy,
                                     "seed": seed, "rounds": rows}))  # fmt: skip
 
-    assert forget_bias_summary(tmp_path) == []
+    assert forget_bias_summary(load_runs(tmp_path)) == []
     for seed, r in enumerate((0.94, 0.96, 0.93)):
         record("preference", "queried", seed, {1000: 0.5, 2000: r})
     record("return", "random", 0, {2000: 0.958})
     record("return", "queried", 0, {400: 0.9})
-    (_, line) = forget_bias_summary(tmp_path)
+    (_, line) = forget_bias_summary(load_runs(tmp_path))
     assert "charger queried pairs at 2,000 0.94 (n 3)" in line
     assert (
         "charger return labels, queried at 400 0.9 against random at 2,000 0.958 (n 1, 1)" in line
