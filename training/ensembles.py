@@ -17,21 +17,31 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+from numpy.typing import NDArray
+
 from spectator.models import (
     ENSEMBLE_VARIANT,
     Checkpoint,
     EnsembleRewardModel,
+    MILRewardModel,
     load_checkpoint,
     read_checkpoint,
     save_checkpoint,
     served_name,
 )
+from spectator.training.bags import Bags
+from spectator.training.metrics import predict_bags
 from spectator.training.shipping import shipped_versions
 
 __all__ = [
     "ShippedEnsemble",
+    "agreement_episodes",
     "best_by_validation",
     "ensemble_from_runs",
+    "member_agreement",
+    "most_agreeing",
+    "most_agreeing_runs",
     "repeat_folders",
     "shared_split_metrics",
     "ship_ensemble",
@@ -91,6 +101,50 @@ def best_by_validation(folders: Sequence[Path], n: int) -> list[Path]:
     return [f for i, f in enumerate(folders) if i in keep]
 
 
+def member_agreement(models: Sequence[MILRewardModel], bags: Bags) -> NDArray[np.float64]:
+    """The (M, M) matrix of the members' agreement on ``bags``: the linear correlation of
+    member i's per-step rewards with member j's over every step of every bag. No labels are
+    needed (stored, unlabelled episodes will do), and it is blind to each member's offset and
+    scale, which preference-trained members fix only up to an increasing map."""
+    if len(models) < 2:
+        raise ValueError("agreement needs at least two members")
+    mask = np.arange(bags.observations.shape[1])[None, :] < bags.lengths[:, None]
+    rewards = np.stack([predict_bags(m, bags)[1][mask] for m in models]).astype(np.float64)
+    if rewards.shape[1] < 2 or np.any(rewards.std(axis=1) == 0):
+        raise ValueError("a member's rewards are constant on these bags: no agreement to read")
+    return np.asarray(np.corrcoef(rewards), np.float64)
+
+
+def most_agreeing(agreement: NDArray[np.float64], n: int) -> list[int]:
+    """The ``n`` members that agree most among themselves, ascending: the most agreeing pair,
+    then, one at a time, the member whose mean agreement with those chosen is highest (ties to
+    the lower index). ``n = 1`` is the member with the highest mean agreement with the others.
+
+    Members that train into a worse basin (a hidden state that tracks the history less well)
+    disagree with the rest each in its own way, while good members agree with each other
+    because they agree with the truth; the validation loss does not always tell them apart
+    (docs/guide/label-efficiency.md, *Members picked by agreement*)."""
+    m = agreement.shape[0]
+    if agreement.shape != (m, m):
+        raise ValueError(f"agreement must be a square matrix, got shape {agreement.shape}")
+    if not 1 <= n <= m:
+        raise ValueError(f"asked for {n} of {m} members")
+    if n == m:
+        return list(range(m))
+    off = agreement - np.diag(np.diag(agreement))
+    if n == 1:
+        return [int(np.argmax(off.sum(axis=1)))]
+    upper = np.triu(np.ones((m, m), bool), k=1)
+    pairs = np.argwhere(upper)
+    i, j = pairs[int(np.argmax(agreement[upper]))]
+    chosen = [int(i), int(j)]
+    while len(chosen) < n:
+        rest = [k for k in range(m) if k not in chosen]
+        means = [float(np.mean(agreement[k, chosen])) for k in rest]
+        chosen.append(rest[int(np.argmax(means))])
+    return sorted(chosen)
+
+
 def _load_runs(folders: Sequence[Path]) -> list[Checkpoint]:
     if not folders:
         raise ValueError("an ensemble needs at least one run")
@@ -123,6 +177,71 @@ def ensemble_from_runs(folders: Sequence[Path]) -> EnsembleRewardModel:
             differ: each member applies its own).
     """
     return EnsembleRewardModel([c.model for c in _load_runs(folders)]).eval()
+
+
+def most_agreeing_runs(
+    folders: Sequence[Path], bags: Bags, n: int, task: str | None = None
+) -> list[Path]:
+    """The ``n`` runs of ``folders`` whose models agree most among themselves on ``bags``
+    (:func:`member_agreement`, :func:`most_agreeing`), in their given order: the choice for
+    runs that record no validation return MSE (preferences or ratings only), or whose
+    validation figure does not tell a member that trained into a worse basin apart.
+    ``task``, where known, is the bags' task, checked against the runs'."""
+    if n > len(folders):
+        raise ValueError(f"asked for the {n} most agreeing of {len(folders)} runs")
+    checkpoints = _load_runs(folders)
+    runs_task = checkpoints[0].metadata["task"]
+    if task is not None and task != runs_task:
+        raise ValueError(f"the episodes are of task {task!r}, the runs of {runs_task!r}")
+    models = [c.model for c in checkpoints]
+    dims = {m.config.obs_dim for m in models}
+    if dims != {bags.observations.shape[2]}:
+        raise ValueError(
+            f"the episodes have {bags.observations.shape[2]} features a step, the runs' models "
+            f"take {', '.join(map(str, sorted(dims)))}: episodes of another task?"
+        )
+    keep = set(most_agreeing(member_agreement(models, bags), n))
+    return [f for i, f in enumerate(folders) if i in keep]
+
+
+def _joined(parts: Sequence[Bags]) -> Bags:
+    """The bags of ``parts`` as one set, padded to the longest (their rewards dropped)."""
+    parts = [b for b in parts if len(b)]
+    if not parts:
+        raise ValueError("no episodes to read the agreement on")
+    t = max(b.observations.shape[1] for b in parts)
+    d = parts[0].observations.shape[2]
+    obs = np.zeros((sum(len(b) for b in parts), t, d), np.float32)
+    at = 0
+    for b in parts:
+        obs[at : at + len(b), : b.observations.shape[1]] = b.observations
+        at += len(b)
+    lengths = np.concatenate([b.lengths for b in parts]).astype(np.int64)
+    return Bags(obs, lengths, np.zeros(len(lengths), np.float32))
+
+
+def agreement_episodes(source: str, task: str) -> Bags:
+    """Episodes of ``task`` to read members' agreement on: a dataset file (``spectator data
+    generate``'s ``.npz``, whose task must be ``task``), or a label store's URL (anything with
+    ``://``), whose episodes of ``task`` that carry a label of any kind are read (the labels
+    themselves are not used).
+
+    Raises:
+        ValueError: a missing or unreadable file, episodes of another task, or none.
+        LabelTrainingError: the store cannot be read or holds no labels of ``task``.
+    """
+    if "://" in source:
+        from spectator.training.label_runs import load_label_data
+
+        data = load_label_data(source, task)
+        return _joined([data.train, data.val, data.test])
+    from spectator.training.runs import dataset_bags
+
+    bags, meta = dataset_bags(Path(source))
+    found = meta.get("task")
+    if found is not None and found != task:
+        raise ValueError(f"{source} holds episodes of task {found!r}, the runs are of {task!r}")
+    return bags
 
 
 def _member_record(folder: Path, checkpoint: Checkpoint) -> dict[str, Any]:

@@ -27,6 +27,13 @@ def main() -> None:
         type=float,
         help="start the members' LSTMs from this forget-gate bias (default: the recipe's)",
     )
+    one.add_argument(
+        "--spare",
+        type=int,
+        default=0,
+        help="train this many members more at each budget and keep the ones that agree most "
+        "on the pool (default 0: the members trained are the ensemble)",
+    )
     var = sub.add_parser(
         "variant", help="one run of another rule for picking return labels (variants.py)"
     )
@@ -52,6 +59,7 @@ def main() -> None:
             args.data,
             tuple(args.save),
             forget_bias=args.forget_bias,
+            spare=args.spare,
         )
     elif args.command == "variant":
         from experiments.label_efficiency.variants import run_rule

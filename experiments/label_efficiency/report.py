@@ -22,6 +22,7 @@ __all__ = ["load_runs", "return_target", "target_lines", "write_report"]
 RETURN_TARGET_BUDGET = 2000
 RETURN_TARGET_QUERIED = 400
 PREFERENCE_TARGET = 0.95
+PREFERENCE_TARGET_PAIRS = 2000
 RL_DIR = Path("runs/rl-label-efficiency")
 
 
@@ -336,7 +337,7 @@ def target_lines(
                 (
                     (_median(rows, "reward_pearson") or -1.0, n, len(rows))
                     for n, rows in runs_.items()
-                    if n <= 2000
+                    if n <= PREFERENCE_TARGET_PAIRS
                 ),
                 default=None,
             )
@@ -562,6 +563,123 @@ def forget_bias_summary(
     ]
 
 
+#: Where the runs with spare members picked by agreement are
+#: (experiments/scripts/label_efficiency_agreement.sh).
+AGREEMENT_RUNS = "label_efficiency_agreement"
+
+
+def _seeds(rows: list[dict[str, Any]]) -> str:
+    return ", ".join(f"{r['reward_pearson']:.3f}" for r in sorted(rows, key=lambda r: r["seed"]))
+
+
+def agreement_lines(
+    data: dict[tuple[str, str, str], dict[int, list[dict[str, Any]]]],
+    bias2: dict[tuple[str, str, str], dict[int, list[dict[str, Any]]]],
+) -> list[str]:
+    """The section on the runs with spare members (``data``: their records, queried runs),
+    beside the same runs at forget-gate bias 2 without (``bias2``), with the targets read off
+    them (random labels: ``bias2``'s); nothing where none ran."""
+    if not data:
+        return []
+    rows, seconds = [], []
+    swapped, budgets = 0, 0
+    for task in TASKS:
+        for kind in ("preference", "return"):
+            cells = data.get((task, kind, "queried"), {})
+            if not cells:
+                continue
+            before = bias2.get((task, kind, "queried"), {})
+            for rows_n in cells.values():
+                for r in rows_n:
+                    budgets += 1
+                    swapped += r.get("kept", list(range(MEMBERS))) != list(range(MEMBERS))
+            last = max(cells)
+            old, new = before.get(last, []), cells[last]
+            seconds.append(f"{task} {kind} {_fmt(_median(new, 'seconds'), 3)} s")
+            shared = {n: before[n] for n in cells if n in before}
+            rows.append(
+                f"| {task} | {kind} | {_curve(shared, 'reward_pearson')} "
+                f"| {_curve(cells, 'reward_pearson')} | {last:,} | {len(old)}, {len(new)} | "
+                f"{_fmt(_median(old, 'reward_pearson'))} ({_seeds(old) or '–'}) | "
+                f"{_fmt(_median(new, 'reward_pearson'))} ({_seeds(new)}) |"
+            )
+    merged = {**bias2, **data}
+    tasks = tuple(t for t in TASKS if (t, "return", "queried") in data)
+    targets = target_lines(merged, tasks)
+    if not tasks:  # no return-label run here: the preference table alone
+        targets = targets[next(i for i, x in enumerate(targets) if x.startswith("Preferences")) :]
+    command = (
+        "python -m experiments.label_efficiency run --task T --kind K --strategy queried "
+        f"--seed N --forget-bias 2 --spare 3 --out runs/{AGREEMENT_RUNS}"
+    )
+    return [
+        "## Members picked by agreement",
+        "",
+        f"The queried runs again at forget-gate bias 2, with {MEMBERS} spare members at each "
+        f"budget: {2 * MEMBERS} members train together on the labels and the {MEMBERS} that "
+        "agree most among themselves on 1,000 of the pool's episodes are the ensemble "
+        "(agreement: the linear correlation of two members' per-step rewards; the most "
+        "agreeing pair, then one at a time the member agreeing best with those chosen: "
+        "`training/ensembles.py`'s `most_agreeing`). No labels are read to choose. Why: on "
+        "Charger, members trained on the same pairs land either near 0.95 or near 0.85 "
+        "per-step Pearson, and the low ones do not carry the charge in their hidden state, "
+        "while the validation loss does not tell them apart; good members agree with each "
+        "other because they agree with the truth, and a bad one disagrees with both. The "
+        "queries of the next budget come from the kept members. "
+        f"`{command}` (the list: `experiments/scripts/label_efficiency_agreement.sh`; records "
+        f"in runs/{AGREEMENT_RUNS}/, each budget's agreement matrix and kept members in them); "
+        "`spectator models ensemble --best N --by agreement --episodes SOURCE` picks a served "
+        "ensemble's runs so.",
+        "",
+        "Median per-step Pearson by budget, at bias 2 without spare members (the section "
+        "above) and with them picked by agreement, then at the last budget (n: seeds, "
+        "without and with):",
+        "",
+        "| task | kind | bias 2 by budget | picked by agreement by budget | last budget | n | "
+        "bias 2 (each seed) | picked by agreement (each seed) |",
+        "|---|---|---|---|---|---|---|---|",
+        *rows,
+        "",
+        f"The kept members were other than the first {MEMBERS} trained in {swapped} of the "
+        f"{budgets} (run, budget) ensembles. The cost: twice the members trained together "
+        "(the last budget's training, median: " + ", ".join(seconds) + "; one thread, and "
+        "not the machine the runs without spare members ran on).",
+        "",
+        "The targets read off these runs (random labels, and the kinds not rerun here: the "
+        "bias-2 runs'):",
+        "",
+        *targets,
+        "",
+    ]
+
+
+def agreement_summary(
+    data: dict[tuple[str, str, str], dict[int, list[dict[str, Any]]]],
+) -> list[str]:
+    """One README line: the preference target's cells of the runs with spare members picked
+    by agreement (``data``: their records), or nothing where none ran."""
+    parts = []
+    for task in TASKS:
+        rows = data.get((task, "preference", "queried"), {}).get(PREFERENCE_TARGET_PAIRS, [])
+        if rows:
+            verdict = (
+                "met" if (_median(rows, "reward_pearson") or 0) >= PREFERENCE_TARGET else ("missed")
+            )
+            parts.append(
+                f"{task} {_fmt(_median(rows, 'reward_pearson'))} (n {len(rows)}; {_seeds(rows)}): "
+                f"{verdict}"
+            )
+    if not parts:
+        return []
+    return [
+        "",
+        f"With {MEMBERS} spare members at each budget and the {MEMBERS} that agree most on "
+        "the pool kept (bias 2; `experiments/scripts/label_efficiency_agreement.sh`; the "
+        "page's section *Members picked by agreement*), median per-step Pearson of the queried "
+        f"pairs at {PREFERENCE_TARGET_PAIRS:,}: " + "; ".join(parts) + ".",
+    ]
+
+
 def write_report(
     runs: Path, docs: Path, readme: Path | None = None, variants: Path | None = None
 ) -> Path:
@@ -636,7 +754,10 @@ def write_report(
     bias_runs = runs.parent / FORGET_BIAS_RUNS
     bias2 = load_runs(bias_runs) if bias_runs.is_dir() else {}
     lines += ["", *reading_lines(data), *variant_lines(variants, data)]
-    lines += [*forget_bias_lines(bias2, data), "## Curves", ""]
+    agreement_runs = runs.parent / AGREEMENT_RUNS
+    agreed = load_runs(agreement_runs) if agreement_runs.is_dir() else {}
+    lines += [*forget_bias_lines(bias2, data), *agreement_lines(agreed, bias2)]
+    lines += ["## Curves", ""]
     for kind in KINDS:
         if plots[kind]:
             lines += [f"![{kind} labels](label-efficiency-{kind}.png)", ""]
@@ -674,6 +795,7 @@ def write_report(
             [
                 *targets,
                 *forget_bias_summary(bias2),
+                *agreement_summary(agreed),
                 _rl_section().replace("\n## ", "\n### "),
                 "",
             ]

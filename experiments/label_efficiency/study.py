@@ -64,6 +64,7 @@ from spectator.service.labels.query_select import (
 )
 from spectator.tasks.registry import get_task
 from spectator.training.bags import Bags
+from spectator.training.ensembles import member_agreement, most_agreeing
 from spectator.training.label_forms import FormLabels, LabelForms, Preferences, Ratings
 from spectator.training.member_training import member_configs, train_members
 from spectator.training.metrics import (
@@ -91,6 +92,8 @@ KINDS = ("return", "preference", "rating")
 STRATEGIES = ("random", "queried")
 BUDGETS = (50, 100, 200, 400, 1000, 2000)
 MEMBERS = 3
+#: Pool episodes the members' agreement is read on, when spare members train (``spare``).
+AGREEMENT_BAGS = 1000
 TEST_BAGS = 500
 VAL_EVERY = 10
 OUT = Path("runs/label_efficiency")
@@ -172,7 +175,12 @@ def _train(
     labels: int,
     max_epochs: int | None = None,
     forget_bias: float | None = None,
+    spare: int = 0,
+    pool: Bags | None = None,
 ) -> tuple[list[MILRewardModel], dict[str, Any]]:
+    """The ensemble of one budget: :data:`MEMBERS` members, or, with ``spare``, that many more
+    trained together with them and the :data:`MEMBERS` that agree most on ``pool``'s
+    :data:`AGREEMENT_BAGS`-bag sample kept (:func:`~spectator.training.ensembles.most_agreeing`)."""
     config = _model_config("csc", get_task(task), train)
     recipe = recipe_for(
         task,
@@ -182,7 +190,8 @@ def _train(
         max_epochs=max_epochs,
         forget_bias=forget_bias,
     )
-    seeds = [seed * 100 + k for k in range(MEMBERS)]
+    total = MEMBERS + spare
+    seeds = [seed * 100 + k for k in range(total)]
     models = []
     for s in seeds:
         torch.manual_seed(s)
@@ -190,18 +199,32 @@ def _train(
     start = time.perf_counter()
     results = train_members(
         models,
-        [train] * MEMBERS,
-        [val] * MEMBERS,
+        [train] * total,
+        [val] * total,
         member_configs(recipe, seeds),
-        forms=None if forms is None else [forms] * MEMBERS,
+        forms=None if forms is None else [forms] * total,
     )
-    info = {
+    info: dict[str, Any] = {
         "seconds": round(time.perf_counter() - start, 1),
         "batch_size": recipe.batch_size,
         "best_epochs": [r.best_epoch for r in results],
         "epochs_run": [r.epochs_run for r in results],
     }
+    if spare:
+        assert pool is not None
+        agreement = member_agreement(models, agreement_sample(pool))
+        kept = most_agreeing(agreement, MEMBERS)
+        info["kept"] = kept
+        info["agreement"] = np.round(agreement, 4).tolist()
+        models = [models[k] for k in kept]
     return models, info
+
+
+def agreement_sample(pool: Bags) -> Bags:
+    """The pool's episodes the members' agreement is read on: :data:`AGREEMENT_BAGS` of them,
+    the same at every budget (unlabelled or not: agreement needs no labels)."""
+    n = min(AGREEMENT_BAGS, len(pool))
+    return pool.subset(np.sort(np.random.default_rng(5).choice(len(pool), n, replace=False)))
 
 
 def _fit(models: list[MILRewardModel], test: Bags) -> dict[str, float | None]:
@@ -296,6 +319,7 @@ def run(
     max_epochs: int | None = None,
     query: EpisodeQuery | None = None,
     forget_bias: float | None = None,
+    spare: int = 0,
 ) -> dict[str, Any]:
     """Trains and scores every budget of one run not done yet; returns its record. The
     ensembles of the budgets in ``save`` are written as served checkpoints, to
@@ -304,7 +328,9 @@ def run(
     ``query`` replaces the queried strategy's pick of episodes (the served rule by default:
     experiments/label_efficiency/variants.py passes its others); ``forget_bias`` starts the
     members' LSTMs from that forget-gate bias (``TrainConfig.forget_bias``; the recipe's by
-    default), recorded in the run's record, which a resumed run must match."""
+    default), recorded in the run's record, which a resumed run must match; ``spare`` trains
+    that many members more at each budget and keeps the :data:`MEMBERS` that agree most on the
+    pool (recorded likewise, with each budget's ``kept`` members and agreement matrix)."""
     if kind not in KINDS or strategy not in STRATEGIES or task not in TASKS:
         raise SystemExit(f"unknown task/kind/strategy {task!r}/{kind!r}/{strategy!r}")
     torch.set_num_threads(1)
@@ -328,10 +354,19 @@ def run(
             f"{path} was trained with forget bias {record.get('forget_bias')}, not "
             f"{forget_bias}: pass that, or another --out"
         )
+    if record["rounds"] and record.get("spare", 0) != spare:
+        raise SystemExit(
+            f"{path} was trained with {record.get('spare', 0)} spare members, not {spare}: "
+            "pass that, or another --out"
+        )
     if forget_bias is None:
         record.pop("forget_bias", None)
     else:
         record["forget_bias"] = forget_bias
+    if spare:
+        record["spare"] = spare
+    else:
+        record.pop("spare", None)
     labeller = _labeller(kind, pool.pool, seed)
     if kind == "preference":
         record["labeller"] = {"beta": labeller.beta, "temperature": labeller.temperature}
@@ -365,7 +400,7 @@ def run(
             else LabelForms(train=train_forms, val=val_forms)
         )
         models, info = _train(
-            task, train, val, forms, seed, len(train_pos), max_epochs, forget_bias
+            task, train, val, forms, seed, len(train_pos), max_epochs, forget_bias, spare, pool.pool
         )
         fit = _fit(models, pool.test)
         row = {"labels": n, **fit, **info}

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, NoReturn
 
 import typer
 
@@ -105,9 +105,29 @@ def ensemble(
         int | None,
         typer.Option(
             min=1,
-            help="Take the N of those runs with the lowest validation return MSE (their "
-            "metrics.json), in repeat order: a start that stalled on a plateau is left out by "
-            "its validation figure alone, as a run's restarts are.",
+            help="Take N of those runs, in repeat order: by default the N with the lowest "
+            "validation return MSE (their metrics.json), so that a start that stalled on a "
+            "plateau is left out, as a run's restarts are; with --by agreement, the N that "
+            "agree most among themselves on --episodes.",
+        ),
+    ] = None,
+    by: Annotated[
+        str,
+        typer.Option(
+            help="How --best chooses: 'validation' (the runs' validation return MSE) or "
+            "'agreement' (the linear correlation of the runs' per-step rewards on --episodes, "
+            "no labels needed: for runs trained on preferences or ratings, which record no "
+            "return MSE, or whose members train into basins the validation loss does not tell "
+            "apart; docs/guide/label-efficiency.md).",
+        ),
+    ] = "validation",
+    episodes: Annotated[
+        str | None,
+        typer.Option(
+            help="With --by agreement: episodes of the runs' task to read the agreement on: a "
+            "dataset file (spectator data generate's .npz) or a label store's URL (the "
+            "episodes labelled there, of any kind: sqlite:///labels.db, postgresql://…); no "
+            "label is read.",
         ),
     ] = None,
 ) -> None:
@@ -120,7 +140,25 @@ def ensemble(
     members already is left as it is.
     """
     from spectator.models import CheckpointError
-    from spectator.training.ensembles import best_by_validation, repeat_folders, ship_ensemble
+    from spectator.training.ensembles import (
+        agreement_episodes,
+        best_by_validation,
+        most_agreeing_runs,
+        repeat_folders,
+        ship_ensemble,
+    )
+    from spectator.training.label_runs import LabelTrainingError
+
+    def fail(message: str, code: int = 1) -> NoReturn:
+        typer.secho(f"error: {message}", fg=typer.colors.RED, err=True)
+        raise typer.Exit(code)
+
+    if by not in ("validation", "agreement"):
+        fail(f"--by takes 'validation' or 'agreement', got {by!r}", 2)
+    if by == "agreement" and (best is None or episodes is None):
+        fail("--by agreement needs --best N and --episodes FILE.npz", 2)
+    if episodes is not None and by != "agreement":
+        fail("--episodes is read by --by agreement only", 2)
 
     chosen = None
     if repeats is not None:
@@ -139,10 +177,17 @@ def ensemble(
         raise typer.Exit(1)
     if best is not None:
         try:
-            folders = best_by_validation(folders, best)
-        except ValueError as exc:
-            typer.secho(f"error: {exc}", fg=typer.colors.RED, err=True)
-            raise typer.Exit(1) from None
+            if by == "agreement":
+                from spectator.models import read_checkpoint
+
+                assert episodes is not None
+                task = read_checkpoint(folders[0] / "model.safetensors").metadata["task"]
+                bags = agreement_episodes(episodes, task)
+                folders = most_agreeing_runs(folders, bags, best, task=task)
+            else:
+                folders = best_by_validation(folders, best)
+        except (CheckpointError, FileNotFoundError, ValueError, LabelTrainingError) as exc:
+            fail(str(exc))
     try:
         shipped = ship_ensemble(folders, out, variant=variant)
     except (CheckpointError, FileNotFoundError, ValueError) as exc:

@@ -227,3 +227,82 @@ def test_the_readme_line_of_the_forget_bias_runs_gives_their_target_cells(tmp_pa
     assert (
         "charger return labels, queried at 400 0.9 against random at 2,000 0.958 (n 1, 1)" in line
     )
+
+
+def test_spare_members_train_and_the_most_agreeing_are_kept_and_recorded(
+    tiny_pool: Path, tmp_path: Path
+) -> None:
+    from spectator.training.ensembles import most_agreeing
+
+    args = ("key", "preference", "queried", 0, (20, 40))
+    record = run(*args, tmp_path, tiny_pool, test_bags=60, max_epochs=4, spare=2)
+    assert record["spare"] == 2 and record["members"] == 3
+    for row in record["rounds"]:
+        assert len(row["best_epochs"]) == 5  # five trained ...
+        agreement = np.asarray(row["agreement"])
+        assert agreement.shape == (5, 5)
+        assert row["kept"] == most_agreeing(agreement, 3)  # ... the three that agree kept
+    with pytest.raises(SystemExit, match="2 spare members, not 0"):
+        run(*args, tmp_path, tiny_pool, test_bags=60, max_epochs=4)
+    plain = run(*args, tmp_path / "plain", tiny_pool, test_bags=60, max_epochs=4)
+    assert "spare" not in plain
+    assert all("kept" not in row for row in plain["rounds"])
+
+
+def test_the_agreement_section_and_readme_line_read_the_spare_member_runs(tmp_path: Path) -> None:
+    import json
+
+    from experiments.label_efficiency.report import agreement_lines, agreement_summary, load_runs
+
+    def record(root: Path, seed: int, rounds: dict[int, float], kept: list[int] | None) -> None:
+        path = root / "charger" / f"preference-queried-s{seed}.json"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        extra = {} if kept is None else {"kept": kept}
+        rows = [
+            {"labels": n, "reward_pearson": r, "seconds": 10.0 * n / 1000, **extra}
+            for n, r in rounds.items()
+        ]
+        head = {"task": "charger", "kind": "preference", "strategy": "queried", "seed": seed}
+        path.write_text(json.dumps({**head, "rounds": rows}))
+
+    spare, bias2 = tmp_path / "agreement", tmp_path / "bias2"
+    assert agreement_lines({}, {}) == [] and agreement_summary({}) == []
+    for seed, (r, kept) in enumerate(((0.951, [0, 1, 4]), (0.96, [0, 1, 2]), (0.948, [1, 3, 5]))):
+        record(spare, seed, {1000: 0.9, 2000: r}, kept)
+        record(bias2, seed, {1000: 0.89, 2000: r - 0.01}, None)
+    lines = "\n".join(agreement_lines(load_runs(spare), load_runs(bias2)))
+    assert "| charger | preference | 0.89 → 0.94 | 0.9 → 0.95 |" in lines
+    assert "| 2,000 | 3, 3 | 0.941 (0.941, 0.950, 0.938) | 0.951 (0.951, 0.960, 0.948) |" in lines
+    assert "other than the first 3 trained in 4 of the 6" in lines  # seeds 0 and 2, twice each
+    assert "| charger | queried | 0.951 | 2,000 | 3 | met |" in lines  # the target, read off them
+    assert "Return labels" not in lines  # none of those ran here
+    (_, line) = agreement_summary(load_runs(spare))
+    assert "charger 0.951 (n 3; 0.951, 0.960, 0.948): met" in line
+
+
+def test_the_agreement_section_reads_the_return_target_off_its_runs_and_the_bias2_bar(
+    tmp_path: Path,
+) -> None:
+    import json
+
+    from experiments.label_efficiency.report import agreement_lines, load_runs
+
+    def record(root: Path, kind: str, strategy: str, rows: list[dict[str, float]]) -> None:
+        path = root / "key" / f"{kind}-{strategy}-s0.json"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        head = {"task": "key", "kind": kind, "strategy": strategy, "seed": 0}
+        path.write_text(json.dumps({**head, "rounds": rows}))
+
+    spare, bias2 = tmp_path / "agreement", tmp_path / "bias2"
+    record(
+        bias2, "return", "random", [{"labels": 2000, "reward_pearson": 0.93, "reward_mse": 0.004}]
+    )
+    record(
+        bias2, "return", "queried", [{"labels": 400, "reward_pearson": 0.88, "reward_mse": 0.01}]
+    )
+    row = {"labels": 400, "reward_pearson": 0.94, "reward_mse": 0.003, "kept": [0, 2, 5]}
+    record(spare, "return", "queried", [row])
+    lines = "\n".join(agreement_lines(load_runs(spare), load_runs(bias2)))
+    assert "| key | return | 0.88 | 0.94 | 400 | 1, 1 | 0.88 (0.880) | 0.94 (0.940) |" in lines
+    assert "| key | disagreement | Pearson | 0.93 | 0.94 | 400 | 1, 1 | met |" in lines
+    assert "on both figures on 1 of 1 tasks (key)" in lines

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -20,6 +21,7 @@ from spectator.models import (
     load_checkpoint,
     save_checkpoint,
 )
+from spectator.training.bags import Bags
 from spectator.training.ensembles import ensemble_from_runs, repeat_folders, ship_ensemble
 from spectator.training.runs import write_json
 
@@ -145,3 +147,116 @@ def test_best_takes_the_runs_with_the_lowest_validation_return_mse(tmp_path: Pat
     assert result.exit_code == 0, result.output
     shipped = load_checkpoint(dest / "key-ens-csc" / "v1.safetensors")
     assert [m["repeat"] for m in shipped.metadata["member_metrics"]] == [1, 2, 3]
+
+
+def test_most_agreeing_takes_the_cluster_that_agrees_and_leaves_the_outliers() -> None:
+    from spectator.training.ensembles import most_agreeing
+
+    # members 1, 3 and 4 agree closely; 0 and 2 each disagree with everyone in their own way
+    a = np.full((5, 5), 0.80)
+    for i, j in ((1, 3), (1, 4), (3, 4)):
+        a[i, j] = a[j, i] = 0.97
+    a[0, 2] = a[2, 0] = 0.85
+    np.fill_diagonal(a, 1.0)
+    assert most_agreeing(a, 3) == [1, 3, 4]
+    assert most_agreeing(a, 2) == [1, 3]  # the first of the tied pairs
+    assert most_agreeing(a, 1) == [1]  # the highest mean agreement with the others
+    assert most_agreeing(a, 4) == [0, 1, 3, 4]  # 0 and 2 tie with the chosen: the lower index
+    assert most_agreeing(a, 5) == [0, 1, 2, 3, 4]
+    with pytest.raises(ValueError, match="asked for 6 of 5"):
+        most_agreeing(a, 6)
+    with pytest.raises(ValueError, match="square"):
+        most_agreeing(a[:3], 2)
+
+
+def _toy_bags(n: int = 12, steps: int = 6) -> Bags:
+    gen = np.random.default_rng(3)
+    rewards = gen.normal(size=(n, steps)).astype(np.float32)
+    lengths = np.full(n, steps, np.int64)
+    lengths[::3] = steps - 2
+    for i, length in enumerate(lengths):
+        rewards[i, length:] = 0.0
+    obs = gen.normal(size=(n, steps, 2)).astype(np.float32)
+    return Bags(obs, lengths, rewards.sum(axis=1), rewards)
+
+
+def test_member_agreement_is_the_correlation_of_the_members_rewards_on_real_steps() -> None:
+    from spectator.training.ensembles import member_agreement
+    from spectator.training.metrics import predict_bags
+
+    config = ModelConfig.from_preset("csc", "toy")
+    models = []
+    for seed in (0, 0, 1):  # the first two the same member
+        torch.manual_seed(seed)
+        models.append(build_model(config))
+    bags = _toy_bags()
+    a = member_agreement(models, bags)
+    assert a.shape == (3, 3)
+    np.testing.assert_allclose(a, a.T)
+    assert a[0, 1] == pytest.approx(1.0)
+    mask = np.arange(6)[None, :] < bags.lengths[:, None]
+    r0, r2 = (predict_bags(models[k], bags)[1][mask] for k in (0, 2))
+    assert a[0, 2] == pytest.approx(np.corrcoef(r0, r2)[0, 1], abs=1e-6)
+    assert a[0, 2] < 0.999  # padded steps (zeros for both) are not counted as agreement
+    with pytest.raises(ValueError, match="at least two"):
+        member_agreement(models[:1], bags)
+
+
+def test_the_cli_picks_the_runs_that_agree_on_the_episodes(tmp_path: Path) -> None:
+    from spectator.training.ensembles import member_agreement, most_agreeing, most_agreeing_runs
+    from spectator.training.runs import dataset_bags
+
+    runs = _fake_runs(tmp_path, repeats=4)
+    data = tmp_path / "episodes.npz"
+    made = runner.invoke(app, ["data", "generate", "key", "-n", "30", "-s", "1", "-o", str(data),
+                               "-q"])  # fmt: skip
+    assert made.exit_code == 0, made.output
+    bags, _ = dataset_bags(data)
+    folders = repeat_folders(runs)
+    models = [ensemble_from_runs([f]).members[0] for f in folders]
+    expected = most_agreeing(member_agreement(models, bags), 2)
+    assert most_agreeing_runs(folders, bags, 2) == [folders[k] for k in expected]
+    dest = tmp_path / "models"
+    args = ["models", "ensemble", "--runs", str(runs), "--out", str(dest), "--best", "2"]
+    result = runner.invoke(app, [*args, "--by", "agreement", "--episodes", str(data)])
+    assert result.exit_code == 0, result.output
+    shipped = load_checkpoint(dest / "key-ens-csc" / "v1.safetensors")
+    assert [m["repeat"] for m in shipped.metadata["member_metrics"]] == expected
+    # bad input: a clear error, nothing written
+    for extra, message in (
+        (["--by", "agreement"], "needs --best N and --episodes"),
+        (["--episodes", str(data)], "read by --by agreement only"),
+        (["--by", "vote", "--episodes", str(data)], "'validation' or 'agreement'"),
+        (["--by", "agreement", "--episodes", str(tmp_path / "none.npz")], "no dataset at"),
+    ):
+        bad = runner.invoke(app, [*args, *extra, "--out", str(tmp_path / "other")])
+        assert bad.exit_code != 0 and message in bad.output, (extra, bad.output)
+        assert not (tmp_path / "other").exists()
+    with pytest.raises(ValueError, match="of task 'charger', the runs of 'key'"):
+        most_agreeing_runs(folders, bags, 2, task="charger")
+
+
+def test_agreement_reads_a_label_stores_episodes_of_the_task(
+    label_store: Any, counting: Any, rng: np.random.Generator, tmp_path: Path
+) -> None:
+    from spectator.training.ensembles import agreement_episodes, most_agreeing_runs
+
+    label_store.add_episodes("key", counting(40, rng, obs_dim=2))
+    bags = agreement_episodes(label_store.url, "key")
+    assert len(bags) == 40 and bags.observations.shape[2] == 2
+    runs = _fake_runs(tmp_path, repeats=3)
+    folders = repeat_folders(runs)
+    chosen = most_agreeing_runs(folders, bags, 2)
+    dest = tmp_path / "models"
+    result = runner.invoke(app, ["models", "ensemble", "--runs", str(runs), "--out", str(dest),
+                                 "--best", "2", "--by", "agreement", "--episodes",
+                                 label_store.url])  # fmt: skip
+    assert result.exit_code == 0, result.output
+    shipped = load_checkpoint(dest / "key-ens-csc" / "v1.safetensors")
+    assert [m["repeat"] for m in shipped.metadata["member_metrics"]] == [
+        folders.index(f) for f in chosen
+    ]
+    empty = runner.invoke(app, ["models", "ensemble", "--runs", str(runs), "--out", str(dest),
+                                "--best", "2", "--by", "agreement", "--episodes",
+                                f"sqlite:///{tmp_path / 'none.sqlite'}"])  # fmt: skip
+    assert empty.exit_code == 1 and "error:" in empty.output
