@@ -583,6 +583,7 @@ def agreement_lines(
         return []
     rows, seconds = [], []
     swapped, budgets = 0, 0
+    scored: list[tuple[list[int], list[float]]] = []  # (kept, each member's test Pearson)
     for task in TASKS:
         for kind in ("preference", "return"):
             cells = data.get((task, kind, "queried"), {})
@@ -593,6 +594,9 @@ def agreement_lines(
                 for r in rows_n:
                     budgets += 1
                     swapped += r.get("kept", list(range(MEMBERS))) != list(range(MEMBERS))
+                    member = r.get("member_pearson")
+                    if member and "kept" in r and None not in member:
+                        scored.append((r["kept"], member))
             last = max(cells)
             old, new = before.get(last, []), cells[last]
             seconds.append(f"{task} {kind} {_fmt(_median(new, 'seconds'), 3)} s")
@@ -603,6 +607,21 @@ def agreement_lines(
                 f"{_fmt(_median(old, 'reward_pearson'))} ({_seeds(old) or '–'}) | "
                 f"{_fmt(_median(new, 'reward_pearson'))} ({_seeds(new)}) |"
             )
+    checked = []
+    if scored:
+        best = sum(
+            set(kept) == set(sorted(range(len(m)), key=lambda k: -m[k])[:MEMBERS])
+            for kept, m in scored
+        )
+        kept_mean = statistics.mean(m[k] for kept, m in scored for k in kept)
+        rest = [m[k] for kept, m in scored for k in range(len(m)) if k not in kept]
+        checked = [
+            f"Where each member's own test fit was recorded ({len(scored)} ensembles, runs "
+            f"started after it was added), the kept {MEMBERS} were the best {MEMBERS} by "
+            f"per-step Pearson in {best}; the kept members' mean Pearson {_fmt(kept_mean)}, "
+            f"the others' {_fmt(statistics.mean(rest) if rest else None)}.",
+            "",
+        ]
     merged = {**bias2, **data}
     tasks = tuple(t for t in TASKS if (t, "return", "queried") in data)
     targets = target_lines(merged, tasks)
@@ -620,12 +639,12 @@ def agreement_lines(
         "agree most among themselves on 1,000 of the pool's episodes are the ensemble "
         "(agreement: the linear correlation of two members' per-step rewards; the most "
         "agreeing pair, then one at a time the member agreeing best with those chosen: "
-        "`training/ensembles.py`'s `most_agreeing`). No labels are read to choose. Why: on "
-        "Charger, members trained on the same pairs land either near 0.95 or near 0.85 "
-        "per-step Pearson, and the low ones do not carry the charge in their hidden state, "
-        "while the validation loss does not tell them apart; good members agree with each "
-        "other because they agree with the truth, and a bad one disagrees with both. The "
-        "queries of the next budget come from the kept members. "
+        "`training/ensembles.py`'s `most_agreeing`). No labels are read to choose. Why: "
+        "members trained on the same labels end far apart in per-step fit (the section "
+        "above), as if some had not learnt to carry the hidden quantity, and their "
+        "validation loss need not tell them apart; members that fit the truth agree with "
+        "each other, and each poor one disagrees in its own way. The queries of the next "
+        "budget come from the kept members. "
         f"`{command}` (the list: `experiments/scripts/label_efficiency_agreement.sh`; records "
         f"in runs/{AGREEMENT_RUNS}/, each budget's agreement matrix and kept members in them); "
         "`spectator models ensemble --best N --by agreement --episodes SOURCE` picks a served "
@@ -645,6 +664,7 @@ def agreement_lines(
         "(the last budget's training, median: " + ", ".join(seconds) + "; one thread, and "
         "not the machine the runs without spare members ran on).",
         "",
+        *checked,
         "The targets read off these runs (random labels, and the kinds not rerun here: the "
         "bias-2 runs'):",
         "",

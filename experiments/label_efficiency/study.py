@@ -177,10 +177,13 @@ def _train(
     forget_bias: float | None = None,
     spare: int = 0,
     pool: Bags | None = None,
+    test: Bags | None = None,
 ) -> tuple[list[MILRewardModel], dict[str, Any]]:
     """The ensemble of one budget: :data:`MEMBERS` members, or, with ``spare``, that many more
     trained together with them and the :data:`MEMBERS` that agree most on ``pool``'s
-    :data:`AGREEMENT_BAGS`-bag sample kept (:func:`~spectator.training.ensembles.most_agreeing`)."""
+    :data:`AGREEMENT_BAGS`-bag sample kept (:func:`~spectator.training.ensembles.most_agreeing`);
+    then each member's own per-step Pearson on ``test`` is recorded too (``member_pearson``:
+    scored after the pick, which never reads it)."""
     config = _model_config("csc", get_task(task), train)
     recipe = recipe_for(
         task,
@@ -216,6 +219,9 @@ def _train(
         kept = most_agreeing(agreement, MEMBERS)
         info["kept"] = kept
         info["agreement"] = np.round(agreement, 4).tolist()
+        if test is not None:
+            scores = [_fit([m], test)["reward_pearson"] for m in models]
+            info["member_pearson"] = [None if r is None else round(r, 4) for r in scores]
         models = [models[k] for k in kept]
     return models, info
 
@@ -400,7 +406,17 @@ def run(
             else LabelForms(train=train_forms, val=val_forms)
         )
         models, info = _train(
-            task, train, val, forms, seed, len(train_pos), max_epochs, forget_bias, spare, pool.pool
+            task,
+            train,
+            val,
+            forms,
+            seed,
+            len(train_pos),
+            max_epochs,
+            forget_bias,
+            spare,
+            pool.pool,
+            pool.test,
         )
         fit = _fit(models, pool.test)
         row = {"labels": n, **fit, **info}

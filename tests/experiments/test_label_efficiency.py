@@ -242,6 +242,7 @@ def test_spare_members_train_and_the_most_agreeing_are_kept_and_recorded(
         agreement = np.asarray(row["agreement"])
         assert agreement.shape == (5, 5)
         assert row["kept"] == most_agreeing(agreement, 3)  # ... the three that agree kept
+        assert len(row["member_pearson"]) == 5  # each member's own fit, scored after the pick
     with pytest.raises(SystemExit, match="2 spare members, not 0"):
         run(*args, tmp_path, tiny_pool, test_bags=60, max_epochs=4)
     plain = run(*args, tmp_path / "plain", tiny_pool, test_bags=60, max_epochs=4)
@@ -300,9 +301,12 @@ def test_the_agreement_section_reads_the_return_target_off_its_runs_and_the_bias
     record(
         bias2, "return", "queried", [{"labels": 400, "reward_pearson": 0.88, "reward_mse": 0.01}]
     )
-    row = {"labels": 400, "reward_pearson": 0.94, "reward_mse": 0.003, "kept": [0, 2, 5]}
+    row = {"labels": 400, "reward_pearson": 0.94, "reward_mse": 0.003, "kept": [0, 2, 5],
+           "member_pearson": [0.9, 0.1, 0.8, 0.2, 0.3, 0.7]}  # fmt: skip
     record(spare, "return", "queried", [row])
     lines = "\n".join(agreement_lines(load_runs(spare), load_runs(bias2)))
     assert "| key | return | 0.88 | 0.94 | 400 | 1, 1 | 0.88 (0.880) | 0.94 (0.940) |" in lines
     assert "| key | disagreement | Pearson | 0.93 | 0.94 | 400 | 1, 1 | met |" in lines
     assert "on both figures on 1 of 1 tasks (key)" in lines
+    assert "(1 ensembles, runs started after it was added), the kept 3 were the best 3" in lines
+    assert "by per-step Pearson in 1; the kept members' mean Pearson 0.8, the others' 0.2." in lines
