@@ -681,14 +681,10 @@ def agreement_summary(
     parts = []
     for task in TASKS:
         rows = data.get((task, "preference", "queried"), {}).get(PREFERENCE_TARGET_PAIRS, [])
-        if rows:
-            verdict = (
-                "met" if (_median(rows, "reward_pearson") or 0) >= PREFERENCE_TARGET else ("missed")
-            )
-            parts.append(
-                f"{task} {_fmt(_median(rows, 'reward_pearson'))} (n {len(rows)}; {_seeds(rows)}): "
-                f"{verdict}"
-            )
+        median = _median(rows, "reward_pearson")
+        if median is not None:
+            verdict = "met" if median >= PREFERENCE_TARGET else "missed"
+            parts.append(f"{task} {_fmt(median)} (n {len(rows)}; {_seeds(rows)}): {verdict}")
     if not parts:
         return []
     return [

@@ -139,7 +139,7 @@ def ensemble(
     ensemble's own validation and test figures on it. The latest version holding the same
     members already is left as it is.
     """
-    from spectator.models import CheckpointError
+    from spectator.models import CheckpointError, read_checkpoint
     from spectator.training.ensembles import (
         agreement_episodes,
         best_by_validation,
@@ -156,7 +156,7 @@ def ensemble(
     if by not in ("validation", "agreement"):
         fail(f"--by takes 'validation' or 'agreement', got {by!r}", 2)
     if by == "agreement" and (best is None or episodes is None):
-        fail("--by agreement needs --best N and --episodes FILE.npz", 2)
+        fail("--by agreement needs --best N and --episodes FILE.npz|URL", 2)
     if episodes is not None and by != "agreement":
         fail("--episodes is read by --by agreement only", 2)
 
@@ -178,12 +178,10 @@ def ensemble(
     if best is not None:
         try:
             if by == "agreement":
-                from spectator.models import read_checkpoint
-
                 assert episodes is not None
+                # the episodes are read as the runs' task (agreement_episodes checks a file's)
                 task = read_checkpoint(folders[0] / "model.safetensors").metadata["task"]
-                bags = agreement_episodes(episodes, task)
-                folders = most_agreeing_runs(folders, bags, best, task=task)
+                folders = most_agreeing_runs(folders, agreement_episodes(episodes, task), best)
             else:
                 folders = best_by_validation(folders, best)
         except (CheckpointError, FileNotFoundError, ValueError, LabelTrainingError) as exc:
