@@ -131,7 +131,7 @@ def measure(
     config = label_model_config(data.task, arch, data.train)  # type: ignore[arg-type]
     if dropout is not None:
         config = replace(config, dropout=dropout)
-    recipe = recipe_for(TASK, arch, bags=len(data.train), seed=seed, **overrides)
+    recipe = recipe_for(TASK, arch, labels=len(data.train), seed=seed, **overrides)
     run = RunData(data.train, data.val, data.test, config, data.store, data.record())
     runs = work / f"runs-{size}"
     spec = RunSpec(TASK, arch, seed, Path(), runs, recipe)  # type: ignore[arg-type]

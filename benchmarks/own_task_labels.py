@@ -130,7 +130,7 @@ def train_one(
         return {**entry, "status": "refused", "error": str(exc).splitlines()[0]}
     config = label_model_config(data.task, arch, data.train)  # type: ignore[arg-type]
     recipe = recipe_for(
-        TASK, arch, bags=len(data.train), seed=seed, max_epochs=max_epochs, threads=1
+        TASK, arch, labels=len(data.train), seed=seed, max_epochs=max_epochs, threads=1
     )
     run = RunData(data.train, data.val, data.test, config, data.store, data.record())
     runs = work / f"runs-{size}-{seed}"

@@ -391,6 +391,14 @@ class LabelData:
             "rating": {n: len(self.rating_splits.get(n, [])) for n in names},
         }
 
+    def training_labels(self) -> int:
+        """The training labels of the most numerous kind: what sizes a user task's batch
+        (:func:`~spectator.training.recipes.label_batch_size`; with return labels alone, the
+        training bags)."""
+        if self.forms is None:
+            return len(self.train)
+        return max(split["train"] for split in self.kind_splits().values())
+
     def sources(self) -> dict[str, int]:
         counts: dict[str, int] = {}
         every: list[TaskLabel | TaskPreference | TaskRating] = [

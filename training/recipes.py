@@ -202,37 +202,42 @@ def baseline_recipe(task: str) -> TrainConfig:
     )
 
 
-def label_batch_size(train_bags: int) -> int:
-    """The batch size of a user task's recipe for ``train_bags`` training bags: the power of
-    two nearest ``train_bags / 50`` within [8, 128] (8 up to 565 bags, 16 at 800, 64 at 2,400,
-    128 from 4,500 on), so that the steps an epoch grow with the data (29 at 232 bags, 50 at
-    800, 38 at 2,400, 188 at 24,000)."""
-    if train_bags < 1:
+def label_batch_size(train_labels: int) -> int:
+    """The batch size of a user task's recipe for ``train_labels`` training labels of the most
+    numerous kind (:meth:`~spectator.training.label_runs.LabelData.training_labels`: with
+    return labels alone, the training bags): the power of two nearest ``train_labels / 50``
+    within [8, 128] (8 up to 565 labels, 16 at 800, 64 at 2,400, 128 from 4,500 on), so that
+    the steps an epoch grow with the data (29 at 232 labels, 50 at 800, 38 at 2,400, 188 at
+    24,000). A batch holds that many labels of each kind (:class:`~spectator.training.
+    label_forms.FormTraining`: an epoch is as many steps as the most numerous kind needs), so
+    the count is of labels, not of the bags they refer to: 2,000 pairs over 4,000 episodes
+    make 32-pair batches, not 64."""
+    if train_labels < 1:
         return USER_TASK_RECIPE.batch_size
-    return int(min(128, max(8, 2 ** round(math.log2(train_bags / 50)))))
+    return int(min(128, max(8, 2 ** round(math.log2(train_labels / 50)))))
 
 
-def user_task_recipe(train_bags: int | None = None) -> TrainConfig:
+def user_task_recipe(train_labels: int | None = None) -> TrainConfig:
     """:data:`USER_TASK_RECIPE`, its batch size from :func:`label_batch_size` when the number of
-    training bags is known."""
-    if train_bags is None:
+    training labels is known."""
+    if train_labels is None:
         return USER_TASK_RECIPE
-    return replace(USER_TASK_RECIPE, batch_size=label_batch_size(train_bags))
+    return replace(USER_TASK_RECIPE, batch_size=label_batch_size(train_labels))
 
 
 def recipe_for(
-    task: str, arch: str = "csc", *, bags: int | None = None, **overrides: Any
+    task: str, arch: str = "csc", *, labels: int | None = None, **overrides: Any
 ) -> TrainConfig:
     """The task's recipe for ``arch`` with any non-``None`` overrides applied.
 
     A built-in task has its entry of :data:`RECIPES` (the baselines' rules for other
     architectures); any other name is a user task, which gets :func:`user_task_recipe` for
-    ``bags`` training bags (the same for every architecture).
+    ``labels`` training labels of the most numerous kind (the same for every architecture).
     """
     if task not in RECIPES:
         if task in TASKS:
             raise KeyError(f"no training recipe for task {task!r}: known {', '.join(RECIPES)}")
-        base = user_task_recipe(bags)
+        base = user_task_recipe(labels)
     elif arch != "csc":
         base = replace(baseline_recipe(task), **BASELINE_OVERRIDES.get((task, arch), {}))
     else:

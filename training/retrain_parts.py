@@ -184,28 +184,33 @@ class RetrainReport:
         return [*lines, self.gate.describe()]
 
 
-def fine_tune_config(task: str, *, bags: int | None = None, **overrides: Any) -> TrainConfig:
-    """The task's recipe (for ``bags`` training bags, which a user task's batch size follows)
+def fine_tune_config(task: str, *, labels: int | None = None, **overrides: Any) -> TrainConfig:
+    """The task's recipe (for ``labels`` training labels of the most numerous kind, which a
+    user task's batch size follows)
     made gentler for fine-tuning: a third of the learning rate, held constant, 30 epochs,
     patience 10 (the starting point is already a good model)."""
-    base = recipe_for(task, bags=bags)
+    base = recipe_for(task, labels=labels)
     tuned = replace(base, lr=base.lr / 3, max_epochs=30, patience=10, min_lr_ratio=1.0)
     return replace(tuned, **{k: v for k, v in overrides.items() if v is not None})
 
 
 def retrain_config(
-    model: str, *, from_scratch: bool = False, bags: int | None = None, **overrides: Any
+    model: str, *, from_scratch: bool = False, labels: int | None = None, **overrides: Any
 ) -> TrainConfig:
     """The optimisation settings of a retrain of ``model``: the task's recipe with
-    ``from_scratch``, else :func:`fine_tune_config` (a user task's for ``bags`` training
-    bags); any non-``None`` ``overrides`` applied.
+    ``from_scratch``, else :func:`fine_tune_config` (a user task's for ``labels`` training
+    labels); any non-``None`` ``overrides`` applied.
 
     Raises:
         RetrainError: the task has no training recipe.
     """
     task = task_of(model)
     try:
-        base = recipe_for(task, bags=bags) if from_scratch else fine_tune_config(task, bags=bags)
+        base = (
+            recipe_for(task, labels=labels)
+            if from_scratch
+            else fine_tune_config(task, labels=labels)
+        )
     except KeyError as exc:
         raise RetrainError(str(exc.args[0])) from None
     return replace(base, **{k: v for k, v in overrides.items() if v is not None})

@@ -107,6 +107,8 @@ class RunData:
         dataset: what the checkpoint records as its dataset (the label store's URL).
         record: metrics.json's ``data`` (label counts, split rule, fingerprint).
         forms: preferences and ratings over the splits' bags, if any.
+        train_labels: the training labels of the most numerous kind, which size a user task's
+            batch (``None``: the training bags).
     """
 
     train: Bags
@@ -116,6 +118,7 @@ class RunData:
     dataset: str
     record: dict[str, Any]
     forms: LabelForms | None = None
+    train_labels: int | None = None
 
 
 def run_dir(out: Path, task: str, arch: str, repeat: int, label_noise: float = 0.0) -> Path:

@@ -130,7 +130,7 @@ def retrain_user_task(
     train = concat_bags([data.train] * max(1, spec.label_repeat))
     afresh = spec.from_scratch or current is None
     config = spec.train or retrain_config(
-        spec.model, from_scratch=afresh, bags=len(data.train), **spec.train_overrides
+        spec.model, from_scratch=afresh, labels=data.training_labels(), **spec.train_overrides
     )
     metrics: dict[str, dict[str, float | None]] = {}
     if current is not None:

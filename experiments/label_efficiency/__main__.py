@@ -34,6 +34,12 @@ def main() -> None:
         help="train this many members more at each budget and keep the ones that agree most "
         "on the pool (default 0: the members trained are the ensemble)",
     )
+    one.add_argument(
+        "--max-batch",
+        type=int,
+        help="cap every budget's batch size at this (default: the user-task rule's, "
+        "label_batch_size, uncapped)",
+    )
     var = sub.add_parser(
         "variant", help="one run of another rule for picking return labels (variants.py)"
     )
@@ -60,6 +66,7 @@ def main() -> None:
             tuple(args.save),
             forget_bias=args.forget_bias,
             spare=args.spare,
+            max_batch=args.max_batch,
         )
     elif args.command == "variant":
         from experiments.label_efficiency.variants import run_rule

@@ -696,6 +696,157 @@ def agreement_summary(
     ]
 
 
+#: Where the preference runs with batches capped at 16 pairs are, and their control: Charger's
+#: queried runs again at the rule's batch, on the same machine
+#: (experiments/scripts/label_efficiency_batch.sh).
+BATCH_RUNS = "label_efficiency_batch16"
+BATCH_CONTROL_RUNS = "label_efficiency_batch32"
+BATCH_CAP = 16
+
+
+def _repeats(
+    capped: dict[int, list[dict[str, Any]]], control: dict[int, list[dict[str, Any]]], below: int
+) -> tuple[int, int]:
+    """(rows the same, rows compared): the budgets under ``below`` that both ran, by seed, the
+    same when their per-step Pearson and reward MSE are."""
+    same = total = 0
+    for n, rows in control.items():
+        if n >= below:
+            continue
+        by_seed = {r["seed"]: r for r in capped.get(n, [])}
+        for r in rows:
+            other = by_seed.get(r["seed"])
+            if other is None:
+                continue
+            total += 1
+            same += all(r.get(f) == other.get(f) for f in ("reward_pearson", "reward_mse"))
+    return same, total
+
+
+def batch_lines(
+    capped: dict[tuple[str, str, str], dict[int, list[dict[str, Any]]]],
+    control: dict[tuple[str, str, str], dict[int, list[dict[str, Any]]]],
+    bias2: dict[tuple[str, str, str], dict[int, list[dict[str, Any]]]],
+) -> list[str]:
+    """The section on the preference runs with batches capped at :data:`BATCH_CAP` pairs
+    (``capped``), beside their control (``control``: the same runs at the rule's batch on the
+    same machine) and the bias-2 runs (``bias2``), with the preference target read off the
+    capped runs; nothing where none ran."""
+    if not capped:
+        return []
+    rows, repeats = [], []
+    for task in TASKS:
+        for strategy in STRATEGIES:
+            cells = capped.get((task, "preference", strategy), {})
+            if not cells:
+                continue
+            last = max(cells)
+            earlier = bias2.get((task, "preference", strategy), {}).get(last, [])
+            again = control.get((task, "preference", strategy), {})
+            batches = sorted({r["batch_size"] for r in cells[last] if "batch_size" in r})
+            rule = sorted({r["batch_size"] for r in earlier + again.get(last, [])})
+            rows.append(
+                f"| {task} | {strategy} | {last:,} | {', '.join(map(str, rule)) or '–'} | "
+                f"{', '.join(map(str, batches))} | "
+                f"{_fmt(_median(earlier, 'reward_pearson'))} ({_seeds(earlier) or '–'}) | "
+                f"{_fmt(_median(again.get(last, []), 'reward_pearson'))} "
+                f"({_seeds(again.get(last, [])) or '–'}) | "
+                f"{_fmt(_median(cells[last], 'reward_pearson'))} ({_seeds(cells[last])}) |"
+            )
+            if again:
+                same, total = _repeats(cells, again, last)
+                before = bias2.get((task, "preference", strategy), {})
+                other, compared = _repeats(before, again, last)
+                repeats.append(
+                    f"{task} {strategy}: {same} of {total} (the bias-2 runs: {other} of {compared})"
+                )
+    targets = target_lines({**bias2, **capped}, ())
+    targets = targets[next(i for i, x in enumerate(targets) if x.startswith("Preferences")) :]
+    command = (
+        "python -m experiments.label_efficiency run --task T --kind preference --strategy S "
+        f"--seed N --forget-bias 2 --max-batch {BATCH_CAP} --out runs/{BATCH_RUNS}"
+    )
+    repeated = (
+        [
+            "Below the last budget the control ran the capped runs' settings, so on one "
+            "machine it should repeat them exactly: (seed, budget) rows with the same "
+            "per-step Pearson and reward MSE, " + "; ".join(repeats) + ". The bias-2 runs "
+            "(the section above) ran the same settings on another machine: where their "
+            "figures differ, float rounding that differs between CPUs was amplified by "
+            "training, so the spread between those runs and the control is what a rerun "
+            "elsewhere costs.",
+            "",
+        ]
+        if repeats
+        else []
+    )
+    return [
+        f"## Preference batches of {BATCH_CAP}",
+        "",
+        "The preference runs again at forget-gate bias 2, with every budget's batch capped at "
+        f"{BATCH_CAP} pairs. A user task's batch follows its training labels "
+        "(`training/recipes.py`'s `label_batch_size`: the power of two nearest labels / 50, "
+        "8 to 128); at 2,000 pairs (1,800 training pairs) that is 32, 57 steps an epoch, and "
+        f"at 1,000 it is 16; capped at {BATCH_CAP} the last budget takes 113 steps an epoch "
+        "and every smaller budget is unchanged. Why: a pair's loss is one Bradley–Terry term "
+        "over two whole episodes, a weaker signal per label than a return, so more and "
+        "noisier steps an epoch may help where the pairs are many. The control: Charger's "
+        "queried runs once more at the rule's batch, on the "
+        "machine the capped runs ran on, so that the last budget differs in its batch size "
+        f"alone. `{command}` (the list and the control: "
+        "`experiments/scripts/label_efficiency_batch.sh`; records in "
+        f"runs/{BATCH_RUNS}/ and runs/{BATCH_CONTROL_RUNS}/).",
+        "",
+        "Per-step Pearson at the last budget: the bias-2 runs (the rule's batch, another "
+        f"machine), the control (the rule's batch, this machine) and capped at {BATCH_CAP} "
+        "(medians, each seed in brackets):",
+        "",
+        "| task | strategy | pairs | rule's batch | capped batch | bias 2 | control | "
+        f"capped at {BATCH_CAP} |",
+        "|---|---|---|---|---|---|---|---|",
+        *rows,
+        "",
+        *repeated,
+        "The preference target read off the capped runs (where a cell did not run capped, "
+        "the bias-2 runs'):",
+        "",
+        *targets,
+        "",
+    ]
+
+
+def batch_summary(
+    capped: dict[tuple[str, str, str], dict[int, list[dict[str, Any]]]],
+    control: dict[tuple[str, str, str], dict[int, list[dict[str, Any]]]],
+) -> list[str]:
+    """One README line: the preference target's cells of the capped runs, beside the
+    control's where it ran, or nothing where none ran."""
+    parts = []
+    for task in TASKS:
+        rows = capped.get((task, "preference", "queried"), {}).get(PREFERENCE_TARGET_PAIRS, [])
+        median = _median(rows, "reward_pearson")
+        if median is None:
+            continue
+        verdict = "met" if median >= PREFERENCE_TARGET else "missed"
+        base = control.get((task, "preference", "queried"), {}).get(PREFERENCE_TARGET_PAIRS, [])
+        against = (
+            f"; the rule's batch on the same machine {_fmt(_median(base, 'reward_pearson'))} "
+            f"({_seeds(base)})"
+            if base
+            else ""
+        )
+        parts.append(f"{task} {_fmt(median)} (n {len(rows)}; {_seeds(rows)}{against}): {verdict}")
+    if not parts:
+        return []
+    return [
+        "",
+        f"With preference batches capped at {BATCH_CAP} pairs (bias 2; "
+        "`experiments/scripts/label_efficiency_batch.sh`; the page's section *Preference "
+        f"batches of {BATCH_CAP}*), median per-step Pearson of the queried pairs at "
+        f"{PREFERENCE_TARGET_PAIRS:,}: " + "; ".join(parts) + ".",
+    ]
+
+
 def write_report(
     runs: Path, docs: Path, readme: Path | None = None, variants: Path | None = None
 ) -> Path:
@@ -773,6 +924,11 @@ def write_report(
     agreement_runs = runs.parent / AGREEMENT_RUNS
     agreed = load_runs(agreement_runs) if agreement_runs.is_dir() else {}
     lines += [*forget_bias_lines(bias2, data), *agreement_lines(agreed, bias2)]
+    capped, control = (
+        load_runs(runs.parent / name) if (runs.parent / name).is_dir() else {}
+        for name in (BATCH_RUNS, BATCH_CONTROL_RUNS)
+    )
+    lines += batch_lines(capped, control, bias2)
     lines += ["## Curves", ""]
     for kind in KINDS:
         if plots[kind]:
@@ -812,6 +968,7 @@ def write_report(
                 *targets,
                 *forget_bias_summary(bias2),
                 *agreement_summary(agreed),
+                *batch_summary(capped, control),
                 _rl_section().replace("\n## ", "\n### "),
                 "",
             ]

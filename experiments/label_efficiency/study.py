@@ -178,17 +178,19 @@ def _train(
     spare: int = 0,
     pool: Bags | None = None,
     test: Bags | None = None,
+    max_batch: int | None = None,
 ) -> tuple[list[MILRewardModel], dict[str, Any]]:
     """The ensemble of one budget: :data:`MEMBERS` members, or, with ``spare``, that many more
     trained together with them and the :data:`MEMBERS` that agree most on ``pool``'s
     :data:`AGREEMENT_BAGS`-bag sample kept (:func:`~spectator.training.ensembles.most_agreeing`);
     then each member's own per-step Pearson on ``test`` is recorded too (``member_pearson``:
-    scored after the pick, which never reads it)."""
+    scored after the pick, which never reads it). ``max_batch`` caps the batch size."""
     config = _model_config("csc", get_task(task), train)
+    batch = label_batch_size(labels)
     recipe = recipe_for(
         task,
         "csc",
-        batch_size=label_batch_size(labels),
+        batch_size=batch if max_batch is None else min(batch, max_batch),
         threads=1,
         max_epochs=max_epochs,
         forget_bias=forget_bias,
@@ -326,6 +328,7 @@ def run(
     query: EpisodeQuery | None = None,
     forget_bias: float | None = None,
     spare: int = 0,
+    max_batch: int | None = None,
 ) -> dict[str, Any]:
     """Trains and scores every budget of one run not done yet; returns its record. The
     ensembles of the budgets in ``save`` are written as served checkpoints, to
@@ -336,7 +339,9 @@ def run(
     members' LSTMs from that forget-gate bias (``TrainConfig.forget_bias``; the recipe's by
     default), recorded in the run's record, which a resumed run must match; ``spare`` trains
     that many members more at each budget and keeps the :data:`MEMBERS` that agree most on the
-    pool (recorded likewise, with each budget's ``kept`` members and agreement matrix)."""
+    pool (recorded likewise, with each budget's ``kept`` members and agreement matrix);
+    ``max_batch`` caps each budget's batch size (:func:`label_batch_size`'s; recorded
+    likewise)."""
     if kind not in KINDS or strategy not in STRATEGIES or task not in TASKS:
         raise SystemExit(f"unknown task/kind/strategy {task!r}/{kind!r}/{strategy!r}")
     torch.set_num_threads(1)
@@ -365,14 +370,22 @@ def run(
             f"{path} was trained with {record.get('spare', 0)} spare members, not {spare}: "
             "pass that, or another --out"
         )
-    if forget_bias is None:
-        record.pop("forget_bias", None)
-    else:
-        record["forget_bias"] = forget_bias
-    if spare:
-        record["spare"] = spare
-    else:
-        record.pop("spare", None)
+    if record["rounds"] and record.get("max_batch") != max_batch:
+        raise SystemExit(
+            f"{path} was trained with batch sizes capped at {record.get('max_batch')}, not "
+            f"{max_batch}: pass that, or another --out"
+        )
+    if max_batch is not None and max_batch < 1:
+        raise SystemExit(f"--max-batch must be at least 1, got {max_batch}")
+    for key, value in (
+        ("forget_bias", forget_bias),
+        ("spare", spare or None),
+        ("max_batch", max_batch),
+    ):
+        if value is None:
+            record.pop(key, None)
+        else:
+            record[key] = value
     labeller = _labeller(kind, pool.pool, seed)
     if kind == "preference":
         record["labeller"] = {"beta": labeller.beta, "temperature": labeller.temperature}
@@ -417,6 +430,7 @@ def run(
             spare,
             pool.pool,
             pool.test,
+            max_batch,
         )
         fit = _fit(models, pool.test)
         row = {"labels": n, **fit, **info}

@@ -102,7 +102,14 @@ def _label_source(
         f"({config.preset})"
     )
     data = RunData(
-        found.train, found.val, found.test, config, found.store, found.record(), found.forms
+        found.train,
+        found.val,
+        found.test,
+        config,
+        found.store,
+        found.record(),
+        found.forms,
+        found.training_labels(),
     )
     return data, line
 
@@ -163,7 +170,8 @@ def run_training(
             raise _fail(f"task names match ^[a-z][a-z0-9_]{{0,63}}$, got {task!r}")
         run_data, line = _label_source(task, model, labels, preset)
         typer.echo(line)
-        config = recipe_for(task, arch, bags=len(run_data.train), seed=seed, **overrides)
+        labels_n = len(run_data.train) if run_data.train_labels is None else run_data.train_labels
+        config = recipe_for(task, arch, labels=labels_n, seed=seed, **overrides)
     else:
         path, bags, meta = _dataset_source(task, data)
         config = recipe_for(task, arch, seed=seed, **overrides)

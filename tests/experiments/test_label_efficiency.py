@@ -250,6 +250,21 @@ def test_spare_members_train_and_the_most_agreeing_are_kept_and_recorded(
     assert all("kept" not in row for row in plain["rounds"])
 
 
+def test_a_batch_cap_caps_the_rules_batch_size_and_a_resume_must_match(
+    tiny_pool: Path, tmp_path: Path
+) -> None:
+    args = ("key", "preference", "random", 0, (20, 40))
+    record = run(*args, tmp_path, tiny_pool, test_bags=60, max_epochs=1, max_batch=4)
+    assert [r["batch_size"] for r in record["rounds"]] == [4, 4] and record["max_batch"] == 4
+    with pytest.raises(SystemExit, match="capped at 4, not None"):
+        run(*args, tmp_path, tiny_pool, test_bags=60, max_epochs=1)
+    with pytest.raises(SystemExit, match="at least 1"):
+        run(*args, tmp_path / "zero", tiny_pool, test_bags=60, max_epochs=1, max_batch=0)
+    plain = run(*args, tmp_path / "plain", tiny_pool, test_bags=60, max_epochs=1)
+    assert [r["batch_size"] for r in plain["rounds"]] == [8, 8]  # the rule's smallest
+    assert "max_batch" not in plain
+
+
 def test_the_agreement_section_and_readme_line_read_the_spare_member_runs(tmp_path: Path) -> None:
     import json
 
@@ -310,3 +325,47 @@ def test_the_agreement_section_reads_the_return_target_off_its_runs_and_the_bias
     assert "on both figures on 1 of 1 tasks (key)" in lines
     assert "(1 ensembles, runs started after it was added), the kept 3 were the best 3" in lines
     assert "by per-step Pearson in 1; the kept members' mean Pearson 0.8, the others' 0.2." in lines
+
+
+def test_the_batch_section_sets_capped_runs_beside_their_control_and_reads_the_target(
+    tmp_path: Path,
+) -> None:
+    import json
+
+    from experiments.label_efficiency.report import batch_lines, batch_summary, load_runs
+
+    def record(root: Path, task: str, seed: int, rounds: dict[int, tuple[float, int]]) -> None:
+        path = root / task / f"preference-queried-s{seed}.json"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        rows = [
+            {"labels": n, "reward_pearson": r, "reward_mse": 0.01, "batch_size": b}
+            for n, (r, b) in rounds.items()
+        ]
+        head = {"task": task, "kind": "preference", "strategy": "queried", "seed": seed}
+        path.write_text(json.dumps({**head, "rounds": rows}))
+
+    capped, control, bias2 = tmp_path / "c16", tmp_path / "c32", tmp_path / "b2"
+    assert batch_lines({}, {}, {}) == [] and batch_summary({}, {}) == []
+    for seed, (r16, r32, old) in enumerate(((0.96, 0.94, 0.944), (0.95, 0.96, 0.962),
+                                            (0.97, 0.93, 0.929))):  # fmt: skip
+        record(capped, "charger", seed, {1000: (0.9 + seed / 100, 16), 2000: (r16, 16)})
+        # the control repeats the capped runs below 2,000, except seed 2's
+        record(control, "charger", seed, {1000: (0.9 + seed / 100 + (seed == 2), 16),
+                                          2000: (r32, 32)})  # fmt: skip
+        record(bias2, "charger", seed, {1000: (0.89, 16), 2000: (old, 32)})
+    record(capped, "key", 0, {2000: (0.99, 16)})
+    record(bias2, "key", 0, {2000: (0.98, 32)})
+    lines = "\n".join(batch_lines(load_runs(capped), load_runs(control), load_runs(bias2)))
+    assert (
+        "| charger | queried | 2,000 | 32 | 16 | 0.944 (0.944, 0.962, 0.929) | "
+        "0.94 (0.940, 0.960, 0.930) | 0.96 (0.960, 0.950, 0.970) |" in lines
+    )
+    assert "| key | queried | 2,000 | 32 | 16 | 0.98 (0.980) | – (–) | 0.99 (0.990) |" in lines
+    assert "charger queried: 2 of 3 (the bias-2 runs: 0 of 3)" in lines
+    assert "| charger | queried | 0.960 | 2,000 | 3 | met |" in lines
+    assert "Return labels" not in lines
+    (_, line) = batch_summary(load_runs(capped), load_runs(control))
+    assert (
+        "key 0.99 (n 1; 0.990): met; charger 0.96 (n 3; 0.960, 0.950, 0.970; the rule's "
+        "batch on the same machine 0.94 (0.940, 0.960, 0.930)): met." in line
+    )

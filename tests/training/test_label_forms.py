@@ -54,6 +54,7 @@ from spectator.training.metrics import (
     rank_correlation,
 )
 from spectator.training.mil_training import TrainConfig, train_model
+from spectator.training.recipes import label_batch_size
 
 torch.set_num_threads(1)
 runner = CliRunner()
@@ -433,12 +434,14 @@ def test_load_label_data_reads_every_kind_and_splits_pairs_by_their_episodes(
         assert episodes[episode_id].tobytes() not in train_obs
     record = data.record()
     assert record["labels"] == 15 and record["labels_by_kind"]["preference"] == 6
+    assert data.training_labels() == 4  # train: 4 returns, 2 pairs, 1 rating (8 bags)
     assert "6 returns, 6 preferences, 3 ratings (15 labels)" in data.describe()
     # A return-only read (what a retrain gates on) keeps the bags of before.
     monkeypatch.setattr(label_runs, "MIN_LABELS", 1)  # 6 returns alone are too few
     returns_only = load_label_data(label_store.url, "counting", kinds=("return",))
     assert returns_only.forms is None and returns_only.train.has_return is None
     assert len(returns_only.train) == 4 and returns_only.record()["labels"] == 6
+    assert returns_only.training_labels() == 4
 
 
 def test_min_labels_counts_every_kind_and_a_bad_rating_is_refused(
@@ -456,6 +459,10 @@ def test_min_labels_counts_every_kind_and_a_bad_rating_is_refused(
     data = load_label_data(label_store.url, "counting")  # 5 preferences + 5 ratings
     assert data.kinds() == {"return": 0, "preference": 5, "rating": 5} and not data.labels
     assert data.train.has_return is not None and not data.train.has_return.any()
+    # a user task's batch follows the 5 training ratings (each batch holds B of each kind),
+    # not the 6 training bags the labels refer to
+    assert data.kind_splits()["rating"]["train"] == 5 and len(data.train) == 6
+    assert data.training_labels() == 5
 
     real = label_runs.read_task_ratings
 
@@ -502,3 +509,28 @@ def test_a_store_with_only_preferences_trains_from_the_command_line(
         app, ["train", "--task", "key", "--model", "csc", "--rating-weight", "2", "--quiet"]
     )
     assert refused.exit_code == 2 and "pass --labels URL" in refused.output
+
+
+def test_a_user_tasks_batch_follows_its_pairs_not_the_episodes_they_compare(
+    label_store: Any, rng: np.random.Generator, tmp_path: Path
+) -> None:
+    store = _Store(label_store)
+    tr, va, te = _ids("train", 40, "m"), _ids("val", 4, "m"), _ids("test", 4, "m")
+    store.episodes(tr + va + te, rng, labelled=False)
+    for a, b in itertools.combinations(tr, 2):  # 780 training pairs over 40 episodes
+        store.prefer(a, b, "a" if rng.random() < 0.5 else "b")
+    for group in (va, te):
+        for a, b in itertools.pairwise(group):
+            store.prefer(a, b)
+    out = tmp_path / "runs"
+    result = runner.invoke(
+        app,
+        [
+            "train", "--task", "counting", "--model", "csc", "--labels", label_store.url,
+            "--out", str(out), "--max-epochs", "1", "--quiet",
+        ],
+    )  # fmt: skip
+    assert result.exit_code == 0, result.output
+    checkpoint = load_checkpoint(out / "counting" / "csc" / "r00" / "model.safetensors")
+    # 780 pairs: batches of 16 (40 bags would have made 8)
+    assert checkpoint.metadata["training"]["batch_size"] == label_batch_size(780) == 16

@@ -59,7 +59,7 @@ def test_explicit_overrides_win_and_none_is_ignored() -> None:
 
 def test_a_task_that_is_not_built_in_gets_the_user_task_recipe() -> None:
     assert recipe_for("nope") == USER_TASK_RECIPE == recipe_for("nope", "ins")
-    small, large = recipe_for("nope", bags=240), recipe_for("nope", bags=24_000, lr=0.01)
+    small, large = recipe_for("nope", labels=240), recipe_for("nope", labels=24_000, lr=0.01)
     assert (small.batch_size, large.batch_size, large.lr) == (8, 128, 0.01)
     assert small.max_epochs == large.max_epochs == USER_TASK_RECIPE.max_epochs
 

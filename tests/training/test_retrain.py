@@ -112,8 +112,8 @@ def test_a_retrain_config_is_the_recipe_or_the_gentler_one_with_overrides() -> N
     # A name that is no built-in task's is a user task's: the default recipe, its batch size
     # following the number of training labels.
     assert retrain_config("nonsense-csc") == fine_tune_config("nonsense")
-    assert retrain_config("mine-csc", from_scratch=True, bags=800).batch_size == 16
-    assert fine_tune_config("mine", bags=2400).batch_size == 64
+    assert retrain_config("mine-csc", from_scratch=True, labels=800).batch_size == 16
+    assert fine_tune_config("mine", labels=2400).batch_size == 64
 
 
 def test_a_report_prints_its_scores_and_writes_its_json(tmp_path: Path) -> None:
@@ -201,7 +201,7 @@ def test_a_user_task_retrain_gates_on_the_test_split_of_its_own_labels(
     shipped = read_checkpoint(models / "counting-csc" / "v2.safetensors").metadata
     assert shipped["gate"]["split"] == LABEL_TEST_SPLIT
     assert shipped["retrain"]["parent_version"] == 1
-    assert shipped["training"]["batch_size"] == fine_tune_config("counting", bags=80).batch_size
+    assert shipped["training"]["batch_size"] == fine_tune_config("counting", labels=80).batch_size
 
     refused = CliRunner().invoke(cli, [*retrain, "--base-dataset", "x.npz", "--quiet"])
     assert refused.exit_code == 2 and "has no base data" in refused.output

@@ -80,10 +80,10 @@ def test_the_model_is_sized_from_the_feature_count() -> None:
     assert model_sizes(40) == ((128, 64, 64), (64, 32))
     assert model_sizes(4096) == ((256, 128, 64), (64, 32))
     assert [label_batch_size(n) for n in (10, 240, 800, 2400, 24_000)] == [8, 8, 16, 64, 128]
-    assert recipe_for("my_task", "emb", bags=800).batch_size == 16
+    assert recipe_for("my_task", "emb", labels=800).batch_size == 16
     assert recipe_for("my_task") == USER_TASK_RECIPE
-    assert recipe_for("my_task", bags=10, lr=None) == replace(USER_TASK_RECIPE, batch_size=8)
-    assert recipe_for("key", bags=10) == recipe_for("key")  # built-in: its own recipe
+    assert recipe_for("my_task", labels=10, lr=None) == replace(USER_TASK_RECIPE, batch_size=8)
+    assert recipe_for("key", labels=10) == recipe_for("key")  # built-in: its own recipe
 
 
 @pytest.mark.slow

@@ -113,7 +113,7 @@ def retrain_from_forms(spec: RetrainSpec, *, echo: Callable[[str], None] = print
         )
     afresh = spec.from_scratch or current is None
     config = spec.train or retrain_config(
-        spec.model, from_scratch=afresh, bags=len(data.train), **spec.train_overrides
+        spec.model, from_scratch=afresh, labels=data.training_labels(), **spec.train_overrides
     )
     if afresh:
         candidate = _fresh(data, arch, current, config.seed)
