@@ -5,7 +5,15 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from experiments.label_efficiency.study import BUDGETS, KINDS, OUT, STRATEGIES, TASKS, run
+from experiments.label_efficiency.study import (
+    BUDGETS,
+    KINDS,
+    MEMBERS,
+    OUT,
+    STRATEGIES,
+    TASKS,
+    run,
+)
 
 
 def main() -> None:
@@ -40,6 +48,12 @@ def main() -> None:
         help="cap every budget's batch size at this (default: the user-task rule's, "
         "label_batch_size, uncapped)",
     )
+    one.add_argument(
+        "--members",
+        type=int,
+        default=MEMBERS,
+        help=f"members of each budget's ensemble (default {MEMBERS})",
+    )
     var = sub.add_parser(
         "variant", help="one run of another rule for picking return labels (variants.py)"
     )
@@ -67,6 +81,7 @@ def main() -> None:
             forget_bias=args.forget_bias,
             spare=args.spare,
             max_batch=args.max_batch,
+            members=args.members,
         )
     elif args.command == "variant":
         from experiments.label_efficiency.variants import run_rule

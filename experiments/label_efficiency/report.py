@@ -847,6 +847,104 @@ def batch_summary(
     ]
 
 
+#: Where the preference runs with five members a budget are
+#: (experiments/scripts/label_efficiency_members.sh).
+MEMBERS_RUNS = "label_efficiency_members5"
+
+
+def members_lines(
+    larger: dict[tuple[str, str, str], dict[int, list[dict[str, Any]]]],
+    control: dict[tuple[str, str, str], dict[int, list[dict[str, Any]]]],
+    bias2: dict[tuple[str, str, str], dict[int, list[dict[str, Any]]]],
+) -> list[str]:
+    """The section on the runs with larger ensembles (``larger``), beside the batch section's
+    control (the same runs with :data:`MEMBERS` members on the same machine) and the bias-2
+    runs, with the preference target read off them; nothing where none ran."""
+    if not larger:
+        return []
+    rows, sizes = [], set()
+    for (task, kind, strategy), cells in sorted(larger.items()):
+        sizes |= {len(r["best_epochs"]) for rows_n in cells.values() for r in rows_n}
+        last = max(cells)
+        for name, base in (("bias 2", bias2), ("control", control)):
+            before = base.get((task, kind, strategy), {})
+            shared = {n: before[n] for n in cells if n in before}
+            rows.append(
+                f"| {task} | {kind} | {strategy} | {name} | {_curve(shared, 'reward_pearson')} | "
+                f"{_curve(cells, 'reward_pearson')} | {last:,} | "
+                f"{_fmt(_median(before.get(last, []), 'reward_pearson'))} "
+                f"({_seeds(before.get(last, [])) or '–'}) | "
+                f"{_fmt(_median(cells[last], 'reward_pearson'))} ({_seeds(cells[last])}) |"
+            )
+    size = ", ".join(map(str, sorted(sizes)))
+    seconds = [
+        f"{task} {kind} {_fmt(_median(cells[max(cells)], 'seconds'), 3)} s"
+        for (task, kind, _), cells in sorted(larger.items())
+    ]
+    targets = target_lines({**bias2, **larger}, ())
+    targets = targets[next(i for i, x in enumerate(targets) if x.startswith("Preferences")) :]
+    command = (
+        "python -m experiments.label_efficiency run --task charger --kind preference "
+        f"--strategy queried --seed N --forget-bias 2 --members {size} "
+        f"--out runs/{MEMBERS_RUNS}"
+    )
+    return [
+        f"## Ensembles of {size} members",
+        "",
+        f"Charger's queried preference runs again at forget-gate bias 2 with {size} members a "
+        f"budget instead of {MEMBERS}, trained together as before, the rule's batch. Why: "
+        "the members trained on the same pairs end in basins of different per-step fit "
+        "(the sections above), and the served reward is their mean, so more members average "
+        "more of that spread away; the ensembles `spectator models ensemble` ships, and the "
+        "shipped ones, have five. The queries of the next budget come from the larger "
+        f"ensemble too. `{command}` (`experiments/scripts/label_efficiency_members.sh`; "
+        f"records in runs/{MEMBERS_RUNS}/).",
+        "",
+        f"Median per-step Pearson by budget, with {MEMBERS} members (the bias-2 runs, on "
+        "another machine, and the batch section's control, on the machine these ran on) "
+        f"and with {size}, then at the last budget (each seed in brackets):",
+        "",
+        f"| task | kind | strategy | {MEMBERS} members | {MEMBERS} by budget | {size} by budget | "
+        f"last budget | {MEMBERS} members | {size} members |",
+        "|---|---|---|---|---|---|---|---|---|",
+        *rows,
+        "",
+        "The cost: the last budget's training, median: " + ", ".join(seconds) + " (one "
+        "thread, the machine shared with other runs).",
+        "",
+        "The preference target read off these runs (where a cell did not run here, the "
+        "bias-2 runs'):",
+        "",
+        *targets,
+        "",
+    ]
+
+
+def members_summary(
+    larger: dict[tuple[str, str, str], dict[int, list[dict[str, Any]]]],
+) -> list[str]:
+    """One README line: the preference target's cells of the larger ensembles, or nothing."""
+    parts, sizes = [], set()
+    for task in TASKS:
+        rows = larger.get((task, "preference", "queried"), {}).get(PREFERENCE_TARGET_PAIRS, [])
+        median = _median(rows, "reward_pearson")
+        if median is None:
+            continue
+        sizes |= {len(r["best_epochs"]) for r in rows}
+        verdict = "met" if median >= PREFERENCE_TARGET else "missed"
+        parts.append(f"{task} {_fmt(median)} (n {len(rows)}; {_seeds(rows)}): {verdict}")
+    if not parts:
+        return []
+    size = ", ".join(map(str, sorted(sizes)))
+    return [
+        "",
+        f"With {size} members a budget instead of {MEMBERS} (bias 2; "
+        "`experiments/scripts/label_efficiency_members.sh`; the page's section *Ensembles of "
+        f"{size} members*), median per-step Pearson of the queried pairs at "
+        f"{PREFERENCE_TARGET_PAIRS:,}: " + "; ".join(parts) + ".",
+    ]
+
+
 def write_report(
     runs: Path, docs: Path, readme: Path | None = None, variants: Path | None = None
 ) -> Path:
@@ -929,6 +1027,8 @@ def write_report(
         for name in (BATCH_RUNS, BATCH_CONTROL_RUNS)
     )
     lines += batch_lines(capped, control, bias2)
+    larger = load_runs(runs.parent / MEMBERS_RUNS) if (runs.parent / MEMBERS_RUNS).is_dir() else {}
+    lines += members_lines(larger, control, bias2)
     lines += ["## Curves", ""]
     for kind in KINDS:
         if plots[kind]:
@@ -969,6 +1069,7 @@ def write_report(
                 *forget_bias_summary(bias2),
                 *agreement_summary(agreed),
                 *batch_summary(capped, control),
+                *members_summary(larger),
                 _rl_section().replace("\n## ", "\n### "),
                 "",
             ]

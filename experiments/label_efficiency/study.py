@@ -16,7 +16,7 @@ a user has are all the labels there are.
 
 **Model.** An ensemble of :data:`MEMBERS` CSC members trained together
 (:func:`~spectator.training.member_training.train_members`) on the labels alone, at the task's
-CSC recipe with the batch size of a user task for that many training episodes
+CSC recipe with the batch size of a user task for that many training labels
 (:func:`~spectator.training.recipes.label_batch_size`), retrained from scratch at each budget
 (as ``spectator retrain`` does), scored as served: the mean of the members' per-step rewards.
 
@@ -179,9 +179,10 @@ def _train(
     pool: Bags | None = None,
     test: Bags | None = None,
     max_batch: int | None = None,
+    members: int = MEMBERS,
 ) -> tuple[list[MILRewardModel], dict[str, Any]]:
-    """The ensemble of one budget: :data:`MEMBERS` members, or, with ``spare``, that many more
-    trained together with them and the :data:`MEMBERS` that agree most on ``pool``'s
+    """The ensemble of one budget: ``members`` members, or, with ``spare``, that many more
+    trained together with them and the ``members`` that agree most on ``pool``'s
     :data:`AGREEMENT_BAGS`-bag sample kept (:func:`~spectator.training.ensembles.most_agreeing`);
     then each member's own per-step Pearson on ``test`` is recorded too (``member_pearson``:
     scored after the pick, which never reads it). ``max_batch`` caps the batch size."""
@@ -195,7 +196,7 @@ def _train(
         max_epochs=max_epochs,
         forget_bias=forget_bias,
     )
-    total = MEMBERS + spare
+    total = members + spare
     seeds = [seed * 100 + k for k in range(total)]
     models = []
     for s in seeds:
@@ -218,7 +219,7 @@ def _train(
     if spare:
         assert pool is not None
         agreement = member_agreement(models, agreement_sample(pool))
-        kept = most_agreeing(agreement, MEMBERS)
+        kept = most_agreeing(agreement, members)
         info["kept"] = kept
         info["agreement"] = np.round(agreement, 4).tolist()
         if test is not None:
@@ -329,6 +330,7 @@ def run(
     forget_bias: float | None = None,
     spare: int = 0,
     max_batch: int | None = None,
+    members: int = MEMBERS,
 ) -> dict[str, Any]:
     """Trains and scores every budget of one run not done yet; returns its record. The
     ensembles of the budgets in ``save`` are written as served checkpoints, to
@@ -341,7 +343,7 @@ def run(
     that many members more at each budget and keeps the :data:`MEMBERS` that agree most on the
     pool (recorded likewise, with each budget's ``kept`` members and agreement matrix);
     ``max_batch`` caps each budget's batch size (:func:`label_batch_size`'s; recorded
-    likewise)."""
+    likewise); ``members`` is the ensemble's size (recorded; a resume must match)."""
     if kind not in KINDS or strategy not in STRATEGIES or task not in TASKS:
         raise SystemExit(f"unknown task/kind/strategy {task!r}/{kind!r}/{strategy!r}")
     torch.set_num_threads(1)
@@ -355,7 +357,7 @@ def run(
             "kind": kind,
             "strategy": strategy,
             "seed": seed,
-            "members": MEMBERS,
+            "members": members,
             "rounds": [],
             "asked": [],
         }
@@ -370,6 +372,14 @@ def run(
             f"{path} was trained with {record.get('spare', 0)} spare members, not {spare}: "
             "pass that, or another --out"
         )
+    if record["rounds"] and record.get("members", MEMBERS) != members:
+        raise SystemExit(
+            f"{path} was trained with {record.get('members', MEMBERS)} members, not "
+            f"{members}: pass that, or another --out"
+        )
+    if members < 1:
+        raise SystemExit(f"--members must be at least 1, got {members}")
+    record["members"] = members
     if record["rounds"] and record.get("max_batch") != max_batch:
         raise SystemExit(
             f"{path} was trained with batch sizes capped at {record.get('max_batch')}, not "
@@ -431,6 +441,7 @@ def run(
             pool.pool,
             pool.test,
             max_batch,
+            members,
         )
         fit = _fit(models, pool.test)
         row = {"labels": n, **fit, **info}

@@ -265,6 +265,19 @@ def test_a_batch_cap_caps_the_rules_batch_size_and_a_resume_must_match(
     assert "max_batch" not in plain
 
 
+def test_another_ensemble_size_trains_that_many_members_and_a_resume_must_match(
+    tiny_pool: Path, tmp_path: Path
+) -> None:
+    args = ("key", "return", "queried", 0, (20, 40))
+    record = run(*args, tmp_path, tiny_pool, test_bags=60, max_epochs=1, members=2)
+    assert record["members"] == 2
+    assert [len(r["best_epochs"]) for r in record["rounds"]] == [2, 2]
+    with pytest.raises(SystemExit, match="2 members, not 3"):
+        run(*args, tmp_path, tiny_pool, test_bags=60, max_epochs=1)
+    with pytest.raises(SystemExit, match="at least 1"):
+        run(*args, tmp_path / "none", tiny_pool, test_bags=60, max_epochs=1, members=0)
+
+
 def test_the_agreement_section_and_readme_line_read_the_spare_member_runs(tmp_path: Path) -> None:
     import json
 
@@ -369,3 +382,39 @@ def test_the_batch_section_sets_capped_runs_beside_their_control_and_reads_the_t
         "key 0.99 (n 1; 0.990): met; charger 0.96 (n 3; 0.960, 0.950, 0.970; the rule's "
         "batch on the same machine 0.94 (0.940, 0.960, 0.930)): met." in line
     )
+
+
+def test_the_members_section_sets_larger_ensembles_beside_three_and_reads_the_target(
+    tmp_path: Path,
+) -> None:
+    import json
+
+    from experiments.label_efficiency.report import load_runs, members_lines, members_summary
+
+    def record(root: Path, seed: int, rounds: dict[int, float], members: int) -> None:
+        path = root / "charger" / f"preference-queried-s{seed}.json"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        rows = [
+            {"labels": n, "reward_pearson": r, "seconds": 100.0, "best_epochs": [9] * members}
+            for n, r in rounds.items()
+        ]
+        head = {"task": "charger", "kind": "preference", "strategy": "queried", "seed": seed}
+        path.write_text(json.dumps({**head, "rounds": rows}))
+
+    five, control, bias2 = tmp_path / "m5", tmp_path / "c32", tmp_path / "b2"
+    assert members_lines({}, {}, {}) == [] and members_summary({}) == []
+    for seed, r in enumerate((0.955, 0.948, 0.962)):
+        record(five, seed, {1000: 0.91, 2000: r}, 5)
+        record(control, seed, {1000: 0.9, 2000: r - 0.01}, 3)
+        record(bias2, seed, {2000: 0.94}, 3)
+    lines = "\n".join(members_lines(load_runs(five), load_runs(control), load_runs(bias2)))
+    assert "## Ensembles of 5 members" in lines
+    assert (
+        "| charger | preference | queried | control | 0.9 → 0.94 | 0.91 → 0.95 | 2,000 | "
+        "0.945 (0.945, 0.938, 0.952) | 0.955 (0.955, 0.948, 0.962) |" in lines
+    )
+    assert "| queried | bias 2 | 0.94 | 0.91 → 0.95 | 2,000 | 0.94 (0.940, 0.940, 0.940) |" in lines
+    assert "| charger | queried | 0.955 | 2,000 | 3 | met |" in lines
+    (_, line) = members_summary(load_runs(five))
+    assert "5 members a budget instead of 3" in line
+    assert "charger 0.955 (n 3; 0.955, 0.948, 0.962): met." in line
