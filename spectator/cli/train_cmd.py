@@ -79,7 +79,14 @@ def train(
         ),
     ] = Path("data/runs"),
     lr: Annotated[float | None, typer.Option(help="Override the task recipe's lr.")] = None,
-    batch_size: Annotated[int | None, typer.Option(help="Override the batch size.")] = None,
+    batch_size: Annotated[
+        int | None,
+        typer.Option(
+            help="Override the batch size (labels of each kind a step). A built-in task's is "
+            "its recipe's; a user task's follows its training labels of the most numerous "
+            "kind: the power of two nearest labels / 50, 8 to 128."
+        ),
+    ] = None,
     max_epochs: Annotated[int | None, typer.Option(help="Override the epoch limit.")] = None,
     patience: Annotated[int | None, typer.Option(help="Override early-stopping patience.")] = None,
     encoder_active: Annotated[
