@@ -696,6 +696,15 @@ def agreement_summary(
     ]
 
 
+def _preference_targets(
+    data: dict[tuple[str, str, str], dict[int, list[dict[str, Any]]]],
+) -> list[str]:
+    """:func:`target_lines`' preference table alone, without the cells none of ``data`` ran."""
+    lines = target_lines(data, ())
+    lines = lines[next(i for i, x in enumerate(lines) if x.startswith("Preferences")) :]
+    return [x for x in lines if not x.endswith("| 0 | not run |")]
+
+
 #: Where the preference runs with batches capped at 16 pairs are, and their control: Charger's
 #: queried runs again at the rule's batch, on the same machine
 #: (experiments/scripts/label_efficiency_batch.sh).
@@ -760,8 +769,7 @@ def batch_lines(
                 repeats.append(
                     f"{task} {strategy}: {same} of {total} (the bias-2 runs: {other} of {compared})"
                 )
-    targets = target_lines({**bias2, **capped}, ())
-    targets = targets[next(i for i, x in enumerate(targets) if x.startswith("Preferences")) :]
+    targets = _preference_targets({**bias2, **capped})
     command = (
         "python -m experiments.label_efficiency run --task T --kind preference --strategy S "
         f"--seed N --forget-bias 2 --max-batch {BATCH_CAP} --out runs/{BATCH_RUNS}"
@@ -881,8 +889,7 @@ def members_lines(
         f"{task} {kind} {_fmt(_median(cells[max(cells)], 'seconds'), 3)} s"
         for (task, kind, _), cells in sorted(larger.items())
     ]
-    targets = target_lines({**bias2, **larger}, ())
-    targets = targets[next(i for i, x in enumerate(targets) if x.startswith("Preferences")) :]
+    targets = _preference_targets({**bias2, **larger})
     command = (
         "python -m experiments.label_efficiency run --task charger --kind preference "
         f"--strategy queried --seed N --forget-bias 2 --members {size} "

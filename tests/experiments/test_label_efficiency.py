@@ -377,6 +377,7 @@ def test_the_batch_section_sets_capped_runs_beside_their_control_and_reads_the_t
     assert "charger queried: 2 of 3 (the bias-2 runs: 0 of 3)" in lines
     assert "| charger | queried | 0.960 | 2,000 | 3 | met |" in lines
     assert "Return labels" not in lines
+    assert "| not run |" not in lines  # no random pairs ran here or in the bias-2 runs
     (_, line) = batch_summary(load_runs(capped), load_runs(control))
     assert (
         "key 0.99 (n 1; 0.990): met; charger 0.96 (n 3; 0.960, 0.950, 0.970; the rule's "
@@ -415,6 +416,7 @@ def test_the_members_section_sets_larger_ensembles_beside_three_and_reads_the_ta
     )
     assert "| queried | bias 2 | 0.94 | 0.91 → 0.95 | 2,000 | 0.94 (0.940, 0.940, 0.940) |" in lines
     assert "| charger | queried | 0.955 | 2,000 | 3 | met |" in lines
+    assert "| not run |" not in lines
     (_, line) = members_summary(load_runs(five))
     assert "5 members a budget instead of 3" in line
     assert "charger 0.955 (n 3; 0.955, 0.948, 0.962): met." in line
