@@ -15,7 +15,15 @@ from pathlib import Path
 from typing import Any
 
 from experiments.doc_sections import write_section
-from experiments.label_efficiency.study import BUDGETS, KINDS, MEMBERS, STRATEGIES, TASKS
+from experiments.label_efficiency.study import (
+    BUDGETS,
+    KINDS,
+    MEMBERS,
+    STRATEGIES,
+    TASKS,
+    VAL_EVERY,
+)
+from spectator.training.recipes import label_batch_size
 
 __all__ = ["load_runs", "return_target", "target_lines", "write_report"]
 
@@ -770,6 +778,9 @@ def batch_lines(
                     f"{task} {strategy}: {same} of {total} (the bias-2 runs: {other} of {compared})"
                 )
     targets = _preference_targets({**bias2, **capped})
+    train = PREFERENCE_TARGET_PAIRS - PREFERENCE_TARGET_PAIRS // VAL_EVERY
+    rule_batch = label_batch_size(train)
+    below = label_batch_size(1000 - 1000 // VAL_EVERY)
     command = (
         "python -m experiments.label_efficiency run --task T --kind preference --strategy S "
         f"--seed N --forget-bias 2 --max-batch {BATCH_CAP} --out runs/{BATCH_RUNS}"
@@ -794,8 +805,9 @@ def batch_lines(
         "The preference runs again at forget-gate bias 2, with every budget's batch capped at "
         f"{BATCH_CAP} pairs. A user task's batch follows its training labels "
         "(`training/recipes.py`'s `label_batch_size`: the power of two nearest labels / 50, "
-        "8 to 128); at 2,000 pairs (1,800 training pairs) that is 32, 57 steps an epoch, and "
-        f"at 1,000 it is 16; capped at {BATCH_CAP} the last budget takes 113 steps an epoch "
+        f"8 to 128); at 2,000 pairs ({train:,} training pairs) that is {rule_batch}, "
+        f"{-(-train // rule_batch)} steps an epoch, and at 1,000 it is {below}; "
+        f"capped at {BATCH_CAP} the last budget takes {-(-train // BATCH_CAP)} steps an epoch "
         "and every smaller budget is unchanged. Why: a pair's loss is one Bradley–Terry term "
         "over two whole episodes, a weaker signal per label than a return, so more and "
         "noisier steps an epoch may help where the pairs are many. The control: Charger's "
@@ -885,6 +897,12 @@ def members_lines(
                 f"{_fmt(_median(cells[last], 'reward_pearson'))} ({_seeds(cells[last])}) |"
             )
     size = ", ".join(map(str, sorted(sizes)))
+    reached = []
+    for name, base in (("bias 2", bias2), ("control", control), (f"{size} members", larger)):
+        rows_n = base.get(("charger", "preference", "queried"), {}).get(PREFERENCE_TARGET_PAIRS)
+        if rows_n:
+            n_ok = sum(r["reward_pearson"] >= PREFERENCE_TARGET for r in rows_n)
+            reached.append(f"{name} {n_ok} of {len(rows_n)}")
     seconds = [
         f"{task} {kind} {_fmt(_median(cells[max(cells)], 'seconds'), 3)} s"
         for (task, kind, _), cells in sorted(larger.items())
@@ -916,6 +934,15 @@ def members_lines(
         "|---|---|---|---|---|---|---|---|---|",
         *rows,
         "",
+        *(
+            [
+                f"Seeds at or above {PREFERENCE_TARGET} at {PREFERENCE_TARGET_PAIRS:,} Charger "
+                "pairs: " + ", ".join(reached) + ".",
+                "",
+            ]
+            if reached
+            else []
+        ),
         "The cost: the last budget's training, median: " + ", ".join(seconds) + " (one "
         "thread, the machine shared with other runs).",
         "",
