@@ -878,47 +878,52 @@ def members_lines(
     bias2: dict[tuple[str, str, str], dict[int, list[dict[str, Any]]]],
 ) -> list[str]:
     """The section on the runs with larger ensembles (``larger``), beside the batch section's
-    control (the same runs with :data:`MEMBERS` members on the same machine) and the bias-2
-    runs, with the preference target read off them; nothing where none ran."""
+    control (the same runs with :data:`MEMBERS` members on the same machine, where it ran) and
+    the bias-2 runs, with the preference target read off them; nothing where none ran."""
     if not larger:
         return []
-    rows, sizes = [], set()
-    for (task, kind, strategy), cells in sorted(larger.items()):
+    rows, reached, seconds, sizes = [], [], [], set()
+    keys = [k for task in TASKS for k in sorted(larger) if k[0] == task]
+    for key in keys:
+        cells = larger[key]
+        task, kind, strategy = key
         sizes |= {len(r["best_epochs"]) for rows_n in cells.values() for r in rows_n}
         last = max(cells)
-        for name, base in (("bias 2", bias2), ("control", control)):
-            before = base.get((task, kind, strategy), {})
+        seconds.append(f"{task} {_fmt(_median(cells[last], 'seconds'), 3)} s")
+        counts = []
+        for name, base in (("bias 2", bias2), ("control", control), ("more members", larger)):
+            before = base.get(key, {})
+            if not before:
+                continue
+            at_last = before.get(last, [])
+            if at_last:
+                n_ok = sum(r["reward_pearson"] >= PREFERENCE_TARGET for r in at_last)
+                counts.append(f"{name} {n_ok} of {len(at_last)}")
+            if base is larger:
+                continue
             shared = {n: before[n] for n in cells if n in before}
             rows.append(
                 f"| {task} | {kind} | {strategy} | {name} | {_curve(shared, 'reward_pearson')} | "
                 f"{_curve(cells, 'reward_pearson')} | {last:,} | "
-                f"{_fmt(_median(before.get(last, []), 'reward_pearson'))} "
-                f"({_seeds(before.get(last, [])) or '–'}) | "
+                f"{_fmt(_median(at_last, 'reward_pearson'))} ({_seeds(at_last) or '–'}) | "
                 f"{_fmt(_median(cells[last], 'reward_pearson'))} ({_seeds(cells[last])}) |"
             )
+        if kind == "preference" and last == PREFERENCE_TARGET_PAIRS:
+            reached.append(f"{task}: " + ", ".join(counts))
     size = ", ".join(map(str, sorted(sizes)))
-    reached = []
-    for name, base in (("bias 2", bias2), ("control", control), (f"{size} members", larger)):
-        rows_n = base.get(("charger", "preference", "queried"), {}).get(PREFERENCE_TARGET_PAIRS)
-        if rows_n:
-            n_ok = sum(r["reward_pearson"] >= PREFERENCE_TARGET for r in rows_n)
-            reached.append(f"{name} {n_ok} of {len(rows_n)}")
-    seconds = [
-        f"{task} {kind} {_fmt(_median(cells[max(cells)], 'seconds'), 3)} s"
-        for (task, kind, _), cells in sorted(larger.items())
-    ]
+    tasks = " and ".join(dict.fromkeys(k[0].capitalize() for k in keys))
     targets = _preference_targets({**bias2, **larger})
     command = (
-        "python -m experiments.label_efficiency run --task charger --kind preference "
+        "python -m experiments.label_efficiency run --task T --kind preference "
         f"--strategy queried --seed N --forget-bias 2 --members {size} "
         f"--out runs/{MEMBERS_RUNS}"
     )
     return [
         f"## Ensembles of {size} members",
         "",
-        f"Charger's queried preference runs again at forget-gate bias 2 with {size} members a "
-        f"budget instead of {MEMBERS}, trained together as before, the rule's batch. Why: "
-        "the members trained on the same pairs end in basins of different per-step fit "
+        f"The queried preference runs of {tasks} again at forget-gate bias 2 with {size} "
+        f"members a budget instead of {MEMBERS}, trained together as before, the rule's batch. "
+        "Why: the members trained on the same pairs end in basins of different per-step fit "
         "(the sections above), and the served reward is their mean, so more members average "
         "more of that spread away; the ensembles `spectator models ensemble` ships, and the "
         "shipped ones, have five. The queries of the next budget come from the larger "
@@ -926,8 +931,8 @@ def members_lines(
         f"records in runs/{MEMBERS_RUNS}/).",
         "",
         f"Median per-step Pearson by budget, with {MEMBERS} members (the bias-2 runs, on "
-        "another machine, and the batch section's control, on the machine these ran on) "
-        f"and with {size}, then at the last budget (each seed in brackets):",
+        "another machine, and, for Charger, the batch section's control, on the machine these "
+        f"ran on) and with {size}, then at the last budget (each seed in brackets):",
         "",
         f"| task | kind | strategy | {MEMBERS} members | {MEMBERS} by budget | {size} by budget | "
         f"last budget | {MEMBERS} members | {size} members |",
@@ -936,8 +941,8 @@ def members_lines(
         "",
         *(
             [
-                f"Seeds at or above {PREFERENCE_TARGET} at {PREFERENCE_TARGET_PAIRS:,} Charger "
-                "pairs: " + ", ".join(reached) + ".",
+                f"Seeds at or above {PREFERENCE_TARGET} at {PREFERENCE_TARGET_PAIRS:,} pairs "
+                f"(more members: {size}): " + "; ".join(reached) + ".",
                 "",
             ]
             if reached

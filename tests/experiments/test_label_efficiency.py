@@ -392,17 +392,21 @@ def test_the_members_section_sets_larger_ensembles_beside_three_and_reads_the_ta
 
     from experiments.label_efficiency.report import load_runs, members_lines, members_summary
 
-    def record(root: Path, seed: int, rounds: dict[int, float], members: int) -> None:
-        path = root / "charger" / f"preference-queried-s{seed}.json"
+    def record(
+        root: Path, seed: int, rounds: dict[int, float], members: int, task: str = "charger"
+    ) -> None:
+        path = root / task / f"preference-queried-s{seed}.json"
         path.parent.mkdir(parents=True, exist_ok=True)
         rows = [
             {"labels": n, "reward_pearson": r, "seconds": 100.0, "best_epochs": [9] * members}
             for n, r in rounds.items()
         ]
-        head = {"task": "charger", "kind": "preference", "strategy": "queried", "seed": seed}
+        head = {"task": task, "kind": "preference", "strategy": "queried", "seed": seed}
         path.write_text(json.dumps({**head, "rounds": rows}))
 
     five, control, bias2 = tmp_path / "m5", tmp_path / "c32", tmp_path / "b2"
+    record(five, 0, {2000: 0.99}, 5, "key")
+    record(bias2, 0, {2000: 0.98}, 3, "key")  # no control for Key
     assert members_lines({}, {}, {}) == [] and members_summary({}) == []
     for seed, r in enumerate((0.955, 0.948, 0.962)):
         record(five, seed, {1000: 0.91, 2000: r}, 5)
@@ -417,6 +421,13 @@ def test_the_members_section_sets_larger_ensembles_beside_three_and_reads_the_ta
     assert "| queried | bias 2 | 0.94 | 0.91 → 0.95 | 2,000 | 0.94 (0.940, 0.940, 0.940) |" in lines
     assert "| charger | queried | 0.955 | 2,000 | 3 | met |" in lines
     assert "| not run |" not in lines
+    assert "The queried preference runs of Key and Charger again" in lines
+    assert "| key | preference | queried | bias 2 | 0.98 | 0.99 | 2,000 |" in lines
+    assert "| key | preference | queried | control |" not in lines
+    assert (
+        "(more members: 5): key: bias 2 1 of 1, more members 1 of 1; charger: bias 2 0 of 3, "
+        "control 1 of 3, more members 2 of 3." in lines
+    )
     (_, line) = members_summary(load_runs(five))
     assert "5 members a budget instead of 3" in line
-    assert "charger 0.955 (n 3; 0.955, 0.948, 0.962): met." in line
+    assert "key 0.99 (n 1; 0.990): met; charger 0.955 (n 3; 0.955, 0.948, 0.962): met." in line
