@@ -24,17 +24,21 @@ _TITLE = (
 )
 
 
-def machine_line(load_at_start: Sequence[float] | None = None) -> str:
-    """Where and when: CPU model, cores, Python, torch, git revision and the load average:
-    ``load_at_start`` (read when the measurement started) if given, else the load now."""
-    cpu = platform.processor() or platform.machine()
+def cpu_name() -> str:
+    """The CPU's model name (``/proc/cpuinfo``'s, else what :mod:`platform` says)."""
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
             if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
+                return line.split(":", 1)[1].strip()
     except OSError:
         pass
+    return platform.processor() or platform.machine()
+
+
+def machine_line(load_at_start: Sequence[float] | None = None) -> str:
+    """Where and when: CPU model, cores, Python, torch, git revision and the load average:
+    ``load_at_start`` (read when the measurement started) if given, else the load now."""
+    cpu = cpu_name()
     try:
         rev = subprocess.run(
             ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=True

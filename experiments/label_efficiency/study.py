@@ -47,6 +47,7 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
+from benchmarks.report import cpu_name
 from experiments.label_efficiency.labellers import (
     PreferenceLabeller,
     RatingLabeller,
@@ -444,7 +445,8 @@ def run(
             members,
         )
         fit = _fit(models, pool.test)
-        row = {"labels": n, **fit, **info}
+        # the machine: the same settings repeat exactly on one CPU model, not across them
+        row = {"labels": n, **fit, **info, "machine": cpu_name(), "torch": torch.__version__}
         if n in save:
             folder = out / task / "models" / f"{kind}-{strategy}-s{seed}-n{n}"
             save_checkpoint(

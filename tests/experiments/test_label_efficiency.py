@@ -105,6 +105,7 @@ def test_a_queried_run_asks_new_labels_each_budget_and_resumes(
     for row in record["rounds"]:
         assert row["reward_pearson"] is not None and -1 <= row["reward_pearson"] <= 1
         assert len(row["best_epochs"]) == 3
+        assert row["machine"] and row["torch"]  # where it ran: runs repeat on one CPU model
     path = result_path("key", kind, "queried", 0, tmp_path)
     before = path.read_text()
     again = run("key", kind, "queried", 0, budgets, tmp_path, tiny_pool, test_bags=60, max_epochs=4)
