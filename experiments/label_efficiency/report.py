@@ -34,6 +34,11 @@ PREFERENCE_TARGET_PAIRS = 2000
 RL_DIR = Path("runs/rl-label-efficiency")
 
 
+def _load_if(runs: Path) -> dict[tuple[str, str, str], dict[int, list[dict[str, Any]]]]:
+    """:func:`load_runs` of ``runs``, or nothing where that folder does not exist."""
+    return load_runs(runs) if runs.is_dir() else {}
+
+
 def load_runs(runs: Path) -> dict[tuple[str, str, str], dict[int, list[dict[str, Any]]]]:
     """``{(task, kind, strategy): {labels: [the seeds' rows]}}``."""
     out: dict[tuple[str, str, str], dict[int, list[dict[str, Any]]]] = {}
@@ -271,7 +276,7 @@ def with_hedged(
 ) -> dict[tuple[str, str, str], dict[int, list[dict[str, Any]]]]:
     """``data`` with the variants' rule ``half`` (``GET /v1/queries?strategy=hedged``) as the
     strategy ``hedged`` of return labels."""
-    half = load_runs(variants / "half") if (variants / "half").is_dir() else {}
+    half = _load_if(variants / "half")
     extra = {(t, k, "hedged"): runs for (t, k, s), runs in half.items() if s == "queried"}
     return {**data, **extra}
 
@@ -681,18 +686,28 @@ def agreement_lines(
     ]
 
 
+def _target_cell(rows: list[dict[str, Any]], task: str, extra: str = "") -> str | None:
+    """One task's preference-target cell of a README line (``extra`` after its seeds), or
+    ``None`` where no run reached the target's pairs."""
+    median = _median(rows, "reward_pearson")
+    if median is None:
+        return None
+    verdict = "met" if median >= PREFERENCE_TARGET else "missed"
+    return f"{task} {_fmt(median)} (n {len(rows)}; {_seeds(rows)}{extra}): {verdict}"
+
+
+def _target_rows(
+    data: dict[tuple[str, str, str], dict[int, list[dict[str, Any]]]], task: str
+) -> list[dict[str, Any]]:
+    return data.get((task, "preference", "queried"), {}).get(PREFERENCE_TARGET_PAIRS, [])
+
+
 def agreement_summary(
     data: dict[tuple[str, str, str], dict[int, list[dict[str, Any]]]],
 ) -> list[str]:
     """One README line: the preference target's cells of the runs with spare members picked
     by agreement (``data``: their records), or nothing where none ran."""
-    parts = []
-    for task in TASKS:
-        rows = data.get((task, "preference", "queried"), {}).get(PREFERENCE_TARGET_PAIRS, [])
-        median = _median(rows, "reward_pearson")
-        if median is not None:
-            verdict = "met" if median >= PREFERENCE_TARGET else "missed"
-            parts.append(f"{task} {_fmt(median)} (n {len(rows)}; {_seeds(rows)}): {verdict}")
+    parts = [c for t in TASKS if (c := _target_cell(_target_rows(data, t), t)) is not None]
     if not parts:
         return []
     return [
@@ -843,19 +858,16 @@ def batch_summary(
     control's where it ran, or nothing where none ran."""
     parts = []
     for task in TASKS:
-        rows = capped.get((task, "preference", "queried"), {}).get(PREFERENCE_TARGET_PAIRS, [])
-        median = _median(rows, "reward_pearson")
-        if median is None:
-            continue
-        verdict = "met" if median >= PREFERENCE_TARGET else "missed"
-        base = control.get((task, "preference", "queried"), {}).get(PREFERENCE_TARGET_PAIRS, [])
+        base = _target_rows(control, task)
         against = (
             f"; the rule's batch on the same machine {_fmt(_median(base, 'reward_pearson'))} "
             f"({_seeds(base)})"
             if base
             else ""
         )
-        parts.append(f"{task} {_fmt(median)} (n {len(rows)}; {_seeds(rows)}{against}): {verdict}")
+        cell = _target_cell(_target_rows(capped, task), task, against)
+        if cell is not None:
+            parts.append(cell)
     if not parts:
         return []
     return [
@@ -963,15 +975,8 @@ def members_summary(
     larger: dict[tuple[str, str, str], dict[int, list[dict[str, Any]]]],
 ) -> list[str]:
     """One README line: the preference target's cells of the larger ensembles, or nothing."""
-    parts, sizes = [], set()
-    for task in TASKS:
-        rows = larger.get((task, "preference", "queried"), {}).get(PREFERENCE_TARGET_PAIRS, [])
-        median = _median(rows, "reward_pearson")
-        if median is None:
-            continue
-        sizes |= {len(r["best_epochs"]) for r in rows}
-        verdict = "met" if median >= PREFERENCE_TARGET else "missed"
-        parts.append(f"{task} {_fmt(median)} (n {len(rows)}; {_seeds(rows)}): {verdict}")
+    parts = [c for t in TASKS if (c := _target_cell(_target_rows(larger, t), t)) is not None]
+    sizes = {len(r["best_epochs"]) for t in TASKS for r in _target_rows(larger, t)}
     if not parts:
         return []
     size = ", ".join(map(str, sorted(sizes)))
@@ -1055,18 +1060,13 @@ def write_report(
     ]
     targets = target_lines(with_hedged(data, variants))
     lines += targets
-    bias_runs = runs.parent / FORGET_BIAS_RUNS
-    bias2 = load_runs(bias_runs) if bias_runs.is_dir() else {}
+    bias2 = _load_if(runs.parent / FORGET_BIAS_RUNS)
     lines += ["", *reading_lines(data), *variant_lines(variants, data)]
-    agreement_runs = runs.parent / AGREEMENT_RUNS
-    agreed = load_runs(agreement_runs) if agreement_runs.is_dir() else {}
+    agreed = _load_if(runs.parent / AGREEMENT_RUNS)
     lines += [*forget_bias_lines(bias2, data), *agreement_lines(agreed, bias2)]
-    capped, control = (
-        load_runs(runs.parent / name) if (runs.parent / name).is_dir() else {}
-        for name in (BATCH_RUNS, BATCH_CONTROL_RUNS)
-    )
+    capped, control = _load_if(runs.parent / BATCH_RUNS), _load_if(runs.parent / BATCH_CONTROL_RUNS)
     lines += batch_lines(capped, control, bias2)
-    larger = load_runs(runs.parent / MEMBERS_RUNS) if (runs.parent / MEMBERS_RUNS).is_dir() else {}
+    larger = _load_if(runs.parent / MEMBERS_RUNS)
     lines += members_lines(larger, control, bias2)
     lines += ["## Curves", ""]
     for kind in KINDS:

@@ -363,37 +363,26 @@ def run(
             "asked": [],
         }
     )
-    if record["rounds"] and record.get("forget_bias") != forget_bias:
-        raise SystemExit(
-            f"{path} was trained with forget bias {record.get('forget_bias')}, not "
-            f"{forget_bias}: pass that, or another --out"
-        )
-    if record["rounds"] and record.get("spare", 0) != spare:
-        raise SystemExit(
-            f"{path} was trained with {record.get('spare', 0)} spare members, not {spare}: "
-            "pass that, or another --out"
-        )
-    if record["rounds"] and record.get("members", MEMBERS) != members:
-        raise SystemExit(
-            f"{path} was trained with {record.get('members', MEMBERS)} members, not "
-            f"{members}: pass that, or another --out"
-        )
     if members < 1:
         raise SystemExit(f"--members must be at least 1, got {members}")
-    record["members"] = members
-    if record["rounds"] and record.get("max_batch") != max_batch:
-        raise SystemExit(
-            f"{path} was trained with batch sizes capped at {record.get('max_batch')}, not "
-            f"{max_batch}: pass that, or another --out"
-        )
     if max_batch is not None and max_batch < 1:
         raise SystemExit(f"--max-batch must be at least 1, got {max_batch}")
-    for key, value in (
-        ("forget_bias", forget_bias),
-        ("spare", spare or None),
-        ("max_batch", max_batch),
-    ):
-        if value is None:
+    # The settings a record holds, with what an older record lacking one was trained with and
+    # how a mismatch reads: a resumed run must match every one.
+    settings: tuple[tuple[str, Any, Any, str], ...] = (
+        ("forget_bias", forget_bias, None, "forget bias {}"),
+        ("spare", spare, 0, "{} spare members"),
+        ("members", members, MEMBERS, "{} members"),
+        ("max_batch", max_batch, None, "batch sizes capped at {}"),
+    )
+    for key, value, default, words in settings:
+        was = record.get(key, default)
+        if record["rounds"] and was != value:
+            raise SystemExit(
+                f"{path} was trained with {words.format(was)}, not {value}: pass that, or "
+                "another --out"
+            )
+        if value == default and key != "members":  # written only where not the default
             record.pop(key, None)
         else:
             record[key] = value
