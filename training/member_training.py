@@ -54,14 +54,15 @@ from spectator.models.mil_reward_model import FastDropout
 from spectator.models.relu_dropout import relu_dropout
 from spectator.training.bags import Bags
 from spectator.training.label_forms import FormHead, FormStep, FormTraining, LabelForms
-from spectator.training.metrics import evaluate_bags
 from spectator.training.mil_training import (
     EpochLog,
     TrainConfig,
     TrainResult,
     _check_labels,
     _lr_at,
+    huber_delta,
     return_batches,
+    val_return_loss,
 )
 from spectator.training.relu_init import calibrate_encoder
 
@@ -417,6 +418,10 @@ def train_members(
         raise ValueError("either every member or none has preferences or ratings to train on")
     for k in range(K):
         _check_labels(trains[k], vals[k], None if forms is None else forms[k], plans[k])
+    deltas = [
+        huber_delta(c, t, float(scales[k]))
+        for c, t, k in zip(configs, trains, range(K), strict=True)
+    ]
     with_forms = [p for p in plans if p is not None]
     stack = _Stack(models, [p.head for p in with_forms] or None)
     forward = _Forward(stack)
@@ -459,7 +464,12 @@ def train_members(
                     y[j, : len(yk)] = yk
                     valid[j, : len(yk)] = True
                 n = torch.tensor([len(t) for t in targets], dtype=torch.float32)
-                err = ((pred - y) / scales[torch.from_numpy(with_returns)][:, None]) ** 2
+                err = (pred - y) / scales[torch.from_numpy(with_returns)][:, None]
+                if deltas[0] is None:
+                    err = err**2
+                else:  # each member's own threshold
+                    d = torch.tensor([deltas[k] for k in with_returns.tolist()])[:, None]
+                    err = torch.where(err.abs() <= d, err**2, 2.0 * d * err.abs() - d * d)
                 member_losses = (err * valid).sum(1) / n  # each member's mean over its own bags
                 for j, k in enumerate(with_returns.tolist()):
                     losses[k] = member_losses[j]
@@ -492,12 +502,12 @@ def train_members(
         seconds = time.perf_counter() - t0
         for k in members.tolist():
             stack.write_back(k)
-            val_mse = evaluate_bags(models[k], vals[k]).return_mse
+            val_mse, val_return = val_return_loss(models[k], vals[k], deltas[k])
             plan = plans[k]
-            val_loss = val_mse if plan is None else plan.val_loss(models[k], vals[k], val_mse)
+            val_loss = val_return if plan is None else plan.val_loss(models[k], vals[k], val_return)
             log = EpochLog(
                 epoch, totals[k] / max(counts[k], 1), val_mse, seconds,
-                math.nan if plan is None else val_loss,
+                math.nan if plan is None and deltas[k] is None else val_loss,
             )  # fmt: skip
             result = results[k]
             result.history.append(log)

@@ -28,10 +28,19 @@ from spectator.models import MILRewardModel
 from spectator.training.adam import FusedAdam, fused_adam_applies
 from spectator.training.bags import Bags, length_bucketed_batches
 from spectator.training.label_forms import FormTraining, LabelForms
-from spectator.training.metrics import evaluate_bags
+from spectator.training.metrics import evaluate_bags, predict_bags
 from spectator.training.relu_init import calibrate_encoder
 
-__all__ = ["EpochLog", "TrainConfig", "TrainResult", "return_batches", "train_model"]
+__all__ = [
+    "EpochLog",
+    "TrainConfig",
+    "TrainResult",
+    "huber_delta",
+    "return_batches",
+    "return_error_loss",
+    "train_model",
+    "val_return_loss",
+]
 
 
 @dataclass(frozen=True)
@@ -52,6 +61,11 @@ class TrainConfig:
     # The LSTM's forget-gate bias as training starts (MILRewardModel.set_forget_bias); None
     # keeps the model's own (models.mil_reward_model.FORGET_BIAS, 1.0, at build).
     forget_bias: float | None = None
+    # The return loss: None is the squared error; a number h, the Huber loss, quadratic within
+    # h × the std of the training returns (label-scaled) and linear beyond, so that a wrong
+    # label (the paper's label noise: another episode's return) pulls with a bounded force;
+    # the validation criterion is then the same loss on the validation returns.
+    return_huber: float | None = None
     # Independent starts per run (spectator.training.runs.train_run): each trains from its own
     # initialisation and the one with the lowest validation return MSE is kept.
     restarts: int = 1
@@ -124,6 +138,43 @@ def return_batches(train: Bags, batch_size: int, rng: np.random.Generator) -> li
     return [have[b] for b in length_bucketed_batches(train.lengths[have], batch_size, rng)]
 
 
+def huber_delta(config: TrainConfig, train: Bags, scale: float) -> float | None:
+    """The Huber loss's threshold for ``train``'s labelled returns (label-scaled), or ``None``
+    for the squared error (``config.return_huber`` unset)."""
+    if config.return_huber is None:
+        return None
+    if config.return_huber <= 0:
+        raise ValueError(f"return_huber must be positive, not {config.return_huber}")
+    have = train.returns if train.has_return is None else train.returns[train.has_return]
+    std = float(np.std(np.asarray(have, np.float64) / scale)) if len(have) else 0.0
+    return config.return_huber * max(std, 1e-6)
+
+
+def return_error_loss(err: torch.Tensor, delta: float | None) -> torch.Tensor:
+    """Each label-scaled return error's loss: ``err²``, or with ``delta`` the Huber loss
+    scaled to match it inside (``err²`` within ``delta``, ``2·delta·|err| − delta²`` beyond)."""
+    if delta is None:
+        return err**2
+    size = err.abs()
+    return torch.where(size <= delta, err**2, 2.0 * delta * size - delta * delta)
+
+
+def val_return_loss(model: MILRewardModel, val: Bags, delta: float | None) -> tuple[float, float]:
+    """The validation return MSE and the return part of the early-stopping criterion (the
+    MSE itself, or with ``delta`` the mean Huber loss), both NaN without labelled returns."""
+    if delta is None:
+        mse = evaluate_bags(model, val).return_mse
+        return mse, mse
+    pred, _ = predict_bags(model, val)
+    have = np.ones(len(val), bool) if val.has_return is None else val.has_return
+    if not have.any():
+        return math.nan, math.nan
+    err = torch.from_numpy(
+        ((pred[have] - val.returns[have]) / model.config.label_scale).astype(np.float64)
+    )
+    return float((err**2).mean()), float(return_error_loss(err, delta).mean())
+
+
 def train_model(
     model: MILRewardModel,
     train: Bags,
@@ -154,6 +205,7 @@ def train_model(
     scale = model.config.label_scale
     plan = FormTraining.make(config, train, forms, float(scale))
     _check_labels(train, val, forms, plan)
+    delta = huber_delta(config, train, float(scale))
     groups: list[dict[str, Any]] = [{"params": list(model.parameters())}]
     if plan is not None:
         groups.append({"params": list(plan.head.parameters()), "weight_decay": 0.0})
@@ -184,7 +236,7 @@ def train_model(
             if i < len(batches):
                 x, lengths, y = train.batch(batches[i])
                 out = model(x, lengths)
-                loss = torch.mean(((out.returns - y) / scale) ** 2)
+                loss = torch.mean(return_error_loss((out.returns - y) / scale, delta))
                 n += len(batches[i])
             if steps is not None and plan is not None and len(steps[i]):
                 x, lengths, _ = train.batch(steps[i].bags)
@@ -202,11 +254,11 @@ def train_model(
             optimiser.step()
             total += float(loss.detach()) * n
             count += n
-        val_mse = evaluate_bags(model, val).return_mse
-        val_loss = val_mse if plan is None else plan.val_loss(model, val, val_mse)
+        val_mse, val_return = val_return_loss(model, val, delta)
+        val_loss = val_return if plan is None else plan.val_loss(model, val, val_return)
         log = EpochLog(
             epoch, total / max(count, 1), val_mse, time.perf_counter() - t0,
-            math.nan if plan is None else val_loss,
+            math.nan if plan is None and delta is None else val_loss,
         )  # fmt: skip
         result.history.append(log)
         result.epochs_run = epoch + 1

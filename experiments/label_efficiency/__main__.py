@@ -54,6 +54,18 @@ def main() -> None:
         default=MEMBERS,
         help=f"members of each budget's ensemble (default {MEMBERS})",
     )
+    one.add_argument(
+        "--huber",
+        type=float,
+        help="train on the Huber return loss, quadratic within this many training-return "
+        "stds and linear beyond (default: the squared error)",
+    )
+    one.add_argument(
+        "--max-epochs",
+        type=int,
+        help="train each budget for at most this many epochs, the cosine learning-rate decay "
+        "stretched to match (default: the task's CSC recipe's)",
+    )
     var = sub.add_parser(
         "variant", help="one run of another rule for picking return labels (variants.py)"
     )
@@ -82,6 +94,8 @@ def main() -> None:
             spare=args.spare,
             max_batch=args.max_batch,
             members=args.members,
+            huber=args.huber,
+            max_epochs=args.max_epochs,
         )
     elif args.command == "variant":
         from experiments.label_efficiency.variants import run_rule

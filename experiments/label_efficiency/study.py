@@ -181,12 +181,14 @@ def _train(
     test: Bags | None = None,
     max_batch: int | None = None,
     members: int = MEMBERS,
+    huber: float | None = None,
 ) -> tuple[list[MILRewardModel], dict[str, Any]]:
     """The ensemble of one budget: ``members`` members, or, with ``spare``, that many more
     trained together with them and the ``members`` that agree most on ``pool``'s
     :data:`AGREEMENT_BAGS`-bag sample kept (:func:`~spectator.training.ensembles.most_agreeing`);
     then each member's own per-step Pearson on ``test`` is recorded too (``member_pearson``:
-    scored after the pick, which never reads it). ``max_batch`` caps the batch size."""
+    scored after the pick, which never reads it). ``max_batch`` caps the batch size; ``huber``
+    trains on the Huber return loss (``TrainConfig.return_huber``)."""
     config = _model_config("csc", get_task(task), train)
     batch = label_batch_size(labels)
     recipe = recipe_for(
@@ -197,6 +199,8 @@ def _train(
         max_epochs=max_epochs,
         forget_bias=forget_bias,
     )
+    if huber is not None:
+        recipe = replace(recipe, return_huber=huber)
     total = members + spare
     seeds = [seed * 100 + k for k in range(total)]
     models = []
@@ -332,11 +336,13 @@ def run(
     spare: int = 0,
     max_batch: int | None = None,
     members: int = MEMBERS,
+    huber: float | None = None,
 ) -> dict[str, Any]:
     """Trains and scores every budget of one run not done yet; returns its record. The
     ensembles of the budgets in ``save`` are written as served checkpoints, to
     ``<out>/<task>/models/<kind>-<strategy>-s<seed>-n<budget>/model.safetensors``.
-    ``test_bags`` and ``max_epochs`` (the recipe's by default) cut a run down for tests;
+    ``test_bags`` cuts a run down for tests, ``max_epochs`` replaces the recipe's epoch limit
+    (and so its learning-rate schedule's length; recorded, a resume must match);
     ``query`` replaces the queried strategy's pick of episodes (the served rule by default:
     experiments/label_efficiency/variants.py passes its others); ``forget_bias`` starts the
     members' LSTMs from that forget-gate bias (``TrainConfig.forget_bias``; the recipe's by
@@ -344,7 +350,9 @@ def run(
     that many members more at each budget and keeps the :data:`MEMBERS` that agree most on the
     pool (recorded likewise, with each budget's ``kept`` members and agreement matrix);
     ``max_batch`` caps each budget's batch size (:func:`label_batch_size`'s; recorded
-    likewise); ``members`` is the ensemble's size (recorded; a resume must match)."""
+    likewise); ``members`` is the ensemble's size (recorded; a resume must match); ``huber``
+    trains on the Huber return loss at that threshold (``TrainConfig.return_huber``; recorded
+    likewise)."""
     if kind not in KINDS or strategy not in STRATEGIES or task not in TASKS:
         raise SystemExit(f"unknown task/kind/strategy {task!r}/{kind!r}/{strategy!r}")
     torch.set_num_threads(1)
@@ -367,6 +375,10 @@ def run(
         raise SystemExit(f"--members must be at least 1, got {members}")
     if max_batch is not None and max_batch < 1:
         raise SystemExit(f"--max-batch must be at least 1, got {max_batch}")
+    if huber is not None and not huber > 0:
+        raise SystemExit(f"--huber must be positive, got {huber}")
+    if max_epochs is not None and max_epochs < 1:
+        raise SystemExit(f"--max-epochs must be at least 1, got {max_epochs}")
     # The settings a record holds, with what an older record lacking one was trained with and
     # how a mismatch reads: a resumed run must match every one.
     settings: tuple[tuple[str, Any, Any, str], ...] = (
@@ -374,6 +386,8 @@ def run(
         ("spare", spare, 0, "{} spare members"),
         ("members", members, MEMBERS, "{} members"),
         ("max_batch", max_batch, None, "batch sizes capped at {}"),
+        ("huber", huber, None, "a Huber return loss at {}"),
+        ("max_epochs", max_epochs, None, "at most {} epochs"),
     )
     for key, value, default, words in settings:
         was = record.get(key, default)
@@ -432,6 +446,7 @@ def run(
             pool.test,
             max_batch,
             members,
+            huber,
         )
         fit = _fit(models, pool.test)
         # the machine: the same settings repeat exactly on one CPU model, not across them

@@ -32,6 +32,12 @@ PRESET_HELP = (
 )
 
 
+def _positive(value: float | None) -> float | None:
+    if value is not None and not value > 0:
+        raise typer.BadParameter(f"must be positive, not {value}")
+    return value
+
+
 def train(
     task: Annotated[
         str,
@@ -103,6 +109,16 @@ def train(
         typer.Option(
             help="Override the LSTM's forget-gate bias as training starts (the model's own: "
             "1.0; larger keeps the cell's memory longer at the start; docs/guide/retraining.md)."
+        ),
+    ] = None,
+    return_huber: Annotated[
+        float | None,
+        typer.Option(
+            callback=_positive,
+            help="Train on the Huber return loss instead of the squared error: quadratic "
+            "within this many standard deviations of the training returns, linear beyond, so "
+            "that a wrong return label pulls with a bounded force (0.5 was measured with noisy "
+            "labels; docs/guide/retraining.md). Default: the squared error.",
         ),
     ] = None,
     restarts: Annotated[
@@ -192,6 +208,7 @@ def train(
             "patience": patience,
             "encoder_active": encoder_active,
             "forget_bias": forget_bias,
+            "return_huber": return_huber,
             "restarts": restarts,
             "threads": threads,
             "preference_weight": preference_weight,

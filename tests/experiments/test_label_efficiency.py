@@ -432,3 +432,23 @@ def test_the_members_section_sets_larger_ensembles_beside_three_and_reads_the_ta
     (_, line) = members_summary(load_runs(five))
     assert "5 members a budget instead of 3" in line
     assert "key 0.99 (n 1; 0.990): met; charger 0.955 (n 3; 0.955, 0.948, 0.962): met." in line
+
+
+def test_a_huber_return_loss_is_recorded_changes_the_fit_and_a_resume_must_match(
+    tiny_pool: Path, tmp_path: Path
+) -> None:
+    args = ("key", "return", "random", 0, (20, 40))
+    record = run(*args, tmp_path, tiny_pool, test_bags=60, max_epochs=2, huber=0.5)
+    assert record["huber"] == 0.5
+    with pytest.raises(SystemExit, match=r"a Huber return loss at 0\.5, not None"):
+        run(*args, tmp_path, tiny_pool, test_bags=60, max_epochs=2)
+    with pytest.raises(SystemExit, match="must be positive"):
+        run(*args, tmp_path / "zero", tiny_pool, test_bags=60, max_epochs=2, huber=0.0)
+    plain = run(*args, tmp_path / "plain", tiny_pool, test_bags=60, max_epochs=2)
+    assert "huber" not in plain and plain["max_epochs"] == 2
+    with pytest.raises(SystemExit, match="at most 2 epochs, not 3"):
+        run(*args, tmp_path / "plain", tiny_pool, test_bags=60, max_epochs=3)
+    with pytest.raises(SystemExit, match="at least 1"):
+        run(*args, tmp_path / "none", tiny_pool, test_bags=60, max_epochs=0)
+    # the same labels and starts, another loss: another fit
+    assert [r["reward_mse"] for r in record["rounds"]] != [r["reward_mse"] for r in plain["rounds"]]

@@ -372,3 +372,24 @@ def test_train_forget_bias_starts_the_lstm_there_and_is_recorded(
     _train(dataset_path, plain, "--lr", "0")
     model = load_checkpoint(plain / "push_switch" / "csc" / "r00" / "model.safetensors").model
     assert torch.equal(model.lstm.bias_ih_l0.detach()[h : 2 * h], torch.full((h,), 1.0))
+
+
+def test_a_huber_return_loss_is_trained_on_recorded_and_checked(
+    dataset_path: Path, tmp_path: Path
+) -> None:
+    out = tmp_path / "runs"
+    _train(dataset_path, out, "--return-huber", "0.5", "--first-repeat", "1")
+    run = out / "push_switch" / "csc" / "r01"
+    assert load_checkpoint(run / "model.safetensors").metadata["training"]["return_huber"] == 0.5
+    history = json.loads((run / "history.json").read_text())
+    # the criterion is the validation Huber loss, never above the MSE recorded beside it
+    assert all(h["val_loss"] <= h["val_return_mse"] + 1e-9 for h in history)
+    result = runner.invoke(
+        app,
+        [
+            "train", "--task", "push_switch", "--data", str(dataset_path),
+            "--out", str(tmp_path / "bad"), "--return-huber", "0", "--quiet",
+        ],
+    )  # fmt: skip
+    assert result.exit_code == 2 and "return-huber" in result.output
+    assert not (tmp_path / "bad").exists()
