@@ -989,6 +989,219 @@ def members_summary(
     ]
 
 
+#: The return-label runs with the Huber return loss, and their control: the same runs with the
+#: squared error on the same machine (experiments/scripts/label_efficiency_huber.sh). Each
+#: arm: its folder beside the study's, its column's name, what it changes.
+HUBER = 0.5
+LOSS_ARMS = (
+    ("label_efficiency_squared", "squared error", "the squared error (the control)"),
+    ("label_efficiency_huber", f"Huber {HUBER}", f"the Huber loss at {HUBER}"),
+    (
+        "label_efficiency_huber_ep300",
+        "Huber, 300 epochs",
+        "the Huber loss and at most 300 epochs a budget (`--max-epochs 300`: the recipe's "
+        "cosine decay stretched to match)",
+    ),
+    (
+        "label_efficiency_huber_fine",
+        "Huber, asked 50 at a time",
+        "the Huber loss and the queries asked 50 at a time (budgets 50, 100, 150, …, 400: "
+        "each new 50 picked by the model trained on the labels before them)",
+    ),
+)
+Runs = dict[tuple[str, str, str], dict[int, list[dict[str, Any]]]]
+
+
+def _loss_cell(rows: list[dict[str, Any]]) -> str:
+    if not rows:
+        return "–"
+    mse = _fmt(_median(rows, "reward_mse"))
+    return f"{_fmt(_median(rows, 'reward_pearson'))} ({_seeds(rows)}); MSE {mse}"
+
+
+def _loss_verdicts(arms: list[tuple[str, str, Runs]]) -> list[tuple[str, str, str, bool]]:
+    """(arm, task, the table's row, met) for each arm with queried runs at 400 and a bar: its
+    own random labels at 2,000, else the Huber arm's (the squared error's for itself)."""
+    huber = next((d for _, name, d in arms if name == f"Huber {HUBER}"), {})
+    out = []
+    for _, name, data in arms:
+        for task in TASKS:
+            queried = data.get((task, "return", "queried"), {})
+            if RETURN_TARGET_QUERIED not in queried:
+                continue
+            own = data.get((task, "return", "random"), {}).get(RETURN_TARGET_BUDGET)
+            bar_of = "its own" if own else f"Huber {HUBER}'s"
+            bar = own or huber.get((task, "return", "random"), {}).get(RETURN_TARGET_BUDGET)
+            if not bar:
+                continue
+            both = {(task, "return", "random"): {RETURN_TARGET_BUDGET: bar}}
+            both[(task, "return", "queried")] = queried
+            ref, reach, at_400 = return_target(both, task, "reward_pearson")
+            ref_mse, _, mse_400 = return_target(both, task, "reward_mse")
+            met = reach is not None and reach <= RETURN_TARGET_QUERIED
+            shown = "not reached" if reach is None else f"{reach:,}"
+            out.append(
+                (
+                    name,
+                    task,
+                    f"| {name} | {task} | {bar_of} | {_fmt(ref)} / {_fmt(ref_mse)} | "
+                    f"{_fmt(at_400)} / {_fmt(mse_400)} | {shown} | {'met' if met else 'missed'} |",
+                    met,
+                )
+            )
+    return out
+
+
+def _seed_by_seed(arms: list[tuple[str, str, Runs]]) -> list[str]:
+    """For each arm after the control, at each of the target's cells both ran: in how many
+    seeds its per-step Pearson was above that of the arm it adds to (the Huber arm's for the
+    levers tried with the Huber loss, the control's for the Huber arm)."""
+    if len(arms) < 2:
+        return []
+    huber = next(((n, d) for _, n, d in arms if n == f"Huber {HUBER}"), arms[0][1:])
+    out = []
+    for _, name, data in arms[1:]:
+        ref_name, ref = arms[0][1:] if name == f"Huber {HUBER}" else huber
+        parts = []
+        for strategy, n in (
+            ("queried", RETURN_TARGET_QUERIED),
+            ("random", RETURN_TARGET_QUERIED),
+            ("random", RETURN_TARGET_BUDGET),
+        ):
+            wins = total = 0
+            for task in TASKS:
+                key = (task, "return", strategy)
+                mine = {r["seed"]: r for r in data.get(key, {}).get(n, [])}
+                for r in ref.get(key, {}).get(n, []):
+                    if r["seed"] in mine:
+                        total += 1
+                        wins += mine[r["seed"]]["reward_pearson"] > r["reward_pearson"]
+            if total:
+                parts.append(f"{strategy} at {n:,} in {wins} of {total}")
+        if parts:
+            out.append(f"{name} above {ref_name}: " + ", ".join(parts))
+    return out
+
+
+def loss_lines(arms: list[tuple[str, str, Runs]]) -> list[str]:
+    """The section on the return-label runs with the Huber loss (``arms``: (folder, name,
+    records) of each arm that ran, the control first), with the return target read off each;
+    nothing where none ran."""
+    if not arms:
+        return []
+    names = [name for _, name, _ in arms]
+    rows = []
+    for task in TASKS:
+        for strategy, n in (
+            ("queried", RETURN_TARGET_QUERIED),
+            ("random", RETURN_TARGET_QUERIED),
+            ("random", RETURN_TARGET_BUDGET),
+        ):
+            cells = [d.get((task, "return", strategy), {}).get(n, []) for _, _, d in arms]
+            if any(cells):
+                rows.append(
+                    f"| {task} | {strategy} | {n:,} | " + " | ".join(map(_loss_cell, cells)) + " |"
+                )
+    verdicts = _loss_verdicts(arms)
+    ahead = _seed_by_seed(arms)
+    tally = []
+    for name in names:
+        mine = [(task, met) for arm, task, _, met in verdicts if arm == name]
+        if mine:
+            hit = [task for task, met in mine if met]
+            tally.append(
+                f"{name}: {len(hit)} of {len(mine)}" + (f" ({', '.join(hit)})" if hit else "")
+            )
+    what = "; ".join(f"*{name}*: {words}" for (folder, name, words) in LOSS_ARMS if name in names)
+    command = (
+        "python -m experiments.label_efficiency run --task T --kind return --strategy S "
+        f"--seed N --huber {HUBER} --out runs/label_efficiency_huber"
+    )
+    return [
+        "## Return labels with a Huber loss",
+        "",
+        "The return-label runs again, trained on the Huber loss instead of the squared error: "
+        f"quadratic within {HUBER} of the training returns' standard deviation, linear beyond "
+        "(`TrainConfig.return_huber`; the validation criterion the same loss). Why: the "
+        "labeller swaps a tenth of the returns for another episode's (the paper's label "
+        "noise), a swapped label's error is of the order of the returns' spread, and under "
+        "the squared error the few swapped labels pull hardest: at 400 labels, 36 of the 360 "
+        "training labels and 4 of the 40 validation labels, which then dominate the "
+        "early-stopping criterion. Beside them the same runs with the squared error on the "
+        "same machine (the control: the study's own runs ran on another), and, with the "
+        "Huber loss, two levers for the queried runs: longer training (at 400 labels most "
+        "members were still improving when the recipe's 100 epochs of Key ended) and queries "
+        f"asked in smaller steps. The arms: {what}. `{command}` (every arm's list: "
+        "`experiments/scripts/label_efficiency_huber.sh`; records in "
+        + ", ".join(f"runs/{folder}/" for folder, _, _ in arms)
+        + "). `spectator train --return-huber 0.5` trains a served model so.",
+        "",
+        "Per-step Pearson at the target's budgets, median (each seed), and median per-step "
+        "reward MSE:",
+        "",
+        "| task | strategy | labels | " + " | ".join(names) + " |",
+        "|---|---|---|" + "---|" * len(names),
+        *rows,
+        "",
+        *(
+            [
+                "Seed by seed (the same labels and starts, the same machine), per-step "
+                "Pearson: " + "; ".join(ahead) + ".",
+                "",
+            ]
+            if ahead
+            else []
+        ),
+        "The return target read off each arm: its queried labels at 400 against random labels "
+        "at 2,000 trained the same way (the arms without random runs: against the Huber "
+        "arm's), per-step Pearson / reward MSE, medians:",
+        "",
+        "| arm | task | bar | random at 2,000 | queried at 400 | fewest queried labels as "
+        "good | target |",
+        "|---|---|---|---|---|---|---|",
+        *[row for _, _, row, _ in verdicts],
+        "",
+        "Tasks where queried labels reached the bar within 400: " + "; ".join(tally) + ".",
+        "",
+    ]
+
+
+def loss_summary(arms: list[tuple[str, str, Runs]]) -> list[str]:
+    """One README line: the Huber loss's gain at 2,000 random labels and the return target
+    read off each arm, or nothing where none ran."""
+    if not arms:
+        return []
+    by_name = {name: d for _, name, d in arms}
+    control, huber = by_name.get("squared error", {}), by_name.get(f"Huber {HUBER}", {})
+    gains = []
+    for task in TASKS:
+        key = (task, "return", "random")
+        a = control.get(key, {}).get(RETURN_TARGET_BUDGET, [])
+        b = huber.get(key, {}).get(RETURN_TARGET_BUDGET, [])
+        if a and b:
+            gains.append(
+                f"{task} {_fmt(_median(a, 'reward_pearson'))} → "
+                f"{_fmt(_median(b, 'reward_pearson'))}"
+            )
+    tally: dict[str, list[str]] = {}
+    for name, task, _, met in _loss_verdicts(arms):
+        tally.setdefault(name, [])
+        if met:
+            tally[name].append(task)
+    reached = "; ".join(
+        f"{name} {len(hit)}" + (f" ({', '.join(hit)})" if hit else "")
+        for name, hit in tally.items()
+    )
+    return [
+        "",
+        f"With a Huber return loss at {HUBER} (`spectator train --return-huber {HUBER}`; the "
+        "page's section *Return labels with a Huber loss*), random return labels at 2,000 "
+        "fitted better than with the squared error on the same machine (median per-step "
+        "Pearson, " + ", ".join(gains) + "); tasks where queried labels reached that bar within "
+        f"400: {reached}.",
+    ]
+
+
 def write_report(
     runs: Path, docs: Path, readme: Path | None = None, variants: Path | None = None
 ) -> Path:
@@ -1068,6 +1281,12 @@ def write_report(
     lines += batch_lines(capped, control, bias2)
     larger = _load_if(runs.parent / MEMBERS_RUNS)
     lines += members_lines(larger, control, bias2)
+    arms = [
+        (folder, name, _load_if(runs.parent / folder))
+        for folder, name, _ in LOSS_ARMS
+        if (runs.parent / folder).is_dir()
+    ]
+    lines += loss_lines(arms)
     lines += ["## Curves", ""]
     for kind in KINDS:
         if plots[kind]:
@@ -1109,6 +1328,7 @@ def write_report(
                 *agreement_summary(agreed),
                 *batch_summary(capped, control),
                 *members_summary(larger),
+                *loss_summary(arms),
                 _rl_section().replace("\n## ", "\n### "),
                 "",
             ]

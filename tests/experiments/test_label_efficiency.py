@@ -452,3 +452,66 @@ def test_a_huber_return_loss_is_recorded_changes_the_fit_and_a_resume_must_match
         run(*args, tmp_path / "none", tiny_pool, test_bags=60, max_epochs=0)
     # the same labels and starts, another loss: another fit
     assert [r["reward_mse"] for r in record["rounds"]] != [r["reward_mse"] for r in plain["rounds"]]
+
+
+def test_the_huber_section_sets_each_arm_beside_the_control_and_reads_the_target(
+    tmp_path: Path,
+) -> None:
+    import json
+
+    from experiments.label_efficiency.report import load_runs, loss_lines, loss_summary
+
+    def record(root: Path, task: str, strategy: str, seed: int, rounds: dict[int, float]) -> None:
+        path = root / task / f"return-{strategy}-s{seed}.json"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        rows = [
+            {"labels": n, "reward_pearson": r, "reward_mse": round(1 - r, 4)}
+            for n, r in rounds.items()
+        ]
+        head = {"task": task, "kind": "return", "strategy": strategy, "seed": seed}
+        path.write_text(json.dumps({**head, "rounds": rows}))
+
+    squared, huber, longer = tmp_path / "sq", tmp_path / "hu", tmp_path / "ep"
+    for seed in range(3):
+        record(squared, "key", "queried", seed, {200: 0.5, 400: 0.80 + seed / 100})
+        record(squared, "key", "random", seed, {400: 0.7, 2000: 0.93})
+        record(huber, "key", "queried", seed, {200: 0.6, 400: 0.85 + seed / 100})
+        record(huber, "key", "random", seed, {400: 0.8, 2000: 0.95 - seed / 100})
+        record(longer, "key", "queried", seed, {200: 0.95, 400: 0.96})
+        record(squared, "charger", "queried", seed, {400: 0.9})
+        record(squared, "charger", "random", seed, {2000: 0.88})
+    arms = [
+        ("sq", "squared error", load_runs(squared)),
+        ("hu", "Huber 0.5", load_runs(huber)),
+        ("ep", "Huber, 300 epochs", load_runs(longer)),
+    ]
+    assert loss_lines([]) == [] and loss_summary([]) == []
+    lines = "\n".join(loss_lines(arms))
+    assert "## Return labels with a Huber loss" in lines
+    assert "| squared error | Huber 0.5 | Huber, 300 epochs |" in lines
+    assert (
+        "| key | queried | 400 | 0.81 (0.800, 0.810, 0.820); MSE 0.19 | "
+        "0.86 (0.850, 0.860, 0.870); MSE 0.14 | 0.96 (0.960, 0.960, 0.960); MSE 0.04 |" in lines
+    )
+    assert "| key | random | 2,000 | 0.93 (0.930, 0.930, 0.930); MSE 0.07 | 0.94 (" in lines
+    # the levers are compared with the Huber arm they add to, the Huber arm with the control
+    assert (
+        "Huber 0.5 above squared error: queried at 400 in 3 of 3, random at 400 in 3 of 3, "
+        "random at 2,000 in 2 of 3; Huber, 300 epochs above Huber 0.5: queried at 400 in 3 of 3."
+        in lines
+    )
+    assert (
+        "| Huber 0.5 | key | its own | 0.94 / 0.06 | 0.86 / 0.14 | not reached | missed |" in lines
+    )
+    # the 300-epoch arm has no random runs: the Huber arm's are its bar, reached at 200
+    assert (
+        "| Huber, 300 epochs | key | Huber 0.5's | 0.94 / 0.06 | 0.96 / 0.04 | 200 | met |" in lines
+    )
+    assert "| squared error | charger | its own | 0.88 / 0.12 | 0.9 / 0.1 | 400 | met |" in lines
+    assert (
+        "squared error: 1 of 2 (charger); Huber 0.5: 0 of 1; Huber, 300 epochs: 1 of 1 (key)."
+        in lines
+    )
+    (_, line) = loss_summary(arms)
+    assert "Pearson, key 0.93 → 0.94)" in line
+    assert "squared error 1 (charger); Huber 0.5 0; Huber, 300 epochs 1 (key)." in line
