@@ -23,7 +23,7 @@ from experiments.label_efficiency.study import (
     TASKS,
     VAL_EVERY,
 )
-from spectator.training.recipes import label_batch_size
+from spectator.training.recipes import label_batch_size, recipe_for
 
 __all__ = ["load_runs", "return_target", "target_lines", "write_report"]
 
@@ -1083,6 +1083,46 @@ def _seed_by_seed(arms: list[tuple[str, str, Runs]]) -> list[str]:
     return out
 
 
+def _epoch_limits(arms: list[tuple[str, str, Runs]]) -> str:
+    """How many members of the Huber arm's queried runs at 400 labels trained to their task's
+    epoch limit (stopped by it, not by early stopping), as the page's words."""
+    huber = next((d for _, name, d in arms if name == f"Huber {HUBER}"), {})
+    parts = []
+    for task in TASKS:
+        rows = huber.get((task, "return", "queried"), {}).get(RETURN_TARGET_QUERIED, [])
+        runs = [e for r in rows for e in r.get("epochs_run", [])]
+        if runs:
+            limit = recipe_for(task, "csc").max_epochs
+            hit = sum(e >= limit for e in runs)
+            parts.append(f"{task} {hit} of {len(runs)} to its {limit}")
+    if not parts:
+        return "more epochs a budget"
+    return (
+        "with the Huber loss at 400 queried labels, the members that trained to the recipe's "
+        "epoch limit, not stopped early: " + ", ".join(parts)
+    )
+
+
+def _queried_over_random(arms: list[tuple[str, str, Runs]]) -> list[str]:
+    """For each arm with queried and random runs at 400: in how many seeds the queried
+    labels' per-step Pearson was above the random labels'."""
+    out = []
+    for _, name, data in arms:
+        wins = total = 0
+        for task in TASKS:
+            q = {
+                r["seed"]: r
+                for r in data.get((task, "return", "queried"), {}).get(RETURN_TARGET_QUERIED, [])
+            }
+            for r in data.get((task, "return", "random"), {}).get(RETURN_TARGET_QUERIED, []):
+                if r["seed"] in q:
+                    total += 1
+                    wins += q[r["seed"]]["reward_pearson"] > r["reward_pearson"]
+        if total:
+            out.append(f"{name} {wins} of {total}")
+    return out
+
+
 def loss_lines(arms: list[tuple[str, str, Runs]]) -> list[str]:
     """The section on the return-label runs with the Huber loss (``arms``: (folder, name,
     records) of each arm that ran, the control first), with the return target read off each;
@@ -1113,6 +1153,8 @@ def loss_lines(arms: list[tuple[str, str, Runs]]) -> list[str]:
                 f"{name}: {len(hit)} of {len(mine)}" + (f" ({', '.join(hit)})" if hit else "")
             )
     what = "; ".join(f"*{name}*: {words}" for (folder, name, words) in LOSS_ARMS if name in names)
+    limits = _epoch_limits(arms)
+    over = _queried_over_random(arms)
     command = (
         "python -m experiments.label_efficiency run --task T --kind return --strategy S "
         f"--seed N --huber {HUBER} --out runs/label_efficiency_huber"
@@ -1125,12 +1167,11 @@ def loss_lines(arms: list[tuple[str, str, Runs]]) -> list[str]:
         "(`TrainConfig.return_huber`; the validation criterion the same loss). Why: the "
         "labeller swaps a tenth of the returns for another episode's (the paper's label "
         "noise), a swapped label's error is of the order of the returns' spread, and under "
-        "the squared error the few swapped labels pull hardest: at 400 labels, 36 of the 360 "
-        "training labels and 4 of the 40 validation labels, which then dominate the "
-        "early-stopping criterion. Beside them the same runs with the squared error on the "
+        "the squared error the few swapped labels pull hardest: at 400 labels, about 36 of the "
+        "360 training labels and about 4 of the 40 validation labels, which the early-stopping "
+        "criterion then weighs most. Beside them the same runs with the squared error on the "
         "same machine (the control: the study's own runs ran on another), and, with the "
-        "Huber loss, two levers for the queried runs: longer training (at 400 labels most "
-        "members were still improving when the recipe's 100 epochs of Key ended) and queries "
+        f"Huber loss, two levers for the queried runs: longer training ({limits}) and queries "
         f"asked in smaller steps. The arms: {what}. `{command}` (every arm's list: "
         "`experiments/scripts/label_efficiency_huber.sh`; records in "
         + ", ".join(f"runs/{folder}/" for folder, _, _ in arms)
@@ -1146,7 +1187,8 @@ def loss_lines(arms: list[tuple[str, str, Runs]]) -> list[str]:
         *(
             [
                 "Seed by seed (the same labels and starts, the same machine), per-step "
-                "Pearson: " + "; ".join(ahead) + ".",
+                "Pearson: " + "; ".join(ahead) + ". Queried labels at 400 above random ones "
+                "at 400, seed by seed: " + "; ".join(over) + ".",
                 "",
             ]
             if ahead
@@ -1184,12 +1226,14 @@ def loss_summary(arms: list[tuple[str, str, Runs]]) -> list[str]:
                 f"{_fmt(_median(b, 'reward_pearson'))}"
             )
     tally: dict[str, list[str]] = {}
+    tasks: dict[str, int] = {}
     for name, task, _, met in _loss_verdicts(arms):
         tally.setdefault(name, [])
+        tasks[name] = tasks.get(name, 0) + 1
         if met:
             tally[name].append(task)
     reached = "; ".join(
-        f"{name} {len(hit)}" + (f" ({', '.join(hit)})" if hit else "")
+        f"{name} {len(hit)} of {tasks[name]}" + (f" ({', '.join(hit)})" if hit else "")
         for name, hit in tally.items()
     )
     return [
@@ -1197,8 +1241,8 @@ def loss_summary(arms: list[tuple[str, str, Runs]]) -> list[str]:
         f"With a Huber return loss at {HUBER} (`spectator train --return-huber {HUBER}`; the "
         "page's section *Return labels with a Huber loss*), random return labels at 2,000 "
         "fitted better than with the squared error on the same machine (median per-step "
-        "Pearson, " + ", ".join(gains) + "); tasks where queried labels reached that bar within "
-        f"400: {reached}.",
+        "Pearson, " + ", ".join(gains) + "). The return target, queried labels at 400 against "
+        f"random ones at 2,000 trained the same way, on the tasks each arm ran: {reached}.",
     ]
 
 

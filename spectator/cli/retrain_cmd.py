@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING, Annotated, Any
 import typer
 
 from spectator.cli.labels_cmd import LABELS_HELP
+from spectator.cli.values import positive
 
 if TYPE_CHECKING:
     from spectator.training.retrain import RetrainReport, RetrainSpec
@@ -120,6 +121,14 @@ def retrain(
     max_epochs: Annotated[int | None, typer.Option(help="Epoch limit.")] = None,
     patience: Annotated[int | None, typer.Option(help="Early-stopping patience.")] = None,
     seed: Annotated[int | None, typer.Option(help="Training seed.")] = None,
+    return_huber: Annotated[
+        float | None,
+        typer.Option(
+            callback=positive,
+            help="Train on the Huber return loss at this many training-return standard "
+            "deviations, as `spectator train --return-huber` (default: the squared error).",
+        ),
+    ] = None,
     split_seed: Annotated[
         int | None, typer.Option(help="Base split seed (default: the current checkpoint's).")
     ] = None,
@@ -177,6 +186,7 @@ def retrain(
         "max_epochs": max_epochs,
         "patience": patience,
         "seed": seed,
+        "return_huber": return_huber,
         "threads": threads,
     }
     try:

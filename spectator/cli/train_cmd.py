@@ -8,6 +8,8 @@ from typing import Annotated
 
 import typer
 
+from spectator.cli.values import positive
+
 __all__ = ["pending", "train"]
 
 ARCH_HELP = "isnn (Instance Space NN), emb (Embedding Space LSTM), ins (Instance Space LSTM), csc"
@@ -30,12 +32,6 @@ PRESET_HELP = (
     "own (a built-in task's preset; a user task's rule from D: D<=16 encoder 64-32-32 head "
     "32-16, D<=64 128-64-64 / 64-32, larger 256-128-64 / 64-32)."
 )
-
-
-def _positive(value: float | None) -> float | None:
-    if value is not None and not value > 0:
-        raise typer.BadParameter(f"must be positive, not {value}")
-    return value
 
 
 def train(
@@ -114,7 +110,7 @@ def train(
     return_huber: Annotated[
         float | None,
         typer.Option(
-            callback=_positive,
+            callback=positive,
             help="Train on the Huber return loss instead of the squared error: quadratic "
             "within this many standard deviations of the training returns, linear beyond, so "
             "that a wrong return label pulls with a bounded force (0.5 was measured with noisy "

@@ -514,4 +514,10 @@ def test_the_huber_section_sets_each_arm_beside_the_control_and_reads_the_target
     )
     (_, line) = loss_summary(arms)
     assert "Pearson, key 0.93 → 0.94)" in line
-    assert "squared error 1 (charger); Huber 0.5 0; Huber, 300 epochs 1 (key)." in line
+    assert (
+        "squared error 1 of 2 (charger); Huber 0.5 0 of 1; Huber, 300 epochs 1 of 1 (key)." in line
+    )
+    assert (
+        "Queried labels at 400 above random ones at 400, seed by seed: squared error 3 of 3; "
+        in (lines)
+    )

@@ -183,7 +183,7 @@ def test_a_user_task_retrain_gates_on_the_test_split_of_its_own_labels(
     result = CliRunner().invoke(
         cli,
         [*retrain, "--max-epochs", "2", "--tolerance", "1000", "--quiet",
-         "--report", str(tmp_path / "report.json")],
+         "--report", str(tmp_path / "report.json"), "--return-huber", "0.5"],
     )  # fmt: skip
     assert result.exit_code == 0, result.output
     test_ids = [i for i in first + more if split_of(i) == "test"]
@@ -202,6 +202,7 @@ def test_a_user_task_retrain_gates_on_the_test_split_of_its_own_labels(
     assert shipped["gate"]["split"] == LABEL_TEST_SPLIT
     assert shipped["retrain"]["parent_version"] == 1
     assert shipped["training"]["batch_size"] == fine_tune_config("counting", labels=80).batch_size
+    assert shipped["training"]["return_huber"] == 0.5  # the retrain's own option
 
     refused = CliRunner().invoke(cli, [*retrain, "--base-dataset", "x.npz", "--quiet"])
     assert refused.exit_code == 2 and "has no base data" in refused.output
