@@ -62,6 +62,7 @@ from spectator.training.mil_training import (
     _lr_at,
     huber_delta,
     return_batches,
+    return_error_loss,
     val_return_loss,
 )
 from spectator.training.relu_init import calibrate_encoder
@@ -422,6 +423,8 @@ def train_members(
         huber_delta(c, t, float(scales[k]))
         for c, t, k in zip(configs, trains, range(K), strict=True)
     ]
+    # each member's own Huber threshold (every member or none has one: they share the recipe)
+    thresholds = None if deltas[0] is None else torch.tensor([d or 0.0 for d in deltas])
     with_forms = [p for p in plans if p is not None]
     stack = _Stack(models, [p.head for p in with_forms] or None)
     forward = _Forward(stack)
@@ -465,11 +468,8 @@ def train_members(
                     valid[j, : len(yk)] = True
                 n = torch.tensor([len(t) for t in targets], dtype=torch.float32)
                 err = (pred - y) / scales[torch.from_numpy(with_returns)][:, None]
-                if deltas[0] is None:
-                    err = err**2
-                else:  # each member's own threshold
-                    d = torch.tensor([deltas[k] for k in with_returns.tolist()])[:, None]
-                    err = torch.where(err.abs() <= d, err**2, 2.0 * d * err.abs() - d * d)
+                own = None if thresholds is None else thresholds[torch.from_numpy(with_returns)]
+                err = return_error_loss(err, None if own is None else own[:, None])
                 member_losses = (err * valid).sum(1) / n  # each member's mean over its own bags
                 for j, k in enumerate(with_returns.tolist()):
                     losses[k] = member_losses[j]

@@ -150,9 +150,10 @@ def huber_delta(config: TrainConfig, train: Bags, scale: float) -> float | None:
     return config.return_huber * max(std, 1e-6)
 
 
-def return_error_loss(err: torch.Tensor, delta: float | None) -> torch.Tensor:
-    """Each label-scaled return error's loss: ``err²``, or with ``delta`` the Huber loss
-    scaled to match it inside (``err²`` within ``delta``, ``2·delta·|err| − delta²`` beyond)."""
+def return_error_loss(err: torch.Tensor, delta: float | torch.Tensor | None) -> torch.Tensor:
+    """Each label-scaled return error's loss: ``err²``, or with ``delta`` (a number, or a tensor
+    that broadcasts against ``err``: each member's own) the Huber loss scaled to match it
+    inside (``err²`` within ``delta``, ``2·delta·|err| − delta²`` beyond)."""
     if delta is None:
         return err**2
     size = err.abs()
