@@ -1019,9 +1019,14 @@ def _loss_cell(rows: list[dict[str, Any]]) -> str:
     return f"{_fmt(_median(rows, 'reward_pearson'))} ({_seeds(rows)}); MSE {mse}"
 
 
-def _loss_verdicts(arms: list[tuple[str, str, Runs]]) -> list[tuple[str, str, str, bool]]:
-    """(arm, task, the table's row, met) for each arm with queried runs at 400 and a bar: its
-    own random labels at 2,000, else the Huber arm's (the squared error's for itself)."""
+Verdict = tuple[str, str, str, bool, str | None]
+
+
+def _loss_verdicts(arms: list[tuple[str, str, Runs]]) -> list[Verdict]:
+    """(arm, task, the table's row, met, words where met below 400 only) for each arm with
+    queried runs at 400 and a bar: its own random labels at 2,000, else the Huber arm's (the
+    squared error's for itself). Met below 400 only: the fewest labels as good are under 400
+    but the medians at 400 itself fall short of the bar."""
     huber = next((d for _, name, d in arms if name == f"Huber {HUBER}"), {})
     out = []
     for _, name, data in arms:
@@ -1040,6 +1045,14 @@ def _loss_verdicts(arms: list[tuple[str, str, Runs]]) -> list[tuple[str, str, st
             ref_mse, _, mse_400 = return_target(both, task, "reward_mse")
             met = reach is not None and reach <= RETURN_TARGET_QUERIED
             shown = "not reached" if reach is None else f"{reach:,}"
+            known = None not in (ref, ref_mse, at_400, mse_400)
+            short = known and (at_400 < ref or mse_400 > ref_mse)  # type: ignore[operator]
+            below_only = (
+                f"{name} on {task} (at {shown}; at 400 {_fmt(at_400)} / {_fmt(mse_400)} "
+                f"against {_fmt(ref)} / {_fmt(ref_mse)})"
+                if met and short
+                else None
+            )
             out.append(
                 (
                     name,
@@ -1047,6 +1060,7 @@ def _loss_verdicts(arms: list[tuple[str, str, Runs]]) -> list[tuple[str, str, st
                     f"| {name} | {task} | {bar_of} | {_fmt(ref)} / {_fmt(ref_mse)} | "
                     f"{_fmt(at_400)} / {_fmt(mse_400)} | {shown} | {'met' if met else 'missed'} |",
                     met,
+                    below_only,
                 )
             )
     return out
@@ -1144,9 +1158,10 @@ def loss_lines(arms: list[tuple[str, str, Runs]]) -> list[str]:
                 )
     verdicts = _loss_verdicts(arms)
     ahead = _seed_by_seed(arms)
+    unsteady = [words for *_, words in verdicts if words is not None]
     tally = []
     for name in names:
-        mine = [(task, met) for arm, task, _, met in verdicts if arm == name]
+        mine = [(task, met) for arm, task, _, met, _ in verdicts if arm == name]
         if mine:
             hit = [task for task, met in mine if met]
             tally.append(
@@ -1201,10 +1216,21 @@ def loss_lines(arms: list[tuple[str, str, Runs]]) -> list[str]:
         "| arm | task | bar | random at 2,000 | queried at 400 | fewest queried labels as "
         "good | target |",
         "|---|---|---|---|---|---|---|",
-        *[row for _, _, row, _ in verdicts],
+        *[row for _, _, row, _, _ in verdicts],
         "",
         "Tasks where queried labels reached the bar within 400: " + "; ".join(tally) + ".",
         "",
+        *(
+            [
+                "Reached below 400 but not at 400 itself (the rule counts the fewest labels as "
+                "good; a run that fitted at one budget can stall at the next, as Timer's do): "
+                + "; ".join(unsteady)
+                + ".",
+                "",
+            ]
+            if unsteady
+            else []
+        ),
     ]
 
 
@@ -1227,7 +1253,9 @@ def loss_summary(arms: list[tuple[str, str, Runs]]) -> list[str]:
             )
     tally: dict[str, list[str]] = {}
     tasks: dict[str, int] = {}
-    for name, task, _, met in _loss_verdicts(arms):
+    verdicts = _loss_verdicts(arms)
+    unsteady = [words for *_, words in verdicts if words is not None]
+    for name, task, _, met, _ in verdicts:
         tally.setdefault(name, [])
         tasks[name] = tasks.get(name, 0) + 1
         if met:
@@ -1242,7 +1270,12 @@ def loss_summary(arms: list[tuple[str, str, Runs]]) -> list[str]:
         "page's section *Return labels with a Huber loss*), random return labels at 2,000 "
         "fitted better than with the squared error on the same machine (median per-step "
         "Pearson, " + ", ".join(gains) + "). The return target, queried labels at 400 against "
-        f"random ones at 2,000 trained the same way, on the tasks each arm ran: {reached}.",
+        f"random ones at 2,000 trained the same way, on the tasks each arm ran: {reached}."
+        + (
+            " Reached below 400 but not at 400 itself: " + "; ".join(unsteady) + "."
+            if unsteady
+            else ""
+        ),
     ]
 
 

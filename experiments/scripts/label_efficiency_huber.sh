@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # The label-efficiency study's return-label runs with a Huber return loss (--huber 0.5) and
 # their control, the same runs with the squared error on the same machine; then, with the
-# Huber loss, Key's and Charger's queried runs trained for up to 300 epochs, and asked 50 labels
-# at a time (docs/guide/label-efficiency.md's section "Return labels with a Huber loss"):
+# Huber loss, Key's and Charger's queried runs trained for up to 300 epochs, and every task's
+# asked 50 labels at a time (docs/guide/label-efficiency.md's section "Return labels with a
+# Huber loss"):
 # experiments/scripts/label_efficiency.sh with these lists, records in
 # runs/label_efficiency_{squared,huber,huber_ep300,huber_fine}/ (two runs at a time,
 # resumable). Then: python -m experiments.label_efficiency report
@@ -30,7 +31,7 @@ for task in key charger; do
     for seed in 0 1 2; do echo "$task return queried $seed $Q"; done
 done | LE_OUT=runs/label_efficiency_huber_ep300 LE_ARGS="--huber 0.5 --max-epochs 300" \
     "$here/label_efficiency.sh" /dev/stdin
-for task in key charger; do
+for task in key charger timer; do
     for seed in 0 1 2; do echo "$task return queried $seed $F"; done
 done | LE_OUT=runs/label_efficiency_huber_fine LE_ARGS="--huber 0.5" \
     "$here/label_efficiency.sh" /dev/stdin

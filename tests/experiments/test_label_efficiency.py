@@ -512,6 +512,7 @@ def test_the_huber_section_sets_each_arm_beside_the_control_and_reads_the_target
         "squared error: 1 of 2 (charger); Huber 0.5: 0 of 1; Huber, 300 epochs: 1 of 1 (key)."
         in lines
     )
+    assert "Reached below 400 but not at 400 itself" not in lines
     (_, line) = loss_summary(arms)
     assert "Pearson, key 0.93 → 0.94)" in line
     assert (
@@ -521,3 +522,14 @@ def test_the_huber_section_sets_each_arm_beside_the_control_and_reads_the_target
         "Queried labels at 400 above random ones at 400, seed by seed: squared error 3 of 3; "
         in (lines)
     )
+    # a bar reached at 200 that the medians at 400 fall short of again is said so
+    for seed in range(3):
+        record(longer, "key", "queried", seed, {200: 0.95, 400: 0.90})
+    arms[2] = ("ep", "Huber, 300 epochs", load_runs(longer))
+    lines = "\n".join(loss_lines(arms))
+    assert (
+        "Reached below 400 but not at 400 itself (the rule counts the fewest labels as good; "
+        "a run that fitted at one budget can stall at the next, as Timer's do): Huber, 300 "
+        "epochs on key (at 200; at 400 0.9 / 0.1 against 0.94 / 0.06)." in lines
+    )
+    assert "Huber, 300 epochs on key (at 200;" in loss_summary(arms)[1]
