@@ -993,9 +993,10 @@ def members_summary(
 #: squared error on the same machine (experiments/scripts/label_efficiency_huber.sh). Each
 #: arm: its folder beside the study's, its column's name, what it changes.
 HUBER = 0.5
+HUBER_ARM = f"Huber {HUBER}"
 LOSS_ARMS = (
     ("label_efficiency_squared", "squared error", "the squared error (the control)"),
-    ("label_efficiency_huber", f"Huber {HUBER}", f"the Huber loss at {HUBER}"),
+    ("label_efficiency_huber", HUBER_ARM, f"the Huber loss at {HUBER}"),
     (
         "label_efficiency_huber_ep300",
         "Huber, 300 epochs",
@@ -1010,6 +1011,24 @@ LOSS_ARMS = (
     ),
 )
 Runs = dict[tuple[str, str, str], dict[int, list[dict[str, Any]]]]
+#: The cells the section sets the arms beside each other at: (strategy, labels).
+LOSS_CELLS = (
+    ("queried", RETURN_TARGET_QUERIED),
+    ("random", RETURN_TARGET_QUERIED),
+    ("random", RETURN_TARGET_BUDGET),
+)
+
+
+def _arm(arms: list[tuple[str, str, Runs]], name: str) -> Runs:
+    """The records of the arm called ``name`` (nothing where it did not run)."""
+    return next((d for _, n, d in arms if n == name), {})
+
+
+def _wins(above: list[dict[str, Any]], below: list[dict[str, Any]]) -> tuple[int, int]:
+    """(seeds where ``above``'s per-step Pearson is the higher, seeds both ran)."""
+    mine = {r["seed"]: r["reward_pearson"] for r in above}
+    shared = [(mine[r["seed"]], r["reward_pearson"]) for r in below if r["seed"] in mine]
+    return sum(a > b for a, b in shared), len(shared)
 
 
 def _loss_cell(rows: list[dict[str, Any]]) -> str:
@@ -1027,7 +1046,7 @@ def _loss_verdicts(arms: list[tuple[str, str, Runs]]) -> list[Verdict]:
     queried runs at 400 and a bar: its own random labels at 2,000, else the Huber arm's (the
     squared error's for itself). Met below 400 only: the fewest labels as good are under 400
     but the medians at 400 itself fall short of the bar."""
-    huber = next((d for _, name, d in arms if name == f"Huber {HUBER}"), {})
+    huber = _arm(arms, HUBER_ARM)
     out = []
     for _, name, data in arms:
         for task in TASKS:
@@ -1035,7 +1054,7 @@ def _loss_verdicts(arms: list[tuple[str, str, Runs]]) -> list[Verdict]:
             if RETURN_TARGET_QUERIED not in queried:
                 continue
             own = data.get((task, "return", "random"), {}).get(RETURN_TARGET_BUDGET)
-            bar_of = "its own" if own else f"Huber {HUBER}'s"
+            bar_of = "its own" if own else f"{HUBER_ARM}'s"
             bar = own or huber.get((task, "return", "random"), {}).get(RETURN_TARGET_BUDGET)
             if not bar:
                 continue
@@ -1072,24 +1091,17 @@ def _seed_by_seed(arms: list[tuple[str, str, Runs]]) -> list[str]:
     levers tried with the Huber loss, the control's for the Huber arm)."""
     if len(arms) < 2:
         return []
-    huber = next(((n, d) for _, n, d in arms if n == f"Huber {HUBER}"), arms[0][1:])
     out = []
     for _, name, data in arms[1:]:
-        ref_name, ref = arms[0][1:] if name == f"Huber {HUBER}" else huber
+        ref_name = arms[0][1] if name == HUBER_ARM else HUBER_ARM
+        ref = _arm(arms, ref_name)
         parts = []
-        for strategy, n in (
-            ("queried", RETURN_TARGET_QUERIED),
-            ("random", RETURN_TARGET_QUERIED),
-            ("random", RETURN_TARGET_BUDGET),
-        ):
-            wins = total = 0
-            for task in TASKS:
-                key = (task, "return", strategy)
-                mine = {r["seed"]: r for r in data.get(key, {}).get(n, [])}
-                for r in ref.get(key, {}).get(n, []):
-                    if r["seed"] in mine:
-                        total += 1
-                        wins += mine[r["seed"]]["reward_pearson"] > r["reward_pearson"]
+        for strategy, n in LOSS_CELLS:
+            counts = [
+                _wins(data.get(key, {}).get(n, []), ref.get(key, {}).get(n, []))
+                for key in ((task, "return", strategy) for task in TASKS)
+            ]
+            wins, total = sum(w for w, _ in counts), sum(t for _, t in counts)
             if total:
                 parts.append(f"{strategy} at {n:,} in {wins} of {total}")
         if parts:
@@ -1100,7 +1112,7 @@ def _seed_by_seed(arms: list[tuple[str, str, Runs]]) -> list[str]:
 def _epoch_limits(arms: list[tuple[str, str, Runs]]) -> str:
     """How many members of the Huber arm's queried runs at 400 labels trained to their task's
     epoch limit (stopped by it, not by early stopping), as the page's words."""
-    huber = next((d for _, name, d in arms if name == f"Huber {HUBER}"), {})
+    huber = _arm(arms, HUBER_ARM)
     parts = []
     for task in TASKS:
         rows = huber.get((task, "return", "queried"), {}).get(RETURN_TARGET_QUERIED, [])
@@ -1122,16 +1134,14 @@ def _queried_over_random(arms: list[tuple[str, str, Runs]]) -> list[str]:
     labels' per-step Pearson was above the random labels'."""
     out = []
     for _, name, data in arms:
-        wins = total = 0
-        for task in TASKS:
-            q = {
-                r["seed"]: r
-                for r in data.get((task, "return", "queried"), {}).get(RETURN_TARGET_QUERIED, [])
-            }
-            for r in data.get((task, "return", "random"), {}).get(RETURN_TARGET_QUERIED, []):
-                if r["seed"] in q:
-                    total += 1
-                    wins += q[r["seed"]]["reward_pearson"] > r["reward_pearson"]
+        counts = [
+            _wins(
+                data.get((task, "return", "queried"), {}).get(RETURN_TARGET_QUERIED, []),
+                data.get((task, "return", "random"), {}).get(RETURN_TARGET_QUERIED, []),
+            )
+            for task in TASKS
+        ]
+        wins, total = sum(w for w, _ in counts), sum(t for _, t in counts)
         if total:
             out.append(f"{name} {wins} of {total}")
     return out
@@ -1146,11 +1156,7 @@ def loss_lines(arms: list[tuple[str, str, Runs]]) -> list[str]:
     names = [name for _, name, _ in arms]
     rows = []
     for task in TASKS:
-        for strategy, n in (
-            ("queried", RETURN_TARGET_QUERIED),
-            ("random", RETURN_TARGET_QUERIED),
-            ("random", RETURN_TARGET_BUDGET),
-        ):
+        for strategy, n in LOSS_CELLS:
             cells = [d.get((task, "return", strategy), {}).get(n, []) for _, _, d in arms]
             if any(cells):
                 rows.append(
@@ -1239,8 +1245,7 @@ def loss_summary(arms: list[tuple[str, str, Runs]]) -> list[str]:
     read off each arm, or nothing where none ran."""
     if not arms:
         return []
-    by_name = {name: d for _, name, d in arms}
-    control, huber = by_name.get("squared error", {}), by_name.get(f"Huber {HUBER}", {})
+    control, huber = _arm(arms, LOSS_ARMS[0][1]), _arm(arms, HUBER_ARM)
     gains = []
     for task in TASKS:
         key = (task, "return", "random")

@@ -24,6 +24,7 @@ from spectator.labelstore import (
     episode_digest,
     make_engine,
 )
+from spectator.training.bags import Bags
 
 
 def counting_episodes(
@@ -143,3 +144,16 @@ def any_label_store(label_url: str) -> Iterator[LabelStore]:
 def counting() -> Callable[..., Episodes]:
     """:func:`counting_episodes`: ``counting(n, rng, obs_dim=3, steps=(4, 12))``."""
     return counting_episodes
+
+
+def flag_bags(n: int, seed: int, t_max: int = 12) -> Bags:
+    """``n`` random bags of 3 to ``t_max`` steps of two features, whose reward is 1 on every
+    step once the first feature has exceeded 0.7 (a history-dependent reward)."""
+    rng = np.random.default_rng(seed)
+    lengths = rng.integers(3, t_max + 1, n)
+    x = np.zeros((n, t_max, 2), np.float32)
+    rewards = np.zeros((n, t_max), np.float32)
+    for i, t in enumerate(lengths):
+        x[i, :t] = rng.random((t, 2))
+        rewards[i, :t] = np.cumsum(x[i, :t, 0] > 0.7) > 0  # pays once a flag was seen
+    return Bags(x, lengths.astype(np.int64), rewards.sum(1), rewards)

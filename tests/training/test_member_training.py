@@ -8,7 +8,6 @@ import json
 from dataclasses import replace
 from pathlib import Path
 
-import numpy as np
 import pytest
 import torch
 
@@ -16,17 +15,7 @@ from spectator.models import MILRewardModel, ModelConfig, build_model, fit_zscor
 from spectator.training.bags import Bags
 from spectator.training.member_training import member_configs, train_members
 from spectator.training.mil_training import TrainConfig, train_model
-
-
-def _bags(n: int, seed: int, t_max: int = 12) -> Bags:
-    rng = np.random.default_rng(seed)
-    lengths = rng.integers(3, t_max + 1, n)
-    x = np.zeros((n, t_max, 2), np.float32)
-    rewards = np.zeros((n, t_max), np.float32)
-    for i, t in enumerate(lengths):
-        x[i, :t] = rng.random((t, 2))
-        rewards[i, :t] = np.cumsum(x[i, :t, 0] > 0.7) > 0  # pays once a flag was seen
-    return Bags(x, lengths.astype(np.int64), rewards.sum(1), rewards)
+from tests.training.conftest import flag_bags as _bags
 
 
 def _members(arch: str, preset: str, seeds: list[int], train: Bags) -> list[MILRewardModel]:

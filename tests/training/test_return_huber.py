@@ -21,17 +21,11 @@ from spectator.training.mil_training import (
     return_error_loss,
     train_model,
 )
+from tests.training.conftest import flag_bags
 
 
-def _bags(n: int, seed: int, t_max: int = 10) -> Bags:
-    rng = np.random.default_rng(seed)
-    lengths = rng.integers(3, t_max + 1, n)
-    x = np.zeros((n, t_max, 2), np.float32)
-    rewards = np.zeros((n, t_max), np.float32)
-    for i, t in enumerate(lengths):
-        x[i, :t] = rng.random((t, 2))
-        rewards[i, :t] = np.cumsum(x[i, :t, 0] > 0.7) > 0  # pays once a flag was seen
-    return Bags(x, lengths.astype(np.int64), rewards.sum(1), rewards)
+def _bags(n: int, seed: int) -> Bags:
+    return flag_bags(n, seed, t_max=10)
 
 
 def _model(train: Bags, seed: int):  # type: ignore[no-untyped-def]
