@@ -24,15 +24,28 @@ _TITLE = (
 )
 
 
-def cpu_name() -> str:
-    """The CPU's model name (``/proc/cpuinfo``'s, else what :mod:`platform` says)."""
+def cpu_name(cpuinfo: Path = Path("/proc/cpuinfo")) -> str:
+    """The CPU's model name (``/proc/cpuinfo``'s, else what :mod:`platform` says), with its
+    family and model numbers where ``/proc/cpuinfo`` gives them: a virtual machine may name
+    only the maker's line ("AMD EPYC"), and two generations under one name do not train alike
+    (their vector units differ), so a record's machine says which it was."""
     try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
+        text = cpuinfo.read_text()
     except OSError:
-        pass
-    return platform.processor() or platform.machine()
+        return platform.processor() or platform.machine()
+    fields: dict[str, str] = {}
+    for line in text.splitlines():
+        key, sep, value = line.partition(":")
+        if not sep:
+            if fields:  # the first processor's block only
+                break
+            continue
+        fields.setdefault(key.strip(), value.strip())
+    name = fields.get("model name") or platform.processor() or platform.machine()
+    family, model = fields.get("cpu family"), fields.get("model")
+    if family is None or model is None:
+        return name
+    return f"{name} (family {family}, model {model})"
 
 
 def machine_line(load_at_start: Sequence[float] | None = None) -> str:
