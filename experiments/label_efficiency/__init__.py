@@ -5,9 +5,13 @@
 - :mod:`experiments.label_efficiency.labellers`: the noisy oracle labellers;
 - :mod:`experiments.label_efficiency.variants`: other rules for picking return labels, tried
   beside the served one (``python -m experiments.label_efficiency variant``);
+- :mod:`experiments.label_efficiency.where`: where a model from few labels goes wrong, its
+  per-step error by kind of step (``python -m experiments.label_efficiency where``);
 - :mod:`experiments.label_efficiency.report`: the page docs/guide/label-efficiency.md and its
   plots (``python -m experiments.label_efficiency report``).
 
 ``experiments/scripts/label_efficiency.sh`` runs the whole study, two runs at a time,
-resumable; ``experiments/scripts/label_efficiency_variants.sh`` the other rules.
+resumable; ``experiments/scripts/label_efficiency_variants.sh`` the other rules;
+``experiments/scripts/label_efficiency_noise.sh`` the noiseless, suspect-label and step-by-step
+runs.
 """

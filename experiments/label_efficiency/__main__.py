@@ -66,6 +66,20 @@ def main() -> None:
         help="train each budget for at most this many epochs, the cosine learning-rate decay "
         "stretched to match (default: the task's CSC recipe's)",
     )
+    one.add_argument(
+        "--flip",
+        type=float,
+        default=0.1,
+        help="return labels only: the fraction of labels that are another episode's return "
+        "(default 0.1, the paper's label noise; 0: the oracle's own returns)",
+    )
+    one.add_argument(
+        "--clean",
+        type=float,
+        help="return labels only: train each budget twice, the second time without the labels "
+        "whose residual under the first ensemble is beyond this many robust scales "
+        "(study.suspect_labels; default: train once on every label)",
+    )
     var = sub.add_parser(
         "variant", help="one run of another rule for picking return labels (variants.py)"
     )
@@ -74,6 +88,20 @@ def main() -> None:
     var.add_argument("--seed", type=int, default=0)
     var.add_argument("--budgets", type=int, nargs="+", default=[50, 100, 200, 400])
     var.add_argument("--data", type=Path, default=Path("data/le"))
+    where = sub.add_parser(
+        "where", help="one task and seed: the per-step error by kind of step (where.py)"
+    )
+    where.add_argument("--task", choices=TASKS, required=True)
+    where.add_argument("--seed", type=int, default=0)
+    where.add_argument("--budgets", type=int, nargs="+", default=[400, 2000])
+    where.add_argument("--data", type=Path, default=Path("data/le"))
+    where.add_argument("--out", type=Path, default=Path("runs/label_efficiency_where"))
+    where.add_argument(
+        "--flip",
+        type=float,
+        default=0.0,
+        help="the return labeller's noise (default 0: the oracle's own returns)",
+    )
     rep = sub.add_parser("report", help="write docs/guide/label-efficiency.md and its plots")
     rep.add_argument("--runs", type=Path, default=OUT)
     rep.add_argument("--docs", type=Path, default=Path("docs/guide"))
@@ -96,11 +124,17 @@ def main() -> None:
             members=args.members,
             huber=args.huber,
             max_epochs=args.max_epochs,
+            flip=args.flip,
+            clean=args.clean,
         )
     elif args.command == "variant":
         from experiments.label_efficiency.variants import run_rule
 
         run_rule(args.rule, args.task, args.seed, tuple(sorted(set(args.budgets))), data=args.data)
+    elif args.command == "where":
+        from experiments.label_efficiency.where import where_run
+
+        where_run(args.task, args.seed, tuple(args.budgets), args.out, args.data, flip=args.flip)
     else:
         from experiments.label_efficiency.report import write_report
 

@@ -23,6 +23,7 @@ from experiments.label_efficiency.study import (
     TASKS,
     VAL_EVERY,
 )
+from experiments.label_efficiency.where import KINDS_OF_STEP
 from spectator.training.recipes import label_batch_size, recipe_for
 
 __all__ = ["load_runs", "return_target", "target_lines", "write_report"]
@@ -1041,12 +1042,12 @@ def _loss_cell(rows: list[dict[str, Any]]) -> str:
 Verdict = tuple[str, str, str, bool, str | None]
 
 
-def _loss_verdicts(arms: list[tuple[str, str, Runs]]) -> list[Verdict]:
+def _loss_verdicts(arms: list[tuple[str, str, Runs]], fallback: str = HUBER_ARM) -> list[Verdict]:
     """(arm, task, the table's row, met, words where met below 400 only) for each arm with
-    queried runs at 400 and a bar: its own random labels at 2,000, else the Huber arm's (the
-    squared error's for itself). Met below 400 only: the fewest labels as good are under 400
+    queried runs at 400 and a bar: its own random labels at 2,000, else the ``fallback`` arm's
+    (the Huber arm's by default). Met below 400 only: the fewest labels as good are under 400
     but the medians at 400 itself fall short of the bar."""
-    huber = _arm(arms, HUBER_ARM)
+    huber = _arm(arms, fallback)
     out = []
     for _, name, data in arms:
         for task in TASKS:
@@ -1054,7 +1055,7 @@ def _loss_verdicts(arms: list[tuple[str, str, Runs]]) -> list[Verdict]:
             if RETURN_TARGET_QUERIED not in queried:
                 continue
             own = data.get((task, "return", "random"), {}).get(RETURN_TARGET_BUDGET)
-            bar_of = "its own" if own else f"{HUBER_ARM}'s"
+            bar_of = "its own" if own else f"{fallback}'s"
             bar = own or huber.get((task, "return", "random"), {}).get(RETURN_TARGET_BUDGET)
             if not bar:
                 continue
@@ -1094,19 +1095,80 @@ def _seed_by_seed(arms: list[tuple[str, str, Runs]]) -> list[str]:
     out = []
     for _, name, data in arms[1:]:
         ref_name = arms[0][1] if name == HUBER_ARM else HUBER_ARM
-        ref = _arm(arms, ref_name)
-        parts = []
-        for strategy, n in LOSS_CELLS:
-            counts = [
-                _wins(data.get(key, {}).get(n, []), ref.get(key, {}).get(n, []))
-                for key in ((task, "return", strategy) for task in TASKS)
-            ]
-            wins, total = sum(w for w, _ in counts), sum(t for _, t in counts)
-            if total:
-                parts.append(f"{strategy} at {n:,} in {wins} of {total}")
+        parts = _cell_wins(data, _arm(arms, ref_name))
         if parts:
             out.append(f"{name} above {ref_name}: " + ", ".join(parts))
     return out
+
+
+def _cell_wins(data: Runs, ref: Runs) -> list[str]:
+    """At each of :data:`LOSS_CELLS` both ran, over the tasks: in how many seeds ``data``'s
+    per-step Pearson was above ``ref``'s, as words."""
+    parts = []
+    for strategy, n in LOSS_CELLS:
+        counts = [
+            _wins(data.get(key, {}).get(n, []), ref.get(key, {}).get(n, []))
+            for key in ((task, "return", strategy) for task in TASKS)
+        ]
+        wins, total = sum(w for w, _ in counts), sum(t for _, t in counts)
+        if total:
+            parts.append(f"{strategy} at {n:,} in {wins} of {total}")
+    return parts
+
+
+def _cell_rows(arms: list[tuple[str, str, Runs]]) -> list[str]:
+    """The table rows of every task and :data:`LOSS_CELLS` cell some arm ran, one column an
+    arm."""
+    rows = []
+    for task in TASKS:
+        for strategy, n in LOSS_CELLS:
+            cells = [d.get((task, "return", strategy), {}).get(n, []) for _, _, d in arms]
+            if any(cells):
+                rows.append(
+                    f"| {task} | {strategy} | {n:,} | " + " | ".join(map(_loss_cell, cells)) + " |"
+                )
+    return rows
+
+
+def _arm_table(names: list[str], rows: list[str]) -> list[str]:
+    """The arms' table (:func:`_cell_rows`) with its caption and header."""
+    return [
+        "Per-step Pearson at the target's budgets, median (each seed), and median per-step "
+        "reward MSE:",
+        "",
+        "| task | strategy | labels | " + " | ".join(names) + " |",
+        "|---|---|---|" + "---|" * len(names),
+        *rows,
+        "",
+    ]
+
+
+def _target_table(caption: str, verdicts: list[Verdict], tally: str) -> list[str]:
+    """The return target's table of each arm (:func:`_loss_verdicts`' rows) and its tally."""
+    return [
+        caption,
+        "",
+        "| arm | task | bar | random at 2,000 | queried at 400 | fewest queried labels as "
+        "good | target |",
+        "|---|---|---|---|---|---|---|",
+        *[row for _, _, row, _, _ in verdicts],
+        "",
+        f"Tasks where queried labels reached the bar within 400: {tally}.",
+        "",
+    ]
+
+
+def _tally(verdicts: list[Verdict], names: list[str], sep: str = ": ") -> str:
+    """Each arm's tasks where its queried labels reached the bar within 400, as words."""
+    out = []
+    for name in names:
+        mine = [(task, met) for arm, task, _, met, _ in verdicts if arm == name]
+        if mine:
+            hit = [task for task, met in mine if met]
+            out.append(
+                f"{name}{sep}{len(hit)} of {len(mine)}" + (f" ({', '.join(hit)})" if hit else "")
+            )
+    return "; ".join(out)
 
 
 def _epoch_limits(arms: list[tuple[str, str, Runs]]) -> str:
@@ -1154,25 +1216,11 @@ def loss_lines(arms: list[tuple[str, str, Runs]]) -> list[str]:
     if not arms:
         return []
     names = [name for _, name, _ in arms]
-    rows = []
-    for task in TASKS:
-        for strategy, n in LOSS_CELLS:
-            cells = [d.get((task, "return", strategy), {}).get(n, []) for _, _, d in arms]
-            if any(cells):
-                rows.append(
-                    f"| {task} | {strategy} | {n:,} | " + " | ".join(map(_loss_cell, cells)) + " |"
-                )
+    rows = _cell_rows(arms)
     verdicts = _loss_verdicts(arms)
     ahead = _seed_by_seed(arms)
     unsteady = [words for *_, words in verdicts if words is not None]
-    tally = []
-    for name in names:
-        mine = [(task, met) for arm, task, _, met, _ in verdicts if arm == name]
-        if mine:
-            hit = [task for task, met in mine if met]
-            tally.append(
-                f"{name}: {len(hit)} of {len(mine)}" + (f" ({', '.join(hit)})" if hit else "")
-            )
+    tally = _tally(verdicts, names)
     what = "; ".join(f"*{name}*: {words}" for (folder, name, words) in LOSS_ARMS if name in names)
     limits = _epoch_limits(arms)
     over = _queried_over_random(arms)
@@ -1198,13 +1246,7 @@ def loss_lines(arms: list[tuple[str, str, Runs]]) -> list[str]:
         + ", ".join(f"runs/{folder}/" for folder, _, _ in arms)
         + "). `spectator train --return-huber 0.5` trains a served model so.",
         "",
-        "Per-step Pearson at the target's budgets, median (each seed), and median per-step "
-        "reward MSE:",
-        "",
-        "| task | strategy | labels | " + " | ".join(names) + " |",
-        "|---|---|---|" + "---|" * len(names),
-        *rows,
-        "",
+        *_arm_table(names, rows),
         *(
             [
                 "Seed by seed (the same labels and starts, the same machine), per-step "
@@ -1215,17 +1257,13 @@ def loss_lines(arms: list[tuple[str, str, Runs]]) -> list[str]:
             if ahead
             else []
         ),
-        "The return target read off each arm: its queried labels at 400 against random labels "
-        "at 2,000 trained the same way (the arms without random runs: against the Huber "
-        "arm's), per-step Pearson / reward MSE, medians:",
-        "",
-        "| arm | task | bar | random at 2,000 | queried at 400 | fewest queried labels as "
-        "good | target |",
-        "|---|---|---|---|---|---|---|",
-        *[row for _, _, row, _, _ in verdicts],
-        "",
-        "Tasks where queried labels reached the bar within 400: " + "; ".join(tally) + ".",
-        "",
+        *_target_table(
+            "The return target read off each arm: its queried labels at 400 against random "
+            "labels at 2,000 trained the same way (the arms without random runs: against the "
+            "Huber arm's), per-step Pearson / reward MSE, medians:",
+            verdicts,
+            tally,
+        ),
         *(
             [
                 "Reached below 400 but not at 400 itself (the rule counts the fewest labels as "
@@ -1256,19 +1294,9 @@ def loss_summary(arms: list[tuple[str, str, Runs]]) -> list[str]:
                 f"{task} {_fmt(_median(a, 'reward_pearson'))} → "
                 f"{_fmt(_median(b, 'reward_pearson'))}"
             )
-    tally: dict[str, list[str]] = {}
-    tasks: dict[str, int] = {}
     verdicts = _loss_verdicts(arms)
     unsteady = [words for *_, words in verdicts if words is not None]
-    for name, task, _, met, _ in verdicts:
-        tally.setdefault(name, [])
-        tasks[name] = tasks.get(name, 0) + 1
-        if met:
-            tally[name].append(task)
-    reached = "; ".join(
-        f"{name} {len(hit)} of {tasks[name]}" + (f" ({', '.join(hit)})" if hit else "")
-        for name, hit in tally.items()
-    )
+    reached = _tally(verdicts, [name for _, name, _ in arms], " ")
     return [
         "",
         f"With a Huber return loss at {HUBER} (`spectator train --return-huber {HUBER}`; the "
@@ -1281,6 +1309,276 @@ def loss_summary(arms: list[tuple[str, str, Runs]]) -> list[str]:
             if unsteady
             else ""
         ),
+    ]
+
+
+#: The runs that ask whether the labeller's noise is what 400 labels lack, all with the Huber
+#: loss on one machine (experiments/scripts/label_efficiency_noise.sh): the control (the Huber
+#: arm rerun there), the oracle's own returns, and suspect labels left out.
+CLEAN_CUT = 3.0
+NOISE_CONTROL = "Huber 0.5 (control)"
+NOISE_ARMS = (
+    ("label_efficiency_huber_rerun", NOISE_CONTROL, "the Huber arm's runs again"),
+    (
+        "label_efficiency_clean",
+        "noiseless labels",
+        "the oracle's own returns, no label another episode's (`--flip 0`)",
+    ),
+    (
+        "label_efficiency_clean3",
+        "suspects left out",
+        f"the noisy labels, each budget trained twice, the second time without the labels "
+        f"whose residual under the first ensemble is beyond {CLEAN_CUT:g} robust scales "
+        f"(`--clean {CLEAN_CUT:g}`; experiments/label_efficiency/study.py's `unsuspected`)",
+    ),
+)
+
+
+def _gap_shares(arms: list[tuple[str, str, Runs]]) -> list[str]:
+    """For each task: the random labels' median per-step Pearson at 400 under the control
+    and without noise, against the control's at 2,000, the share of the gap from 400 to
+    2,000 that the noise makes, and the noiseless queried labels' at 400."""
+    control, clean = _arm(arms, NOISE_CONTROL), _arm(arms, NOISE_ARMS[1][1])
+    out = []
+    for task in TASKS:
+        key = (task, "return", "random")
+        low = _median(control.get(key, {}).get(RETURN_TARGET_QUERIED, []), "reward_pearson")
+        high = _median(control.get(key, {}).get(RETURN_TARGET_BUDGET, []), "reward_pearson")
+        quiet = _median(clean.get(key, {}).get(RETURN_TARGET_QUERIED, []), "reward_pearson")
+        if low is None or high is None or quiet is None:
+            continue
+        if high <= low:
+            share = "no gap: 2,000 labels no better"
+        elif quiet < low:
+            share = "the noiseless runs below the noisy ones"
+        else:
+            share = f"{(quiet - low) / (high - low):.0%} of the gap"
+        asked = _median(
+            clean.get((task, "return", "queried"), {}).get(RETURN_TARGET_QUERIED, []),
+            "reward_pearson",
+        )
+        out.append(
+            f"{task}: {_fmt(low)} noisy, {_fmt(quiet)} noiseless at 400, {_fmt(high)} noisy at "
+            f"2,000 ({share})"
+            + ("" if asked is None else f"; noiseless queried labels at 400 {_fmt(asked)}")
+        )
+    return out
+
+
+def _noiseless_reach(arms: list[tuple[str, str, Runs]]) -> tuple[list[str], int]:
+    """(the tasks where noiseless random labels at 400 fitted at least as well as the
+    control's noisy ones at 2,000, by median per-step Pearson; the tasks both ran)."""
+    control, clean = _arm(arms, NOISE_CONTROL), _arm(arms, NOISE_ARMS[1][1])
+    reached, total = [], 0
+    for task in TASKS:
+        key = (task, "return", "random")
+        high = _median(control.get(key, {}).get(RETURN_TARGET_BUDGET, []), "reward_pearson")
+        quiet = _median(clean.get(key, {}).get(RETURN_TARGET_QUERIED, []), "reward_pearson")
+        if high is None or quiet is None:
+            continue
+        total += 1
+        if quiet >= high:
+            reached.append(task)
+    return reached, total
+
+
+def _reach_words(arms: list[tuple[str, str, Runs]]) -> str:
+    reached, total = _noiseless_reach(arms)
+    if not total:
+        return ""
+    which = f" ({', '.join(reached)})" if reached else ""
+    return (
+        f"Without noise, 400 random labels fitted as well as the noisy labeller's 2,000 on "
+        f"{len(reached)} of {total} tasks{which}."
+    )
+
+
+def _left_out(arms: list[tuple[str, str, Runs]]) -> list[str]:
+    """What the suspect-label arm left out at 400 labels, each task and strategy summed over
+    the seeds: labels left out, how many of them were wrong, and the wrong labels kept."""
+    data = _arm(arms, NOISE_ARMS[2][1])
+    out = []
+    for task in TASKS:
+        for strategy in STRATEGIES:
+            rows = data.get((task, "return", strategy), {}).get(RETURN_TARGET_QUERIED, [])
+            info = [r["cleaned"] for r in rows if "cleaned" in r]
+            if not info:
+                continue
+            left = sum(i["left_out"] for i in info)
+            wrong = sum(i["left_out_wrong"] for i in info)
+            kept = sum(i["kept_wrong"] for i in info)
+            out.append(
+                f"| {task} | {strategy} | {len(info)} | {left} | {wrong} | {kept} | "
+                f"{wrong / left:.0%} | {wrong / max(wrong + kept, 1):.0%} |"
+                if left
+                else f"| {task} | {strategy} | {len(info)} | 0 | 0 | {kept} | – | 0% |"
+            )
+    return out
+
+
+def noise_lines(arms: list[tuple[str, str, Runs]]) -> list[str]:
+    """The section on the noiseless and suspect-label runs beside their control (``arms``:
+    (folder, name, records) of each arm that ran, the control first); nothing where none
+    ran."""
+    if not arms:
+        return []
+    names = [name for _, name, _ in arms]
+    rows = _cell_rows(arms)
+    control = _arm(arms, NOISE_CONTROL)
+    ahead = [
+        f"{name} above the control: " + ", ".join(parts)
+        for _, name, data in arms[1:]
+        if (parts := _cell_wins(data, control))
+    ]
+    verdicts = _loss_verdicts(arms, NOISE_CONTROL)
+    tally = _tally(verdicts, names)
+    unsteady = [words for *_, words in verdicts if words is not None]
+    what = "; ".join(f"*{name}*: {words}" for (_, name, words) in NOISE_ARMS if name in names)
+    gaps, left = _gap_shares(arms), _left_out(arms)
+    command = (
+        "python -m experiments.label_efficiency run --task T --kind return --strategy S "
+        f"--seed N --huber {HUBER} --clean {CLEAN_CUT:g} --out runs/label_efficiency_clean3"
+    )
+    return [
+        "## Noise or number: noiseless labels, and suspect labels left out",
+        "",
+        "With the Huber loss, queried labels at 400 still fell short of random ones at 2,000. "
+        "Is it the labeller's noise that 400 labels cannot average away, or their number? "
+        "The same runs again on one machine, all with the Huber loss: the labeller without its "
+        "noise (what the gap would be with a perfect labeller), and the noisy labeller with the "
+        "labels the model finds suspect left out (what a user can do about noise without "
+        f"knowing which labels are wrong). The arms: {what}. `{command}` (every arm's list: "
+        "`experiments/scripts/label_efficiency_noise.sh`; records in "
+        + ", ".join(f"runs/{folder}/" for folder, _, _ in arms)
+        + ").",
+        "",
+        *_arm_table(names, rows),
+        *(
+            [
+                "Seed by seed (the same labels asked and starts), per-step Pearson: "
+                + "; ".join(ahead)
+                + ".",
+                "",
+            ]
+            if ahead
+            else []
+        ),
+        *(
+            [
+                "What the noise costs at 400 random labels (median per-step Pearson): "
+                + "; ".join(gaps)
+                + ". "
+                + _reach_words(arms),
+                "",
+            ]
+            if gaps
+            else []
+        ),
+        *(
+            [
+                "What the suspect-label rule left out at 400 labels (each budget's labels, "
+                "training and validation together; summed over the seeds): labels left out, "
+                "how many of them were wrong (another episode's return, and not by chance "
+                "the same), the wrong labels it kept, and the rule's precision (wrong among "
+                "those left out) and recall (wrong labels left out among all wrong ones):",
+                "",
+                "| task | strategy | seeds | left out | of them wrong | wrong kept | "
+                "precision | recall |",
+                "|---|---|---|---|---|---|---|---|",
+                *left,
+                "",
+            ]
+            if left
+            else []
+        ),
+        *_target_table(
+            "The return target read off each arm: its queried labels at 400 against its own "
+            "random labels at 2,000, per-step Pearson / reward MSE, medians:",
+            verdicts,
+            tally,
+        ),
+        *(
+            ["Reached below 400 but not at 400 itself: " + "; ".join(unsteady) + ".", ""]
+            if unsteady
+            else []
+        ),
+    ]
+
+
+def noise_summary(arms: list[tuple[str, str, Runs]]) -> list[str]:
+    """One README line: the noise's share of the gap and the return target read off the
+    noiseless and suspect-label arms, or nothing where none ran."""
+    if not arms:
+        return []
+    reached = _tally(_loss_verdicts(arms, NOISE_CONTROL), [name for _, name, _ in arms], " ")
+    gaps = _gap_shares(arms)
+    return [
+        "",
+        "Noise or number (the page's section *Noise or number*; Huber loss, one machine): "
+        + (f"per-step Pearson, {'; '.join(gaps)}. {_reach_words(arms)} " if gaps else "")
+        + f"The return target, queried labels at 400 against random ones at 2,000 of the "
+        f"same arm: {reached}.",
+    ]
+
+
+WHERE_RUNS = "label_efficiency_where"
+
+
+def load_where(folder: Path) -> dict[tuple[str, int], list[dict[str, Any]]]:
+    """The records of experiments/label_efficiency/where.py in ``folder``: (task, labels) →
+    the rounds of every seed (nothing where the folder does not exist)."""
+    out: dict[tuple[str, int], list[dict[str, Any]]] = {}
+    if not folder.is_dir():
+        return out
+    for path in sorted(folder.glob("*-s*.json")):
+        record = json.loads(path.read_text())
+        for row in record["rounds"]:
+            out.setdefault((record["task"], row["labels"]), []).append(row)
+    return out
+
+
+def _where_cell(rows: list[dict[str, Any]], kind: str) -> str:
+    cells = [r[kind] for r in rows if r[kind].get("steps")]
+    if not cells:
+        return "–"
+    pred, true = _median(cells, "mean_pred"), _median(cells, "mean_true")
+    share = _median(cells, "error_share")
+    assert share is not None
+    return f"{_fmt(pred, 2)} for {_fmt(true, 2)}; {share:.0%}"
+
+
+def where_lines(where: dict[tuple[str, int], list[dict[str, Any]]]) -> list[str]:
+    """The section on where the noiseless labels' models go wrong, step by step; nothing
+    where none ran."""
+    if not where:
+        return []
+    kinds = [k for k in KINDS_OF_STEP if any(r[k].get("steps") for v in where.values() for r in v)]
+    rows = [
+        f"| {task} | {n:,} | {len(rows)} | {_fmt(_median(rows, 'reward_pearson'))} | "
+        + " | ".join(_where_cell(rows, k) for k in kinds)
+        + " |"
+        for (task, n), rows in sorted(
+            where.items(), key=lambda kv: (TASKS.index(kv[0][0]), kv[0][1])
+        )
+    ]
+    return [
+        "### Where the fit falls short, step by step",
+        "",
+        "The noiseless labels' ensembles again (random labels, the Huber loss), their test "
+        "steps split by what the oracle pays there: every reward of these tasks is paid inside "
+        "the treasure box, and the hidden state decides what (Key: nothing until the key is "
+        "picked up; Charger: the charge banked so far; Timer: −1 for the first 50 steps, +1 "
+        "after). A model that has the box but not the hidden state predicts about the box's "
+        "average on every box step: too little where paid, too much where unpaid. Each cell: "
+        "the median over the seeds of the mean predicted reward for the mean true one, and "
+        "that kind's share of the squared error over all test steps. `python -m "
+        "experiments.label_efficiency where --task T --seed N` "
+        "(experiments/label_efficiency/where.py; records in runs/label_efficiency_where/).",
+        "",
+        "| task | labels | seeds | per-step Pearson | " + " | ".join(kinds) + " |",
+        "|---|---|---|---|" + "---|" * len(kinds),
+        *rows,
+        "",
     ]
 
 
@@ -1369,6 +1667,13 @@ def write_report(
         if (runs.parent / folder).is_dir()
     ]
     lines += loss_lines(arms)
+    noise = [
+        (folder, name, _load_if(runs.parent / folder))
+        for folder, name, _ in NOISE_ARMS
+        if (runs.parent / folder).is_dir()
+    ]
+    lines += noise_lines(noise)
+    lines += where_lines(load_where(runs.parent / WHERE_RUNS))
     lines += ["## Curves", ""]
     for kind in KINDS:
         if plots[kind]:
@@ -1411,6 +1716,7 @@ def write_report(
                 *batch_summary(capped, control),
                 *members_summary(larger),
                 *loss_summary(arms),
+                *noise_summary(noise),
                 _rl_section().replace("\n## ", "\n### "),
                 "",
             ]

@@ -12,7 +12,9 @@ the other 5,500 the pool of stored, unlabelled episodes the labels are asked abo
 **Labels.** The noisy oracle labellers of :mod:`experiments.label_efficiency.labellers`. A
 budget of n labels is n returns, n ratings or n pairwise preferences. Every tenth label in the
 order asked (the 10th, 20th, …) is a validation label, the rest training labels: the labels
-a user has are all the labels there are.
+a user has are all the labels there are. ``--flip 0`` asks the oracle itself (return labels
+without noise); ``--clean C`` trains each budget twice, the second time without the labels the
+first ensemble finds suspect (:func:`unsuspected`).
 
 **Model.** An ensemble of :data:`MEMBERS` CSC members trained together
 (:func:`~spectator.training.member_training.train_members`) on the labels alone, at the task's
@@ -100,6 +102,7 @@ VAL_EVERY = 10
 OUT = Path("runs/label_efficiency")
 
 I64 = NDArray[np.int64]
+F32 = NDArray[np.float32]
 #: A pick of ``n`` new episodes to label: (members, pool, labelled pool indices, n) → indices.
 EpisodeQuery = Callable[[list[MILRewardModel], Bags, I64, int], I64]
 
@@ -182,13 +185,19 @@ def _train(
     max_batch: int | None = None,
     members: int = MEMBERS,
     huber: float | None = None,
+    clean: float | None = None,
+    truth: tuple[F32, F32] | None = None,
 ) -> tuple[list[MILRewardModel], dict[str, Any]]:
     """The ensemble of one budget: ``members`` members, or, with ``spare``, that many more
     trained together with them and the ``members`` that agree most on ``pool``'s
     :data:`AGREEMENT_BAGS`-bag sample kept (:func:`~spectator.training.ensembles.most_agreeing`);
     then each member's own per-step Pearson on ``test`` is recorded too (``member_pearson``:
     scored after the pick, which never reads it). ``max_batch`` caps the batch size; ``huber``
-    trains on the Huber return loss (``TrainConfig.return_huber``)."""
+    trains on the Huber return loss (``TrainConfig.return_huber``); ``clean`` trains twice: the
+    labels the first ensemble finds suspect (:func:`suspect_labels`, at that many robust
+    residual scales) are left out of the second, the one kept (``truth``: the training and
+    validation bags' true returns, read only to record how many of the left-out labels were
+    wrong)."""
     config = _model_config("csc", get_task(task), train)
     batch = label_batch_size(labels)
     recipe = recipe_for(
@@ -203,19 +212,29 @@ def _train(
         recipe = replace(recipe, return_huber=huber)
     total = members + spare
     seeds = [seed * 100 + k for k in range(total)]
-    models = []
-    for s in seeds:
-        torch.manual_seed(s)
-        models.append(build_model(config))
+
+    def fit(train: Bags, val: Bags) -> tuple[list[MILRewardModel], list[Any]]:
+        models = []
+        for s in seeds:
+            torch.manual_seed(s)
+            models.append(build_model(config))
+        results = train_members(
+            models,
+            [train] * total,
+            [val] * total,
+            member_configs(recipe, seeds),
+            forms=None if forms is None else [forms] * total,
+        )
+        return models, results
+
     start = time.perf_counter()
-    results = train_members(
-        models,
-        [train] * total,
-        [val] * total,
-        member_configs(recipe, seeds),
-        forms=None if forms is None else [forms] * total,
-    )
-    info: dict[str, Any] = {
+    models, results = fit(train, val)
+    info: dict[str, Any] = {}
+    if clean is not None:
+        assert truth is not None
+        keep_train, keep_val, info["cleaned"] = suspect_labels(models, train, val, clean, truth)
+        models, results = fit(train.subset(keep_train), val.subset(keep_val))
+    info |= {
         "seconds": round(time.perf_counter() - start, 1),
         "batch_size": recipe.batch_size,
         "best_epochs": [r.best_epoch for r in results],
@@ -232,6 +251,55 @@ def _train(
             info["member_pearson"] = [None if r is None else round(r, 4) for r in scores]
         models = [models[k] for k in kept]
     return models, info
+
+
+#: The least residual scale :func:`suspect_labels` uses, as a fraction of the labels' std: an
+#: ensemble that fits its labels almost exactly would otherwise find its hardest right labels
+#: suspect.
+SCALE_FLOOR = 0.05
+
+
+def unsuspected(labels: F32, predicted: F32, cut: float) -> NDArray[np.bool_]:
+    """Which labels to keep: those whose residual (label minus predicted return) is within
+    ``cut`` robust scales of the median residual, the scale 1.4826 × the residuals' median
+    absolute deviation (the std, were they normal), at least :data:`SCALE_FLOOR` × the labels'
+    std."""
+    residual = labels - predicted
+    centre = float(np.median(residual))
+    mad = float(np.median(np.abs(residual - centre)))
+    scale = max(1.4826 * mad, SCALE_FLOOR * float(np.std(labels)))
+    keep: NDArray[np.bool_] = np.abs(residual - centre) <= cut * scale
+    return keep
+
+
+def suspect_labels(
+    models: list[MILRewardModel],
+    train: Bags,
+    val: Bags,
+    cut: float,
+    truth: tuple[F32, F32],
+) -> tuple[I64, I64, dict[str, Any]]:
+    """The training and validation labels to keep (:func:`unsuspected`, the members' mean
+    predicted return the prediction, both splits' labels together): the kept positions of
+    each split, and a record of how many were left out and how many of those (and of the
+    kept) were wrong labels by ``truth``, the splits' true returns."""
+    labels = np.concatenate([train.returns, val.returns])
+    predicted = np.concatenate(
+        [np.mean([predict_bags(m, split)[0] for m in models], axis=0) for split in (train, val)]
+    )
+    keep = unsuspected(labels, predicted, cut)
+    wrong = ~np.isclose(labels, np.concatenate(truth), rtol=0, atol=1e-5)
+    n = len(train)
+    return (
+        np.flatnonzero(keep[:n]).astype(np.int64),
+        np.flatnonzero(keep[n:]).astype(np.int64),
+        {
+            "cut": cut,
+            "left_out": int((~keep).sum()),
+            "left_out_wrong": int((~keep & wrong).sum()),
+            "kept_wrong": int((keep & wrong).sum()),
+        },
+    )
 
 
 def agreement_sample(pool: Bags) -> Bags:
@@ -297,10 +365,10 @@ def _query_pairs(models: list[MILRewardModel], pool: Bags, compared: I64, n: int
     return pairs[np.asarray(picks, np.int64)]
 
 
-def _labeller(kind: str, pool: Bags, seed: int) -> Any:
+def _labeller(kind: str, pool: Bags, seed: int, flip: float = 0.1) -> Any:
     returns = pool.returns
     if kind == "return":
-        return ReturnLabeller(returns, seed)
+        return ReturnLabeller(returns, seed, flip)
     if kind == "preference":
         return PreferenceLabeller(returns, seed)
     return RatingLabeller(returns, seed)
@@ -337,6 +405,8 @@ def run(
     max_batch: int | None = None,
     members: int = MEMBERS,
     huber: float | None = None,
+    flip: float = 0.1,
+    clean: float | None = None,
 ) -> dict[str, Any]:
     """Trains and scores every budget of one run not done yet; returns its record. The
     ensembles of the budgets in ``save`` are written as served checkpoints, to
@@ -352,7 +422,10 @@ def run(
     ``max_batch`` caps each budget's batch size (:func:`label_batch_size`'s; recorded
     likewise); ``members`` is the ensemble's size (recorded; a resume must match); ``huber``
     trains on the Huber return loss at that threshold (``TrainConfig.return_huber``; recorded
-    likewise)."""
+    likewise); ``flip`` is the return labeller's noise (the fraction of labels that are another
+    episode's return: 0.1, the paper's, by default; 0 asks the oracle itself; recorded
+    likewise); ``clean`` retrains each budget without the labels its first ensemble finds
+    suspect (:func:`suspect_labels` at that cut; return labels only; recorded likewise)."""
     if kind not in KINDS or strategy not in STRATEGIES or task not in TASKS:
         raise SystemExit(f"unknown task/kind/strategy {task!r}/{kind!r}/{strategy!r}")
     torch.set_num_threads(1)
@@ -379,6 +452,14 @@ def run(
         raise SystemExit(f"--huber must be positive, got {huber}")
     if max_epochs is not None and max_epochs < 1:
         raise SystemExit(f"--max-epochs must be at least 1, got {max_epochs}")
+    if not 0 <= flip <= 1:
+        raise SystemExit(f"--flip must be between 0 and 1, got {flip}")
+    if clean is not None and not clean > 0:
+        raise SystemExit(f"--clean must be positive, got {clean}")
+    if clean is not None and kind != "return":
+        raise SystemExit("--clean leaves out suspect return labels: it needs --kind return")
+    if flip != 0.1 and kind != "return":
+        raise SystemExit("--flip is the return labeller's noise: it needs --kind return")
     # The settings a record holds, with what an older record lacking one was trained with and
     # how a mismatch reads: a resumed run must match every one.
     settings: tuple[tuple[str, Any, Any, str], ...] = (
@@ -388,6 +469,8 @@ def run(
         ("max_batch", max_batch, None, "batch sizes capped at {}"),
         ("huber", huber, None, "a Huber return loss at {}"),
         ("max_epochs", max_epochs, None, "at most {} epochs"),
+        ("flip", flip, 0.1, "return-label noise {}"),
+        ("clean", clean, None, "suspect labels left out at {}"),
     )
     for key, value, default, words in settings:
         was = record.get(key, default)
@@ -400,7 +483,7 @@ def run(
             record.pop(key, None)
         else:
             record[key] = value
-    labeller = _labeller(kind, pool.pool, seed)
+    labeller = _labeller(kind, pool.pool, seed, flip)
     if kind == "preference":
         record["labeller"] = {"beta": labeller.beta, "temperature": labeller.temperature}
     elif kind == "rating":
@@ -447,6 +530,10 @@ def run(
             max_batch,
             members,
             huber,
+            clean,
+            (pool.pool.returns[asked[train_pos]], pool.pool.returns[asked[val_pos]])
+            if kind == "return"
+            else None,
         )
         fit = _fit(models, pool.test)
         # the machine: the same settings repeat exactly on one CPU model, not across them

@@ -6,6 +6,7 @@ from __future__ import annotations
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -454,23 +455,29 @@ def test_a_huber_return_loss_is_recorded_changes_the_fit_and_a_resume_must_match
     assert [r["reward_mse"] for r in record["rounds"]] != [r["reward_mse"] for r in plain["rounds"]]
 
 
+def write_record(
+    root: Path, task: str, strategy: str, seed: int, rounds: dict[int, float], **row: Any
+) -> None:
+    """A made-up return-label record: each budget's per-step Pearson, its MSE 1 − Pearson,
+    and ``row``'s fields in every round."""
+    import json
+
+    path = root / task / f"return-{strategy}-s{seed}.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    rows = [
+        {"labels": n, "reward_pearson": r, "reward_mse": round(1 - r, 4), **row}
+        for n, r in rounds.items()
+    ]
+    head = {"task": task, "kind": "return", "strategy": strategy, "seed": seed}
+    path.write_text(json.dumps({**head, "rounds": rows}))
+
+
 def test_the_huber_section_sets_each_arm_beside_the_control_and_reads_the_target(
     tmp_path: Path,
 ) -> None:
-    import json
-
     from experiments.label_efficiency.report import load_runs, loss_lines, loss_summary
 
-    def record(root: Path, task: str, strategy: str, seed: int, rounds: dict[int, float]) -> None:
-        path = root / task / f"return-{strategy}-s{seed}.json"
-        path.parent.mkdir(parents=True, exist_ok=True)
-        rows = [
-            {"labels": n, "reward_pearson": r, "reward_mse": round(1 - r, 4)}
-            for n, r in rounds.items()
-        ]
-        head = {"task": task, "kind": "return", "strategy": strategy, "seed": seed}
-        path.write_text(json.dumps({**head, "rounds": rows}))
-
+    record = write_record
     squared, huber, longer = tmp_path / "sq", tmp_path / "hu", tmp_path / "ep"
     for seed in range(3):
         record(squared, "key", "queried", seed, {200: 0.5, 400: 0.80 + seed / 100})
@@ -533,3 +540,152 @@ def test_the_huber_section_sets_each_arm_beside_the_control_and_reads_the_target
         "epochs on key (at 200; at 400 0.9 / 0.1 against 0.94 / 0.06)." in lines
     )
     assert "Huber, 300 epochs on key (at 200;" in loss_summary(arms)[1]
+
+
+def test_unsuspected_keeps_labels_near_the_fit_and_leaves_out_the_far_ones() -> None:
+    from experiments.label_efficiency.study import unsuspected
+
+    rng = np.random.default_rng(0)
+    truth = rng.normal(0, 3, 400).astype(np.float32)
+    predicted = truth + rng.normal(0, 0.3, 400).astype(np.float32)
+    labels = truth.copy()
+    wrong = rng.choice(400, 40, replace=False)
+    labels[wrong] = truth[wrong] + rng.choice([-1, 1], 40) * rng.uniform(4, 8, 40)
+    keep = unsuspected(labels, predicted, 3.0)
+    assert not keep[wrong].any()  # every wrong label far from the fit is left out
+    assert keep.sum() >= 360 - 4  # and almost no right one
+    # a fit that matches its labels exactly leaves out nothing: the scale has a floor
+    assert unsuspected(truth, truth, 3.0).all()
+    assert unsuspected(truth, truth + 0.01, 3.0).all()
+
+
+def test_noiseless_labels_and_left_out_suspects_are_recorded_and_a_resume_must_match(
+    tiny_pool: Path, tmp_path: Path
+) -> None:
+    from experiments.label_efficiency.study import _labeller, _random_order, load_pool
+
+    args = ("key", "return", "random", 0, (20, 40))
+    clean = run(*args, tmp_path, tiny_pool, test_bags=60, max_epochs=2, flip=0.0)
+    assert clean["flip"] == 0.0 and clean["labeller"] == {"flip": 0.0}
+    with pytest.raises(SystemExit, match=r"return-label noise 0\.0, not 0\.1"):
+        run(*args, tmp_path, tiny_pool, test_bags=60, max_epochs=2)
+    with pytest.raises(SystemExit, match="needs --kind return"):
+        run("key", "rating", "random", 0, (20,), tmp_path / "r", tiny_pool, flip=0.0)
+    with pytest.raises(SystemExit, match="needs --kind return"):
+        run("key", "preference", "random", 0, (20,), tmp_path / "p", tiny_pool, clean=3.0)
+    with pytest.raises(SystemExit, match="must be positive"):
+        run(*args, tmp_path / "z", tiny_pool, test_bags=60, max_epochs=2, clean=0.0)
+    # the noisy labeller, twice trained with suspects left out: each budget records what it left
+    # out, counted against the true returns
+    budgets = (40, 120)
+    cleaned = run(
+        *args[:4], budgets, tmp_path / "c", tiny_pool, test_bags=60, max_epochs=2, clean=1.0
+    )
+    assert cleaned["clean"] == 1.0 and "flip" not in cleaned
+    pool = load_pool("key", tiny_pool, 60)
+    labeller = _labeller("return", pool.pool, 0)
+    for row in cleaned["rounds"]:
+        n = row["labels"]
+        info = row["cleaned"]
+        asked = _random_order("return", pool.pool, 0, n)
+        wrong = int(np.sum(~np.isclose(labeller(asked), pool.pool.returns[asked], atol=1e-5)))
+        assert wrong > 0 or n < max(budgets)
+        assert info["left_out_wrong"] + info["kept_wrong"] == wrong
+        assert 0 < info["left_out"] < n  # a cut of one scale leaves some out, not all
+    with pytest.raises(SystemExit, match=r"suspect labels left out at 1\.0, not None"):
+        run(*args[:4], budgets, tmp_path / "c", tiny_pool, test_bags=60, max_epochs=2)
+
+
+def test_the_noise_section_gives_the_noises_share_what_was_left_out_and_the_target(
+    tmp_path: Path,
+) -> None:
+    from experiments.label_efficiency.report import load_runs, noise_lines, noise_summary
+
+    def record(root: Path, strategy: str, seed: int, rounds: dict[int, float], **row: Any) -> None:
+        write_record(root, "key", strategy, seed, rounds, **row)
+
+    control, clean, left = tmp_path / "c", tmp_path / "n", tmp_path / "l"
+    cleaned = {"cut": 3.0, "left_out": 30, "left_out_wrong": 24, "kept_wrong": 6}
+    for seed in range(3):
+        record(control, "queried", seed, {400: 0.85})
+        record(control, "random", seed, {400: 0.80, 2000: 0.95})
+        record(clean, "queried", seed, {400: 0.96})
+        record(clean, "random", seed, {400: 0.89 + seed / 100, 2000: 0.97})
+        record(left, "queried", seed, {400: 0.87 - seed / 100}, cleaned=cleaned)
+        record(left, "random", seed, {400: 0.82, 2000: 0.95}, cleaned=cleaned)
+    arms = [
+        ("c", "Huber 0.5 (control)", load_runs(control)),
+        ("n", "noiseless labels", load_runs(clean)),
+        ("l", "suspects left out", load_runs(left)),
+    ]
+    assert noise_lines([]) == [] and noise_summary([]) == []
+    lines = "\n".join(noise_lines(arms))
+    assert "## Noise or number: noiseless labels, and suspect labels left out" in lines
+    assert "| Huber 0.5 (control) | noiseless labels | suspects left out |" in lines
+    # the noise's share of the gap from 400 to 2,000 random labels: (0.9 - 0.8) / (0.95 - 0.8)
+    assert (
+        "key: 0.8 noisy, 0.9 noiseless at 400, 0.95 noisy at 2,000 (67% of the gap); noiseless "
+        "queried labels at 400 0.96. Without noise, 400 random labels fitted as well as the "
+        "noisy labeller's 2,000 on 0 of 1 tasks." in lines
+    )
+    assert (
+        "noiseless labels above the control: queried at 400 in 3 of 3, random at 400 in 3 of 3, "
+        "random at 2,000 in 3 of 3; suspects left out above the control: queried at 400 in 2 "
+        "of 3" in lines
+    )
+    # summed over the 3 seeds: 90 left out, 72 of them wrong, 18 wrong kept
+    assert "| key | queried | 3 | 90 | 72 | 18 | 80% | 80% |" in lines
+    assert "| noiseless labels | key | its own | 0.97 / 0.03 | 0.96 / 0.04 | not reached |" in (
+        lines
+    )
+    assert "| suspects left out | key | its own | 0.95 / 0.05 | 0.86 / 0.14 | not reached |" in (
+        lines
+    )
+    (_, line) = noise_summary(arms)
+    assert "67% of the gap" in line and "0 of 1 tasks." in line
+    assert "Huber 0.5 (control) 0 of 1; noiseless labels 0 of 1; suspects left out 0 of 1." in line
+    # noiseless runs that fitted worse than the noisy ones (a training failure) get no share
+    for seed in range(3):
+        record(clean, "random", seed, {400: 0.7, 2000: 0.97})
+    arms[1] = ("n", "noiseless labels", load_runs(clean))
+    assert "0.7 noiseless at 400, 0.95 noisy at 2,000 (the noiseless runs below the noisy" in (
+        "\n".join(noise_lines(arms))
+    )
+
+
+def test_where_splits_the_test_steps_by_what_is_paid_and_the_page_tabulates_it(
+    tiny_pool: Path, tmp_path: Path
+) -> None:
+    from experiments.label_efficiency.report import load_where, where_lines
+    from experiments.label_efficiency.study import load_pool
+    from experiments.label_efficiency.where import KINDS_OF_STEP, step_kinds, where_run
+
+    test = load_pool("key", tiny_pool, 60).test
+    kinds = step_kinds(test)
+    assert test.rewards is not None
+    valid = np.arange(test.observations.shape[1])[None, :] < test.lengths[:, None]
+    # the kinds partition the valid steps; Key pays only in the box, never negatively
+    assert sum(int(m.sum()) for m in kinds.values()) == int(valid.sum())
+    assert not np.logical_and(kinds["box, paid"], kinds["elsewhere"]).any()
+    assert kinds["box, paid"].any() and kinds["box, unpaid"].any()
+    assert not kinds["box, penalised"].any()
+    assert (test.rewards[kinds["elsewhere"]] == 0).all()
+    record = where_run("key", 0, (20, 40), tmp_path, tiny_pool, test_bags=60, max_epochs=2)
+    assert [r["labels"] for r in record["rounds"]] == [20, 40]
+    for row in record["rounds"]:
+        shares = [row[k]["error_share"] for k in KINDS_OF_STEP if row[k]["steps"]]
+        assert abs(sum(shares) - 1) < 1e-6
+        assert row["box, paid"]["mean_true"] > 0 and row["box, unpaid"]["mean_true"] == 0
+        assert row["box, penalised"] == {"steps": 0}
+    path = tmp_path / "key-s0.json"
+    before = path.read_text()
+    where_run("key", 0, (20, 40), tmp_path, tiny_pool, test_bags=60, max_epochs=2)
+    assert path.read_text() == before  # done: nothing retrained
+    with pytest.raises(SystemExit, match=r"flip 0\.0 and Huber 0\.5, not 0\.1 and 0\.5"):
+        where_run("key", 0, (20,), tmp_path, tiny_pool, flip=0.1, test_bags=60)
+    assert where_lines({}) == []
+    lines = "\n".join(where_lines(load_where(tmp_path)))
+    assert "| task | labels | seeds | per-step Pearson | box, paid | box, unpaid | elsewhere |" in (
+        lines
+    )
+    assert "| key | 20 | 1 | " in lines and "| key | 40 | 1 | " in lines
