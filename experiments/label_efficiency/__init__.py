@@ -7,11 +7,13 @@
   beside the served one (``python -m experiments.label_efficiency variant``);
 - :mod:`experiments.label_efficiency.where`: where a model from few labels goes wrong, its
   per-step error by kind of step (``python -m experiments.label_efficiency where``);
+- :mod:`experiments.label_efficiency.recheck`: how many wrong labels a ranking by residual
+  puts first (``python -m experiments.label_efficiency recheck``);
 - :mod:`experiments.label_efficiency.report`: the page docs/guide/label-efficiency.md and its
   plots (``python -m experiments.label_efficiency report``).
 
 ``experiments/scripts/label_efficiency.sh`` runs the whole study, two runs at a time,
 resumable; ``experiments/scripts/label_efficiency_variants.sh`` the other rules;
-``experiments/scripts/label_efficiency_noise.sh`` the noiseless, suspect-label and step-by-step
-runs.
+``experiments/scripts/label_efficiency_noise.sh`` the noiseless, suspect-label, step-by-step and
+re-check runs.
 """

@@ -102,6 +102,15 @@ def main() -> None:
         default=0.0,
         help="the return labeller's noise (default 0: the oracle's own returns)",
     )
+    again = sub.add_parser(
+        "recheck",
+        help="one task and seed: how many wrong labels the residuals' ranking finds (recheck.py)",
+    )
+    again.add_argument("--task", choices=TASKS, required=True)
+    again.add_argument("--seed", type=int, default=0)
+    again.add_argument("--labels", type=int, default=400)
+    again.add_argument("--data", type=Path, default=Path("data/le"))
+    again.add_argument("--out", type=Path, default=Path("runs/label_efficiency_recheck"))
     rep = sub.add_parser("report", help="write docs/guide/label-efficiency.md and its plots")
     rep.add_argument("--runs", type=Path, default=OUT)
     rep.add_argument("--docs", type=Path, default=Path("docs/guide"))
@@ -135,6 +144,10 @@ def main() -> None:
         from experiments.label_efficiency.where import where_run
 
         where_run(args.task, args.seed, tuple(args.budgets), args.out, args.data, flip=args.flip)
+    elif args.command == "recheck":
+        from experiments.label_efficiency.recheck import recheck_run
+
+        recheck_run(args.task, args.seed, args.labels, args.out, args.data)
     else:
         from experiments.label_efficiency.report import write_report
 

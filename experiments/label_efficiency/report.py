@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from experiments.doc_sections import write_section
+from experiments.label_efficiency.recheck import FAR, RANKINGS, TOP
 from experiments.label_efficiency.study import (
     BUDGETS,
     KINDS,
@@ -1582,6 +1583,98 @@ def where_lines(where: dict[tuple[str, int], list[dict[str, Any]]]) -> list[str]
     ]
 
 
+RECHECK_RUNS = "label_efficiency_recheck"
+
+
+def load_recheck(folder: Path) -> dict[str, list[dict[str, Any]]]:
+    """The records of experiments/label_efficiency/recheck.py in ``folder``, by task (nothing
+    where the folder does not exist)."""
+    out: dict[str, list[dict[str, Any]]] = {}
+    if folder.is_dir():
+        for path in sorted(folder.glob("*-s*.json")):
+            record = json.loads(path.read_text())
+            out.setdefault(record["task"], []).append(record)
+    return out
+
+
+def recheck_lines(records: dict[str, list[dict[str, Any]]]) -> list[str]:
+    """The subsection on how many wrong labels the residuals' ranking finds; nothing where
+    none ran."""
+    if not records:
+        return []
+    first = next(iter(records.values()))[0]
+    ks = list(first["top"][RANKINGS[0]])
+    rows = []
+    for task in (t for t in TASKS if t in records):
+        runs = records[task]
+        labels = sum(r["labels"] for r in runs)
+        wrong, far = sum(r["wrong"] for r in runs), sum(r["far_wrong"] for r in runs)
+        for ranking in RANKINGS:
+            cells = []
+            for k in ks:
+                found = sum(r["top"][ranking][k]["wrong"] for r in runs)
+                found_far = sum(r["top"][ranking][k]["far_wrong"] for r in runs)
+                checked = int(k) * len(runs)
+                cells.append(
+                    f"{found} of {checked} ({found / checked:.0%}); far {found_far} of {far} "
+                    f"({found_far / max(far, 1):.0%})"
+                )
+            rows.append(
+                f"| {task} | {len(runs)} | {wrong} of {labels} ({far} far) | {ranking} | "
+                + " | ".join(cells)
+                + " |"
+            )
+    shares = ", ".join(f"{f:.0%}" for f in TOP)
+    return [
+        "### Labels to re-check",
+        "",
+        "A person can re-check a label the automatic rule would have left out. How many wrong "
+        f"labels would re-checking the first {shares} of a ranking find? The study's ensemble "
+        f"on {first['labels']} random noisy labels (the Huber loss), each task and seed, its "
+        "labels (training and validation) ranked by their residual |label − the members' mean "
+        "predicted return|, or by that residual over the members' spread (√(std² + (0.05 · "
+        "the labels' std)²): a label far from a prediction the members agree on first). "
+        f"*Far* wrong labels are more than {FAR:g} of the labels' std from the truth (a swap "
+        "between two episodes of about the same return does little harm and cannot be told "
+        "apart). Summed over the seeds: the wrong labels among those re-checked (precision) "
+        "and the far wrong ones found of all far wrong ones (recall). `python -m "
+        "experiments.label_efficiency recheck --task T --seed N` "
+        "(experiments/label_efficiency/recheck.py; records in runs/label_efficiency_recheck/).",
+        "",
+        "| task | seeds | wrong labels | ranked by | "
+        + " | ".join(f"first {int(k):,} a seed" for k in ks)
+        + " |",
+        "|---|---|---|---|" + "---|" * len(ks),
+        *rows,
+        "",
+    ]
+
+
+def recheck_summary(records: dict[str, list[dict[str, Any]]]) -> list[str]:
+    """One README line: the far wrong labels a re-check of the first tenth of the labels,
+    ranked by residual, would find on each task; nothing where none ran."""
+    share = 0.1
+    parts, sizes = [], set()
+    for task in (t for t in TASKS if t in records):
+        runs = records[task]
+        k = str(round(share * runs[0]["labels"]))
+        if any(k not in r["top"][RANKINGS[0]] for r in runs):
+            continue
+        far = sum(r["far_wrong"] for r in runs)
+        found = sum(r["top"][RANKINGS[0]][k]["far_wrong"] for r in runs)
+        parts.append(f"{task} {found} of {far} ({found / max(far, 1):.0%}, {len(runs)} seeds)")
+        sizes |= {r["labels"] for r in runs}
+    if not parts:
+        return []
+    return [
+        "",
+        f"Re-checking the first {share:.0%} of {'/'.join(map(str, sorted(sizes)))} noisy "
+        "return labels ranked by their residual under the model trained on them (the page's "
+        "section *Labels to re-check*) would find, of the far wrong labels, summed over the "
+        "seeds: " + ", ".join(parts) + ".",
+    ]
+
+
 def write_report(
     runs: Path, docs: Path, readme: Path | None = None, variants: Path | None = None
 ) -> Path:
@@ -1674,6 +1767,8 @@ def write_report(
     ]
     lines += noise_lines(noise)
     lines += where_lines(load_where(runs.parent / WHERE_RUNS))
+    rechecked = load_recheck(runs.parent / RECHECK_RUNS)
+    lines += recheck_lines(rechecked)
     lines += ["## Curves", ""]
     for kind in KINDS:
         if plots[kind]:
@@ -1717,6 +1812,7 @@ def write_report(
                 *members_summary(larger),
                 *loss_summary(arms),
                 *noise_summary(noise),
+                *recheck_summary(rechecked),
                 _rl_section().replace("\n## ", "\n### "),
                 "",
             ]

@@ -86,6 +86,7 @@ __all__ = [
     "STRATEGIES",
     "TASKS",
     "load_pool",
+    "random_returns",
     "result_path",
     "run",
 ]
@@ -379,6 +380,20 @@ def _random_order(kind: str, pool: Bags, seed: int, n: int) -> I64:
     if kind == "preference":
         return np.asarray(random_pairs(len(pool), np.zeros((0, 2), np.int64), n, rng), np.int64)
     return rng.permutation(len(pool))[:n].astype(np.int64)
+
+
+def random_returns(
+    pool: Pool, seed: int, n: int, flip: float = 0.1
+) -> tuple[I64, Bags, Bags, ReturnLabeller]:
+    """The first ``n`` episodes of the study's random order for ``seed`` (pool indices), their
+    training and validation splits with the return labeller's answers (noise ``flip``), and
+    that labeller: what a random run of the study trains on at budget ``n``."""
+    labeller: ReturnLabeller = _labeller("return", pool.pool, seed, flip)
+    asked = _random_order("return", pool.pool, seed, n)
+    train_pos, val_pos = _split(n)
+    train, _ = _episode_split(pool.pool, asked[train_pos], "return", labeller)
+    val, _ = _episode_split(pool.pool, asked[val_pos], "return", labeller)
+    return asked, train, val, labeller
 
 
 def _write(path: Path, record: dict[str, Any]) -> None:

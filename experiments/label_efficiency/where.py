@@ -34,15 +34,7 @@ import torch
 from numpy.typing import NDArray
 
 from benchmarks.report import cpu_name
-from experiments.label_efficiency.study import (
-    TASKS,
-    _episode_split,
-    _labeller,
-    _random_order,
-    _split,
-    _train,
-    load_pool,
-)
+from experiments.label_efficiency.study import TASKS, _train, load_pool, random_returns
 from spectator.tasks.nav_layout import TREASURE
 from spectator.training.bags import Bags
 from spectator.training.metrics import linear_correlation, predict_bags
@@ -125,16 +117,12 @@ def where_run(
             f"{path} was trained with flip {record['flip']} and Huber {record['huber']}, not "
             f"{flip} and {huber}: pass those, or another --out"
         )
-    labeller = _labeller("return", pool.pool, seed, flip)
-    order = _random_order("return", pool.pool, seed, max(budgets))
     done = {r["labels"] for r in record["rounds"]}
     for n in sorted(set(budgets) - done):
-        train_pos, val_pos = _split(n)
-        train, _ = _episode_split(pool.pool, order[:n][train_pos], "return", labeller)
-        val, _ = _episode_split(pool.pool, order[:n][val_pos], "return", labeller)
+        _, train, val, _ = random_returns(pool, seed, n, flip)
         start = time.perf_counter()
         models, _ = _train(
-            task, train, val, None, seed, len(train_pos), max_epochs=max_epochs, huber=huber
+            task, train, val, None, seed, len(train), max_epochs=max_epochs, huber=huber
         )
         seconds = round(time.perf_counter() - start, 1)
         scale = float(models[0].config.label_scale)

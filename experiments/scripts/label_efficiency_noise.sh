@@ -7,7 +7,9 @@
 # robust scales). experiments/scripts/label_efficiency.sh with these lists, records in
 # runs/label_efficiency_{huber_rerun,clean,clean3}/ (two runs at a time, resumable). Last,
 # where the noiseless labels' models go wrong, step by step (experiments/label_efficiency/
-# where.py; records in runs/label_efficiency_where/). Then:
+# where.py; records in runs/label_efficiency_where/), and how many wrong labels a ranking by
+# residual puts first (experiments/label_efficiency/recheck.py; runs/label_efficiency_recheck/).
+# Then:
 # python -m experiments.label_efficiency report
 #
 # Usage: experiments/scripts/label_efficiency_noise.sh
@@ -31,10 +33,14 @@ for arm in huber_rerun clean clean3; do
     esac
     list | LE_OUT="runs/label_efficiency_$arm" LE_ARGS="$args" "$here/label_efficiency.sh" /dev/stdin
 done
-mkdir -p runs/logs/label_efficiency_where
-for task in key charger timer; do
-    for seed in 0 1 2; do echo "$task $seed"; done
-done | xargs -P 2 -L 1 bash -c '
-    log="runs/logs/label_efficiency_where/$0-s$1.log"
-    python -m experiments.label_efficiency where --task "$0" --seed "$1" >> "$log" 2>&1 \
-        && echo "done: where $0 s$1" || echo "FAILED: where $0 s$1 (see $log)"'
+each() {  # python -m experiments.label_efficiency $1 for every task and seed, two at a time
+    mkdir -p "runs/logs/label_efficiency_$1"
+    for task in key charger timer; do
+        for seed in 0 1 2; do echo "$1 $task $seed"; done
+    done | xargs -P 2 -L 1 bash -c '
+        log="runs/logs/label_efficiency_$0/$1-s$2.log"
+        python -m experiments.label_efficiency "$0" --task "$1" --seed "$2" >> "$log" 2>&1 \
+            && echo "done: $0 $1 s$2" || echo "FAILED: $0 $1 s$2 (see $log)"'
+}
+each where
+each recheck

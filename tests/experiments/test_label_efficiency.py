@@ -689,3 +689,36 @@ def test_where_splits_the_test_steps_by_what_is_paid_and_the_page_tabulates_it(
         lines
     )
     assert "| key | 20 | 1 | " in lines and "| key | 40 | 1 | " in lines
+
+
+def test_recheck_counts_the_wrong_labels_a_ranking_puts_first_and_the_page_sums_them(
+    tiny_pool: Path, tmp_path: Path
+) -> None:
+    from experiments.label_efficiency.recheck import RANKINGS, recheck_run, wrong_at
+    from experiments.label_efficiency.report import load_recheck, recheck_lines, recheck_summary
+
+    score = np.array([0.1, 5.0, 0.2, 3.0, 0.3])
+    wrong = np.array([False, True, False, False, True])
+    assert [wrong_at(score, wrong, k) for k in (1, 2, 5)] == [1, 1, 2]
+    record = recheck_run("key", 0, 120, tmp_path, tiny_pool, test_bags=60, max_epochs=2)
+    assert record["labels"] == 120 and 0 <= record["far_wrong"] <= record["wrong"] <= 120
+    for ranking in RANKINGS:
+        counts = record["top"][ranking]
+        assert list(counts) == ["6", "12", "24"]
+        found = [counts[k]["wrong"] for k in counts]
+        assert found == sorted(found) and found[-1] <= record["wrong"]  # more checked, more found
+        assert all(counts[k]["far_wrong"] <= counts[k]["wrong"] for k in counts)
+    assert recheck_run("key", 0, 120, tmp_path, tiny_pool) == record  # done: read back
+    with pytest.raises(SystemExit, match="ranked 120 labels, not 80"):
+        recheck_run("key", 0, 80, tmp_path, tiny_pool)
+    assert recheck_lines({}) == []
+    lines = "\n".join(recheck_lines(load_recheck(tmp_path)))
+    assert "### Labels to re-check" in lines
+    assert "| task | seeds | wrong labels | ranked by | first 6 a seed | first 12 a seed |" in lines
+    wrong_now = record["wrong"]
+    assert f"| key | 1 | {wrong_now} of 120 ({record['far_wrong']} far) | residual |" in lines
+    found = record["top"]["residual"]["12"]["far_wrong"]
+    (_, line) = recheck_summary(load_recheck(tmp_path))
+    assert line.startswith("Re-checking the first 10% of 120 noisy return labels")
+    assert f"key {found} of {record['far_wrong']} (" in line and ", 1 seeds)." in line
+    assert recheck_summary({}) == []
