@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from experiments.label_efficiency.labellers import FLIP
 from experiments.label_efficiency.study import (
     BUDGETS,
     KINDS,
@@ -69,9 +70,9 @@ def main() -> None:
     one.add_argument(
         "--flip",
         type=float,
-        default=0.1,
+        default=FLIP,
         help="return labels only: the fraction of labels that are another episode's return "
-        "(default 0.1, the paper's label noise; 0: the oracle's own returns)",
+        f"(default {FLIP}, the paper's label noise; 0: the oracle's own returns)",
     )
     one.add_argument(
         "--clean",

@@ -26,10 +26,12 @@ from numpy.typing import NDArray
 
 from spectator.training.label_forms import Preferences, Ratings
 
-__all__ = ["PreferenceLabeller", "RatingLabeller", "ReturnLabeller"]
+__all__ = ["FLIP", "PreferenceLabeller", "RatingLabeller", "ReturnLabeller"]
 
 F32 = NDArray[np.float32]
 I64 = NDArray[np.int64]
+#: The return labeller's noise: the fraction of its labels that are another episode's return.
+FLIP = 0.1
 
 
 def _rng(seed: int, kind: int, *keys: int) -> np.random.Generator:
@@ -42,7 +44,7 @@ class ReturnLabeller:
 
     returns: F32
     seed: int
-    flip: float = 0.1
+    flip: float = FLIP
 
     def __call__(self, episodes: I64) -> F32:
         out = np.empty(len(episodes), np.float32)

@@ -19,7 +19,6 @@ than half the labels' std from the truth. Records:
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 from typing import Any
 
@@ -28,7 +27,7 @@ import torch
 from numpy.typing import NDArray
 
 from benchmarks.report import cpu_name
-from experiments.label_efficiency.study import TASKS, _train, load_pool, random_returns
+from experiments.label_efficiency.study import TASKS, _train, _write, load_pool, random_returns
 from spectator.training.metrics import predict_bags
 
 __all__ = ["FAR", "OUT", "RANKINGS", "TOP", "recheck_run", "wrong_at"]
@@ -99,9 +98,6 @@ def recheck_run(
         "machine": cpu_name(),
         "torch": torch.__version__,
     }
-    out.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(record, indent=1) + "\n")
-    os.replace(tmp, path)
+    _write(path, record)
     print(f"{task} s{seed}: {record['wrong']} wrong labels, {record['far_wrong']} far", flush=True)
     return record

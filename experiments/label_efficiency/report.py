@@ -1335,29 +1335,41 @@ NOISE_ARMS = (
 )
 
 
-def _gap_shares(arms: list[tuple[str, str, Runs]]) -> list[str]:
-    """For each task: the random labels' median per-step Pearson at 400 under the control
-    and without noise, against the control's at 2,000, the share of the gap from 400 to
-    2,000 that the noise makes, and the noiseless queried labels' at 400."""
+def _pearson(data: Runs, task: str, strategy: str, labels: int) -> float | None:
+    """The median per-step Pearson of ``data``'s return-label runs of one cell."""
+    return _median(data.get((task, "return", strategy), {}).get(labels, []), "reward_pearson")
+
+
+def _noise_figures(
+    arms: list[tuple[str, str, Runs]],
+) -> list[tuple[str, float, float, float, float | None]]:
+    """For each task with them: (task, the control's random labels at 400, its random labels
+    at 2,000, the noiseless random labels at 400, the noiseless queried labels at 400 or
+    None), median per-step Pearson."""
     control, clean = _arm(arms, NOISE_CONTROL), _arm(arms, NOISE_ARMS[1][1])
     out = []
     for task in TASKS:
-        key = (task, "return", "random")
-        low = _median(control.get(key, {}).get(RETURN_TARGET_QUERIED, []), "reward_pearson")
-        high = _median(control.get(key, {}).get(RETURN_TARGET_BUDGET, []), "reward_pearson")
-        quiet = _median(clean.get(key, {}).get(RETURN_TARGET_QUERIED, []), "reward_pearson")
-        if low is None or high is None or quiet is None:
-            continue
+        low = _pearson(control, task, "random", RETURN_TARGET_QUERIED)
+        high = _pearson(control, task, "random", RETURN_TARGET_BUDGET)
+        quiet = _pearson(clean, task, "random", RETURN_TARGET_QUERIED)
+        if low is not None and high is not None and quiet is not None:
+            asked = _pearson(clean, task, "queried", RETURN_TARGET_QUERIED)
+            out.append((task, low, high, quiet, asked))
+    return out
+
+
+def _gap_shares(arms: list[tuple[str, str, Runs]]) -> list[str]:
+    """For each task (:func:`_noise_figures`): the random labels at 400 under the control and
+    without noise, against the control's at 2,000, the share of the gap from 400 to 2,000
+    that the noise makes, and the noiseless queried labels at 400."""
+    out = []
+    for task, low, high, quiet, asked in _noise_figures(arms):
         if high <= low:
             share = "no gap: 2,000 labels no better"
         elif quiet < low:
             share = "the noiseless runs below the noisy ones"
         else:
             share = f"{(quiet - low) / (high - low):.0%} of the gap"
-        asked = _median(
-            clean.get((task, "return", "queried"), {}).get(RETURN_TARGET_QUERIED, []),
-            "reward_pearson",
-        )
         out.append(
             f"{task}: {_fmt(low)} noisy, {_fmt(quiet)} noiseless at 400, {_fmt(high)} noisy at "
             f"2,000 ({share})"
@@ -1366,27 +1378,14 @@ def _gap_shares(arms: list[tuple[str, str, Runs]]) -> list[str]:
     return out
 
 
-def _noiseless_reach(arms: list[tuple[str, str, Runs]]) -> tuple[list[str], int]:
-    """(the tasks where noiseless random labels at 400 fitted at least as well as the
-    control's noisy ones at 2,000, by median per-step Pearson; the tasks both ran)."""
-    control, clean = _arm(arms, NOISE_CONTROL), _arm(arms, NOISE_ARMS[1][1])
-    reached, total = [], 0
-    for task in TASKS:
-        key = (task, "return", "random")
-        high = _median(control.get(key, {}).get(RETURN_TARGET_BUDGET, []), "reward_pearson")
-        quiet = _median(clean.get(key, {}).get(RETURN_TARGET_QUERIED, []), "reward_pearson")
-        if high is None or quiet is None:
-            continue
-        total += 1
-        if quiet >= high:
-            reached.append(task)
-    return reached, total
-
-
 def _reach_words(arms: list[tuple[str, str, Runs]]) -> str:
-    reached, total = _noiseless_reach(arms)
-    if not total:
+    """In how many tasks noiseless random labels at 400 fitted at least as well as the
+    control's noisy ones at 2,000, as words."""
+    figures = _noise_figures(arms)
+    if not figures:
         return ""
+    reached = [task for task, _, high, quiet, _ in figures if quiet >= high]
+    total = len(figures)
     which = f" ({', '.join(reached)})" if reached else ""
     return (
         f"Without noise, 400 random labels fitted as well as the noisy labeller's 2,000 on "

@@ -51,6 +51,7 @@ from numpy.typing import NDArray
 
 from benchmarks.report import cpu_name
 from experiments.label_efficiency.labellers import (
+    FLIP,
     PreferenceLabeller,
     RatingLabeller,
     ReturnLabeller,
@@ -366,7 +367,7 @@ def _query_pairs(models: list[MILRewardModel], pool: Bags, compared: I64, n: int
     return pairs[np.asarray(picks, np.int64)]
 
 
-def _labeller(kind: str, pool: Bags, seed: int, flip: float = 0.1) -> Any:
+def _labeller(kind: str, pool: Bags, seed: int, flip: float = FLIP) -> Any:
     returns = pool.returns
     if kind == "return":
         return ReturnLabeller(returns, seed, flip)
@@ -383,7 +384,7 @@ def _random_order(kind: str, pool: Bags, seed: int, n: int) -> I64:
 
 
 def random_returns(
-    pool: Pool, seed: int, n: int, flip: float = 0.1
+    pool: Pool, seed: int, n: int, flip: float = FLIP
 ) -> tuple[I64, Bags, Bags, ReturnLabeller]:
     """The first ``n`` episodes of the study's random order for ``seed`` (pool indices), their
     training and validation splits with the return labeller's answers (noise ``flip``), and
@@ -420,7 +421,7 @@ def run(
     max_batch: int | None = None,
     members: int = MEMBERS,
     huber: float | None = None,
-    flip: float = 0.1,
+    flip: float = FLIP,
     clean: float | None = None,
 ) -> dict[str, Any]:
     """Trains and scores every budget of one run not done yet; returns its record. The
@@ -473,7 +474,7 @@ def run(
         raise SystemExit(f"--clean must be positive, got {clean}")
     if clean is not None and kind != "return":
         raise SystemExit("--clean leaves out suspect return labels: it needs --kind return")
-    if flip != 0.1 and kind != "return":
+    if flip != FLIP and kind != "return":
         raise SystemExit("--flip is the return labeller's noise: it needs --kind return")
     # The settings a record holds, with what an older record lacking one was trained with and
     # how a mismatch reads: a resumed run must match every one.
@@ -484,7 +485,7 @@ def run(
         ("max_batch", max_batch, None, "batch sizes capped at {}"),
         ("huber", huber, None, "a Huber return loss at {}"),
         ("max_epochs", max_epochs, None, "at most {} epochs"),
-        ("flip", flip, 0.1, "return-label noise {}"),
+        ("flip", flip, FLIP, "return-label noise {}"),
         ("clean", clean, None, "suspect labels left out at {}"),
     )
     for key, value, default, words in settings:
@@ -546,9 +547,9 @@ def run(
             members,
             huber,
             clean,
-            (pool.pool.returns[asked[train_pos]], pool.pool.returns[asked[val_pos]])
-            if kind == "return"
-            else None,
+            None
+            if clean is None
+            else (pool.pool.returns[asked[train_pos]], pool.pool.returns[asked[val_pos]]),
         )
         fit = _fit(models, pool.test)
         # the machine: the same settings repeat exactly on one CPU model, not across them

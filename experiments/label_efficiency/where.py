@@ -24,7 +24,6 @@ where paid, too much where unpaid. Records: ``runs/label_efficiency_where/<task>
 from __future__ import annotations
 
 import json
-import os
 import time
 from pathlib import Path
 from typing import Any
@@ -34,7 +33,7 @@ import torch
 from numpy.typing import NDArray
 
 from benchmarks.report import cpu_name
-from experiments.label_efficiency.study import TASKS, _train, load_pool, random_returns
+from experiments.label_efficiency.study import TASKS, _train, _write, load_pool, random_returns
 from spectator.tasks.nav_layout import TREASURE
 from spectator.training.bags import Bags
 from spectator.training.metrics import linear_correlation, predict_bags
@@ -137,9 +136,6 @@ def where_run(
         record["rounds"] = sorted(
             [r for r in record["rounds"] if r["labels"] != n] + [row], key=lambda r: r["labels"]
         )
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(".json.tmp")
-        tmp.write_text(json.dumps(record, indent=1) + "\n")
-        os.replace(tmp, path)
+        _write(path, record)
         print(f"{task} s{seed} n={n}: pearson {row['reward_pearson']:.3f} ({seconds:.0f} s)")
     return record
